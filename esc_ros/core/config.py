@@ -1,0 +1,215 @@
+"""Validated controller configuration: the one place where defaults and ranges live.
+
+Users give either the paper's normalized parameters (Section 3),
+    w_h = w delta w'_H,  w_l = w delta w'_L,  k = w delta K',  lambda_i = w delta eps lambda'_i,
+or the raw gains (``k``, ``omega_h``, ``omega_l``, ``decay_rate``) directly; mixing both for the
+same gain is refused. For Tan et al. 2009 the paper's Remark fixes the gains to
+theta_hat' = w delta y sin(w t) and a' = -w delta eps g(a), i.e. K' = lambda' = 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Mapping
+
+SCHEMES = ("scheme1", "scheme2", "tan", "classical")
+GOALS = ("maximize", "minimize")
+DECAY_SHAPES = ("linear", "power")
+
+NORMALIZED_GAINS = ("delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime", "lambda_prime")
+RAW_GAINS = ("k", "omega_h", "omega_l", "decay_rate")
+
+
+class ConfigError(ValueError):
+    """A parameter is missing, of the wrong type, or out of its allowed range."""
+
+
+def _require(name: str, value: Any, allowed: str, ok: bool) -> None:
+    if not ok:
+        raise ConfigError(f"parameter '{name}' = {value!r} is out of range: must be {allowed}")
+
+
+def _finite(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"parameter '{name}' = {value!r} has the wrong type: must be a number")
+    value = float(value)
+    _require(name, value, "a finite number", math.isfinite(value))
+    return value
+
+
+def _positive(name: str, value: Any) -> float:
+    value = _finite(name, value)
+    _require(name, value, "> 0", value > 0.0)
+    return value
+
+
+def _non_negative(name: str, value: Any) -> float:
+    value = _finite(name, value)
+    _require(name, value, ">= 0", value >= 0.0)
+    return value
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    _require(name, value, f"one of {', '.join(choices)}", value in choices)
+    return value
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Scheme-1 gradient estimator (eq. 5). ``q`` and ``r`` are continuous-time densities."""
+
+    q: tuple[float, float, float] = (0.01, 0.01, 0.01)
+    r: float = 0.01
+    p0: float = 1.0
+
+    def __post_init__(self) -> None:
+        q = self.q
+        if isinstance(q, (int, float)):
+            q = (q, q, q)
+        if len(q) != 3:
+            raise ConfigError(
+                f"parameter 'kalman_q' = {self.q!r} is out of range: must be one number or "
+                "three (diagonal of Q)"
+            )
+        object.__setattr__(self, "q", tuple(_non_negative("kalman_q", v) for v in q))
+        object.__setattr__(self, "r", _positive("kalman_r", self.r))
+        object.__setattr__(self, "p0", _positive("kalman_p0", self.p0))
+
+
+@dataclass(frozen=True)
+class EscConfig:
+    """Raw-gain configuration of one ESC scheme; see ``from_params`` for the normalized form.
+
+    ``k`` is the theta_hat integrator gain (Tan: w delta), ``decay_rate`` is lambda_i of
+    eqs. (12)/(13) (Tan: w delta eps; unused by classical, whose amplitude is constant a0).
+    ``decay_shape`` selects g(a): ``linear`` g(a) = a (the paper's choice) or ``power``
+    g(a) = a**decay_exponent with exponent >= 1 (locally Lipschitz, zero at zero).
+    """
+
+    scheme: str
+    omega: float
+    k: float
+    decay_rate: float = 0.0
+    omega_h: float = 0.0
+    omega_l: float = 0.0
+    gamma: float = 0.0
+    a0: float = 1.0
+    theta_hat0: float = 0.0
+    eta0: float = 0.0
+    xi0: float = 0.0
+    goal: str = "maximize"
+    decay_shape: str = "linear"
+    decay_exponent: float = 1.0
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+
+    def __post_init__(self) -> None:
+        _choice("scheme", self.scheme, SCHEMES)
+        _choice("goal", self.goal, GOALS)
+        _choice("decay_shape", self.decay_shape, DECAY_SHAPES)
+        checked = {
+            "omega": _positive("omega", self.omega),
+            "k": _positive("k", self.k),
+            "a0": _positive("a0", self.a0),
+            "theta_hat0": _finite("theta_hat0", self.theta_hat0),
+            "eta0": _finite("eta0", self.eta0),
+            "xi0": _finite("xi0", self.xi0),
+            "decay_exponent": _finite("decay_exponent", self.decay_exponent),
+            "decay_rate": _non_negative("decay_rate", self.decay_rate),
+            "gamma": _non_negative("gamma", self.gamma),
+            "omega_h": _non_negative("omega_h", self.omega_h),
+            "omega_l": _non_negative("omega_l", self.omega_l),
+        }
+        _require(
+            "decay_exponent", self.decay_exponent, ">= 1 (g must be locally Lipschitz)",
+            checked["decay_exponent"] >= 1.0,
+        )
+        if self.scheme in ("scheme1", "scheme2", "tan"):
+            checked["decay_rate"] = _positive("decay_rate", self.decay_rate)
+        if self.scheme in ("scheme1", "scheme2", "classical"):
+            checked["omega_h"] = _positive("omega_h", self.omega_h)
+            checked["omega_l"] = _positive("omega_l", self.omega_l)
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
+        if not isinstance(self.kalman, KalmanConfig):
+            raise ConfigError(f"parameter 'kalman' = {self.kalman!r}: must be a KalmanConfig")
+
+    @property
+    def sign(self) -> float:
+        """+1 to maximize, -1 to minimize (Section 2: minimizing y is maximizing -y)."""
+        return 1.0 if self.goal == "maximize" else -1.0
+
+    def to_params(self) -> dict[str, Any]:
+        """Flat raw-gain parameters; ``from_params(to_params())`` reproduces this config."""
+        params = asdict(self)
+        kalman = params.pop("kalman")
+        params.update(kalman_q=list(kalman["q"]), kalman_r=kalman["r"], kalman_p0=kalman["p0"])
+        return params
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> EscConfig:
+        """Build from flat parameters (a ROS params file's ``controller`` section).
+
+        Unknown keys are refused so that a typo does not silently fall back to a default.
+        """
+        params = dict(params)
+        known = set(cls.__dataclass_fields__) - {"kalman"}
+        known |= {"kalman_q", "kalman_r", "kalman_p0", *NORMALIZED_GAINS}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise ConfigError(
+                f"unknown controller parameter(s) {', '.join(unknown)}; known: "
+                f"{', '.join(sorted(known))}"
+            )
+        if "scheme" not in params:
+            raise ConfigError(f"parameter 'scheme' is missing: must be one of {', '.join(SCHEMES)}")
+        scheme = _choice("scheme", params["scheme"], SCHEMES)
+        if "omega" not in params:
+            raise ConfigError("parameter 'omega' is missing: must be > 0")
+        kalman = KalmanConfig(
+            **{
+                key: params.pop(f"kalman_{key}")
+                for key in ("q", "r", "p0")
+                if f"kalman_{key}" in params
+            }
+        )
+        normalized = {name: params.pop(name) for name in NORMALIZED_GAINS if name in params}
+        if normalized:
+            params.update(_raw_from_normalized(scheme, params, normalized))
+        return cls(kalman=kalman, **params)
+
+
+def _raw_from_normalized(
+    scheme: str, raw: Mapping[str, Any], normalized: Mapping[str, Any]
+) -> dict[str, float]:
+    """Section 3: every gain is w delta times its O(1) normalized value (decay also times eps)."""
+    omega = _positive("omega", raw["omega"])
+    if "delta" not in normalized:
+        raise ConfigError("parameter 'delta' is missing: normalized gains need delta > 0")
+    delta = _positive("delta", normalized["delta"])
+    normalized = dict(normalized)
+    if scheme == "tan":
+        for name in ("k_prime", "lambda_prime"):
+            if name in normalized:
+                raise ConfigError(
+                    f"parameter '{name}' is not used by scheme tan: Tan et al. 2009 uses the "
+                    "gains w delta and w delta eps (the paper's Remark on the differences)"
+                )
+        normalized.update(k_prime=1.0, lambda_prime=1.0)
+    result = {}
+    for raw_name, norm_name in zip(RAW_GAINS, ("k_prime", "omega_h_prime", "omega_l_prime",
+                                                 "lambda_prime")):
+        if norm_name not in normalized:
+            continue
+        if raw_name in raw:
+            raise ConfigError(
+                f"parameters '{raw_name}' and '{norm_name}' both given: give the raw gain or "
+                "the normalized one, not both"
+            )
+        gain = omega * delta * _positive(norm_name, normalized[norm_name])
+        if raw_name == "decay_rate":
+            if "epsilon" not in normalized:
+                raise ConfigError("parameter 'epsilon' is missing: the decay rate needs eps > 0")
+            gain *= _positive("epsilon", normalized["epsilon"])
+        result[raw_name] = gain
+    return result

@@ -1,0 +1,49 @@
+"""The Krstic-Wang loop structure shared by scheme-1, scheme-2 and classical ESC (Figs. 1-2).
+
+    eta' = -w_h eta + w_h y                      (high-pass filter: y - eta)
+    xi'  = -w_l xi + w_l c(a) (y - eta) sin(w t)  (demodulation + low-pass filter)
+    theta_hat' = k xi
+    a'   = -lambda g(a) exp(-gamma m)             (the scheme's amplitude law)
+
+with c(a) = 1 for the proposed schemes and c(a) = a for classical ESC (Section 2, step (c)),
+and m the scheme's gradient measure (eq. 12: Kalman |J'_hat|; eq. 13: |xi|).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import abstractmethod
+
+from esc_ros.core.base import EscController
+from esc_ros.core.config import EscConfig
+from esc_ros.core.filters import FirstOrderLag, decay_amplitude
+
+
+class FilteredEsc(EscController):
+    demodulate_with_amplitude = False
+
+    def __init__(self, config: EscConfig) -> None:
+        super().__init__(config)
+        self._high_pass = FirstOrderLag(config.omega_h)
+        self._low_pass = FirstOrderLag(config.omega_l)
+
+    def _integrate(self, tau: float, dt: float, y: float) -> None:
+        s = self.state
+        y = self._sign * y
+        s.eta = self._high_pass.step(s.eta, y, dt)
+        demodulated = (y - s.eta) * math.sin(self._omega * tau)
+        if self.demodulate_with_amplitude:
+            demodulated *= s.amplitude
+        s.theta_hat += self.config.k * self._low_pass.integral(s.xi, demodulated, dt)
+        s.xi = self._low_pass.step(s.xi, demodulated, dt)
+        self._update_amplitude(dt, y)
+
+    def _update_amplitude(self, dt: float, y: float) -> None:
+        """Eqs. (12)/(13): a' = -lambda g(a) exp(-gamma m), with m held over the interval."""
+        s = self.state
+        rate = self.config.decay_rate * math.exp(-self.config.gamma * self._gradient_measure(dt, y))
+        s.amplitude = decay_amplitude(s.amplitude, rate, dt, self.config.decay_exponent)
+
+    @abstractmethod
+    def _gradient_measure(self, dt: float, y: float) -> float:
+        """The non-negative gradient measure m driving the amplitude decay."""

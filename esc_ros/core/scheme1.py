@@ -1,0 +1,37 @@
+"""Scheme-1 (eqs. 12/14): amplitude decay driven by a Kalman-filter gradient estimate.
+
+    a' = -lambda_1 g_1(a) exp(-gamma_1 |J'_hat(theta_hat)|),  |J'_hat| = hypot(psi1, psi2)
+
+from the filter of eq. (5) (see kalman.py), which is fed the raw measurement y and H = [a, 0, 1]
+with the amplitude that produced that measurement.
+"""
+
+from __future__ import annotations
+
+from esc_ros.core.config import EscConfig
+from esc_ros.core.filtered import FilteredEsc
+from esc_ros.core.kalman import GradientEstimator
+
+
+class Scheme1(FilteredEsc):
+    scheme = "scheme1"
+
+    def __init__(self, config: EscConfig) -> None:
+        super().__init__(config)
+        self.estimator = GradientEstimator(config.omega, config.kalman)
+        self.state.gradient_estimate = self.estimator.magnitude
+
+    def _gradient_measure(self, dt: float, y: float) -> float:
+        # The estimator wants the raw y: its model has J itself, not the goal-signed output.
+        self.estimator.predict(dt)
+        self.estimator.update(self._sign * y, self.state.amplitude)
+        self.state.gradient_estimate = self.estimator.magnitude
+        return self.state.gradient_estimate
+
+    def get_state(self) -> dict:
+        return {**super().get_state(), "kalman": self.estimator.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        state = dict(state)
+        self.estimator.set_state(state.pop("kalman"))
+        super().set_state(state)

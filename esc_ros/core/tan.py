@@ -1,0 +1,25 @@
+"""Tan et al. 2009 as the paper describes it (Remark on the differences), without filters:
+
+    theta_hat' = w delta y sin(w t),   a' = -w delta eps g(a)
+
+``k`` holds w delta and ``decay_rate`` holds w delta eps. With y near J(theta*) != 0, theta_hat
+keeps oscillating with amplitude about delta J(theta*), which is the baseline's weakness.
+"""
+
+from __future__ import annotations
+
+import math
+
+from esc_ros.core.base import EscController
+from esc_ros.core.filters import decay_amplitude
+
+
+class Tan(EscController):
+    scheme = "tan"
+
+    def _integrate(self, tau: float, dt: float, y: float) -> None:
+        s = self.state
+        s.theta_hat += self.config.k * self._sign * y * math.sin(self._omega * tau) * dt
+        s.amplitude = decay_amplitude(
+            s.amplitude, self.config.decay_rate, dt, self.config.decay_exponent
+        )

@@ -1,0 +1,81 @@
+"""Offline closed-loop simulation: plant and controller in one process, no ROS graph.
+
+It follows the same lockstep protocol as the live plant node, so an offline run and a live
+lockstep run of the same configuration produce the same numbers: at step k the plant's output
+y_k at t_k = k dt is sampled, the controller answers theta_k, and the plant integrates dt with
+theta_k held. Times are carried as integer nanoseconds, as on a ROS clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from esc_ros.core import EscController, EscSignals
+from plant_sim import Plant, PlantOutput
+
+NS_PER_S = 1_000_000_000
+
+
+def seconds(nanoseconds: int) -> float:
+    """The one conversion used by every node and the offline runner (bit-identical times)."""
+    return nanoseconds / 1e9
+
+
+def to_nanoseconds(duration_s: float, name: str = "dt") -> int:
+    ns = round(duration_s * NS_PER_S)
+    if not (np.isfinite(duration_s) and ns > 0):
+        raise ValueError(f"parameter '{name}' = {duration_s!r} is out of range: must be >= 1 ns")
+    return ns
+
+
+@dataclass(frozen=True)
+class Sample:
+    step: int
+    t_ns: int
+    plant: PlantOutput
+    signals: EscSignals
+
+
+def step_times(
+    dt: float, duration: float, jitter: float = 0.0, seed: int = 0
+) -> Iterator[int]:
+    """Sample times in ns: k dt, or with each interval scaled by U(1 - jitter, 1 + jitter)."""
+    dt_ns = to_nanoseconds(dt)
+    end_ns = to_nanoseconds(duration, "duration")
+    if not 0.0 <= jitter < 1.0:
+        raise ValueError(f"parameter 'jitter' = {jitter!r} is out of range: must be in [0, 1)")
+    rng = np.random.default_rng(seed)
+    t_ns, k = 0, 0
+    while t_ns <= end_ns:
+        yield t_ns
+        k += 1
+        if jitter:
+            t_ns += max(1, round(dt_ns * rng.uniform(1.0 - jitter, 1.0 + jitter)))
+        else:
+            t_ns = k * dt_ns
+
+
+def run(
+    controller: EscController,
+    plant: Plant,
+    times_ns: Iterator[int],
+    on_sample: Callable[[Sample], None] | None = None,
+) -> Sample:
+    """Run the loop over ``times_ns``; returns the last sample."""
+    output = plant.output()
+    previous_ns = None
+    sample = None
+    for k, t_ns in enumerate(times_ns):
+        if previous_ns is not None:
+            output = plant.step(controller.state.theta, seconds(t_ns - previous_ns))
+        controller.step(seconds(t_ns), output.y)
+        sample = Sample(k, t_ns, output, controller.signals)
+        if on_sample is not None:
+            on_sample(sample)
+        previous_ns = t_ns
+    if sample is None:
+        raise ValueError("no sample times: duration must be >= 0")
+    return sample

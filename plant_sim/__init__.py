@@ -1,0 +1,20 @@
+"""Plant models for extremum seeking experiments, free of any ROS dependency.
+
+The Example-1/2 plant of the paper (Section 4) and a generic static map with a first-order lag.
+Each model is stepped with the reference theta held constant over the step (zero-order hold),
+which is what a controller publishing theta at discrete instants applies to a real plant.
+"""
+
+from plant_sim.objectives import EXAMPLE_OBJECTIVES, Objective, PolynomialObjective, example_objective
+from plant_sim.plants import ExamplePlant, Plant, PlantOutput, StaticMapPlant
+
+__all__ = [
+    "EXAMPLE_OBJECTIVES",
+    "ExamplePlant",
+    "Objective",
+    "Plant",
+    "PlantOutput",
+    "PolynomialObjective",
+    "StaticMapPlant",
+    "example_objective",
+]

@@ -1,0 +1,139 @@
+"""Plants stepped with a zero-order-held reference theta.
+
+``ExamplePlant`` is the SISO system of Section 4:
+    x1' = -x1 + x2,  x2' = x2 + u,  u = -x1 - 4 x2 + theta,  y = J(x1 + 3 x2).
+With u substituted the closed loop is linear in x with theta as input, so one step of length dt
+is exact: [x; theta]' = M [x; theta] with M = [[A, B], [0, 0]] gives x(t+dt) from expm(M dt).
+The equilibrium is x1 = x2 = theta/4, so x1 + 3 x2 = theta and J is the equilibrium map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from scipy.linalg import expm
+
+from plant_sim.objectives import Objective
+
+
+@dataclass(frozen=True)
+class PlantOutput:
+    y: float
+    u: float
+
+
+class Plant(Protocol):
+    def output(self) -> PlantOutput: ...
+
+    def step(self, theta: float, dt: float) -> PlantOutput: ...
+
+
+def _check_step(theta: float, dt: float) -> None:
+    if not np.isfinite(theta):
+        raise ValueError(f"theta = {theta!r} is not finite")
+    if not (dt > 0.0 and np.isfinite(dt)):
+        raise ValueError(f"parameter 'dt' = {dt!r} is out of range: must be finite and > 0")
+
+
+class _MeasurementNoise:
+    """Seeded additive Gaussian noise so noisy runs are reproducible."""
+
+    def __init__(self, std: float, seed: int) -> None:
+        if not (std >= 0.0 and np.isfinite(std)):
+            raise ValueError(f"parameter 'noise_std' = {std!r} is out of range: must be >= 0")
+        self._std = std
+        self._rng = np.random.default_rng(seed)
+
+    def sample(self) -> float:
+        return float(self._rng.normal(0.0, self._std)) if self._std > 0.0 else 0.0
+
+
+class ExamplePlant:
+    """The Section 4 plant with objective J; state x = (x1, x2)."""
+
+    A = np.array([[-1.0, 1.0], [-1.0, -3.0]])  # closed-loop A with u = -x1 - 4x2 + theta
+    B = np.array([0.0, 1.0])
+    FEEDBACK = np.array([-1.0, -4.0])  # u = FEEDBACK @ x + theta
+    OUTPUT = np.array([1.0, 3.0])  # y = J(OUTPUT @ x)
+
+    def __init__(
+        self,
+        objective: Objective,
+        x0: tuple[float, float] = (0.0, 0.0),
+        noise_std: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        if len(x0) != 2 or not all(np.isfinite(x0)):
+            raise ValueError(f"parameter 'x0' = {x0!r}: must be two finite numbers")
+        self._objective = objective
+        self._x = np.array(x0, dtype=float)
+        self._theta = 0.0
+        self._noise = _MeasurementNoise(noise_std, seed)
+        self._dt_cached = None
+        self._phi = np.eye(2)
+        self._gamma = np.zeros(2)
+
+    @property
+    def state(self) -> tuple[float, float]:
+        return float(self._x[0]), float(self._x[1])
+
+    def _transition(self, dt: float) -> None:
+        if dt != self._dt_cached:
+            augmented = np.zeros((3, 3))
+            augmented[:2, :2] = self.A
+            augmented[:2, 2] = self.B
+            phi = expm(augmented * dt)
+            self._phi, self._gamma = phi[:2, :2], phi[:2, 2]
+            self._dt_cached = dt
+
+    def output(self) -> PlantOutput:
+        z = float(self.OUTPUT @ self._x)
+        u = float(self.FEEDBACK @ self._x) + self._theta
+        return PlantOutput(y=self._objective(z) + self._noise.sample(), u=u)
+
+    def step(self, theta: float, dt: float) -> PlantOutput:
+        """Hold theta for dt, integrate exactly, return the output at the end of the step."""
+        _check_step(theta, dt)
+        self._transition(dt)
+        self._x = self._phi @ self._x + self._gamma * theta
+        self._theta = theta
+        return self.output()
+
+
+class StaticMapPlant:
+    """y = J(z) + noise with a first-order lag z' = (theta - z) / tau (tau = 0: no lag).
+
+    A stand-in for a user's own process: any objective, any lag, seeded measurement noise.
+    """
+
+    def __init__(
+        self,
+        objective: Objective,
+        lag_tau: float = 0.0,
+        z0: float = 0.0,
+        noise_std: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        if not (lag_tau >= 0.0 and np.isfinite(lag_tau)):
+            raise ValueError(f"parameter 'lag_tau' = {lag_tau!r} is out of range: must be >= 0")
+        if not np.isfinite(z0):
+            raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
+        self._objective = objective
+        self._tau = lag_tau
+        self._z = float(z0)
+        self._theta = float(z0)
+        self._noise = _MeasurementNoise(noise_std, seed)
+
+    def output(self) -> PlantOutput:
+        return PlantOutput(y=self._objective(self._z) + self._noise.sample(), u=self._theta)
+
+    def step(self, theta: float, dt: float) -> PlantOutput:
+        _check_step(theta, dt)
+        if self._tau == 0.0:
+            self._z = theta
+        else:
+            self._z = theta + (self._z - theta) * float(np.exp(-dt / self._tau))
+        self._theta = theta
+        return self.output()
