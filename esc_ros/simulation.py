@@ -8,8 +8,8 @@ theta_k held. Times are carried as integer nanoseconds, as on a ROS clock.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterator
 
 import numpy as np
 

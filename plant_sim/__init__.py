@@ -5,7 +5,12 @@ Each model is stepped with the reference theta held constant over the step (zero
 which is what a controller publishing theta at discrete instants applies to a real plant.
 """
 
-from plant_sim.objectives import EXAMPLE_OBJECTIVES, Objective, PolynomialObjective, example_objective
+from plant_sim.objectives import (
+    EXAMPLE_OBJECTIVES,
+    Objective,
+    PolynomialObjective,
+    example_objective,
+)
 from plant_sim.plants import ExamplePlant, Plant, PlantOutput, StaticMapPlant
 
 __all__ = [

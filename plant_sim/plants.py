@@ -5,6 +5,11 @@
 With u substituted the closed loop is linear in x with theta as input, so one step of length dt
 is exact: [x; theta]' = M [x; theta] with M = [[A, B], [0, 0]] gives x(t+dt) from expm(M dt).
 The equilibrium is x1 = x2 = theta/4, so x1 + 3 x2 = theta and J is the equilibrium map.
+
+A has the double eigenvalue -2 and N = A + 2I is nilpotent (N^2 = 0), so the step is closed form:
+    expm(A dt) = e^(-2 dt) (I + N dt),
+    int_0^dt expm(A s) B ds = (1 - e^(-2 dt))/2 B + (1 - e^(-2 dt)(1 + 2 dt))/4 N B,
+which costs no matrix exponential when dt varies from step to step.
 """
 
 from __future__ import annotations
@@ -13,7 +18,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from scipy.linalg import expm
 
 from plant_sim.objectives import Objective
 
@@ -81,11 +85,12 @@ class ExamplePlant:
 
     def _transition(self, dt: float) -> None:
         if dt != self._dt_cached:
-            augmented = np.zeros((3, 3))
-            augmented[:2, :2] = self.A
-            augmented[:2, 2] = self.B
-            phi = expm(augmented * dt)
-            self._phi, self._gamma = phi[:2, :2], phi[:2, 2]
+            nilpotent = self.A + 2.0 * np.eye(2)
+            decay = np.exp(-2.0 * dt)
+            self._phi = decay * (np.eye(2) + nilpotent * dt)
+            self._gamma = (1.0 - decay) / 2.0 * self.B + (
+                1.0 - decay * (1.0 + 2.0 * dt)
+            ) / 4.0 * (nilpotent @ self.B)
             self._dt_cached = dt
 
     def output(self) -> PlantOutput:

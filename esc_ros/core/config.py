@@ -10,15 +10,25 @@ theta_hat' = w delta y sin(w t) and a' = -w delta eps g(a), i.e. K' = lambda' = 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 SCHEMES = ("scheme1", "scheme2", "tan", "classical")
 GOALS = ("maximize", "minimize")
 DECAY_SHAPES = ("linear", "power")
 
-NORMALIZED_GAINS = ("delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime", "lambda_prime")
+NORMALIZED_GAINS = (
+    "delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime", "lambda_prime"
+)
 RAW_GAINS = ("k", "omega_h", "omega_l", "decay_rate")
+NORMALIZED_FOR_RAW = ("k_prime", "omega_h_prime", "omega_l_prime", "lambda_prime")
+REQUIRED_GAINS = {
+    "scheme1": RAW_GAINS,
+    "scheme2": RAW_GAINS,
+    "classical": ("k", "omega_h", "omega_l"),
+    "tan": ("k", "decay_rate"),
+}
 
 
 class ConfigError(ValueError):
@@ -162,7 +172,9 @@ class EscConfig:
                 f"{', '.join(sorted(known))}"
             )
         if "scheme" not in params:
-            raise ConfigError(f"parameter 'scheme' is missing: must be one of {', '.join(SCHEMES)}")
+            raise ConfigError(
+                f"parameter 'scheme' is missing: must be one of {', '.join(SCHEMES)}"
+            )
         scheme = _choice("scheme", params["scheme"], SCHEMES)
         if "omega" not in params:
             raise ConfigError("parameter 'omega' is missing: must be > 0")
@@ -173,9 +185,16 @@ class EscConfig:
                 if f"kalman_{key}" in params
             }
         )
+        _positive("omega", params["omega"])
         normalized = {name: params.pop(name) for name in NORMALIZED_GAINS if name in params}
         if normalized:
             params.update(_raw_from_normalized(scheme, params, normalized))
+        for raw_name, normalized_name in zip(RAW_GAINS, NORMALIZED_FOR_RAW, strict=True):
+            if raw_name in REQUIRED_GAINS[scheme] and raw_name not in params:
+                raise ConfigError(
+                    f"parameter '{raw_name}' is missing for scheme {scheme}: give {raw_name} > 0, "
+                    f"or {normalized_name} > 0 with delta (and epsilon for the decay rate)"
+                )
         return cls(kalman=kalman, **params)
 
 
@@ -197,8 +216,7 @@ def _raw_from_normalized(
                 )
         normalized.update(k_prime=1.0, lambda_prime=1.0)
     result = {}
-    for raw_name, norm_name in zip(RAW_GAINS, ("k_prime", "omega_h_prime", "omega_l_prime",
-                                                 "lambda_prime")):
+    for raw_name, norm_name in zip(RAW_GAINS, NORMALIZED_FOR_RAW, strict=True):
         if norm_name not in normalized:
             continue
         if raw_name in raw:

@@ -30,18 +30,20 @@ class FilteredEsc(EscController):
     def _integrate(self, tau: float, dt: float, y: float) -> None:
         s = self.state
         y = self._sign * y
-        s.eta = self._high_pass.step(s.eta, y, dt)
+        s.eta += self._high_pass.coefficients(dt)[0] * (y - s.eta)
         demodulated = (y - s.eta) * math.sin(self._omega * tau)
         if self.demodulate_with_amplitude:
             demodulated *= s.amplitude
-        s.theta_hat += self.config.k * self._low_pass.integral(s.xi, demodulated, dt)
-        s.xi = self._low_pass.step(s.xi, demodulated, dt)
+        gain, weight_old, weight_input = self._low_pass.coefficients(dt)
+        s.theta_hat += self.config.k * (s.xi * weight_old + demodulated * weight_input)
+        s.xi += gain * (demodulated - s.xi)
         self._update_amplitude(dt, y)
 
     def _update_amplitude(self, dt: float, y: float) -> None:
         """Eqs. (12)/(13): a' = -lambda g(a) exp(-gamma m), with m held over the interval."""
         s = self.state
-        rate = self.config.decay_rate * math.exp(-self.config.gamma * self._gradient_measure(dt, y))
+        measure = self._gradient_measure(dt, y)
+        rate = self.config.decay_rate * math.exp(-self.config.gamma * measure)
         s.amplitude = decay_amplitude(s.amplitude, rate, dt, self.config.decay_exponent)
 
     @abstractmethod

@@ -14,34 +14,33 @@ import math
 class FirstOrderLag:
     """x' = -w x + w u with u held over dt: x <- x + (1 - exp(-w dt)) (u - x).
 
-    ``integral_weights`` also gives the exact integral of x over the same interval,
-    int_0^dt x ds = x0 * (1 - e)/w + u * (dt - (1 - e)/w),  e = exp(-w dt),
-    which the theta_hat integrator (theta_hat' = k xi) needs.
+    ``coefficients(dt)`` returns (gain, w_old, w_input) with gain = 1 - exp(-w dt) and the exact
+    integral of x over the same interval, int_0^dt x ds = x0 w_old + u w_input, where
+    w_old = (1 - e)/w and w_input = dt - (1 - e)/w, which theta_hat' = k xi needs. They are
+    cached for the last dt, the common case of a steady sample rate.
     """
 
-    __slots__ = ("_cached_dt", "_gain", "_integral_old", "_integral_input", "omega")
+    __slots__ = ("_cached", "_cached_dt", "omega")
 
     def __init__(self, omega: float) -> None:
         self.omega = omega
         self._cached_dt = -1.0
-        self._gain = self._integral_old = self._integral_input = 0.0
+        self._cached = (0.0, 0.0, 0.0)
 
-    def _coefficients(self, dt: float) -> None:
+    def coefficients(self, dt: float) -> tuple[float, float, float]:
         if dt != self._cached_dt:
             gain = -math.expm1(-self.omega * dt)  # 1 - exp(-w dt) without cancellation
-            self._gain = gain
-            self._integral_old = gain / self.omega
-            self._integral_input = dt - self._integral_old
+            self._cached = (gain, gain / self.omega, dt - gain / self.omega)
             self._cached_dt = dt
+        return self._cached
 
     def step(self, x: float, u: float, dt: float) -> float:
-        self._coefficients(dt)
-        return x + self._gain * (u - x)
+        return x + self.coefficients(dt)[0] * (u - x)
 
     def integral(self, x: float, u: float, dt: float) -> float:
-        """int of x over the interval starting at x with input u (call before ``step``)."""
-        self._coefficients(dt)
-        return x * self._integral_old + u * self._integral_input
+        """int of x over the interval starting at x with input u."""
+        _, weight_old, weight_input = self.coefficients(dt)
+        return x * weight_old + u * weight_input
 
 
 def decay_amplitude(a: float, rate: float, dt: float, exponent: float) -> float:

@@ -1,0 +1,21 @@
+# Section 4, Example-2: baseline classical Krstic-Wang ESC (constant amplitude a = a0).
+# Parameter values exactly as stated in the paper; normalized gains are converted
+# as w_h = w delta w'_H, w_l = w delta w'_L, k = w delta K', lambda = w delta eps lambda'.
+plant:
+  ros__parameters:
+    model: example
+    example: 2
+    dt: 0.1
+    duration: 15000.0
+    x0: [0.0, 0.0]
+controller:
+  ros__parameters:
+    scheme: classical
+    goal: maximize
+    omega: 0.1
+    delta: 0.0075
+    a0: 1.0
+    theta_hat0: 4.0
+    k_prime: 6.0
+    omega_h_prime: 6.0
+    omega_l_prime: 2.0

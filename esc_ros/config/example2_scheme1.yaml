@@ -1,0 +1,26 @@
+# Section 4, Example-2: proposed scheme-1 (Kalman-filter gradient estimate, eq. 12).
+# Parameter values exactly as stated in the paper; normalized gains are converted
+# as w_h = w delta w'_H, w_l = w delta w'_L, k = w delta K', lambda = w delta eps lambda'.
+plant:
+  ros__parameters:
+    model: example
+    example: 2
+    dt: 0.1
+    duration: 15000.0
+    x0: [0.0, 0.0]
+controller:
+  ros__parameters:
+    scheme: scheme1
+    goal: maximize
+    omega: 0.1
+    delta: 0.0075
+    epsilon: 0.1
+    a0: 1.0
+    theta_hat0: 4.0
+    k_prime: 6.0
+    omega_h_prime: 6.0
+    omega_l_prime: 2.0
+    lambda_prime: 2.0
+    gamma: 0.1
+    kalman_q: [0.01, 0.01, 0.01]
+    kalman_r: 0.01

@@ -1,0 +1,19 @@
+# Section 4, Example-2: baseline Tan et al. 2009 (amplitude decays on its own).
+# Parameter values exactly as stated in the paper; normalized gains are converted
+# as w_h = w delta w'_H, w_l = w delta w'_L, k = w delta K', lambda = w delta eps lambda'.
+plant:
+  ros__parameters:
+    model: example
+    example: 2
+    dt: 0.1
+    duration: 15000.0
+    x0: [0.0, 0.0]
+controller:
+  ros__parameters:
+    scheme: tan
+    goal: maximize
+    omega: 0.1
+    delta: 0.0075
+    epsilon: 0.1
+    a0: 3.5
+    theta_hat0: 4.0

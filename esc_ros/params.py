@@ -1,0 +1,54 @@
+"""ROS 2 params files (``node_name: ros__parameters: {...}``) and the shipped configurations.
+
+The same files load with ``--ros-args --params-file FILE`` on the nodes and with ``--params``
+on the offline commands. The shipped ones, one per paper run, are package data so a pip install
+finds them too.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from esc_ros.core import SCHEMES
+
+EXAMPLES = (1, 2)
+
+
+def shipped_params_file(example: int, scheme: str) -> Path:
+    if example not in EXAMPLES:
+        raise ValueError(f"--example {example!r} is out of range: must be one of {EXAMPLES}")
+    if scheme not in SCHEMES:
+        raise ValueError(f"--scheme {scheme!r} is out of range: must be one of {SCHEMES}")
+    return Path(str(resources.files("esc_ros") / "config" / f"example{example}_{scheme}.yaml"))
+
+
+def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """{node name: parameters}; ``/**`` entries apply to every node, a node's own win."""
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ValueError(f"params file {path}: cannot be read ({error})") from None
+    if not isinstance(document, dict):
+        raise ValueError(f"params file {path}: expected 'node_name: ros__parameters: ...'")
+    shared: dict[str, Any] = {}
+    nodes: dict[str, dict[str, Any]] = {}
+    for key, section in document.items():
+        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+            raise ValueError(f"params file {path}: section {key!r} has no 'ros__parameters' map")
+        name = str(key).rstrip("/").rsplit("/", 1)[-1]
+        (shared if name == "**" else nodes.setdefault(name, {})).update(section["ros__parameters"])
+    return {name: {**shared, **params} for name, params in nodes.items()}
+
+
+def node_params(path: str | Path, node: str) -> dict[str, Any]:
+    sections = load_params_file(path)
+    if node not in sections:
+        raise ValueError(f"params file {path}: no section for node '{node}'")
+    params = sections[node]
+    params.pop("use_sim_time", None)  # a ROS clock setting, not a controller/plant parameter
+    return params

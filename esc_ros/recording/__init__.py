@@ -1,0 +1,1 @@
+"""MCAP recording in the rosbag2 ``ros2`` profile: schemas, writing, reading."""

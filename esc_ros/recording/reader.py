@@ -1,0 +1,82 @@
+"""Read a rosbag2-style MCAP run into per-topic time series.
+
+Works on any ``ros2``-profile MCAP: ours (live or ``simulate``) and ``ros2 bag record -s mcap``
+files. Float64 topics become arrays; other topics are counted. Our metadata record, when
+present, is parsed; nothing depends on it being there.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from esc_ros.recording.schemas import FLOAT64, decode_float64
+
+METADATA_NAME = "esc_ros"
+
+
+class RunReadError(ValueError):
+    """The file cannot be read as a run (not MCAP, truncated, wrong types, ...)."""
+
+
+@dataclass
+class Series:
+    t_ns: np.ndarray
+    values: np.ndarray
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.t_ns / 1e9
+
+
+@dataclass
+class Run:
+    path: Path
+    series: dict[str, Series]
+    counts: dict[str, int]
+    types: dict[str, str]
+    metadata: dict[str, dict] = field(default_factory=dict)
+
+    def __getitem__(self, topic: str) -> Series:
+        try:
+            return self.series[topic]
+        except KeyError:
+            raise RunReadError(
+                f"{self.path}: topic {topic} is missing "
+                f"(recorded: {', '.join(sorted(self.types)) or 'nothing'})"
+            ) from None
+
+
+def read_run(path: str | Path) -> Run:
+    path = Path(path)
+    times: dict[str, list[int]] = {}
+    values: dict[str, list[float]] = {}
+    counts: dict[str, int] = {}
+    types: dict[str, str] = {}
+    metadata: dict[str, dict] = {}
+    try:
+        with open(path, "rb") as stream:
+            reader = make_reader(stream)
+            for schema, channel, message in reader.iter_messages(log_time_order=True):
+                topic = channel.topic
+                types[topic] = schema.name if schema else ""
+                counts[topic] = counts.get(topic, 0) + 1
+                if types[topic] == FLOAT64:
+                    times.setdefault(topic, []).append(message.log_time)
+                    values.setdefault(topic, []).append(decode_float64(message.data))
+            for record in reader.iter_metadata():
+                if record.name == METADATA_NAME:
+                    metadata = {key: json.loads(value) for key, value in record.metadata.items()}
+    except Exception as error:  # the mcap reader raises many types on a damaged file
+        raise RunReadError(
+            f"{path}: cannot be read as MCAP ({type(error).__name__}: {error})"
+        ) from None
+    series = {
+        topic: Series(np.asarray(times[topic], dtype=np.int64), np.asarray(values[topic]))
+        for topic in times
+    }
+    return Run(path, series, counts, types, metadata)

@@ -1,0 +1,118 @@
+"""Message definitions, type hashes and CDR for the types we record, read from the ament prefix.
+
+The schema of every channel is the installed ``.msg`` text verbatim, with each dependency
+appended after a line of 80 '=' and ``MSG: pkg/msg/Type`` (rosbag2's ``ros2msg`` encoding), and
+the type hash is the RIHS01 string from the installed type-description JSON, so a file of ours
+carries exactly what ``ros2 bag record`` would write for the same types. No rclpy needed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import struct
+import sys
+from functools import cache
+from pathlib import Path
+
+FLOAT64 = "std_msgs/msg/Float64"
+CLOCK = "rosgraph_msgs/msg/Clock"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+
+_PRIMITIVES = {
+    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
+    "uint32", "int64", "uint64", "string", "wstring",
+}
+_SEPARATOR = "=" * 80
+_CDR_LE_HEADER = b"\x00\x01\x00\x00"
+_FLOAT64_CDR = struct.Struct("<4sd")
+_CLOCK_CDR = struct.Struct("<4siI")
+
+
+def ament_prefixes() -> list[Path]:
+    """AMENT_PREFIX_PATH, else the running interpreter's prefix (where the wheels put it)."""
+    value = os.environ.get("AMENT_PREFIX_PATH", "")
+    prefixes = [Path(p) for p in value.split(os.pathsep) if p]
+    return prefixes or [Path(sys.prefix)]
+
+
+def _interface_file(type_name: str, suffix: str) -> Path:
+    package, kind, name = _split(type_name)
+    for prefix in ament_prefixes():
+        candidate = prefix / "share" / package / kind / f"{name}{suffix}"
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(
+        f"{type_name}{suffix} not found under {', '.join(map(str, ament_prefixes()))}: install "
+        f"the ros-jazzy-{package.replace('_', '-')} wheel or set AMENT_PREFIX_PATH"
+    )
+
+
+def _split(type_name: str) -> tuple[str, str, str]:
+    parts = type_name.split("/")
+    if len(parts) != 3:
+        raise ValueError(f"type name {type_name!r} is not of the form pkg/msg/Type")
+    return parts[0], parts[1], parts[2]
+
+
+def _field_types(text: str, package: str) -> list[str]:
+    """The non-primitive field types of a .msg text, as full pkg/msg/Type names."""
+    types = []
+    for line in text.splitlines():
+        tokens = line.split("#", 1)[0].split()
+        if len(tokens) < 2 or "=" in tokens[1]:  # blank, comment, or a constant
+            continue
+        field_type = re.sub(r"(<=\d+)?(\[.*\])?$", "", tokens[0])
+        if field_type in _PRIMITIVES:
+            continue
+        if field_type == "Header":
+            field_type = "std_msgs/Header"
+        dependency_package, _, name = field_type.rpartition("/")
+        types.append(f"{dependency_package.split('/')[0] or package}/msg/{name}")
+    return types
+
+
+@cache
+def message_definition(type_name: str) -> str:
+    """The complete ``ros2msg`` definition: the type's text, then its dependencies, once each."""
+    top = _interface_file(type_name, ".msg").read_text()
+    parts, seen = [top], {type_name}
+    pending = _field_types(top, _split(type_name)[0])
+    while pending:
+        dependency = pending.pop(0)
+        if dependency in seen:
+            continue
+        seen.add(dependency)
+        text = _interface_file(dependency, ".msg").read_text()
+        parts.append(f"{_SEPARATOR}\nMSG: {dependency}\n{text}")
+        pending.extend(_field_types(text, _split(dependency)[0]))
+    return "\n".join(parts)
+
+
+@cache
+def type_hash(type_name: str) -> str:
+    description = json.loads(_interface_file(type_name, ".json").read_text())
+    for entry in description["type_hashes"]:
+        if entry["type_name"] == type_name:
+            return entry["hash_string"]
+    raise ValueError(f"no type hash for {type_name} in its type description")
+
+
+def encode_float64(value: float) -> bytes:
+    """CDR (little endian) of std_msgs/msg/Float64: encapsulation header, then the double."""
+    return _FLOAT64_CDR.pack(_CDR_LE_HEADER, value)
+
+
+def decode_float64(data: bytes) -> float:
+    if len(data) < _FLOAT64_CDR.size or data[:2] not in (b"\x00\x01", b"\x00\x00"):
+        raise ValueError(f"not a CDR std_msgs/msg/Float64 ({len(data)} bytes)")
+    if data[:2] == b"\x00\x00":  # big-endian CDR, allowed by the spec though rare
+        return struct.unpack(">d", data[4:12])[0]
+    return _FLOAT64_CDR.unpack_from(data)[1]
+
+
+def encode_clock(t_ns: int) -> bytes:
+    """CDR of rosgraph_msgs/msg/Clock (builtin_interfaces/Time: int32 sec, uint32 nanosec)."""
+    sec, nanosec = divmod(t_ns, 1_000_000_000)
+    return _CLOCK_CDR.pack(_CDR_LE_HEADER, sec, nanosec)

@@ -1,0 +1,131 @@
+"""A rosbag2-style MCAP writer that survives being killed.
+
+Profile ``ros2``, ``ros2msg`` schemas, ``cdr`` messages, channel metadata
+``offered_qos_profiles`` and ``topic_type_hash`` as rosbag2's MCAP storage writes them.
+
+The mcap library keeps a chunk in memory until it exceeds ``chunk_size`` (1 MiB by default),
+and a process killed before ``finish()`` loses every unwritten chunk. So chunks are small, and
+a chunk is also ended and the file flushed once ``flush_interval`` seconds of wall time have
+passed since the last one: a kill loses at most about that much, at any message rate. Ending a
+chunk early uses the writer's private chunk-size field, the only hook mcap 1.6 offers (pinned;
+the kill tests guard it).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import BinaryIO
+
+from mcap.writer import CompressionType, Writer
+
+from esc_ros.recording.schemas import message_definition, type_hash
+
+PROFILE = "ros2"
+DEFAULT_CHUNK_SIZE = 64 * 1024
+DEFAULT_FLUSH_INTERVAL = 0.5
+
+RELIABLE_QOS_YAML = """- history: keep_last
+  depth: 10
+  reliability: reliable
+  durability: volatile
+  deadline:
+    sec: 0
+    nsec: 0
+  lifespan:
+    sec: 0
+    nsec: 0
+  liveliness: automatic
+  liveliness_lease_duration:
+    sec: 0
+    nsec: 0
+  avoid_ros_namespace_conventions: false
+"""
+
+
+class BagWriter:
+    """Write CDR messages on named topics; use as a context manager or call ``close``."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_interval: float = DEFAULT_FLUSH_INTERVAL,
+        compression: str = "zstd",
+    ) -> None:
+        self.path = Path(path)
+        if self.path.parent and not self.path.parent.is_dir():
+            raise FileNotFoundError(f"output folder {self.path.parent} does not exist")
+        self._stream: BinaryIO = open(self.path, "wb")
+        self._writer = Writer(
+            self._stream,
+            chunk_size=chunk_size,
+            compression={"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression],
+        )
+        self._writer.start(profile=PROFILE, library="esc_ros")
+        self._chunk_size = chunk_size
+        self._flush_interval = flush_interval
+        self._last_flush = time.monotonic()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.message_counts: dict[str, int] = {}
+        self._closed = False
+
+    def add_topic(self, topic: str, type_name: str, qos_yaml: str = RELIABLE_QOS_YAML) -> None:
+        if topic in self._channels:
+            return
+        if type_name not in self._schemas:
+            self._schemas[type_name] = self._writer.register_schema(
+                name=type_name, encoding="ros2msg",
+                data=message_definition(type_name).encode(),
+            )
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding="cdr", schema_id=self._schemas[type_name],
+            metadata={"offered_qos_profiles": qos_yaml, "topic_type_hash": type_hash(type_name)},
+        )
+        self._sequence[topic] = 0
+        self.message_counts[topic] = 0
+
+    def write(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None):
+        if self._closed:
+            raise ValueError(f"{self.path} is closed")
+        flush_due = time.monotonic() - self._last_flush >= self._flush_interval
+        if flush_due:
+            self._writer._Writer__chunk_size = 0  # end the chunk with this message
+        self._writer.add_message(
+            channel_id=self._channels[topic], log_time=log_time_ns, data=data,
+            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+            sequence=self._sequence[topic],
+        )
+        self._sequence[topic] += 1
+        self.message_counts[topic] += 1
+        if flush_due:
+            self._writer._Writer__chunk_size = self._chunk_size
+            self.flush()
+
+    def flush(self) -> None:
+        self._stream.flush()
+        self._last_flush = time.monotonic()
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self.flush()
+
+    def close(self) -> None:
+        """Write the summary and index; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._stream.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,81 @@
+"""Validated plant configuration, loadable from the ``plant`` section of a ROS params file."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from plant_sim.objectives import PolynomialObjective, example_objective
+from plant_sim.plants import ExamplePlant, Plant, StaticMapPlant
+
+MODELS = ("example", "static_map")
+MODES = ("lockstep", "realtime")
+
+
+def _number(name: str, value: Any, allowed: str, ok) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"parameter '{name}' = {value!r} is out of range: must be {allowed}")
+    if not ok(float(value)):
+        raise ValueError(f"parameter '{name}' = {value!r} is out of range: must be {allowed}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """``model: example`` is the Section 4 plant with objective ``example`` (1 or 2);
+    ``model: static_map`` is y = J(z) with lag ``lag_tau`` and J from ``polynomial`` (ascending
+    coefficients) or from ``example``. ``duration`` 0 runs until stopped."""
+
+    model: str = "example"
+    example: int = 1
+    polynomial: tuple[float, ...] = ()
+    dt: float = 0.1
+    duration: float = 0.0
+    x0: tuple[float, ...] = (0.0, 0.0)
+    lag_tau: float = 0.0
+    noise_std: float = 0.0
+    seed: int = 0
+    mode: str = "lockstep"
+    response_timeout: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise ValueError(f"parameter 'model' = {self.model!r}: must be one of {MODELS}")
+        if self.mode not in MODES:
+            raise ValueError(f"parameter 'mode' = {self.mode!r}: must be one of {MODES}")
+        _number("dt", self.dt, "finite and >= 1e-6 s", lambda v: v >= 1e-6)
+        _number("duration", self.duration, "finite and >= 0 s (0: no end)", lambda v: v >= 0)
+        _number("lag_tau", self.lag_tau, "finite and >= 0 s", lambda v: v >= 0)
+        _number("noise_std", self.noise_std, "finite and >= 0", lambda v: v >= 0)
+        _number("response_timeout", self.response_timeout, "finite and > 0 s", lambda v: v > 0)
+        object.__setattr__(self, "x0", tuple(float(v) for v in self.x0))
+        object.__setattr__(self, "polynomial", tuple(float(v) for v in self.polynomial))
+        self.objective()  # validates example / polynomial
+
+    def objective(self) -> PolynomialObjective:
+        if self.polynomial:
+            return PolynomialObjective(self.polynomial, name="polynomial")
+        return example_objective(self.example)
+
+    def build(self) -> Plant:
+        if self.model == "example":
+            return ExamplePlant(self.objective(), tuple(self.x0), self.noise_std, self.seed)
+        z0 = self.x0[0] if self.x0 else 0.0
+        return StaticMapPlant(self.objective(), self.lag_tau, z0, self.noise_std, self.seed)
+
+    def to_params(self) -> dict[str, Any]:
+        params = asdict(self)
+        params["x0"], params["polynomial"] = list(self.x0), list(self.polynomial)
+        return params
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> PlantConfig:
+        unknown = sorted(set(params) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(
+                f"unknown plant parameter(s) {', '.join(unknown)}; known: "
+                f"{', '.join(sorted(cls.__dataclass_fields__))}"
+            )
+        return cls(**params)

@@ -1,0 +1,91 @@
+"""Shared test set-up: DDS stays on this machine, each test session gets its own domain."""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+
+from esc_ros.core import EscConfig, make_controller  # noqa: E402
+from esc_ros.params import node_params, shipped_params_file  # noqa: E402
+from esc_ros.simulation import run, step_times  # noqa: E402
+from plant_sim.config import PlantConfig  # noqa: E402
+
+# Values stated in the paper (Section 4), never taken from our own code.
+PAPER = {
+    1: {"theta_star": 0.87577, "local_max": -0.47577, "local_min": 0.0, "j_star": 10.409132266},
+    2: {"theta_star": -3.59205, "local_max": 2.76658, "local_min": 0.07547, "j_star": 144.6974},
+}
+
+
+@dataclass
+class Trajectory:
+    t: np.ndarray
+    theta_hat: np.ndarray
+    theta: np.ndarray
+    amplitude: np.ndarray
+    y: np.ndarray
+
+    def last(self, seconds: float) -> np.ndarray:
+        return self.t >= self.t[-1] - seconds
+
+    def settle_time(self, target: float, band: float) -> float:
+        """Time after which theta_hat stays within ``band`` (relative) of ``target``."""
+        outside = np.nonzero(np.abs(self.theta_hat - target) > band * abs(target))[0]
+        if len(outside) == 0:
+            return float(self.t[0])
+        if outside[-1] == len(self.t) - 1:
+            return float("inf")
+        return float(self.t[outside[-1] + 1])
+
+
+def simulate(
+    example: int, scheme: str, duration: float | None = None, dt: float = 0.1,
+    jitter: float = 0.0, controller_overrides: dict | None = None, objective=None,
+) -> Trajectory:
+    path = shipped_params_file(example, scheme)
+    controller_params = {**node_params(path, "controller"), **(controller_overrides or {})}
+    plant_params = node_params(path, "plant")
+    plant_config = PlantConfig.from_params(plant_params)
+    controller = make_controller(EscConfig.from_params(controller_params))
+    plant = plant_config.build()
+    if objective is not None:
+        plant._objective = objective
+    rows = []
+    run(controller, plant, step_times(dt, duration or plant_config.duration, jitter, seed=7),
+        lambda s: rows.append((s.t_ns / 1e9, s.signals.theta_hat, s.signals.theta,
+                               s.signals.amplitude, s.plant.y)))
+    return Trajectory(*np.array(rows).T)
+
+
+@cache
+def paper_run(example: int, scheme: str, dt: float = 0.1) -> Trajectory:
+    """The paper's run, once per test session."""
+    return simulate(example, scheme, dt=dt)
+
+
+@pytest.fixture
+def ros_env(tmp_path):
+    """Environment for child processes: loopback-only DDS and a domain of this test's own."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(_next_domain())
+    env["PYTHONUNBUFFERED"] = "1"
+    env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
+    return env
+
+
+_domain = [int(os.environ["ROS_DOMAIN_ID"])]
+
+
+def _next_domain() -> int:
+    _domain[0] = 1 + (_domain[0] % 200)
+    return _domain[0]

@@ -1,0 +1,99 @@
+"""Configuration: the paper's normalized parameters, raw gains, and every refusal."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from esc_ros.core import ConfigError, EscConfig, make_controller
+from esc_ros.params import node_params, shipped_params_file
+
+PAPER_EX1_SCHEME2 = dict(
+    scheme="scheme2", omega=0.1, delta=0.02, epsilon=0.1, k_prime=15.0, omega_h_prime=15.0,
+    omega_l_prime=5.0, lambda_prime=5.0, gamma=8.0, a0=1.0, theta_hat0=-1.0,
+)
+
+
+def test_normalized_parameters_become_section3_gains():
+    config = EscConfig.from_params(PAPER_EX1_SCHEME2)
+    # w_h = w delta w'_H, w_l = w delta w'_L, k = w delta K', lambda = w delta eps lambda'
+    assert config.omega_h == pytest.approx(0.1 * 0.02 * 15)
+    assert config.omega_l == pytest.approx(0.1 * 0.02 * 5)
+    assert config.k == pytest.approx(0.1 * 0.02 * 15)
+    assert config.decay_rate == pytest.approx(0.1 * 0.02 * 0.1 * 5)
+
+
+def test_tan_gains_are_w_delta_and_w_delta_eps():
+    config = EscConfig.from_params(node_params(shipped_params_file(2, "tan"), "controller"))
+    assert config.k == pytest.approx(0.1 * 0.0075)
+    assert config.decay_rate == pytest.approx(0.1 * 0.0075 * 0.1)
+    assert config.a0 == 3.5
+
+
+def test_raw_gains_round_trip():
+    config = EscConfig.from_params(PAPER_EX1_SCHEME2)
+    assert EscConfig.from_params(config.to_params()) == config
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "allowed"),
+    [
+        ("omega", 0.0, "> 0"),
+        ("omega", -1.0, "> 0"),
+        ("omega", math.nan, "finite"),
+        ("a0", 0.0, "> 0"),
+        ("a0", -0.5, "> 0"),
+        ("a0", math.inf, "finite"),
+        ("gamma", -1.0, ">= 0"),
+        ("delta", 0.0, "> 0"),
+        ("epsilon", -0.1, "> 0"),
+        ("k_prime", -15.0, "> 0"),
+        ("omega_h_prime", math.nan, "finite"),
+        ("lambda_prime", 0.0, "> 0"),
+        ("theta_hat0", math.nan, "finite"),
+        ("scheme", "scheme3", "one of scheme1, scheme2, tan, classical"),
+        ("goal", "maximise", "one of maximize, minimize"),
+        ("decay_exponent", 0.5, ">= 1"),
+        ("kalman_r", 0.0, "> 0"),
+        ("kalman_q", -0.01, ">= 0"),
+        ("a0", "1.0", "a number"),
+        ("omega", True, "a number"),
+    ],
+)
+def test_bad_values_name_the_parameter_value_and_range(name, value, allowed):
+    params = {**PAPER_EX1_SCHEME2, name: value}
+    with pytest.raises(ConfigError) as error:
+        EscConfig.from_params(params)
+    message = str(error.value)
+    assert f"'{name}'" in message and repr(value) in message and allowed in message
+
+
+def test_raw_negative_gain_is_refused():
+    params = dict(scheme="scheme2", omega=0.1, k=-0.03, omega_h=0.03, omega_l=0.01,
+                  decay_rate=0.001, gamma=8.0)
+    with pytest.raises(ConfigError, match="'k' = -0.03"):
+        EscConfig.from_params(params)
+
+
+def test_raw_and_normalized_for_the_same_gain_are_refused():
+    with pytest.raises(ConfigError, match="'k' and 'k_prime' both given"):
+        EscConfig.from_params({**PAPER_EX1_SCHEME2, "k": 0.03})
+
+
+def test_unknown_parameter_is_refused_not_ignored():
+    with pytest.raises(ConfigError, match="unknown controller parameter.*gamma_2"):
+        EscConfig.from_params({**PAPER_EX1_SCHEME2, "gamma_2": 8.0})
+
+
+def test_every_shipped_configuration_loads_and_matches_section4():
+    expected_a0 = {(1, "tan"): 1.0, (2, "tan"): 3.5}
+    expected_start = {1: -1.0, 2: 4.0}
+    for example in (1, 2):
+        for scheme in ("scheme1", "scheme2", "tan", "classical"):
+            params = node_params(shipped_params_file(example, scheme), "controller")
+            config = EscConfig.from_params(params)
+            assert make_controller(config).scheme == scheme
+            assert config.a0 == expected_a0.get((example, scheme), 1.0)
+            assert config.theta_hat0 == expected_start[example]
+            assert config.omega == 0.1

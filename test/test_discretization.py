@@ -1,0 +1,117 @@
+"""The sampled equations against independent continuous-time solutions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.common import van_loan_discretization
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+
+from esc_ros.core import EscConfig, SampleRejected, make_controller
+from esc_ros.core.filters import FirstOrderLag, decay_amplitude
+from esc_ros.core.kalman import discrete_process_noise, rotation_transition
+from plant_sim import ExamplePlant, StaticMapPlant, example_objective
+
+OMEGA = 0.1
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.1, 0.73, 5.0])
+def test_kalman_transition_and_process_noise_match_van_loan(dt):
+    f = np.array([[0.0, OMEGA, 0.0], [-OMEGA, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    q = (0.01, 0.03, 0.02)
+    phi, qd = van_loan_discretization(f, np.diag(np.sqrt(q)), dt)
+    np.testing.assert_allclose(rotation_transition(OMEGA, dt), phi, atol=1e-12)
+    np.testing.assert_allclose(discrete_process_noise(q, OMEGA, dt), qd, atol=1e-12)
+
+
+def test_first_order_lag_and_its_integral_are_exact():
+    lag = FirstOrderLag(0.7)
+    x0, u, dt = 2.0, -1.0, 0.3
+    solution = solve_ivp(lambda t, s: [-0.7 * s[0] + 0.7 * u, s[0]], (0, dt), [x0, 0.0],
+                         rtol=1e-12, atol=1e-12)
+    assert lag.integral(x0, u, dt) == pytest.approx(solution.y[1, -1], abs=1e-10)
+    assert lag.step(x0, u, dt) == pytest.approx(solution.y[0, -1], abs=1e-10)
+
+
+@pytest.mark.parametrize("exponent", [1.0, 2.0, 3.5])
+def test_amplitude_decay_is_exact_and_never_negative(exponent):
+    rate, dt, a0 = 0.8, 2.0, 1.3
+    solution = solve_ivp(lambda t, a: -rate * np.abs(a) ** exponent, (0, dt), [a0],
+                         rtol=1e-12, atol=1e-14)
+    assert decay_amplitude(a0, rate, dt, exponent) == pytest.approx(solution.y[0, -1], rel=1e-8)
+    assert decay_amplitude(a0, 1e6, 1e3, exponent) >= 0.0
+
+
+def test_example_plant_step_matches_matrix_exponential_and_equilibrium():
+    plant = ExamplePlant(example_objective(1), x0=(0.3, -0.2))
+    a = np.array([[-1.0, 1.0], [-1.0, -3.0]])
+    m = np.zeros((3, 3))
+    m[:2, :2], m[1, 2] = a, 1.0
+    expected = expm(m * 0.37) @ np.array([0.3, -0.2, 0.8])
+    plant.step(0.8, 0.37)
+    np.testing.assert_allclose(plant.state, expected[:2], atol=1e-14)
+    for _ in range(200):
+        out = plant.step(0.8, 0.1)  # settles: x1 + 3 x2 -> theta, y -> J(theta)
+    assert out.y == pytest.approx(example_objective(1)(0.8), abs=1e-6)
+    assert out.u == pytest.approx(-0.2 - 0.8 + 0.8, abs=1e-6)  # u = -x1 - 4 x2 + theta
+
+
+def test_static_map_plant_lag_and_seeded_noise():
+    j = example_objective(1)
+    plant = StaticMapPlant(j, lag_tau=2.0, z0=0.0)
+    plant.step(1.0, 2.0)
+    assert plant.output().y == pytest.approx(j(1.0 - math.exp(-1.0)))
+    noisy = [StaticMapPlant(j, noise_std=0.1, seed=3).step(0.5, 0.1).y for _ in range(2)]
+    assert noisy[0] == noisy[1] != pytest.approx(j(0.5), abs=1e-6)
+
+
+def _controller(scheme="scheme2"):
+    return make_controller(EscConfig.from_params(dict(
+        scheme=scheme, omega=OMEGA, delta=0.02, epsilon=0.1, k_prime=15.0, omega_h_prime=15.0,
+        omega_l_prime=5.0, lambda_prime=5.0, gamma=8.0, a0=1.0, theta_hat0=-1.0)))
+
+
+@pytest.mark.parametrize(
+    ("t", "y"), [(1.0, math.nan), (1.0, math.inf), (math.nan, 10.0), (0.5, 10.0), (0.4, 10.0)]
+)
+def test_refused_sample_leaves_the_state_untouched(t, y):
+    controller = _controller()
+    controller.step(0.0, 10.0)
+    controller.step(0.5, 10.2)
+    before = controller.get_state()
+    with pytest.raises(SampleRejected):
+        controller.step(t, y)
+    assert controller.get_state() == before
+
+
+def test_dither_phase_comes_from_time_not_from_a_step_count():
+    a, b = _controller(), _controller()
+    a.step(100.0, 10.0)
+    b.step(100.0, 10.0)
+    times = [100.0 + 0.1 * k for k in range(1, 100)]
+    for t in times:
+        a.step(t, 10.0)
+    b.step(times[-1], 10.0)  # one long interval reaching the same time
+    phase = OMEGA * (times[-1] - 100.0)
+    for controller in (a, b):
+        s = controller.state
+        assert s.theta - s.theta_hat == pytest.approx(s.amplitude * math.sin(phase), abs=1e-12)
+
+
+def test_classical_amplitude_is_constant_and_scheme1_reports_a_gradient():
+    classical = make_controller(EscConfig(scheme="classical", omega=OMEGA, k=0.03,
+                                          omega_h=0.03, omega_l=0.01, a0=0.2))
+    scheme1 = make_controller(EscConfig(scheme="scheme1", omega=OMEGA, k=0.03, omega_h=0.03,
+                                        omega_l=0.01, decay_rate=0.0008, gamma=5.0))
+    j = example_objective(1)
+    for k in range(2000):
+        t = 0.1 * k
+        classical.step(t, j(classical.state.theta))
+        scheme1.step(t, j(scheme1.state.theta))
+    assert classical.state.amplitude == 0.2
+    assert math.isnan(classical.signals.gradient_estimate)
+    # at theta_hat = 0 (a local minimum) |J'| is small; from theta in [-1, 1] it is bounded
+    assert 0.0 <= scheme1.signals.gradient_estimate < 10.0
