@@ -1,4 +1,5 @@
-"""The ``esc_ros`` command: offline simulation now, the ROS nodes and tools as subcommands.
+"""The ``esc_ros`` command: the nodes (``esc_ros plant|controller|recorder --ros-args ...``),
+the lockstep ``demo`` and offline ``simulate``.
 
 Every error a user can cause (a bad parameter, a missing file) ends in one line on stderr that
 names the parameter or file, and exit status 2; never a traceback.
@@ -96,6 +97,12 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dt", type=float, help="plant step in seconds (default: the file's)")
 
 
+def demo(args: argparse.Namespace) -> int:
+    from esc_ros.demo import run_demo  # imports nothing of rclpy: the nodes are processes
+
+    return run_demo(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="esc_ros", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -106,10 +113,30 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="seed of the jitter")
     sim.add_argument("--out", required=True, help="output .mcap file")
     sim.set_defaults(handler=simulate)
+    live = commands.add_parser(
+        "demo", help="plant, controller and recorder as processes in lockstep over DDS")
+    _add_run_options(live)
+    live.add_argument("--out", default="bags/demo.mcap", help="output .mcap file")
+    live.set_defaults(handler=demo)
+    for node in NODES:
+        commands.add_parser(node, help=f"run the {node} node (ROS arguments after --ros-args)")
     return parser
 
 
+NODES = ("plant", "controller", "recorder")
+
+
+def run_node_command(node: str, ros_argv: list[str]) -> int:
+    import importlib
+
+    module = importlib.import_module(f"esc_ros.nodes.{node}")
+    return module.main([f"esc_ros {node}", *ros_argv])
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in NODES:
+        return run_node_command(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
     if hasattr(args, "scheme"):
         args.scheme_given = args.scheme is not None

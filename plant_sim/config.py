@@ -10,6 +10,21 @@ from typing import Any
 from plant_sim.objectives import PolynomialObjective, example_objective
 from plant_sim.plants import ExamplePlant, Plant, StaticMapPlant
 
+PARAMETER_DESCRIPTIONS = {
+    "model": "example (the Section 4 plant) or static_map (y = J(z), z a first-order lag)",
+    "example": "objective of Section 4: 1 or 2 (ignored when polynomial is given)",
+    "polynomial": "objective J as ascending polynomial coefficients, instead of example",
+    "dt": "plant step in s: the lockstep step, or the realtime publishing period",
+    "duration": "simulated seconds before the plant stops (0: run until stopped)",
+    "x0": "initial state: (x1, x2) for example, (z) for static_map",
+    "lag_tau": "static_map lag time constant in s (0: no lag)",
+    "noise_std": "standard deviation of additive measurement noise on y",
+    "seed": "seed of the measurement noise",
+    "mode": "lockstep (the plant owns /clock and waits for each theta) or realtime (wall clock)",
+    "response_timeout": "lockstep: wall seconds without theta before a warning (> 0)",
+    "wait_for_subscribers": "lockstep: subscribers of y to wait for before step 0 (>= 1)",
+    "progress_interval": "wall seconds between progress log lines (0: none)",
+}
 MODELS = ("example", "static_map")
 MODES = ("lockstep", "realtime")
 
@@ -39,6 +54,8 @@ class PlantConfig:
     seed: int = 0
     mode: str = "lockstep"
     response_timeout: float = 5.0
+    wait_for_subscribers: int = 1
+    progress_interval: float = 0.0
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -50,6 +67,13 @@ class PlantConfig:
         _number("lag_tau", self.lag_tau, "finite and >= 0 s", lambda v: v >= 0)
         _number("noise_std", self.noise_std, "finite and >= 0", lambda v: v >= 0)
         _number("response_timeout", self.response_timeout, "finite and > 0 s", lambda v: v > 0)
+        _number("progress_interval", self.progress_interval, "finite and >= 0 s",
+                lambda v: v >= 0)
+        if not isinstance(self.wait_for_subscribers, int) or self.wait_for_subscribers < 1:
+            raise ValueError(
+                f"parameter 'wait_for_subscribers' = {self.wait_for_subscribers!r} is out of "
+                "range: must be an integer >= 1"
+            )
         object.__setattr__(self, "x0", tuple(float(v) for v in self.x0))
         object.__setattr__(self, "polynomial", tuple(float(v) for v in self.polynomial))
         self.objective()  # validates example / polynomial

@@ -31,6 +31,33 @@ REQUIRED_GAINS = {
 }
 
 
+PARAMETER_DESCRIPTIONS = {
+    "scheme": "ESC scheme: scheme1, scheme2 (the paper's), tan or classical (baselines)",
+    "goal": "maximize (the paper's case) or minimize the measured output y",
+    "omega": "dither frequency w in rad/s (> 0)",
+    "a0": "initial dither amplitude a(t0) (> 0); the constant amplitude for classical",
+    "theta_hat0": "initial estimate theta_hat(t0) of the optimizer",
+    "eta0": "initial high-pass filter state eta(t0) (0 as in the paper's figures)",
+    "xi0": "initial low-pass filter state xi(t0)",
+    "gamma": "gamma_i of eqs. (12)/(13): how strongly the gradient measure holds the decay (>= 0)",
+    "delta": "normalized time-scale parameter delta (> 0); gains are w delta times their ' value",
+    "epsilon": "normalized decay time-scale eps (> 0): lambda = w delta eps lambda'",
+    "k_prime": "normalized integrator gain K' (> 0): k = w delta K'",
+    "omega_h_prime": "normalized high-pass corner w'_H (> 0): w_h = w delta w'_H",
+    "omega_l_prime": "normalized low-pass corner w'_L (> 0): w_l = w delta w'_L",
+    "lambda_prime": "normalized decay rate lambda'_i (> 0): lambda_i = w delta eps lambda'_i",
+    "k": "raw integrator gain k (> 0), instead of k_prime",
+    "omega_h": "raw high-pass corner w_h in rad/s (> 0), instead of omega_h_prime",
+    "omega_l": "raw low-pass corner w_l in rad/s (> 0), instead of omega_l_prime",
+    "decay_rate": "raw amplitude decay rate lambda_i in 1/s (> 0), instead of lambda_prime",
+    "decay_shape": "g(a): linear (g = a, the paper's) or power (g = a**decay_exponent)",
+    "decay_exponent": "exponent p of g(a) = a**p for decay_shape power (>= 1)",
+    "kalman_q": "scheme-1 Kalman process noise density: one value or the 3 diagonal entries",
+    "kalman_r": "scheme-1 Kalman measurement noise density r (> 0)",
+    "kalman_p0": "scheme-1 Kalman initial covariance P0 = p0 I (> 0)",
+}
+
+
 class ConfigError(ValueError):
     """A parameter is missing, of the wrong type, or out of its allowed range."""
 

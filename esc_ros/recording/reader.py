@@ -70,7 +70,7 @@ def read_run(path: str | Path) -> Run:
                     values.setdefault(topic, []).append(decode_float64(message.data))
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
-                    metadata = {key: json.loads(value) for key, value in record.metadata.items()}
+                    metadata.update({k: json.loads(v) for k, v in record.metadata.items()})
     except Exception as error:  # the mcap reader raises many types on a damaged file
         raise RunReadError(
             f"{path}: cannot be read as MCAP ({type(error).__name__}: {error})"

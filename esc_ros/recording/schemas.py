@@ -112,6 +112,12 @@ def decode_float64(data: bytes) -> float:
     return _FLOAT64_CDR.unpack_from(data)[1]
 
 
+def decode_clock(data: bytes) -> int:
+    """rosgraph_msgs/msg/Clock CDR (little endian) -> time in ns."""
+    _, sec, nanosec = _CLOCK_CDR.unpack_from(data)
+    return sec * 1_000_000_000 + nanosec
+
+
 def encode_clock(t_ns: int) -> bytes:
     """CDR of rosgraph_msgs/msg/Clock (builtin_interfaces/Time: int32 sec, uint32 nanosec)."""
     sec, nanosec = divmod(t_ns, 1_000_000_000)

@@ -27,22 +27,39 @@ PROFILE = "ros2"
 DEFAULT_CHUNK_SIZE = 64 * 1024
 DEFAULT_FLUSH_INTERVAL = 0.5
 
-RELIABLE_QOS_YAML = """- history: keep_last
-  depth: 10
-  reliability: reliable
-  durability: volatile
-  deadline:
-    sec: 0
-    nsec: 0
-  lifespan:
-    sec: 0
-    nsec: 0
-  liveliness: automatic
-  liveliness_lease_duration:
-    sec: 0
-    nsec: 0
-  avoid_ros_namespace_conventions: false
-"""
+
+
+def _duration_yaml(name: str, nanoseconds: int) -> str:
+    sec, nsec = divmod(int(nanoseconds), 1_000_000_000)
+    return f"  {name}:\n    sec: {sec}\n    nsec: {nsec}\n"
+
+
+def qos_profiles_yaml(profiles: list[dict]) -> str:
+    """rosbag2's ``offered_qos_profiles``: one YAML list entry per publisher of the topic.
+
+    Each profile has history, depth, reliability, durability, liveliness (lower-case policy
+    names) and deadline_ns, lifespan_ns, liveliness_lease_duration_ns.
+    """
+    entries = []
+    for p in profiles:
+        entries.append(
+            f"- history: {p['history']}\n  depth: {p['depth']}\n"
+            f"  reliability: {p['reliability']}\n  durability: {p['durability']}\n"
+            + _duration_yaml("deadline", p["deadline_ns"])
+            + _duration_yaml("lifespan", p["lifespan_ns"])
+            + f"  liveliness: {p['liveliness']}\n"
+            + _duration_yaml("liveliness_lease_duration", p["liveliness_lease_duration_ns"])
+            + "  avoid_ros_namespace_conventions: false\n"
+        )
+    return "".join(entries) or "[]\n"
+
+
+OUR_PUBLISHER_QOS = {
+    "history": "keep_last", "depth": 1000, "reliability": "reliable", "durability": "volatile",
+    "liveliness": "automatic", "deadline_ns": 0, "lifespan_ns": 0,
+    "liveliness_lease_duration_ns": 0,
+}
+RELIABLE_QOS_YAML = qos_profiles_yaml([OUR_PUBLISHER_QOS])
 
 
 class BagWriter:

@@ -1,0 +1,98 @@
+"""``esc_ros demo``: the paper's example as three processes over DDS, recorded and checked.
+
+Starts the recorder, the controller (both on ``/clock``) and the lockstep plant, runs the
+example to its end, stops the processes cleanly and prints a summary from the recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from esc_ros.params import node_params, shipped_params_file
+from esc_ros.processes import NodeProcess, local_ros_environment
+from esc_ros.recording.reader import read_run
+from plant_sim.config import PlantConfig
+
+PROGRESS = re.compile(r"progress: (.*)$")
+
+
+def _follow(plant: NodeProcess, printed: int) -> int:
+    """Echo the plant's new progress lines; returns how many lines were seen."""
+    lines = plant.output().splitlines()
+    for line in lines[printed:]:
+        match = PROGRESS.search(line)
+        if match:
+            print(f"  {match.group(1)}", flush=True)
+    return len(lines)
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    params_file = Path(args.params) if args.params else shipped_params_file(
+        args.example, args.scheme)
+    plant_params = node_params(params_file, "plant")
+    if args.duration is not None:
+        plant_params["duration"] = args.duration
+    plant_config = PlantConfig.from_params(plant_params)  # refuses bad values before starting
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    env = local_ros_environment()
+    logs = Path(tempfile.mkdtemp(prefix="esc_ros_demo_"))
+    print(f"demo: Example-{args.example} {args.scheme}, {plant_config.duration:.0f} s simulated, "
+          f"lockstep over DDS (domain {env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
+    common = ["--params-file", str(params_file)]
+    started = time.monotonic()
+    recorder = NodeProcess("recorder", ["-p", f"output:={out}", "-p", "use_sim_time:=true",
+                                        "-p", "idle_timeout:=3.0"], env, logs / "recorder.log")
+    controller = NodeProcess("controller", [*common, "-p", "use_sim_time:=true"], env,
+                             logs / "controller.log")
+    plant = NodeProcess("plant", [*common, "-p", f"duration:={plant_config.duration}",
+                                  "-p", "wait_for_subscribers:=2", "-p",
+                                  "progress_interval:=5.0"], env, logs / "plant.log")
+    processes = [recorder, controller, plant]
+    try:
+        seen = 0
+        while plant.wait(0.5) is None:
+            seen = _follow(plant, seen)
+            for other in (recorder, controller):
+                if not other.running():
+                    raise RuntimeError(f"{other.node} exited early:\n{other.output()}")
+        _follow(plant, seen)
+        if plant.process.returncode != 0:
+            raise RuntimeError(f"plant failed:\n{plant.output()}")
+        wall = time.monotonic() - started
+        controller.stop()
+        if recorder.wait(30.0) is None:
+            recorder.stop()
+    except RuntimeError as error:
+        print(f"esc_ros demo: error: {error}", file=sys.stderr)
+        return 1
+    finally:
+        for process in processes:
+            process.stop()
+    return summarize(out, plant_config, wall, logs)
+
+
+def summarize(out: Path, plant_config: PlantConfig, wall: float, logs: Path) -> int:
+    run = read_run(out)
+    steps = round(plant_config.duration / plant_config.dt) + 1
+    theta_hat = run["/controller/theta_hat"].values[-1]
+    amplitude = run["/controller/amplitude"].values[-1]
+    theta_star = plant_config.objective().global_maximizer()
+    error = abs(theta_hat - theta_star) / abs(theta_star)
+    counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta", "/clock")}
+    print(f"final theta_hat = {theta_hat:.6f}, theta* = {theta_star:.5f}, error "
+          f"{100 * error:.4f} %, amplitude = {amplitude:.3e}")
+    print(f"wall time {wall:.1f} s for {plant_config.duration:.0f} s simulated "
+          f"({plant_config.duration / wall:.0f}x real time, {steps / wall:.0f} steps/s)")
+    print(f"recorded {', '.join(f'{t} {n}' for t, n in counts.items())} "
+          f"(expected {steps} each) in {out}; node logs in {logs}")
+    if any(n != steps for n in counts.values()):
+        print("esc_ros demo: error: the recording does not hold one message per step",
+              file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,91 @@
+"""What the three nodes share: QoS, parameter declaration, and the ``main()`` shape.
+
+``main()`` follows ros2/demos: init, build the node, spin, and in ``finally`` destroy the node
+and ``rclpy.try_shutdown()``. Ctrl-C and SIGTERM end the spin quietly; a bad parameter ends
+the process with one line naming it and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# Deep reliable history: a recorder that falls behind by a burst still gets every sample.
+DATA_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# Late joiners (the recorder) still get the configuration a node published at start.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+class NodeStartupError(Exception):
+    """The node cannot start with the parameters it was given; the message says why."""
+
+
+def declare_parameters(
+    node: Node, descriptions: dict[str, str], defaults: dict[str, Any] | None = None,
+    read_only: Iterable[str] = (),
+) -> dict[str, Any]:
+    """Declare each parameter (dynamically typed, validated by the core) and return the set ones.
+
+    A parameter without a default and not given stays unset and is left out of the result, so
+    the core's own defaults and its missing-parameter errors apply.
+    """
+    defaults = defaults or {}
+    read_only = set(read_only)
+    values = {}
+    for name, description in descriptions.items():
+        descriptor = ParameterDescriptor(
+            description=description, dynamic_typing=True, read_only=name in read_only
+        )
+        value = node.declare_parameter(name, defaults.get(name), descriptor).value
+        if value is not None:
+            values[name] = list(value) if isinstance(value, (list, tuple)) else value
+    return values
+
+
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Init rclpy, spin until shutdown or until the node sets ``done``; returns the status.
+
+    A node may define ``close()`` (called before it is destroyed, also after Ctrl-C or
+    SIGTERM) and ``exit_status``.
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    status = 0
+    try:
+        node = make_node()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while not getattr(node, "done", False):
+            executor.spin_once(timeout_sec=0.1)
+        status = getattr(node, "exit_status", 0)
+    except NodeStartupError as error:
+        print(f"[{_node_name(make_node)}] error: {error}", file=sys.stderr)
+        status = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def _node_name(make_node: Callable) -> str:
+    return getattr(make_node, "node_name", getattr(make_node, "__name__", "node"))

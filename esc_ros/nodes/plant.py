@@ -1,0 +1,185 @@
+"""Plant node: wraps a ``plant_sim`` model; publishes ``y`` and ``~/u``, subscribes ``theta``.
+
+``mode: lockstep`` (simulation): the plant owns time. It publishes ``/clock`` = t_k and y_k,
+waits for the controller's theta_k, integrates dt with theta_k held and repeats, so a run is
+deterministic and as fast as DDS allows. While it waits it never hangs silently: it resends
+``/clock`` (its subscribers take it best effort) after a short pause, warns every
+``response_timeout`` wall seconds, and when a new controller appears (a restart) it resends
+step k to it. The sequence is the one ``esc_ros simulate`` runs offline.
+
+``mode: realtime``: a wall-clock timer every dt integrates with the latest theta received and
+publishes y; no ``/clock``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64, String
+
+from esc_ros.nodes.common import (
+    DATA_QOS,
+    LATCHED_QOS,
+    NodeStartupError,
+    declare_parameters,
+    run_node,
+)
+from esc_ros.simulation import seconds, to_nanoseconds
+from plant_sim.config import PARAMETER_DESCRIPTIONS, PlantConfig
+
+CLOCK_RESEND_S = 0.05
+
+
+class PlantNode(Node):
+    def __init__(self) -> None:
+        super().__init__("plant")
+        values = declare_parameters(
+            self, PARAMETER_DESCRIPTIONS, PlantConfig().to_params(),
+            read_only=["model", "mode", "dt"],
+        )
+        try:
+            self.config = PlantConfig.from_params(values)
+            self.plant = self.config.build()
+            self._dt_ns = to_nanoseconds(self.config.dt)
+        except ValueError as error:
+            raise NodeStartupError(str(error)) from None
+        self._end_ns = round(self.config.duration * 1e9)
+        self.exit_status = 0
+        self.done = False
+        self.step = 0
+        self.retries = 0
+        self._t_ns = 0
+        self._theta = 0.0
+        self._output = self.plant.output()
+        self._awaiting = False
+        self._sent_at = 0.0
+        self._warned_at = 0.0
+        self._started = self._progress_at = 0.0
+        self._controllers = 0
+        # The plant's own timers run on the wall clock even if use_sim_time is set for it:
+        # in lockstep it is the source of /clock, and in realtime it is the real process.
+        self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
+
+        self._y_pub = self.create_publisher(Float64, "y", DATA_QOS)
+        self._u_pub = self.create_publisher(Float64, "~/u", DATA_QOS)
+        config_pub = self.create_publisher(String, "~/config", LATCHED_QOS)
+        config_pub.publish(String(data=json.dumps(self.config.to_params())))
+        self._theta_sub = self.create_subscription(Float64, "theta", self._on_theta, DATA_QOS)
+        if self.config.mode == "lockstep":
+            self._clock_pub = self.create_publisher(Clock, "/clock", DATA_QOS)
+            self.create_timer(0.01, self._watch, clock=self._wall)
+        else:
+            self._last_tick = time.monotonic()
+            self.create_timer(self.config.dt, self._realtime_tick, clock=self._wall)
+        self.get_logger().info(
+            f"{self.config.model} plant, {self.config.mode}, dt = {self.config.dt} s, "
+            f"duration = {self.config.duration or 'unlimited'} s"
+        )
+
+    # lockstep -------------------------------------------------------------------------------
+    def _ready_to_start(self) -> bool:
+        return (self._y_pub.get_subscription_count() >= self.config.wait_for_subscribers
+                and self._theta_sub.get_publisher_count() >= 1)
+
+    def _watch(self) -> None:
+        """Start when subscribers are there; while waiting for theta, resend and warn."""
+        now = time.monotonic()
+        if self.step == 0 and not self._awaiting:
+            if self._ready_to_start():
+                self._controllers = self._theta_sub.get_publisher_count()
+                self._started = self._progress_at = now
+                self._publish_sample()
+            return
+        self._log_progress(now)
+        if not self._awaiting:
+            return
+        controllers = self._theta_sub.get_publisher_count()
+        if controllers > self._controllers:
+            self.get_logger().info(f"a controller appeared; resending step {self.step}")
+            self.retries += 1
+            self._publish_sample()
+        self._controllers = controllers
+        waited = now - self._sent_at
+        if waited >= CLOCK_RESEND_S:
+            self._publish_clock()
+        if waited >= self.config.response_timeout and now - self._warned_at >= \
+                self.config.response_timeout:
+            self._warned_at = now
+            self.get_logger().warning(
+                f"no theta for step {self.step} (t = {seconds(self._t_ns):.3f} s) after "
+                f"{waited:.1f} s; {controllers} controller(s) connected; waiting"
+            )
+
+    def _log_progress(self, now: float) -> None:
+        interval = self.config.progress_interval
+        if interval and now - self._progress_at >= interval:
+            rate = self.step / (now - self._started)
+            self.get_logger().info(
+                f"progress: t = {seconds(self._t_ns):.1f} s of {self.config.duration or '-'} s, "
+                f"{rate:.0f} steps/s"
+            )
+            self._progress_at = now
+
+    def _publish_clock(self) -> None:
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = divmod(self._t_ns, 1_000_000_000)
+        self._clock_pub.publish(clock)
+
+    def _publish_sample(self) -> None:
+        self._publish_clock()
+        self._y_pub.publish(Float64(data=self._output.y))
+        self._u_pub.publish(Float64(data=self._output.u))
+        self._awaiting = True
+        self._sent_at = time.monotonic()
+
+    def _on_theta(self, message: Float64) -> None:
+        self._theta = message.data
+        if self.config.mode != "lockstep":
+            return
+        if not self._awaiting:
+            self.get_logger().warning(
+                "theta received while not waiting for one (more than one controller?)",
+                throttle_duration_sec=5.0,
+            )
+            return
+        self._awaiting = False
+        if self._end_ns and self._t_ns >= self._end_ns:
+            self._finish()
+            return
+        try:
+            self._output = self.plant.step(self._theta, self._dt_ns / 1e9)
+        except ValueError as error:
+            self.get_logger().error(f"stopping: {error}")
+            self.exit_status = 1
+            self._finish()
+            return
+        self.step += 1
+        self._t_ns = self.step * self._dt_ns
+        self._publish_sample()
+
+    def _finish(self) -> None:
+        self.get_logger().info(
+            f"done: {self.step + 1} steps to t = {seconds(self._t_ns):.1f} s, "
+            f"{self.retries} resend(s)"
+        )
+        self.done = True
+
+    # realtime -------------------------------------------------------------------------------
+    def _realtime_tick(self) -> None:
+        now = time.monotonic()
+        elapsed, self._last_tick = now - self._last_tick, now
+        output = self.plant.step(self._theta, elapsed)
+        self._y_pub.publish(Float64(data=output.y))
+        self._u_pub.publish(Float64(data=output.u))
+        self.step += 1
+        if self._end_ns and self.step * self._dt_ns >= self._end_ns:
+            self._finish()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PlantNode, args)
