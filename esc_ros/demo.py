@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from esc_ros.params import node_params, shipped_params_file
-from esc_ros.processes import NodeProcess, local_ros_environment
+from esc_ros.processes import NodeProcess, local_ros_environment, start_lockstep_session
 from esc_ros.recording.reader import read_run
 from plant_sim.config import PlantConfig
 
@@ -44,16 +44,14 @@ def run_demo(args: argparse.Namespace) -> int:
     logs = Path(tempfile.mkdtemp(prefix="esc_ros_demo_"))
     print(f"demo: Example-{args.example} {args.scheme}, {plant_config.duration:.0f} s simulated, "
           f"lockstep over DDS (domain {env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
-    common = ["--params-file", str(params_file)]
     started = time.monotonic()
-    recorder = NodeProcess("recorder", ["-p", f"output:={out}", "-p", "use_sim_time:=true",
-                                        "-p", "idle_timeout:=3.0"], env, logs / "recorder.log")
-    controller = NodeProcess("controller", [*common, "-p", "use_sim_time:=true"], env,
-                             logs / "controller.log")
-    plant = NodeProcess("plant", [*common, "-p", f"duration:={plant_config.duration}",
-                                  "-p", "wait_for_subscribers:=2", "-p",
-                                  "progress_interval:=5.0"], env, logs / "plant.log")
-    processes = [recorder, controller, plant]
+    try:
+        processes = start_lockstep_session(params_file, out, env, logs, plant_config.duration,
+                                           plant_args=("-p", "progress_interval:=5.0"))
+    except (TimeoutError, RuntimeError) as error:
+        print(f"esc_ros demo: error: the nodes did not connect: {error}", file=sys.stderr)
+        return 1
+    recorder, controller, plant = processes
     try:
         seen = 0
         while plant.wait(0.5) is None:

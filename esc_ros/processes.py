@@ -73,8 +73,18 @@ class NodeProcess:
         self.process.wait()
 
     def output(self) -> str:
-        self._log.flush()
         return self.log_path.read_text()
+
+    def wait_for_output(self, *needles: str, timeout: float = 30.0) -> None:
+        """Wait until the log holds every needle; raises TimeoutError (with the log) if not."""
+        deadline = time.monotonic() + timeout
+        while not all(needle in self.output() for needle in needles):
+            if not self.running():
+                raise RuntimeError(f"{self.node} exited:\n{self.output()}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{self.node}: no {needles} after {timeout} s:\n"
+                                   f"{self.output()}")
+            time.sleep(0.1)
 
 
 def wait_all(processes: list[NodeProcess], timeout: float) -> bool:
@@ -83,3 +93,36 @@ def wait_all(processes: list[NodeProcess], timeout: float) -> bool:
         if process.wait(max(0.0, deadline - time.monotonic())) is None:
             return False
     return True
+
+
+def start_lockstep_session(
+    params_file: Path, out: Path, env: dict[str, str], logs: Path, duration: float,
+    namespace: str = "", plant_args: tuple[str, ...] = (),
+) -> list[NodeProcess]:
+    """Recorder, controller and lockstep plant; returns them as [recorder, controller, plant].
+
+    The plant starts only once the recorder has matched the controller's publishers, so no
+    step is published before everything that records it is connected. With a namespace the
+    pair and its ``/clock`` live under it, so several sessions can share a domain.
+    """
+    prefix = f"/{namespace.strip('/')}" if namespace else ""
+    scope = ["-r", f"__ns:={prefix}", "-r", f"/clock:={prefix}/clock"] if prefix else []
+    tag = namespace.strip("/").replace("/", "_") or "root"
+    logs.mkdir(parents=True, exist_ok=True)
+    recorder = NodeProcess(
+        "recorder", [*scope, "-p", f"output:={out}", "-p", "use_sim_time:=true",
+                     "-p", "idle_timeout:=2.0"], env, logs / f"recorder_{tag}.log")
+    controller = NodeProcess(
+        "controller", [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true"],
+        env, logs / f"controller_{tag}.log")
+    try:
+        recorder.wait_for_output(f"matched {prefix}/theta\n",
+                                 f"matched {prefix}/controller/theta_hat\n", timeout=60.0)
+    except (TimeoutError, RuntimeError):
+        controller.stop()
+        recorder.stop()
+        raise
+    plant = NodeProcess(
+        "plant", [*scope, "--params-file", str(params_file), "-p", f"duration:={duration}",
+                  "-p", "wait_for_subscribers:=2", *plant_args], env, logs / f"plant_{tag}.log")
+    return [recorder, controller, plant]

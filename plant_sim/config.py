@@ -24,6 +24,8 @@ PARAMETER_DESCRIPTIONS = {
     "response_timeout": "lockstep: wall seconds without theta before a warning (> 0)",
     "wait_for_subscribers": "lockstep: subscribers of y to wait for before step 0 (>= 1)",
     "progress_interval": "wall seconds between progress log lines (0: none)",
+    "start_delay": "lockstep: wall seconds between finding the subscribers and step 0, so the "
+                   "other nodes (a recorder and the controller) discover each other too (>= 0)",
 }
 MODELS = ("example", "static_map")
 MODES = ("lockstep", "realtime")
@@ -56,6 +58,7 @@ class PlantConfig:
     response_timeout: float = 5.0
     wait_for_subscribers: int = 1
     progress_interval: float = 0.0
+    start_delay: float = 1.0
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -69,6 +72,7 @@ class PlantConfig:
         _number("response_timeout", self.response_timeout, "finite and > 0 s", lambda v: v > 0)
         _number("progress_interval", self.progress_interval, "finite and >= 0 s",
                 lambda v: v >= 0)
+        _number("start_delay", self.start_delay, "finite and >= 0 s", lambda v: v >= 0)
         if not isinstance(self.wait_for_subscribers, int) or self.wait_for_subscribers < 1:
             raise ValueError(
                 f"parameter 'wait_for_subscribers' = {self.wait_for_subscribers!r} is out of "

@@ -1,14 +1,14 @@
 # Section 4, Example-2: baseline Tan et al. 2009 (amplitude decays on its own).
 # Parameter values exactly as stated in the paper; normalized gains are converted
 # as w_h = w delta w'_H, w_l = w delta w'_L, k = w delta K', lambda = w delta eps lambda'.
-plant:
+/**/plant:
   ros__parameters:
     model: example
     example: 2
     dt: 0.1
     duration: 15000.0
     x0: [0.0, 0.0]
-controller:
+/**/controller:
   ros__parameters:
     scheme: tan
     goal: maximize

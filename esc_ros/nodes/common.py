@@ -60,17 +60,23 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     """Init rclpy, spin until shutdown or until the node sets ``done``; returns the status.
 
     A node may define ``close()`` (called before it is destroyed, also after Ctrl-C or
-    SIGTERM) and ``exit_status``.
+    SIGTERM), ``exit_status``, and ``spin()`` to run its own loop instead of the executor.
+    The events executor is used: it costs a fraction of the single-threaded one per callback,
+    which is what bounds a lockstep loop.
     """
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     status = 0
     try:
         node = make_node()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while not getattr(node, "done", False):
-            executor.spin_once(timeout_sec=0.1)
+        own_spin = getattr(node, "spin", None)
+        if own_spin is not None:
+            own_spin()
+        else:
+            executor = EventsExecutor()
+            executor.add_node(node)
+            while not getattr(node, "done", False):
+                executor.spin_once(timeout_sec=0.1)
         status = getattr(node, "exit_status", 0)
     except NodeStartupError as error:
         print(f"[{_node_name(make_node)}] error: {error}", file=sys.stderr)
@@ -88,4 +94,12 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
 
 
 def _node_name(make_node: Callable) -> str:
-    return getattr(make_node, "node_name", getattr(make_node, "__name__", "node"))
+    return getattr(make_node, "NAME", getattr(make_node, "__name__", "node"))
+
+
+def log_final(node: Node, text: str) -> None:
+    """Log at shutdown: after Ctrl-C the context is gone and /rosout cannot take it."""
+    if node.context.ok():
+        node.get_logger().info(text)
+    else:
+        print(f"[INFO] [{node.get_name()}]: {text}", file=sys.stderr, flush=True)

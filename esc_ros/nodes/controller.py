@@ -33,8 +33,10 @@ from esc_ros.topics import CONTROLLER_SIGNALS
 
 
 class ControllerNode(Node):
+    NAME = "controller"
+
     def __init__(self) -> None:
-        super().__init__("controller")
+        super().__init__(self.NAME)
         params = declare_parameters(self, PARAMETER_DESCRIPTIONS)
         try:
             self.config = EscConfig.from_params(params)

@@ -27,6 +27,7 @@ from esc_ros.nodes.common import (
     LATCHED_QOS,
     NodeStartupError,
     declare_parameters,
+    log_final,
     run_node,
 )
 from esc_ros.simulation import seconds, to_nanoseconds
@@ -36,8 +37,10 @@ CLOCK_RESEND_S = 0.05
 
 
 class PlantNode(Node):
+    NAME = "plant"
+
     def __init__(self) -> None:
-        super().__init__("plant")
+        super().__init__(self.NAME)
         values = declare_parameters(
             self, PARAMETER_DESCRIPTIONS, PlantConfig().to_params(),
             read_only=["model", "mode", "dt"],
@@ -60,6 +63,7 @@ class PlantNode(Node):
         self._sent_at = 0.0
         self._warned_at = 0.0
         self._started = self._progress_at = 0.0
+        self._ready_since: float | None = None
         self._controllers = 0
         # The plant's own timers run on the wall clock even if use_sim_time is set for it:
         # in lockstep it is the source of /clock, and in realtime it is the real process.
@@ -90,7 +94,11 @@ class PlantNode(Node):
         """Start when subscribers are there; while waiting for theta, resend and warn."""
         now = time.monotonic()
         if self.step == 0 and not self._awaiting:
-            if self._ready_to_start():
+            if not self._ready_to_start():
+                self._ready_since = None
+            elif self._ready_since is None:
+                self._ready_since = now
+            elif now - self._ready_since >= self.config.start_delay:
                 self._controllers = self._theta_sub.get_publisher_count()
                 self._started = self._progress_at = now
                 self._publish_sample()
@@ -168,6 +176,11 @@ class PlantNode(Node):
             f"{self.retries} resend(s)"
         )
         self.done = True
+
+    def close(self) -> None:
+        if not self.done:
+            log_final(self, f"stopped at step {self.step} (t = {seconds(self._t_ns):.1f} s), "
+                            f"{self.retries} resend(s)")
 
     # realtime -------------------------------------------------------------------------------
     def _realtime_tick(self) -> None:

@@ -1,14 +1,19 @@
 """Recorder node: records topics to one rosbag2-style MCAP file (see recording/writer.py).
 
-Messages are taken raw, so the CDR bytes are written unchanged, in the order they arrive (the
-events executor keeps one queue for all subscriptions). log_time is the receive time on the
-node clock. With ``use_sim_time`` that is the ``/clock`` time, taken from the recorder's own
-reliable ``/clock`` subscription in arrival order rather than from the node clock: the node
-clock follows a best-effort, depth-1 subscription, which skips ticks whenever the recorder is
-a moment behind and would stamp a backlog with a later tick than it arrived in.
+Messages are taken raw, so the CDR bytes are written unchanged. log_time is the receive time
+on the node clock; with ``use_sim_time`` that is the ``/clock`` time. In lockstep a message of
+step k and the plant's next tick k+1 reach the recorder within microseconds of each other, in
+either order, so stamping on arrival would give some of them the later tick. Instead every
+message is taken with its DDS source timestamp, held ``reorder_window`` seconds, put in
+publication order, and given the newest ``/clock`` time published before it: the time a
+recorder that is never late would have received it at. Without sim time, log_time is the
+middleware's wall-clock receive time.
 
-A kill loses at most about ``flush_interval`` seconds of data; SIGINT or SIGTERM writes the
-summary and index.
+The subscriptions are polled directly (no executor): the executors either drop the message
+info (the events executor) or cost too much per message to keep up with a lockstep loop.
+
+A kill loses at most about ``reorder_window + flush_interval`` seconds of data; SIGINT or
+SIGTERM writes the summary and index.
 """
 
 from __future__ import annotations
@@ -18,8 +23,7 @@ import json
 import time
 from pathlib import Path
 
-from rclpy.clock import Clock as RosClock
-from rclpy.clock import ClockType
+import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import String
@@ -29,6 +33,7 @@ from esc_ros.nodes.common import (
     LATCHED_QOS,
     NodeStartupError,
     declare_parameters,
+    log_final,
     run_node,
 )
 from esc_ros.recording.reader import METADATA_NAME
@@ -45,10 +50,13 @@ PARAMETERS = {
     "topics": "topics to record; 'name' for our known topics or 'name:pkg/msg/Type'",
     "chunk_size": "MCAP chunk size in bytes (>= 1024)",
     "flush_interval": "seconds between forced chunk ends and file flushes (> 0)",
+    "reorder_window": "seconds a message waits to be put in publication order (>= 0)",
     "idle_timeout": "stop after this many seconds without a message, once one came (0: never)",
 }
 DEFAULTS = {"topics": DEFAULT_TOPICS, "chunk_size": 64 * 1024, "flush_interval": 0.5,
-            "idle_timeout": 0.0}
+            "reorder_window": 0.2, "idle_timeout": 0.0}
+IDLE_SLEEP_S = 0.0005
+MATCH_CHECK_S = 0.1
 
 
 def _policy_name(policy) -> str:
@@ -70,15 +78,23 @@ def _message_class(type_name: str):
     return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
+def _take(subscription):
+    """(data, message info) of the next message, or None: the executors' own take."""
+    with subscription.handle:
+        return subscription.handle.take_message(subscription.msg_type, subscription.raw)
+
+
 class RecorderNode(Node):
+    NAME = "recorder"
+
     def __init__(self) -> None:
-        super().__init__("recorder")
+        super().__init__(self.NAME)
         values = {**DEFAULTS, **declare_parameters(self, PARAMETERS, DEFAULTS,
                                                    read_only=PARAMETERS)}
         if not values.get("output"):
             raise NodeStartupError("parameter 'output' is missing: give the .mcap path")
-        self.exit_status = 0
         self.done = False
+        self._window_ns = round(float(values["reorder_window"]) * 1e9)
         self._idle_timeout = float(values["idle_timeout"])
         try:
             self.writer = BagWriter(
@@ -87,33 +103,32 @@ class RecorderNode(Node):
             )
         except (OSError, ValueError) as error:
             raise NodeStartupError(f"parameter 'output' = {values['output']!r}: {error}") from None
-        self._sim_time = self.get_parameter("use_sim_time").value
         self._clock_topic = self.resolve_topic_name("/clock")
-        self._last_clock_ns = 0
-        self._last_receive = None
         self._types: dict[str, str] = {}
-        self._run_config: dict[str, dict] = {}
+        self._recorded: list[tuple[str, object]] = []
         for entry in values["topics"]:
             self._subscribe(entry)
-        for source in ("controller", "plant"):
-            self.create_subscription(
-                String, f"{source}/config",
-                lambda message, source=source: self._on_config(source, message), LATCHED_QOS,
-            )
+        self._config_sources = [
+            (source, self.create_subscription(String, f"{source}/config", _ignore, LATCHED_QOS))
+            for source in ("controller", "plant")
+        ]
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._clock_from_topic = self._sim_time and self._clock_topic in self._types
-        if self._idle_timeout > 0:
-            self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
-            self.create_timer(0.1, self._check_idle, clock=self._wall)
+        self._pending: list[tuple[int, bool, str, bytes, int]] = []
+        self._last_clock_ns = 0
+        self._last_receive: float | None = None
+        self._run_config: dict[str, dict] = {}
+        self._matched: set[str] = set()
+        self._next_match_check = 0.0
         self.get_logger().info(
             f"recording {len(self._types)} topics to {values['output']} "
-            f"({'sim' if self._sim_time else 'wall'} time)"
+            f"({'sim' if self._clock_from_topic else 'wall'} time)"
         )
 
     def _subscribe(self, entry: str) -> None:
         name, _, type_name = entry.partition(":")
         topic = self.resolve_topic_name(name)
-        if not type_name:
-            type_name = KNOWN_TYPES.get(name, FLOAT64)
+        type_name = type_name or KNOWN_TYPES.get(name, FLOAT64)
         try:
             message_class = _message_class(type_name)
         except (ValueError, ImportError, AttributeError):
@@ -122,27 +137,39 @@ class RecorderNode(Node):
                 "(expected pkg/msg/Type of an installed package)"
             ) from None
         self._types[topic] = type_name
-        self.create_subscription(
-            message_class, topic,
-            lambda data, topic=topic: self._on_message(topic, data),
-            DATA_QOS, raw=True,
+        self._recorded.append(
+            (topic, self.create_subscription(message_class, topic, _ignore, DATA_QOS, raw=True))
         )
 
-    def _on_message(self, topic: str, data: bytes) -> None:
-        self._last_receive = time.monotonic()
-        if self._clock_from_topic:
-            if topic == self._clock_topic:
-                self._last_clock_ns = decode_clock(data)
-            log_ns = self._last_clock_ns
-        else:
-            log_ns = self.get_clock().now().nanoseconds
-        if topic not in self.writer.message_counts:
-            self._add_channel(topic)
-        self.writer.write(topic, log_ns, data)
+    def spin(self) -> None:
+        """Take every waiting message, write those past the reorder window, repeat."""
+        context = self.context
+        while rclpy.ok(context=context) and not self.done:
+            if not self._take_all():
+                self._check_idle()
+                self._report_matches()
+                time.sleep(IDLE_SLEEP_S)
+            self._write_ready(time.time_ns() - self._window_ns)
 
-    def _on_config(self, source: str, message: String) -> None:
+    def _take_all(self) -> bool:
+        took = False
+        for topic, subscription in self._recorded:
+            while (taken := _take(subscription)) is not None:
+                data, info = taken
+                self._pending.append((info["source_timestamp"], topic != self._clock_topic,
+                                      topic, data, info["received_timestamp"]))
+                took = True
+        for source, subscription in self._config_sources:
+            taken = _take(subscription)
+            if taken is not None:
+                self._on_config(source, taken[0].data)
+        if took:
+            self._last_receive = time.monotonic()
+        return took
+
+    def _on_config(self, source: str, text: str) -> None:
         try:
-            self._run_config[source] = json.loads(message.data)
+            self._run_config[source] = json.loads(text)
         except ValueError:
             self.get_logger().warning(f"{source}/config is not JSON; not recorded")
             return
@@ -151,10 +178,44 @@ class RecorderNode(Node):
             **{key: json.dumps(value) for key, value in self._run_config.items()},
         })
 
+    def _write_ready(self, horizon_ns: int | None) -> None:
+        """Write, in publication order, what was published before ``horizon_ns`` (None: all)."""
+        if not self._pending:
+            return
+        if horizon_ns is None:
+            ready, self._pending = self._pending, []
+        elif self._pending[0][0] > horizon_ns and self._pending[-1][0] > horizon_ns:
+            return
+        else:
+            ready = [entry for entry in self._pending if entry[0] <= horizon_ns]
+            self._pending = [entry for entry in self._pending if entry[0] > horizon_ns]
+        ready.sort(key=lambda entry: entry[:2])  # a tick before what it stamps
+        for _source_ns, not_clock, topic, data, received_ns in ready:
+            if self._clock_from_topic:
+                if not not_clock:
+                    self._last_clock_ns = decode_clock(data)
+                log_ns = self._last_clock_ns
+            else:
+                log_ns = received_ns
+            if topic not in self.writer.message_counts:
+                self._add_channel(topic)
+            self.writer.write(topic, log_ns, data)
+
+    def _report_matches(self) -> None:
+        """Log each topic once it has a publisher, so a launcher can wait for the graph."""
+        now = time.monotonic()
+        if now < self._next_match_check:
+            return
+        self._next_match_check = now + MATCH_CHECK_S
+        for topic, subscription in self._recorded:
+            if topic not in self._matched and subscription.get_publisher_count() > 0:
+                self._matched.add(topic)
+                self.get_logger().info(f"matched {topic}")
+
     def _check_idle(self) -> None:
-        idle = self._last_receive is not None and \
-            time.monotonic() - self._last_receive > self._idle_timeout
-        if idle and not self.done:
+        if self._idle_timeout <= 0 or self._last_receive is None or self.done:
+            return
+        if time.monotonic() - self._last_receive > self._idle_timeout:
             self.get_logger().info(f"no message for {self._idle_timeout} s; stopping")
             self.done = True
 
@@ -164,10 +225,15 @@ class RecorderNode(Node):
         self.writer.add_topic(topic, self._types[topic], qos_profiles_yaml(profiles))
 
     def close(self) -> None:
-        """Write the summary and index."""
+        """Write what is still held, then the summary and index."""
+        self._write_ready(None)
         self.writer.close()
         counts = ", ".join(f"{t} {n}" for t, n in sorted(self.writer.message_counts.items()))
-        self.get_logger().info(f"closed {self.writer.path}: {counts}")
+        log_final(self, f"closed {self.writer.path}: {counts or 'no messages'}")
+
+
+def _ignore(_message) -> None:
+    """Subscriptions here are polled; an executor never runs this."""
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,0 +1,233 @@
+"""The nodes as separate processes over real DDS (loopback only, a domain per test)."""
+
+from __future__ import annotations
+
+import re
+import signal
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import simulate
+from mcap.reader import NonSeekingReader
+from rosbags.highlevel import AnyReader
+
+from esc_ros.params import shipped_params_file
+from esc_ros.processes import NodeProcess, start_lockstep_session, wait_all
+
+SCHEME2 = shipped_params_file(1, "scheme2")
+
+
+def _lockstep(tmp_path, env, duration, params=SCHEME2, namespace="", out_name="run.mcap",
+              extra_plant=()):
+    out = tmp_path / out_name
+    return out, start_lockstep_session(params, out, env, tmp_path, duration, namespace,
+                                       tuple(extra_plant))
+
+
+def _finish(processes, timeout=120.0):
+    recorder, controller, plant = processes
+    try:
+        assert plant.wait(timeout) == 0, plant.output()
+        assert recorder.wait(30.0) == 0, recorder.output()
+    finally:
+        for process in processes:
+            process.stop()
+    for process in processes:
+        assert "Traceback" not in process.output(), process.output()
+
+
+def _rosbags_float64(path: Path) -> dict[str, tuple[list[int], list[float]]]:
+    series: dict[str, tuple[list[int], list[float]]] = {}
+    with AnyReader([path]) as reader:
+        for connection, timestamp, raw in reader.messages():
+            if connection.msgtype == "std_msgs/msg/Float64":
+                entry = series.setdefault(connection.topic, ([], []))
+                entry[0].append(timestamp)
+                entry[1].append(reader.deserialize(raw, connection.msgtype).data)
+    return series
+
+
+def test_lockstep_run_is_recorded_once_per_step_and_equals_offline(tmp_path, ros_env):
+    duration = 300.0
+    out, processes = _lockstep(tmp_path, ros_env, duration)
+    _finish(processes)
+    steps = int(duration / 0.1) + 1
+    recorded = _rosbags_float64(out)
+    expected_times = [round(k * 0.1 * 1e9) for k in range(steps)]
+    for topic in ("/y", "/theta", "/controller/theta_hat"):
+        times, _ = recorded[topic]
+        assert times == expected_times, f"{topic}: {len(times)} messages"
+    offline = simulate(1, "scheme2", duration=duration)
+    theta_hat = recorded["/controller/theta_hat"][1]
+    assert abs(theta_hat[-1] - offline.theta_hat[-1]) < 1e-9
+    np.testing.assert_allclose(recorded["/theta"][1], offline.theta, rtol=0, atol=1e-9)
+
+
+FOREIGN_PLANT = textwrap.dedent('''
+    """A user's own plant: static map with a lag, its own 50 Hz wall-clock rate, no /clock."""
+    import math, sys, rclpy
+    from rclpy.node import Node
+    from std_msgs.msg import Float64
+
+    class Foreign(Node):
+        def __init__(self):
+            super().__init__("my_machine")
+            self.theta, self.z = 0.0, 0.0
+            self.pub = self.create_publisher(Float64, "y", 10)
+            self.create_subscription(Float64, "theta", self.on_theta, 10)
+            self.create_timer(0.02, self.tick)
+
+        def on_theta(self, msg):
+            self.theta = msg.data
+
+        def tick(self):
+            self.z += (self.theta - self.z) * (1 - math.exp(-0.02 / 0.05))
+            self.pub.publish(Float64(data=1.0 + 4.0 * self.z - self.z ** 2))  # max at z = 2
+
+    rclpy.init()
+    node = Foreign()
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+''')
+
+
+def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
+    import subprocess
+    import sys
+
+    script = tmp_path / "foreign_plant.py"
+    script.write_text(FOREIGN_PLANT)
+    plant = subprocess.Popen([sys.executable, str(script)], env=ros_env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    out = tmp_path / "foreign.mcap"
+    recorder = NodeProcess("recorder", ["-p", f"output:={out}", "-p",
+                                        "topics:=['y', 'theta', 'controller/theta_hat', "
+                                        "'controller/amplitude']"],
+                           ros_env, tmp_path / "recorder.log")
+    controller = NodeProcess("controller", [
+        "-p", "scheme:=scheme2", "-p", "omega:=2.0", "-p", "k:=1.0", "-p", "omega_h:=0.5",
+        "-p", "omega_l:=0.5", "-p", "decay_rate:=0.05", "-p", "gamma:=2.0", "-p", "a0:=0.4",
+        "-p", "theta_hat0:=0.0"], ros_env, tmp_path / "controller.log")
+    try:
+        time.sleep(35.0)
+    finally:
+        controller.stop()
+        recorder.stop()
+        plant.send_signal(signal.SIGINT)
+        plant.wait(10)
+    recorded = _rosbags_float64(out)
+    times, theta_hat = recorded["/controller/theta_hat"]
+    t = (np.array(times) - times[0]) / 1e9
+    assert t[-1] > 25.0
+    intervals = np.diff(t)
+    assert np.median(intervals) == pytest.approx(0.02, rel=0.2)  # the plant's own rate
+    assert abs(theta_hat[-1] - 2.0) < 0.05, theta_hat[-1]
+    amplitude = recorded["/controller/amplitude"][1]
+    assert amplitude[-1] < 0.5 * amplitude[0]
+
+
+def test_two_namespaced_pairs_do_not_interfere(tmp_path, ros_env):
+    duration = 200.0
+    tan = shipped_params_file(1, "tan")
+    out_a, pair_a = _lockstep(tmp_path, ros_env, duration, SCHEME2, "a", "a.mcap")
+    out_b, pair_b = _lockstep(tmp_path, ros_env, duration, tan, "b", "b.mcap")
+    _finish(pair_a)
+    _finish(pair_b)
+    steps = int(duration / 0.1) + 1
+    for out, scheme, ns in ((out_a, "scheme2", "a"), (out_b, "tan", "b")):
+        recorded = _rosbags_float64(out)
+        times, theta_hat = recorded[f"/{ns}/controller/theta_hat"]
+        assert len(times) == steps and len(recorded[f"/{ns}/y"][0]) == steps
+        offline = simulate(1, scheme, duration=duration)
+        assert abs(theta_hat[-1] - offline.theta_hat[-1]) < 1e-9
+
+
+def test_recorder_killed_loses_at_most_about_a_second(tmp_path, ros_env):
+    out, processes = _lockstep(tmp_path, ros_env, 100000.0,
+                               extra_plant=["-p", "progress_interval:=0.5"])
+    recorder, controller, plant = processes
+    try:
+        deadline = time.monotonic() + 60
+        while "progress" not in plant.output() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(4.0)
+        recorder.kill()
+        killed_at = time.monotonic()
+        time.sleep(0.3)
+        plant.stop()
+        stopped_at = time.monotonic()
+    finally:
+        for process in processes:
+            process.stop()
+    steps_sent = max(int(m) for m in re.findall(r"stopped at step (\d+)", plant.output()))
+    rates = [float(r) for r in re.findall(r"(\d+) steps/s", plant.output())]
+    rate = rates[-1]
+    recovered = 0
+    last_y_time = None
+    with open(out, "rb") as stream:
+        try:
+            for _schema, channel, message in NonSeekingReader(stream).iter_messages(
+                    log_time_order=False):
+                recovered += 1
+                if channel.topic == "/y":
+                    last_y_time = message.log_time
+        except Exception:  # the cut: the writer never finished its last record
+            pass
+    assert last_y_time is not None and recovered > 1000
+    steps_recovered = round(last_y_time / 1e8) + 1
+    steps_after_kill = rate * (stopped_at - killed_at)
+    lost_seconds = (steps_sent - steps_after_kill - steps_recovered) / rate
+    print(f"sent {steps_sent} steps, recovered {steps_recovered} ({recovered} messages), "
+          f"{rate:.0f} steps/s: lost about {lost_seconds:.2f} s before the kill")
+    assert lost_seconds < 1.5
+
+
+def test_sigterm_closes_the_file_with_its_index(tmp_path, ros_env):
+    out, processes = _lockstep(tmp_path, ros_env, 100000.0)
+    recorder, controller, plant = processes
+    try:
+        deadline = time.monotonic() + 60
+        while out.stat().st_size < 200_000 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        recorder.process.send_signal(signal.SIGTERM)
+        assert recorder.wait(15) == 0
+    finally:
+        for process in processes:
+            process.stop()
+    from mcap.reader import make_reader
+
+    with open(out, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None and summary.statistics.message_count > 1000
+    assert "Traceback" not in recorder.output()
+    assert "Traceback" not in controller.output() and "Traceback" not in plant.output()
+
+
+def test_bad_parameter_at_start_is_one_line_without_traceback(tmp_path, ros_env):
+    controller = NodeProcess("controller", ["-p", "scheme:=scheme2", "-p", "omega:=-1.0"],
+                             ros_env, tmp_path / "c.log")
+    assert controller.wait(30) == 2
+    output = controller.output()
+    assert "parameter 'omega' = -1.0 is out of range: must be > 0" in output
+    assert "Traceback" not in output
+    plant = NodeProcess("plant", ["-p", "dt:=0.0"], ros_env, tmp_path / "p.log")
+    assert plant.wait(30) == 2
+    assert "'dt'" in plant.output() and "Traceback" not in plant.output()
+
+
+def test_ctrl_c_exits_cleanly(tmp_path, ros_env):
+    controller = NodeProcess("controller", ["--params-file", str(SCHEME2)], ros_env,
+                             tmp_path / "c.log")
+    time.sleep(3.0)
+    assert controller.running()
+    assert controller.stop() == 0
+    assert "Traceback" not in controller.output()
+    assert wait_all([controller], 1.0)
