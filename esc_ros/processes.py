@@ -33,7 +33,12 @@ def local_ros_environment(domain_id: int | None = None) -> dict[str, str]:
 
 
 class NodeProcess:
-    """One node in its own process, its output going to ``log_path``."""
+    """One node in its own process, its output going to ``log_path``.
+
+    ``started`` lists every one made, so a test harness can stop what a failure left running.
+    """
+
+    started: list[NodeProcess] = []
 
     def __init__(self, node: str, ros_args: list[str], env: dict[str, str],
                  log_path: Path) -> None:
@@ -44,6 +49,7 @@ class NodeProcess:
             [sys.executable, "-m", "esc_ros.cli", node, "--ros-args", *ros_args],
             env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         )
+        NodeProcess.started.append(self)
 
     @property
     def pid(self) -> int:

@@ -14,6 +14,7 @@ which costs no matrix exponential when dt varies from step to step.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -35,9 +36,9 @@ class Plant(Protocol):
 
 
 def _check_step(theta: float, dt: float) -> None:
-    if not np.isfinite(theta):
+    if not math.isfinite(theta):
         raise ValueError(f"theta = {theta!r} is not finite")
-    if not (dt > 0.0 and np.isfinite(dt)):
+    if not (dt > 0.0 and math.isfinite(dt)):
         raise ValueError(f"parameter 'dt' = {dt!r} is out of range: must be finite and > 0")
 
 
@@ -59,8 +60,6 @@ class ExamplePlant:
 
     A = np.array([[-1.0, 1.0], [-1.0, -3.0]])  # closed-loop A with u = -x1 - 4x2 + theta
     B = np.array([0.0, 1.0])
-    FEEDBACK = np.array([-1.0, -4.0])  # u = FEEDBACK @ x + theta
-    OUTPUT = np.array([1.0, 3.0])  # y = J(OUTPUT @ x)
 
     def __init__(
         self,
@@ -72,37 +71,42 @@ class ExamplePlant:
         if len(x0) != 2 or not all(np.isfinite(x0)):
             raise ValueError(f"parameter 'x0' = {x0!r}: must be two finite numbers")
         self._objective = objective
-        self._x = np.array(x0, dtype=float)
+        self._x = (float(x0[0]), float(x0[1]))
         self._theta = 0.0
         self._noise = _MeasurementNoise(noise_std, seed)
         self._dt_cached = None
-        self._phi = np.eye(2)
-        self._gamma = np.zeros(2)
+        self._phi = (1.0, 0.0, 0.0, 1.0)
+        self._gamma = (0.0, 0.0)
 
     @property
     def state(self) -> tuple[float, float]:
-        return float(self._x[0]), float(self._x[1])
+        return self._x
 
     def _transition(self, dt: float) -> None:
         if dt != self._dt_cached:
             nilpotent = self.A + 2.0 * np.eye(2)
             decay = np.exp(-2.0 * dt)
-            self._phi = decay * (np.eye(2) + nilpotent * dt)
-            self._gamma = (1.0 - decay) / 2.0 * self.B + (
+            phi = decay * (np.eye(2) + nilpotent * dt)
+            gamma = (1.0 - decay) / 2.0 * self.B + (
                 1.0 - decay * (1.0 + 2.0 * dt)
             ) / 4.0 * (nilpotent @ self.B)
+            # plain floats: a 2x2 step in Python costs less than numpy's call overhead
+            self._phi = tuple(map(float, phi.ravel()))
+            self._gamma = (float(gamma[0]), float(gamma[1]))
             self._dt_cached = dt
 
     def output(self) -> PlantOutput:
-        z = float(self.OUTPUT @ self._x)
-        u = float(self.FEEDBACK @ self._x) + self._theta
-        return PlantOutput(y=self._objective(z) + self._noise.sample(), u=u)
+        x1, x2 = self._x
+        u = -x1 - 4.0 * x2 + self._theta  # FEEDBACK @ x + theta
+        return PlantOutput(y=self._objective(x1 + 3.0 * x2) + self._noise.sample(), u=u)
 
     def step(self, theta: float, dt: float) -> PlantOutput:
         """Hold theta for dt, integrate exactly, return the output at the end of the step."""
         _check_step(theta, dt)
         self._transition(dt)
-        self._x = self._phi @ self._x + self._gamma * theta
+        (p11, p12, p21, p22), (g1, g2) = self._phi, self._gamma
+        x1, x2 = self._x
+        self._x = (p11 * x1 + p12 * x2 + g1 * theta, p21 * x1 + p22 * x2 + g2 * theta)
         self._theta = theta
         return self.output()
 

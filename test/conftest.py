@@ -72,6 +72,18 @@ def paper_run(example: int, scheme: str, dt: float = 0.1) -> Trajectory:
     return simulate(example, scheme, dt=dt)
 
 
+@pytest.fixture(autouse=True)
+def no_process_outlives_its_test():
+    """A failing test must not leave nodes running into the next one (or into CI's end)."""
+    from esc_ros.processes import NodeProcess
+
+    yield
+    while NodeProcess.started:
+        process = NodeProcess.started.pop()
+        if process.running():
+            process.kill()
+
+
 @pytest.fixture
 def ros_env(tmp_path):
     """Environment for child processes: loopback-only DDS and a domain of this test's own."""

@@ -27,14 +27,18 @@ def _lockstep(tmp_path, env, duration, params=SCHEME2, namespace="", out_name="r
                                        tuple(extra_plant))
 
 
+def _stop(processes):
+    for process in processes:
+        process.stop()
+
+
 def _finish(processes, timeout=120.0):
     recorder, controller, plant = processes
     try:
         assert plant.wait(timeout) == 0, plant.output()
         assert recorder.wait(30.0) == 0, recorder.output()
     finally:
-        for process in processes:
-            process.stop()
+        _stop(processes)
     for process in processes:
         assert "Traceback" not in process.output(), process.output()
 
@@ -138,9 +142,15 @@ def test_two_namespaced_pairs_do_not_interfere(tmp_path, ros_env):
     duration = 200.0
     tan = shipped_params_file(1, "tan")
     out_a, pair_a = _lockstep(tmp_path, ros_env, duration, SCHEME2, "a", "a.mcap")
-    out_b, pair_b = _lockstep(tmp_path, ros_env, duration, tan, "b", "b.mcap")
-    _finish(pair_a)
-    _finish(pair_b)
+    try:
+        out_b, pair_b = _lockstep(tmp_path, ros_env, duration, tan, "b", "b.mcap")
+    except BaseException:
+        _stop(pair_a)
+        raise
+    try:
+        _finish(pair_a)
+    finally:
+        _finish(pair_b)
     steps = int(duration / 0.1) + 1
     for out, scheme, ns in ((out_a, "scheme2", "a"), (out_b, "tan", "b")):
         recorded = _rosbags_float64(out)
@@ -165,8 +175,7 @@ def test_recorder_killed_loses_at_most_about_a_second(tmp_path, ros_env):
         plant.stop()
         stopped_at = time.monotonic()
     finally:
-        for process in processes:
-            process.stop()
+        _stop(processes)
     steps_sent = max(int(m) for m in re.findall(r"stopped at step (\d+)", plant.output()))
     rates = [float(r) for r in re.findall(r"(\d+) steps/s", plant.output())]
     rate = rates[-1]
@@ -200,8 +209,7 @@ def test_sigterm_closes_the_file_with_its_index(tmp_path, ros_env):
         recorder.process.send_signal(signal.SIGTERM)
         assert recorder.wait(15) == 0
     finally:
-        for process in processes:
-            process.stop()
+        _stop(processes)
     from mcap.reader import make_reader
 
     with open(out, "rb") as stream:
@@ -223,11 +231,13 @@ def test_bad_parameter_at_start_is_one_line_without_traceback(tmp_path, ros_env)
     assert "'dt'" in plant.output() and "Traceback" not in plant.output()
 
 
-def test_ctrl_c_exits_cleanly(tmp_path, ros_env):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_interrupt_exits_cleanly(tmp_path, ros_env, signum):
     controller = NodeProcess("controller", ["--params-file", str(SCHEME2)], ros_env,
                              tmp_path / "c.log")
     time.sleep(3.0)
     assert controller.running()
-    assert controller.stop() == 0
+    controller.process.send_signal(signum)
+    assert controller.wait(10) == 0
     assert "Traceback" not in controller.output()
     assert wait_all([controller], 1.0)

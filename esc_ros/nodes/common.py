@@ -75,7 +75,8 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         else:
             executor = EventsExecutor()
             executor.add_node(node)
-            while not getattr(node, "done", False):
+            # rclpy.ok(): after SIGTERM the context is shut down and spin_once returns at once
+            while rclpy.ok(context=node.context) and not getattr(node, "done", False):
                 executor.spin_once(timeout_sec=0.1)
         status = getattr(node, "exit_status", 0)
     except NodeStartupError as error:

@@ -50,8 +50,9 @@ class ControllerNode(Node):
         self._held_y: float | None = None
 
         self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
+        self._theta_message = Float64()
         self._signal_pubs = [
-            (field, self.create_publisher(Float64, f"~/{name}", DATA_QOS))
+            (field, self.create_publisher(Float64, f"~/{name}", DATA_QOS), Float64())
             for name, field in CONTROLLER_SIGNALS.items()
             if name != "gradient_estimate" or self.config.scheme == "scheme1"
         ]
@@ -92,9 +93,11 @@ class ControllerNode(Node):
         self._last_ns = t_ns
         # Signals first: a recorder then receives all of step k before the plant's next tick.
         signals = self.controller.signals
-        for field, publisher in self._signal_pubs:
-            publisher.publish(Float64(data=getattr(signals, field)))
-        self._theta_pub.publish(Float64(data=theta))
+        for field, publisher, message in self._signal_pubs:
+            message.data = getattr(signals, field)
+            publisher.publish(message)
+        self._theta_message.data = theta
+        self._theta_pub.publish(self._theta_message)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -171,9 +171,10 @@ class PlantNode(Node):
         self._publish_sample()
 
     def _finish(self) -> None:
+        elapsed = time.monotonic() - self._started
         self.get_logger().info(
             f"done: {self.step + 1} steps to t = {seconds(self._t_ns):.1f} s, "
-            f"{self.retries} resend(s)"
+            f"{self.retries} resend(s), {self.step / elapsed:.0f} steps/s"
         )
         self.done = True
 

@@ -55,7 +55,7 @@ PARAMETERS = {
 }
 DEFAULTS = {"topics": DEFAULT_TOPICS, "chunk_size": 64 * 1024, "flush_interval": 0.5,
             "reorder_window": 0.2, "idle_timeout": 0.0}
-IDLE_SLEEP_S = 0.0005
+POLL_PERIOD_S = 0.002
 MATCH_CHECK_S = 0.1
 
 
@@ -148,8 +148,10 @@ class RecorderNode(Node):
             if not self._take_all():
                 self._check_idle()
                 self._report_matches()
-                time.sleep(IDLE_SLEEP_S)
             self._write_ready(time.time_ns() - self._window_ns)
+            # Sleeping even when busy lets messages queue up (the DDS history is deep), so
+            # each pass takes a batch instead of spinning on empty takes beside the loop.
+            time.sleep(POLL_PERIOD_S)
 
     def _take_all(self) -> bool:
         took = False

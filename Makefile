@@ -1,0 +1,35 @@
+# Everything from a fresh clone: each target creates the virtual environment when it is missing.
+# DDS stays on this machine (LOCALHOST discovery) in every target.
+
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+
+.PHONY: demo test bench lint venv clean
+
+$(STAMP): requirements.txt requirements-dev.txt setup.py
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements-dev.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+# The main job: Example-1 with scheme-2 over ROS topics in lockstep, recorded and checked.
+demo: $(STAMP)
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(VENV)/bin/esc_ros demo --example 1 --scheme scheme2 --out bags/demo.mcap
+
+test: $(STAMP)
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) -m pytest -q
+
+bench: $(STAMP)
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) benchmarks/run_all.py
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache

@@ -1,0 +1,71 @@
+"""``colcon build`` gives the layout ``ros2 run esc_ros <exe>`` uses, and the executables work.
+
+There is no ros2 CLI here, so the test resolves an executable exactly as ``ros2 run`` does:
+the package's prefix from the ament index (AMENT_PREFIX_PATH after sourcing the install's
+setup.sh), then ``<prefix>/lib/esc_ros/<exe>``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def colcon_install(tmp_path_factory) -> Path:
+    colcon = shutil.which("colcon") or str(Path(sys.executable).parent / "colcon")
+    if not Path(colcon).exists():
+        pytest.skip("colcon is not installed (pip install -r requirements-dev.txt)")
+    base = tmp_path_factory.mktemp("colcon")
+    result = subprocess.run(
+        [colcon, "--log-base", str(base / "log"), "build", "--base-paths", str(REPO),
+         "--build-base", str(base / "build"), "--install-base", str(base / "install")],
+        capture_output=True, text=True, cwd=base,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    return base / "install"
+
+
+def _sourced(install: Path, env: dict[str, str], command: str) -> subprocess.CompletedProcess:
+    """Run ``command`` in bash after sourcing the install, as a ROS user's shell would."""
+    env = {**env, "AMENT_PREFIX_PATH": sys.prefix}
+    return subprocess.run(["bash", "-c", f"source {install}/setup.sh && {command}"], env=env,
+                          cwd=install,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_install_has_the_ament_layout(colcon_install):
+    package = colcon_install / "esc_ros"
+    assert (package / "share/ament_index/resource_index/packages/esc_ros").is_file()
+    assert (package / "share/esc_ros/package.xml").is_file()
+    assert (package / "share/esc_ros/config/example1_scheme2.yaml").is_file()
+    for exe in ("plant", "controller", "recorder", "esc_ros"):
+        assert (package / "lib/esc_ros" / exe).stat().st_mode & 0o111, exe
+
+
+def test_executables_found_like_ros2_run_run_a_lockstep_pair(colcon_install, ros_env):
+    find_prefix = (f"{sys.executable} -c \"from ament_index_python.packages import "
+                   "get_package_prefix; print(get_package_prefix('esc_ros'))\"")
+    prefix = _sourced(colcon_install, ros_env, find_prefix)
+    assert prefix.returncode == 0, prefix.stderr
+    lib = Path(prefix.stdout.strip()) / "lib" / "esc_ros"
+    assert lib.parent.parent == colcon_install / "esc_ros"
+    module = _sourced(colcon_install, ros_env,
+                      f"{sys.executable} -c 'import esc_ros; print(esc_ros.__file__)'")
+    assert str(colcon_install) in module.stdout  # the installed copy, not the checkout
+    config = colcon_install / "esc_ros/share/esc_ros/config/example1_scheme2.yaml"
+    result = _sourced(
+        colcon_install, ros_env,
+        f"({lib}/controller --ros-args --params-file {config} -p use_sim_time:=true & "
+        f"{lib}/plant --ros-args --params-file {config} -p duration:=20.0 "
+        f"-p start_delay:=0.5; status=$?; kill -INT %1; wait %1; exit $status)",
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "done: 201 steps to t = 20.0 s" in result.stdout + result.stderr
+    assert "Traceback" not in result.stdout + result.stderr
