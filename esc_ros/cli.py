@@ -97,6 +97,104 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dt", type=float, help="plant step in seconds (default: the file's)")
 
 
+def verify(args: argparse.Namespace) -> int:
+    import json
+
+    import yaml
+
+    from esc_ros.analysis.verify import (
+        BANDS,
+        Check,
+        Topics,
+        VerifyOptions,
+        build_report,
+        format_report,
+        parse_fraction,
+    )
+    from esc_ros.recording.reader import read_run
+
+    spec = {}
+    if args.spec:
+        try:
+            spec = yaml.safe_load(Path(args.spec).read_text()) or {}
+        except (OSError, yaml.YAMLError) as error:
+            raise ValueError(f"--spec {args.spec}: cannot be read ({error})") from None
+        if not isinstance(spec, dict):
+            raise ValueError(f"--spec {args.spec}: expected a mapping of thresholds")
+
+    def option(name, convert=lambda v: v):
+        value = getattr(args, name)
+        value = spec.get(name) if value is None else value
+        return None if value is None else convert(value)
+
+    band = option("band", lambda v: parse_fraction(v, "band")) or 0.01
+    checks = [Check(**check) for check in spec.get("checks", [])]
+    if (limit := option("max_error", lambda v: parse_fraction(v, "max_error"))) is not None:
+        checks.append(Check("final.error", max=limit))
+    if (limit := option("settle_by", float)) is not None:
+        checks.append(Check(f"settle_time.{100 * band:g}%", max=limit))
+    if (limit := option("max_amplitude", float)) is not None:
+        checks.append(Check("final.amplitude", max=limit))
+    if (limit := option("max_swing", float)) is not None:
+        checks.append(Check("peak_to_peak.theta", max=limit))
+    if option("require_global"):
+        checks.append(Check("global_max_reached", equals=True))
+    topics = Topics(**{**vars(Topics()), **spec.get("topics", {}), **{
+        name: getattr(args, f"{name}_topic") for name in vars(Topics())
+        if getattr(args, f"{name}_topic")}})
+    options = VerifyOptions(
+        theta_star=option("theta_star", float), example=option("example", int),
+        omega=option("omega", float), window=option("window", float) or 1000.0,
+        bands=tuple(sorted(set(BANDS) | {band}, reverse=True)), topics=topics, checks=checks,
+    )
+    report = build_report(read_run(args.run), options)
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    if not report["ok"]:
+        failed = ", ".join(c["metric"] for c in report["checks"] if not c["ok"])
+        print(f"esc_ros verify: FAILED: {failed}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def replay(args: argparse.Namespace) -> int:
+    from esc_ros.analysis.replay import controller_config, replay
+    from esc_ros.recording.reader import read_run
+
+    if args.publish:
+        mode = "lockstep" if args.lockstep else "rate"
+        return run_node_command("player", [
+            "--ros-args", "-p", f"input:={args.run}", "-p", f"mode:={mode}",
+            "-p", f"rate:={args.rate}", "-p", f"topic:={args.y_topic}", *args.ros_args])
+    run = read_run(args.run)
+    differences = replay(run, controller_config(run, args.params), args.y_topic)
+    worst = max((d.largest for d in differences.values()), default=0.0)
+    for d in differences.values():
+        print(f"{d.signal:12s} largest |recorded - recomputed| = {d.largest:.3e} "
+              f"at t = {d.at_t:.3f} s ({d.compared} samples)")
+    if worst > args.tolerance:
+        print(f"esc_ros replay: FAILED: difference {worst:.3e} > {args.tolerance:g}",
+              file=sys.stderr)
+        return 1
+    print(f"replay matches to {args.tolerance:g}")
+    return 0
+
+
+def plot(args: argparse.Namespace) -> int:
+    from esc_ros.analysis.plot import plot_runs
+    from esc_ros.recording.reader import read_run
+
+    shown = plot_runs([read_run(path) for path in args.runs], Path(args.output))
+    print(f"wrote {args.output} ({len(shown)} panels with data)")
+    return 0
+
+
+def salvage(args: argparse.Namespace) -> int:
+    from esc_ros.recording.salvage import salvage as salvage_file
+
+    print(salvage_file(Path(args.broken), Path(args.output)).describe() + f" -> {args.output}")
+    return 0
+
+
 def demo(args: argparse.Namespace) -> int:
     from esc_ros.demo import run_demo  # imports nothing of rclpy: the nodes are processes
 
@@ -116,14 +214,52 @@ def build_parser() -> argparse.ArgumentParser:
     live = commands.add_parser(
         "demo", help="plant, controller and recorder as processes in lockstep over DDS")
     _add_run_options(live)
-    live.add_argument("--out", default="bags/demo.mcap", help="output .mcap file")
+    live.add_argument("--out", default="out/demo.mcap", help="output .mcap file")
     live.set_defaults(handler=demo)
+    check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
+    check.add_argument("run", help="the .mcap file")
+    star = check.add_mutually_exclusive_group()
+    star.add_argument("--theta-star", type=float, help="the optimum theta*")
+    star.add_argument("--example", type=int, choices=(1, 2), help="theta* of Section 4's")
+    check.add_argument("--omega", type=float, help="dither frequency (default: metadata)")
+    check.add_argument("--window", type=float, help="seconds for peak-to-peak (1000)")
+    check.add_argument("--band", help="band of --settle-by, e.g. 1%% (default 1%%)")
+    check.add_argument("--max-error", help="final relative error of theta_hat, e.g. 0.05%%")
+    check.add_argument("--settle-by", type=float, help="theta_hat within --band from this t")
+    check.add_argument("--max-amplitude", type=float, help="final amplitude at most")
+    check.add_argument("--max-swing", type=float, help="peak-to-peak theta over --window")
+    check.add_argument("--require-global", action="store_true", default=None,
+                       help="fail unless the global maximum was reached")
+    check.add_argument("--spec", help="YAML file with the same thresholds (and 'checks')")
+    for name in ("theta_hat", "theta", "y", "amplitude"):
+        check.add_argument(f"--{name.replace('_', '-')}-topic", help=f"topic of {name}")
+    check.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    check.set_defaults(handler=verify)
+    again = commands.add_parser("replay", help="re-run the recorded controller on recorded y")
+    again.add_argument("run", help="the .mcap file")
+    again.add_argument("--params", type=Path, help="params file instead of the metadata")
+    again.add_argument("--tolerance", type=float, default=1e-9)
+    again.add_argument("--y-topic", default="/y")
+    again.add_argument("--publish", action="store_true", help="play y onto the ROS graph")
+    again.add_argument("--rate", type=float, default=1.0, help="playback speed (--publish)")
+    again.add_argument("--lockstep", action="store_true", help="wait for theta per sample")
+    again.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[],
+                       help="ROS arguments for the player node (remaps, domain)")
+    again.set_defaults(handler=replay)
+    figure = commands.add_parser("plot", help="the paper's figure panels from runs")
+    figure.add_argument("runs", nargs="+", help=".mcap files, drawn over each other")
+    figure.add_argument("-o", "--output", required=True, help="output image (.png)")
+    figure.set_defaults(handler=plot)
+    fix = commands.add_parser("salvage", help="recover a killed writer's file")
+    fix.add_argument("broken", help="the cut .mcap file")
+    fix.add_argument("-o", "--output", required=True, help="the recovered, indexed file")
+    fix.set_defaults(handler=salvage)
     for node in NODES:
         commands.add_parser(node, help=f"run the {node} node (ROS arguments after --ros-args)")
     return parser
 
 
-NODES = ("plant", "controller", "recorder")
+NODES = ("plant", "controller", "recorder", "player")
 
 
 def run_node_command(node: str, ros_argv: list[str]) -> int:
@@ -143,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         args.scheme = args.scheme or "scheme2"
     try:
         return args.handler(args)
-    except (ValueError, FileNotFoundError) as error:
+    except (ValueError, OSError) as error:
         print(f"esc_ros {args.command}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

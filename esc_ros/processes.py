@@ -103,7 +103,7 @@ def wait_all(processes: list[NodeProcess], timeout: float) -> bool:
 
 def start_lockstep_session(
     params_file: Path, out: Path, env: dict[str, str], logs: Path, duration: float,
-    namespace: str = "", plant_args: tuple[str, ...] = (),
+    namespace: str = "", plant_args: tuple[str, ...] = (), recorder_args: tuple[str, ...] = (),
 ) -> list[NodeProcess]:
     """Recorder, controller and lockstep plant; returns them as [recorder, controller, plant].
 
@@ -117,7 +117,8 @@ def start_lockstep_session(
     logs.mkdir(parents=True, exist_ok=True)
     recorder = NodeProcess(
         "recorder", [*scope, "-p", f"output:={out}", "-p", "use_sim_time:=true",
-                     "-p", "idle_timeout:=2.0"], env, logs / f"recorder_{tag}.log")
+                     "-p", "idle_timeout:=2.0", *recorder_args], env,
+        logs / f"recorder_{tag}.log")
     controller = NodeProcess(
         "controller", [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true"],
         env, logs / f"controller_{tag}.log")

@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from esc_ros.recording.schemas import FLOAT64, decode_float64
 
 METADATA_NAME = "esc_ros"
+MAGIC = b"\x89MCAP0\r\n"
 
 
 class RunReadError(ValueError):
@@ -51,8 +52,25 @@ class Run:
             ) from None
 
 
+def _diagnose(path: Path, error: Exception) -> str:
+    with open(path, "rb") as stream:
+        head = stream.read(8)
+        stream.seek(-8, 2)
+        tail = stream.read(8)
+    if head != MAGIC:
+        return "not an MCAP file (no MCAP magic at the start)"
+    if tail != MAGIC:
+        return ("the file is cut short (no MCAP footer: was its writer killed?); "
+                "recover it with 'esc_ros salvage FILE -o FIXED.mcap'")
+    return f"cannot be read as MCAP ({type(error).__name__}: {error})"
+
+
 def read_run(path: str | Path) -> Run:
     path = Path(path)
+    if not path.is_file():
+        raise RunReadError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise RunReadError(f"{path}: the file is empty")
     times: dict[str, list[int]] = {}
     values: dict[str, list[float]] = {}
     counts: dict[str, int] = {}
@@ -72,9 +90,7 @@ def read_run(path: str | Path) -> Run:
                 if record.name == METADATA_NAME:
                     metadata.update({k: json.loads(v) for k, v in record.metadata.items()})
     except Exception as error:  # the mcap reader raises many types on a damaged file
-        raise RunReadError(
-            f"{path}: cannot be read as MCAP ({type(error).__name__}: {error})"
-        ) from None
+        raise RunReadError(f"{path}: {_diagnose(path, error)}") from None
     series = {
         topic: Series(np.asarray(times[topic], dtype=np.int64), np.asarray(values[topic]))
         for topic in times

@@ -1,0 +1,1 @@
+"""Offline analysis of recorded runs: verify, replay, plot."""

@@ -1,0 +1,66 @@
+"""``esc_ros replay``: re-run the recorded controller offline on the recorded y samples.
+
+The controller configuration comes from the run's metadata record (or a params file), the
+samples from the ``/y`` topic: each y at its log time, which is the time the controller took
+it at in a lockstep run. A recording of ours must replay to within 1e-9; a different result
+means the code, the configuration or the recording changed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from esc_ros.core import EscConfig, make_controller
+from esc_ros.params import node_params
+from esc_ros.recording.reader import Run, RunReadError
+
+SIGNALS = {"theta": "/theta", "theta_hat": "/controller/theta_hat",
+           "amplitude": "/controller/amplitude"}
+
+
+@dataclass
+class Difference:
+    signal: str
+    largest: float
+    at_t: float
+    compared: int
+
+
+def controller_config(run: Run, params_file: Path | None) -> EscConfig:
+    if params_file is not None:
+        return EscConfig.from_params(node_params(params_file, "controller"))
+    params = run.metadata.get("controller")
+    if not isinstance(params, dict):
+        raise RunReadError(f"{run.path}: no controller configuration in the file's metadata; "
+                           "give --params FILE")
+    return EscConfig.from_params(params)
+
+
+def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Difference]:
+    """Largest |recorded - recomputed| per signal, sample by sample."""
+    samples = run[y_topic]
+    controller = make_controller(config)
+    recomputed = {name: np.empty(len(samples.values)) for name in SIGNALS}
+    for k, (t_ns, y) in enumerate(zip(samples.t_ns.tolist(), samples.values.tolist(),
+                                      strict=True)):
+        controller.step(t_ns / 1e9, y)
+        signals = controller.signals
+        for name in SIGNALS:
+            recomputed[name][k] = getattr(signals, name)
+    differences = {}
+    for name, topic in SIGNALS.items():
+        if topic not in run.series:
+            continue
+        recorded = run.series[topic].values
+        n = min(len(recorded), len(recomputed[name]))
+        if len(recorded) != len(recomputed[name]):
+            differences[f"{name} count"] = Difference(
+                f"{name} count", float(abs(len(recorded) - len(recomputed[name]))), 0.0, n)
+        error = np.abs(recorded[:n] - recomputed[name][:n])
+        worst = int(np.nanargmax(error)) if n else 0
+        differences[name] = Difference(name, float(error[worst]) if n else 0.0,
+                                       float(samples.t[worst]) if n else 0.0, n)
+    return differences

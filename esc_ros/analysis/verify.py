@@ -1,0 +1,231 @@
+"""``esc_ros verify``: what a recorded run achieved, and whether it meets given thresholds.
+
+Works on any rosbag2-style MCAP with our topics (names configurable). theta* comes from
+``--theta-star``, ``--example``, or the run's metadata record when the file has one; the
+dither frequency for the one-period moving mean from ``--omega`` or the metadata.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from esc_ros.analysis.metrics import moving_mean, peak_to_peak, settle_time, time_gaps
+from esc_ros.recording.reader import Run, RunReadError
+from plant_sim import PolynomialObjective, example_objective
+from plant_sim.config import PlantConfig
+
+BANDS = (0.05, 0.01, 0.001, 0.00035)
+
+
+class VerifyError(ValueError):
+    """The run cannot be verified (missing topic, no theta*, non-finite values, ...)."""
+
+
+@dataclass(frozen=True)
+class Topics:
+    theta_hat: str = "/controller/theta_hat"
+    theta: str = "/theta"
+    y: str = "/y"
+    amplitude: str = "/controller/amplitude"
+
+
+@dataclass
+class Check:
+    metric: str
+    max: float | None = None
+    min: float | None = None
+    equals: Any = None
+
+    def evaluate(self, report: dict) -> dict:
+        value = lookup(report, self.metric)
+        if self.equals is not None:
+            ok = value == self.equals
+            limit = f"== {self.equals}"
+        else:
+            ok = value is not None and not (isinstance(value, float) and math.isnan(value))
+            ok = ok and (self.max is None or value <= self.max) and (
+                self.min is None or value >= self.min)
+            limit = " and ".join(
+                part for part in (f">= {self.min:g}" if self.min is not None else "",
+                                  f"<= {self.max:g}" if self.max is not None else "") if part)
+        return {"metric": self.metric, "value": value, "limit": limit, "ok": bool(ok)}
+
+
+@dataclass
+class VerifyOptions:
+    theta_star: float | None = None
+    example: int | None = None
+    omega: float | None = None
+    window: float = 1000.0
+    bands: tuple[float, ...] = BANDS
+    topics: Topics = field(default_factory=Topics)
+    checks: list[Check] = field(default_factory=list)
+
+
+def band_label(band: float) -> str:
+    return f"{100 * band:g}%"
+
+
+def parse_fraction(text: str | float, name: str) -> float:
+    """'1%' -> 0.01; a plain number is taken as it is."""
+    try:
+        value = float(text[:-1]) / 100 if isinstance(text, str) and text.endswith("%") \
+            else float(text)
+    except ValueError:
+        raise VerifyError(f"{name} = {text!r}: expected a number or a percentage") from None
+    if not math.isfinite(value) or value < 0:
+        raise VerifyError(f"{name} = {text!r}: must be finite and >= 0")
+    return value
+
+
+def lookup(report: dict, path: str) -> Any:
+    node: Any = report
+    for key in path.split("."):
+        if not isinstance(node, dict) or key not in node:
+            raise VerifyError(f"unknown metric {path!r}")
+        node = node[key]
+    return node
+
+
+def _objective(run: Run, options: VerifyOptions) -> tuple[PolynomialObjective | None, str]:
+    if options.example is not None:
+        return example_objective(options.example), f"example {options.example}"
+    plant = run.metadata.get("plant")
+    if isinstance(plant, dict):
+        try:
+            return PlantConfig.from_params(plant).objective(), "the run's metadata"
+        except (TypeError, ValueError):
+            pass
+    return None, ""
+
+
+def _series(run: Run, topic: str, required: bool):
+    if topic not in run.series:
+        if required:
+            recorded = ", ".join(sorted(run.types)) or "nothing"
+            raise VerifyError(f"topic {topic} is missing (recorded: {recorded})")
+        return None
+    series = run.series[topic]
+    bad = np.nonzero(~np.isfinite(series.values))[0]
+    if len(bad):
+        raise VerifyError(
+            f"topic {topic} has {len(bad)} non-finite value(s), first at t = "
+            f"{series.t[bad[0]]:.3f} s"
+        )
+    return series
+
+
+def build_report(run: Run, options: VerifyOptions) -> dict:
+    topics = options.topics
+    theta_hat = _series(run, topics.theta_hat, required=True)
+    theta, y, amplitude = (_series(run, name, False)
+                           for name in (topics.theta, topics.y, topics.amplitude))
+    objective, objective_source = _objective(run, options)
+    if options.theta_star is not None:
+        theta_star, star_source = options.theta_star, "--theta-star"
+    elif objective is not None:
+        theta_star, star_source = objective.global_maximizer(), objective_source
+    else:
+        raise VerifyError("no theta*: give --theta-star or --example (the file has no "
+                          "esc_ros metadata naming its plant)")
+    omega = options.omega or run.metadata.get("controller", {}).get("omega")
+    t, values = theta_hat.t, theta_hat.values
+    mean_t, mean = moving_mean(t, values, 2 * math.pi / omega) if omega else ([], [])
+    final_mean = float(mean[-1]) if len(mean) else None
+    settled = final_mean if final_mean is not None else float(values[-1])
+    report = {
+        "file": str(run.path),
+        "theta_star": theta_star,
+        "theta_star_from": star_source,
+        "final": {
+            "t": float(t[-1]),
+            "theta_hat": float(values[-1]),
+            "theta_hat_mean": final_mean,
+            "error": abs(values[-1] - theta_star) / abs(theta_star),
+            "mean_error": abs(final_mean - theta_star) / abs(theta_star)
+            if final_mean is not None else None,
+            "amplitude": float(amplitude.values[-1]) if amplitude is not None else None,
+        },
+        "settle_time": {band_label(b): settle_time(t, values, theta_star, b)
+                        for b in options.bands},
+        "settle_time_mean": {
+            band_label(b): settle_time(mean_t, mean, theta_star, b) if len(mean) else None
+            for b in options.bands
+        },
+        "peak_to_peak": {"window": options.window, **{
+            name: peak_to_peak(series.t, series.values, options.window)
+            if series is not None else None
+            for name, series in (("theta", theta), ("theta_hat", theta_hat), ("y", y))
+        }},
+        "global_max_reached": _reached_global(settled, theta_star, objective),
+        "counts": dict(sorted(run.counts.items())),
+        "gaps": _gaps(y or theta_hat),
+    }
+    report["checks"] = [check.evaluate(report) for check in options.checks]
+    report["ok"] = all(check["ok"] for check in report["checks"])
+    return report
+
+
+def _reached_global(settled: float, theta_star: float, objective) -> bool:
+    """Nearer theta* than any other maximum of J (when J is known), else within 5 %."""
+    if objective is None:
+        return abs(settled - theta_star) <= 0.05 * abs(theta_star)
+    maxima = [x for x, kind in objective.stationary_points() if kind == "maximum"]
+    nearest = min(maxima, key=lambda x: abs(x - settled))
+    return abs(nearest - theta_star) < 1e-6 * max(1.0, abs(theta_star))
+
+
+def _gaps(series) -> dict:
+    gaps = time_gaps(series.t)
+    backwards = int(np.count_nonzero(np.diff(series.t_ns) < 0))
+    return {
+        "count": len(gaps),
+        "largest": max((length for _, length in gaps), default=0.0),
+        "first": [{"t": start, "length": length} for start, length in gaps[:5]],
+        "time_goes_backwards": backwards,
+    }
+
+
+def format_report(report: dict) -> str:
+    final = report["final"]
+    lines = [
+        f"{report['file']}",
+        f"  theta* = {report['theta_star']:.6g} (from {report['theta_star_from']})",
+        f"  final (t = {final['t']:.1f} s): theta_hat = {final['theta_hat']:.6f}, error "
+        f"{100 * final['error']:.4f} %"
+        + (f", period mean {final['theta_hat_mean']:.6f}"
+           if final["theta_hat_mean"] is not None else "")
+        + (f", amplitude {final['amplitude']:.3e}" if final["amplitude"] is not None else ""),
+        "  stays within: " + ", ".join(
+            f"{band} from {_time(value)} (mean {_time(report['settle_time_mean'][band])})"
+            for band, value in report["settle_time"].items()),
+        f"  peak-to-peak over the last {report['peak_to_peak']['window']:g} s: " + ", ".join(
+            f"{name} {value:.3e}" for name, value in report["peak_to_peak"].items()
+            if name != "window" and value is not None),
+        f"  global maximum reached: {'yes' if report['global_max_reached'] else 'NO'}",
+        "  messages: " + ", ".join(f"{topic} {n}" for topic, n in report["counts"].items()),
+        f"  time axis: {report['gaps']['count']} gap(s)"
+        + (f", largest {report['gaps']['largest']:.3f} s" if report["gaps"]["count"] else "")
+        + (f", goes backwards {report['gaps']['time_goes_backwards']} time(s)"
+           if report["gaps"]["time_goes_backwards"] else ""),
+    ]
+    for check in report["checks"]:
+        lines.append(f"  {'ok  ' if check['ok'] else 'FAIL'} {check['metric']} = "
+                     f"{_value(check['value'])} (limit {check['limit']})")
+    return "\n".join(lines)
+
+
+def _time(value: float | None) -> str:
+    return "never" if value is None else f"{value:.0f} s"
+
+
+def _value(value: Any) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+
+__all__ = ["Check", "RunReadError", "Topics", "VerifyError", "VerifyOptions", "build_report",
+           "format_report", "parse_fraction"]
