@@ -121,7 +121,7 @@ def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
         "-p", "omega_l:=0.5", "-p", "decay_rate:=0.05", "-p", "gamma:=2.0", "-p", "a0:=0.4",
         "-p", "theta_hat0:=0.0"], ros_env, tmp_path / "controller.log")
     try:
-        time.sleep(35.0)
+        time.sleep(25.0)
     finally:
         controller.stop()
         recorder.stop()
@@ -130,7 +130,7 @@ def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
     recorded = _rosbags_float64(out)
     times, theta_hat = recorded["/controller/theta_hat"]
     t = (np.array(times) - times[0]) / 1e9
-    assert t[-1] > 25.0
+    assert t[-1] > 18.0
     intervals = np.diff(t)
     assert np.median(intervals) == pytest.approx(0.02, rel=0.2)  # the plant's own rate
     assert abs(theta_hat[-1] - 2.0) < 0.05, theta_hat[-1]

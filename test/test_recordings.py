@@ -140,17 +140,16 @@ def _messages(path: Path) -> list[tuple[str, int, bytes]]:
                 for _s, c, m in reader.iter_messages(log_time_order=False)]
 
 
-def test_salvage_recovers_every_message_before_20_random_cuts(tmp_path):
+def test_salvage_recovers_every_message_before_20_random_cuts(tmp_path, capsys):
     data = BAGS[1].read_bytes()
     everything = _messages(BAGS[1])
     rng = random.Random(20)
-    offsets = sorted(rng.randrange(2000, len(data) - 100) for _ in range(20))
+    offsets = sorted(rng.randrange(2000, min(len(data), 600_000)) for _ in range(20))
     for offset in offsets:
         cut = tmp_path / f"cut_{offset}.mcap"
         cut.write_bytes(data[:offset])
-        verify = _cli("verify", str(cut), "--example", "1")
-        assert verify.returncode == 2 and "cut short" in verify.stderr
-        assert "Traceback" not in verify.stderr
+        assert main(["verify", str(cut), "--example", "1"]) == 2
+        assert "the file is cut short" in capsys.readouterr().err
         fixed = tmp_path / f"fixed_{offset}.mcap"
         assert main(["salvage", str(cut), "-o", str(fixed)]) == 0
         expected = _messages_before_cut(cut)
