@@ -1,9 +1,17 @@
-"""What every scheme shares: sample validation, the time origin, the dither, the signals.
+"""What every scheme shares: sample validation, the time origin, the dither, the limits.
 
 A controller takes one sample (t, y) and returns theta = theta_hat + a sin(w (t - t0)). The
 first sample fixes the time origin t0 (the paper's t0), so the dither phase comes from time,
 not from a step counter, and wall-clock times do not lose precision inside sin(). Every later
 sample integrates the scheme's equations over dt = t - t_previous with y held (see filters.py).
+
+Safety for a real plant: theta is clamped to [theta_min, theta_max] and its rate to
+``slew_rate``. While the output is clamped, theta_hat does not integrate in the direction that
+would wind it further and the amplitude does not decay (anti-windup), since the plant is not
+seeing the dither the estimate assumes; theta_hat itself stays within the limits too. ``hold()`` sends theta_hat with the dither stopped and
+freezes the state (stale input, disabled); the next sample resumes bumplessly: it starts the
+dither again at phase 0 instead of integrating over the gap, so theta leaves theta_hat
+smoothly. A restored checkpoint resumes the same way.
 """
 
 from __future__ import annotations
@@ -32,6 +40,8 @@ class EscState:
     t_origin: float | None = None
     t_last: float | None = None
     samples: int = 0
+    windup: int = 0  # +1: the last theta was clamped from above, -1: from below
+    resuming: bool = False  # the next sample restarts the dither instead of integrating
 
 
 @dataclass(frozen=True)
@@ -78,19 +88,62 @@ class EscController(ABC):
         if not (math.isfinite(t) and math.isfinite(y)):
             raise SampleRejected(f"sample (t={t!r}, y={y!r}) is not finite")
         s = self.state
-        if s.t_origin is None:
-            s.t_origin = t
+        if s.t_last is not None and not t > s.t_last:
+            raise SampleRejected(
+                f"sample time t={t!r} does not advance past the previous {s.t_last!r}"
+            )
+        dt = None if s.t_last is None else t - s.t_last
+        if s.t_origin is None or s.resuming:
+            if s.resuming:
+                self._restart_dither(self._omega * (s.t_last - s.t_origin))
+            s.t_origin, s.resuming = t, False
         else:
-            dt = t - s.t_last
-            if not dt > 0.0:
-                raise SampleRejected(
-                    f"sample time t={t!r} does not advance past the previous {s.t_last!r}"
-                )
             self._integrate(t - s.t_origin, dt, y)
+            # the integrator itself never leaves the range theta may take
+            s.theta_hat = min(max(s.theta_hat, self.config.theta_min), self.config.theta_max)
         s.t_last = t
         s.samples += 1
-        s.theta = s.theta_hat + s.amplitude * math.sin(self._omega * (t - s.t_origin))
+        raw = s.theta_hat + s.amplitude * math.sin(self._omega * (t - s.t_origin))
+        s.theta = self._limit(raw, dt)
+        s.windup = (s.theta < raw) - (s.theta > raw)
         return s.theta
+
+    def _limit(self, theta: float, dt: float | None) -> float:
+        c = self.config
+        if dt is not None and math.isfinite(c.slew_rate):
+            step = c.slew_rate * dt
+            theta = min(max(theta, self.state.theta - step), self.state.theta + step)
+        return min(max(theta, c.theta_min), c.theta_max)
+
+    def _unwound(self, increment: float) -> float:
+        """Anti-windup: no theta_hat increment that pushes further into a clamped limit."""
+        return 0.0 if increment * self.state.windup > 0 else increment
+
+    def hold(self) -> float:
+        """Stop the dither and freeze the state; returns theta = theta_hat (within limits)."""
+        s = self.state
+        s.theta = min(max(s.theta_hat, self.config.theta_min), self.config.theta_max)
+        s.windup = 0
+        if s.t_origin is not None:
+            s.resuming = True
+        return s.theta
+
+    def _restart_dither(self, phase: float) -> None:  # noqa: B027 (a hook; most need nothing)
+        """The dither restarts at phase 0 after a hold; schemes with phase state follow."""
+
+    def reconfigure(self, config: EscConfig) -> None:
+        """New gains or limits from the next sample on; the state (so theta) is unchanged."""
+        for name in ("scheme", "omega", "goal"):
+            if getattr(config, name) != getattr(self.config, name):
+                raise ValueError(f"parameter '{name}' cannot change while running")
+        self.config = config
+
+    def reset(self, keep_theta_hat: bool = False) -> None:
+        """Back to the initial state (optionally keeping theta_hat); the dither restarts."""
+        theta_hat = self.state.theta_hat
+        self.state = self.initial_state(self.config)
+        if keep_theta_hat:
+            self.state.theta_hat = self.state.theta = theta_hat
 
     @abstractmethod
     def _integrate(self, tau: float, dt: float, y: float) -> None:

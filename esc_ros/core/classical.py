@@ -9,7 +9,7 @@ class Classical(FilteredEsc):
     scheme = "classical"
     demodulate_with_amplitude = True
 
-    def _update_amplitude(self, dt: float, y: float) -> None:
+    def _update_amplitude(self, dt: float, measure: float) -> None:
         """The amplitude stays a0: that is what leaves the steady-state oscillation."""
 
     def _gradient_measure(self, dt: float, y: float) -> float:

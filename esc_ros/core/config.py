@@ -55,7 +55,16 @@ PARAMETER_DESCRIPTIONS = {
     "kalman_q": "scheme-1 Kalman process noise density: one value or the 3 diagonal entries",
     "kalman_r": "scheme-1 Kalman measurement noise density r (> 0)",
     "kalman_p0": "scheme-1 Kalman initial covariance P0 = p0 I (> 0)",
+    "theta_min": "lowest theta sent to the plant (-inf: none); must be < theta_max",
+    "theta_max": "highest theta sent to the plant (inf: none); must be > theta_min",
+    "slew_rate": "largest |d theta / dt| sent to the plant, in 1/s (> 0; inf: none)",
 }
+# May change while running: gains and limits. The rest shapes the state or its meaning.
+LIVE_PARAMETERS = (
+    "gamma", "delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime", "lambda_prime",
+    "k", "omega_h", "omega_l", "decay_rate", "decay_exponent", "kalman_q", "kalman_r",
+    "theta_min", "theta_max", "slew_rate", "a0", "theta_hat0", "eta0", "xi0", "kalman_p0",
+)
 
 
 class ConfigError(ValueError):
@@ -72,6 +81,15 @@ def _finite(name: str, value: Any) -> float:
         raise ConfigError(f"parameter '{name}' = {value!r} has the wrong type: must be a number")
     value = float(value)
     _require(name, value, "a finite number", math.isfinite(value))
+    return value
+
+
+def _limit(name: str, value: Any) -> float:
+    """A number that may be infinite (no limit) but not NaN."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"parameter '{name}' = {value!r} has the wrong type: must be a number")
+    value = float(value)
+    _require(name, value, "a number or +-inf (not NaN)", not math.isnan(value))
     return value
 
 
@@ -138,6 +156,9 @@ class EscConfig:
     goal: str = "maximize"
     decay_shape: str = "linear"
     decay_exponent: float = 1.0
+    theta_min: float = -math.inf
+    theta_max: float = math.inf
+    slew_rate: float = math.inf
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -166,6 +187,12 @@ class EscConfig:
         if self.scheme in ("scheme1", "scheme2", "classical"):
             checked["omega_h"] = _positive("omega_h", self.omega_h)
             checked["omega_l"] = _positive("omega_l", self.omega_l)
+        checked["theta_min"] = _limit("theta_min", self.theta_min)
+        checked["theta_max"] = _limit("theta_max", self.theta_max)
+        _require("theta_max", self.theta_max, f"> theta_min = {checked['theta_min']!r}",
+                 checked["theta_max"] > checked["theta_min"])
+        checked["slew_rate"] = _limit("slew_rate", self.slew_rate)
+        _require("slew_rate", self.slew_rate, "> 0 (inf: no limit)", checked["slew_rate"] > 0)
         for name, value in checked.items():
             object.__setattr__(self, name, value)
         if not isinstance(self.kalman, KalmanConfig):

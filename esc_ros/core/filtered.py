@@ -27,6 +27,11 @@ class FilteredEsc(EscController):
         self._high_pass = FirstOrderLag(config.omega_h)
         self._low_pass = FirstOrderLag(config.omega_l)
 
+    def reconfigure(self, config: EscConfig) -> None:
+        super().reconfigure(config)
+        self._high_pass = FirstOrderLag(config.omega_h)
+        self._low_pass = FirstOrderLag(config.omega_l)
+
     def _integrate(self, tau: float, dt: float, y: float) -> None:
         s = self.state
         y = self._sign * y
@@ -35,14 +40,16 @@ class FilteredEsc(EscController):
         if self.demodulate_with_amplitude:
             demodulated *= s.amplitude
         gain, weight_old, weight_input = self._low_pass.coefficients(dt)
-        s.theta_hat += self.config.k * (s.xi * weight_old + demodulated * weight_input)
+        s.theta_hat += self._unwound(
+            self.config.k * (s.xi * weight_old + demodulated * weight_input))
         s.xi += gain * (demodulated - s.xi)
-        self._update_amplitude(dt, y)
+        measure = self._gradient_measure(dt, y)
+        if not s.windup:  # a clamped plant does not see the dither: do not shrink it
+            self._update_amplitude(dt, measure)
 
-    def _update_amplitude(self, dt: float, y: float) -> None:
+    def _update_amplitude(self, dt: float, measure: float) -> None:
         """Eqs. (12)/(13): a' = -lambda g(a) exp(-gamma m), with m held over the interval."""
         s = self.state
-        measure = self._gradient_measure(dt, y)
         rate = self.config.decay_rate * math.exp(-self.config.gamma * measure)
         s.amplitude = decay_amplitude(s.amplitude, rate, dt, self.config.decay_exponent)
 

@@ -71,6 +71,17 @@ class GradientEstimator:
         self._measurement[0, 0] = amplitude
         self._filter.update(y, R=self._noise, H=self._measurement)
 
+    def rotate(self, angle: float) -> None:
+        """Turn the (psi1, psi2) estimate and its covariance by ``angle`` radians."""
+        rotation = rotation_transition(1.0, angle)
+        self._filter.x = rotation @ self._filter.x
+        self._filter.P = rotation @ self._filter.P @ rotation.T
+
+    def reconfigure(self, config: KalmanConfig) -> None:
+        """New noise densities from the next sample on; the estimate is kept."""
+        self._config = config
+        self._cached_dt = -1.0
+
     def get_state(self) -> dict[str, list]:
         return {"mean": self._filter.x.ravel().tolist(), "covariance": self._filter.P.tolist()}
 

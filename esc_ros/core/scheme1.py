@@ -28,6 +28,19 @@ class Scheme1(FilteredEsc):
         self.state.gradient_estimate = self.estimator.magnitude
         return self.state.gradient_estimate
 
+    def _restart_dither(self, phase: float) -> None:
+        # psi = (J' sin wt, J' cos wt): rotate the estimate to the dither's new phase 0
+        self.estimator.rotate(-phase)
+
+    def reconfigure(self, config: EscConfig) -> None:
+        super().reconfigure(config)
+        self.estimator.reconfigure(config.kalman)
+
+    def reset(self, keep_theta_hat: bool = False) -> None:
+        super().reset(keep_theta_hat)
+        self.estimator = GradientEstimator(self.config.omega, self.config.kalman)
+        self.state.gradient_estimate = self.estimator.magnitude
+
     def get_state(self) -> dict:
         return {**super().get_state(), "kalman": self.estimator.get_state()}
 

@@ -19,7 +19,9 @@ class Tan(EscController):
 
     def _integrate(self, tau: float, dt: float, y: float) -> None:
         s = self.state
-        s.theta_hat += self.config.k * self._sign * y * math.sin(self._omega * tau) * dt
-        s.amplitude = decay_amplitude(
-            s.amplitude, self.config.decay_rate, dt, self.config.decay_exponent
-        )
+        s.theta_hat += self._unwound(
+            self.config.k * self._sign * y * math.sin(self._omega * tau) * dt)
+        if not s.windup:
+            s.amplitude = decay_amplitude(
+                s.amplitude, self.config.decay_rate, dt, self.config.decay_exponent
+            )

@@ -1,0 +1,75 @@
+"""Controller checkpoints: the whole state in one JSON file, written atomically.
+
+A checkpoint holds every filter state, scheme-1's Kalman mean and covariance, the amplitude,
+the time origin, and the configuration it was made with. A restored controller resumes like
+after a hold (the dither restarts at phase 0), so theta continues from theta_hat without a
+new transient from theta_hat(0).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+from esc_ros.core.base import EscController
+
+FORMAT = "esc_ros-checkpoint"
+VERSION = 1
+MUST_MATCH = ("scheme", "omega", "goal")
+
+
+class CheckpointError(ValueError):
+    """The checkpoint is unreadable or belongs to a different controller."""
+
+
+def save_checkpoint(path: str | os.PathLike, controller: EscController) -> None:
+    """Write to a temporary file in the same folder, fsync, then rename over ``path``."""
+    path = Path(path)
+    document = {"format": FORMAT, "version": VERSION, "config": controller.config.to_params(),
+                "state": controller.get_state()}
+    text = json.dumps(document, allow_nan=True)
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(descriptor, "w") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: str | os.PathLike, controller: EscController) -> None:
+    """Restore ``controller`` from ``path``; CheckpointError (state untouched) if unusable."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise CheckpointError(f"state_file {path}: cannot be read ({error})") from None
+    if not isinstance(document, dict) or document.get("format") != FORMAT:
+        raise CheckpointError(f"state_file {path}: not an esc_ros checkpoint")
+    if document.get("version") != VERSION:
+        raise CheckpointError(f"state_file {path}: version {document.get('version')!r}, "
+                              f"this controller reads version {VERSION}")
+    saved = document.get("config", {})
+    for name in MUST_MATCH:
+        if saved.get(name) != getattr(controller.config, name):
+            raise CheckpointError(
+                f"state_file {path}: made by a controller with {name} = {saved.get(name)!r}, "
+                f"this one has {name} = {getattr(controller.config, name)!r}"
+            )
+    before = controller.get_state()
+    try:
+        state = dict(document["state"])
+        for key in ("theta_hat", "amplitude", "eta", "xi", "theta"):
+            if not math.isfinite(state[key]):
+                raise ValueError(f"{key} is not finite")
+        controller.set_state(state)
+    except (KeyError, TypeError, ValueError) as error:
+        controller.set_state(before)
+        raise CheckpointError(f"state_file {path}: incompatible state ({error})") from None
+    controller.hold()  # resume bumplessly at the next sample

@@ -1,0 +1,127 @@
+"""Limits, anti-windup, hold/resume, live reconfiguration and checkpoints of the core."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import PAPER
+
+from esc_ros.core import EscConfig, make_controller
+from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from esc_ros.params import node_params, shipped_params_file
+from esc_ros.simulation import run, step_times
+from plant_sim import ExamplePlant, example_objective
+
+
+def _config(scheme="scheme2", **overrides) -> EscConfig:
+    params = node_params(shipped_params_file(1, scheme), "controller")
+    return EscConfig.from_params({**params, **overrides})
+
+
+def _run(controller, duration, start=0.0, plant=None):
+    plant = plant or ExamplePlant(example_objective(1))
+    rows = []
+    run(controller, plant, (start * 1e9 + t for t in step_times(0.1, duration)),
+        lambda s: rows.append((s.t_ns / 1e9, s.signals.theta, s.signals.theta_hat,
+                               s.signals.amplitude)))
+    return np.array(rows).T
+
+
+def test_theta_never_exceeds_theta_max_and_theta_hat_does_not_wind_up():
+    theta_max = 0.5  # below theta* = 0.87577: the optimum is out of reach
+    controller = make_controller(_config(theta_max=theta_max))
+    t, theta, theta_hat, amplitude = _run(controller, 6000.0)
+    assert theta.max() <= theta_max
+    # Without anti-windup theta_hat would integrate towards theta* and beyond the limit.
+    assert theta_hat.max() < theta_max + 0.05
+    unlimited = _run(make_controller(_config()), 6000.0)
+    assert unlimited[2][-1] == pytest.approx(PAPER[1]["theta_star"], rel=0.01)
+
+
+def test_slew_rate_bounds_every_step():
+    controller = make_controller(_config(slew_rate=0.01))
+    t, theta, *_ = _run(controller, 500.0)
+    assert np.max(np.abs(np.diff(theta)) / np.diff(t)) <= 0.01 + 1e-12
+
+
+def test_hold_stops_the_dither_and_resume_is_bumpless():
+    controller = make_controller(_config())
+    j = example_objective(1)
+    for k in range(3000):
+        controller.step(0.1 * k, j(controller.state.theta))
+    frozen = controller.get_state()
+    held = controller.hold()
+    assert held == frozen["theta_hat"]
+    theta = controller.step(300.0 + 20.0, j(held))  # after 20 s without samples
+    assert theta == pytest.approx(frozen["theta_hat"], abs=1e-12)  # dither restarts at 0
+    assert controller.state.amplitude == frozen["amplitude"]  # nothing decayed in the gap
+    following = controller.step(320.1, j(theta))
+    assert abs(following - theta) < 0.02  # leaves theta_hat smoothly
+
+
+def test_live_gain_change_does_not_move_theta():
+    controller = make_controller(_config())
+    j = example_objective(1)
+    for k in range(1000):
+        controller.step(0.1 * k, j(controller.state.theta))
+    before = controller.state.theta
+    controller.reconfigure(_config(k_prime=30.0, lambda_prime=2.0))
+    assert controller.state.theta == before
+    assert controller.config.k == pytest.approx(0.1 * 0.02 * 30.0)
+    with pytest.raises(ValueError, match="'omega' cannot change"):
+        controller.reconfigure(_config(omega=0.2))
+
+
+@pytest.mark.parametrize("scheme", ["scheme1", "scheme2"])
+def test_checkpoint_restores_the_whole_state(tmp_path, scheme):
+    path = tmp_path / "state.json"
+    original = make_controller(_config(scheme))
+    _run(original, 2000.0)
+    save_checkpoint(path, original)
+    restored = make_controller(_config(scheme))
+    load_checkpoint(path, restored)
+    assert restored.state.theta_hat == original.state.theta_hat
+    assert restored.state.amplitude == original.state.amplitude
+    if scheme == "scheme1":
+        saved = json.loads(path.read_text())["state"]["kalman"]
+        assert np.asarray(saved["covariance"]).shape == (3, 3)
+    # the restored controller finishes the run like the uninterrupted one
+    _run(original, 8000.0, start=2000.1)
+    _, _, theta_hat, _ = _run(restored, 8000.0, start=2000.1)
+    assert theta_hat[-1] == pytest.approx(PAPER[1]["theta_star"], rel=0.0005)
+    assert abs(theta_hat[-1] - original.state.theta_hat) < 1e-3
+
+
+def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
+    controller = make_controller(_config())
+    path = tmp_path / "state.json"
+    path.write_text("{not json")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_checkpoint(path, controller)
+    save_checkpoint(path, make_controller(_config("scheme1")))
+    with pytest.raises(CheckpointError, match="scheme = 'scheme1', this one has scheme = "
+                                              "'scheme2'"):
+        load_checkpoint(path, controller)
+    document = json.loads(path.read_text())
+    document["config"]["scheme"] = "scheme2"
+    document["state"]["theta_hat"] = math.nan
+    path.write_text(json.dumps(document))
+    before = controller.get_state()
+    with pytest.raises(CheckpointError, match="incompatible state"):
+        load_checkpoint(path, controller)
+    assert controller.get_state() == before
+
+
+def test_limits_are_validated():
+    from esc_ros.core import ConfigError
+
+    with pytest.raises(ConfigError, match="'theta_max' = 0.0 is out of range: must be > "
+                                          "theta_min = 1.0"):
+        _config(theta_min=1.0, theta_max=0.0)
+    with pytest.raises(ConfigError, match="'slew_rate' = 0.0"):
+        _config(slew_rate=0.0)
+    with pytest.raises(ConfigError, match="'theta_min' = nan"):
+        _config(theta_min=math.nan)
