@@ -36,6 +36,7 @@ def _finish(processes, timeout=120.0):
     recorder, controller, plant = processes
     try:
         assert plant.wait(timeout) == 0, plant.output()
+        assert controller.stop() == 0, controller.output()  # its /diagnostics keep coming
         assert recorder.wait(30.0) == 0, recorder.output()
     finally:
         _stop(processes)
@@ -147,10 +148,16 @@ def test_two_namespaced_pairs_do_not_interfere(tmp_path, ros_env):
     except BaseException:
         _stop(pair_a)
         raise
-    try:
-        _finish(pair_a)
+    try:  # both plants first: each controller's /diagnostics reach both recorders
+        for _recorder, _controller, plant in (pair_a, pair_b):
+            assert plant.wait(120.0) == 0, plant.output()
+        for pair in (pair_a, pair_b):
+            assert pair[1].stop() == 0, pair[1].output()
+        for pair in (pair_a, pair_b):
+            assert pair[0].wait(30.0) == 0, pair[0].output()
     finally:
-        _finish(pair_b)
+        _stop(pair_a)
+        _stop(pair_b)
     steps = int(duration / 0.1) + 1
     for out, scheme, ns in ((out_a, "scheme2", "a"), (out_b, "tan", "b")):
         recorded = _rosbags_float64(out)

@@ -8,10 +8,11 @@ sample integrates the scheme's equations over dt = t - t_previous with y held (s
 Safety for a real plant: theta is clamped to [theta_min, theta_max] and its rate to
 ``slew_rate``. While the output is clamped, theta_hat does not integrate in the direction that
 would wind it further and the amplitude does not decay (anti-windup), since the plant is not
-seeing the dither the estimate assumes; theta_hat itself stays within the limits too. ``hold()`` sends theta_hat with the dither stopped and
-freezes the state (stale input, disabled); the next sample resumes bumplessly: it starts the
-dither again at phase 0 instead of integrating over the gap, so theta leaves theta_hat
-smoothly. A restored checkpoint resumes the same way.
+seeing the dither the estimate assumes; theta_hat itself stays within the limits too.
+``hold()`` sends theta_hat with the dither stopped and freezes the state (stale input,
+disabled); the next sample resumes bumplessly: it starts the dither again at phase 0 instead
+of integrating over the gap, so theta leaves theta_hat smoothly. A restored checkpoint
+resumes the same way.
 """
 
 from __future__ import annotations

@@ -8,28 +8,76 @@ the plant) or integrate the same sample twice (timer faster), and add up to one 
 
 With ``use_sim_time`` the time is the ``/clock`` time. A sample that arrives before the clock
 has moved past the previous sample (its ``/clock`` tick is still in flight) is held, the newest
-one only, and taken as soon as the clock advances; it is not integrated over a zero interval.
+one only, and taken as soon as the clock advances; a held sample that a newer one replaces is
+counted as rejected.
+
+Running on a real plant:
+* NaN/Inf samples change nothing; they are counted and logged at a throttled rate.
+* No valid sample for ``input_timeout`` wall seconds: theta is held at theta_hat, the state
+  frozen, WARN on /diagnostics; the next sample resumes bumplessly.
+* ``~/enable`` (std_srvs/SetBool): disabled holds theta at theta_hat the same way.
+* ``~/reset`` (std_srvs/Trigger): back to the initial state (``reset_keeps_theta_hat``).
+* Parameters are validated by the core when set live; a refused change names the parameter
+  and its range, and the node keeps its old values. Accepted gains apply at the next sample.
+* ``state_file``: the whole state is saved atomically every ``checkpoint_interval`` s and at
+  shutdown, and restored at start; a bad file stops the node unless ``start_fresh_on_bad_state``.
+* /diagnostics (diagnostic_msgs/DiagnosticArray) about once a second.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import re
+import sys
+import time
+from pathlib import Path
 
-from rclpy.clock import JumpThreshold
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType, JumpThreshold
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from std_msgs.msg import Float64, String
+from std_srvs.srv import SetBool, Trigger
 
 from esc_ros.core import ConfigError, EscConfig, SampleRejected, make_controller
-from esc_ros.core.config import PARAMETER_DESCRIPTIONS
+from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from esc_ros.core.config import LIVE_PARAMETERS, PARAMETER_DESCRIPTIONS
 from esc_ros.nodes.common import (
     DATA_QOS,
     LATCHED_QOS,
     NodeStartupError,
-    declare_parameters,
+    log_final,
     run_node,
 )
 from esc_ros.topics import CONTROLLER_SIGNALS
+
+NODE_PARAMETERS = {
+    "input_timeout": ("wall seconds without a valid y before theta is held (> 0)", 5.0),
+    "state_file": ("checkpoint file to restore at start and save to ('' : none)", ""),
+    "checkpoint_interval": ("wall seconds between checkpoints (> 0)", 5.0),
+    "start_fresh_on_bad_state": ("start from the initial state if state_file is unusable", False),
+    "reset_keeps_theta_hat": ("~/reset keeps the current theta_hat", False),
+    "converged_amplitude": ("diagnostics report converged below this amplitude (>= 0)", 1e-3),
+}
+POSITIVE = {"omega", "a0", "delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime",
+            "lambda_prime", "k", "omega_h", "omega_l", "decay_rate", "kalman_r", "kalman_p0",
+            "slew_rate", "input_timeout", "checkpoint_interval"}
+NON_NEGATIVE = {"gamma", "converged_amplitude"}
+DIAGNOSTIC_PERIOD_S = 1.0
+
+
+def _descriptor(name: str, description: str, read_only: bool) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=description, dynamic_typing=True,
+                                     read_only=read_only)
+    if name in POSITIVE or name in NON_NEGATIVE:
+        # rclpy's ranges are closed: 0 passes here and the core refuses it with "> 0"
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=0.0, to_value=sys.float_info.max)]
+    return descriptor
 
 
 class ControllerNode(Node):
@@ -37,17 +85,22 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        params = declare_parameters(self, PARAMETER_DESCRIPTIONS)
+        self._core_params = self._declare()
+        self._settings = {name: self.get_parameter(name).value for name in NODE_PARAMETERS}
         try:
-            self.config = EscConfig.from_params(params)
+            self.config = EscConfig.from_params(self._core_params)
+            self._check_settings(self._settings)
         except ConfigError as error:
             raise NodeStartupError(str(error)) from None
         self.controller = make_controller(self.config)
-        self.samples_received = 0
-        self.samples_rejected = 0
-        self.samples_held = 0
+        self.samples_received = self.samples_rejected = 0
+        self.enabled, self.held, self.clamped_samples = True, False, 0
         self._last_ns: int | None = None
         self._held_y: float | None = None
+        self._last_valid = time.monotonic()
+        self._state_file = Path(self._settings["state_file"]) if self._settings["state_file"] \
+            else None
+        self._restore()
 
         self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
         self._theta_message = Float64()
@@ -57,24 +110,105 @@ class ControllerNode(Node):
             if name != "gradient_estimate" or self.config.scheme == "scheme1"
         ]
         self._config_pub = self.create_publisher(String, "~/config", LATCHED_QOS)
-        self._config_pub.publish(String(data=json.dumps(self.config.to_params())))
+        self._publish_config()
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_jump = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None,
                           on_clock_change=False),
             post_callback=self._on_clock_advanced,
         )
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(SetBool, "~/enable", self._on_enable)
+        wall = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.1, self._watch_input, clock=wall)
+        self.create_timer(DIAGNOSTIC_PERIOD_S, self._publish_diagnostics, clock=wall)
+        if self._state_file is not None:
+            self.create_timer(self._settings["checkpoint_interval"], self._checkpoint,
+                              clock=wall)
         self.create_subscription(Float64, "y", self._on_y, DATA_QOS)
         self.get_logger().info(
             f"{self.config.scheme} ({self.config.goal}), w = {self.config.omega} rad/s, "
             f"a0 = {self.config.a0}, theta_hat0 = {self.config.theta_hat0}; one step per sample"
         )
 
+    # parameters -----------------------------------------------------------------------------
+    def _declare(self) -> dict:
+        values = {}
+        name = ""
+        try:
+            for name, description in PARAMETER_DESCRIPTIONS.items():
+                value = self.declare_parameter(
+                    name, None, _descriptor(name, description, name not in LIVE_PARAMETERS)
+                ).value
+                if value is not None:
+                    values[name] = list(value) if isinstance(value, (list, tuple)) else value
+            for name, (description, default) in NODE_PARAMETERS.items():
+                self.declare_parameter(name, default, _descriptor(
+                    name, description, name in ("state_file", "start_fresh_on_bad_state")))
+        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
+            # rclpy's own range check, before the core sees the value: say it the core's way
+            found = re.search(r"value \((.*?)\)", str(error))
+            value = found.group(1) if found else "?"
+            allowed = ">= 0" if name in NON_NEGATIVE else "> 0"
+            raise NodeStartupError(f"parameter '{name}' = {value} is out of range: must be "
+                                   f"{allowed}") from None
+        return values
+
+    @staticmethod
+    def _check_settings(settings: dict) -> None:
+        for name in ("input_timeout", "checkpoint_interval", "converged_amplitude"):
+            value = settings[name]
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
+                math.isfinite(value) and (value > 0 or name == "converged_amplitude" and
+                                          value >= 0)
+            if not ok:
+                allowed = ">= 0" if name == "converged_amplitude" else "> 0"
+                raise ConfigError(f"parameter '{name}' = {value!r} is out of range: must be "
+                                  f"a finite number {allowed}")
+        for name in ("start_fresh_on_bad_state", "reset_keeps_theta_hat"):
+            if not isinstance(settings[name], bool):
+                raise ConfigError(f"parameter '{name}' = {settings[name]!r} has the wrong "
+                                  "type: must be true or false")
+        if not isinstance(settings["state_file"], str):
+            raise ConfigError(f"parameter 'state_file' = {settings['state_file']!r}: must be "
+                              "a path (string)")
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        core = dict(self._core_params)
+        settings = dict(self._settings)
+        for parameter in parameters:
+            value = parameter.value
+            value = list(value) if isinstance(value, (list, tuple)) else value
+            if parameter.name in PARAMETER_DESCRIPTIONS:
+                core[parameter.name] = value
+            elif parameter.name in settings:
+                settings[parameter.name] = value
+        try:
+            config = EscConfig.from_params(core)
+            self._check_settings(settings)
+            self.controller.reconfigure(config)
+        except (ConfigError, ValueError) as error:
+            self.get_logger().warning(f"parameter change refused: {error}")
+            return SetParametersResult(successful=False, reason=str(error))
+        self.config, self._core_params, self._settings = config, core, settings
+        self._publish_config()
+        return SetParametersResult(successful=True)
+
+    def _publish_config(self) -> None:
+        self._config_pub.publish(String(data=json.dumps(self.config.to_params())))
+
+    # samples --------------------------------------------------------------------------------
     def _on_y(self, message: Float64) -> None:
         self.samples_received += 1
+        if not math.isfinite(message.data):
+            self._reject(f"y = {message.data!r} is not finite")
+            return
         now_ns = self.get_clock().now().nanoseconds
         if self._last_ns is not None and now_ns <= self._last_ns:
+            if self._held_y is not None:
+                self._reject("sample time does not advance (a newer sample replaced it)")
             self._held_y = message.data
-            self.samples_held += 1
             return
         self._take(now_ns, message.data)
 
@@ -83,14 +217,28 @@ class ControllerNode(Node):
             y, self._held_y = self._held_y, None
             self._take(self.get_clock().now().nanoseconds, y)
 
+    def _reject(self, reason: str) -> None:
+        self.samples_rejected += 1
+        self.get_logger().warning(f"sample rejected: {reason} ({self.samples_rejected} so far)",
+                                  throttle_duration_sec=5.0)
+
     def _take(self, t_ns: int, y: float) -> None:
+        self._last_valid = time.monotonic()
+        if not self.enabled:
+            return
+        if self.held:
+            self.held = False
+            self.get_logger().info("samples are back; resuming")
         try:
             theta = self.controller.step(t_ns / 1e9, y)
         except SampleRejected as error:
-            self.samples_rejected += 1
-            self.get_logger().warning(f"sample rejected: {error}", throttle_duration_sec=5.0)
+            self._reject(str(error))
             return
         self._last_ns = t_ns
+        self.clamped_samples += self.controller.state.windup != 0
+        self._publish(theta)
+
+    def _publish(self, theta: float) -> None:
         # Signals first: a recorder then receives all of step k before the plant's next tick.
         signals = self.controller.signals
         for field, publisher, message in self._signal_pubs:
@@ -98,6 +246,91 @@ class ControllerNode(Node):
             publisher.publish(message)
         self._theta_message.data = theta
         self._theta_pub.publish(self._theta_message)
+
+    def _watch_input(self) -> None:
+        stale = time.monotonic() - self._last_valid > self._settings["input_timeout"]
+        if stale and not self.held and self.enabled:
+            self.held = True
+            self.get_logger().warning(
+                f"no valid y for {self._settings['input_timeout']} s: holding theta at "
+                f"theta_hat = {self.controller.state.theta_hat:.6g}")
+            self._publish(self.controller.hold())
+
+    # services -------------------------------------------------------------------------------
+    def _on_reset(self, _request, response):
+        self.controller.reset(self._settings["reset_keeps_theta_hat"])
+        self._last_ns = None
+        response.success = True
+        response.message = f"reset; theta_hat = {self.controller.state.theta_hat:.6g}"
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_enable(self, request, response):
+        if request.data and not self.enabled:
+            self.enabled = True
+            response.message = "enabled; resuming from theta_hat"
+        elif not request.data and self.enabled:
+            self.enabled = False
+            self._publish(self.controller.hold())
+            response.message = f"disabled; theta held at {self.controller.state.theta:.6g}"
+        else:
+            response.message = "enabled" if self.enabled else "disabled"
+        response.success = True
+        self.get_logger().info(response.message)
+        return response
+
+    # diagnostics and checkpoints -------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        s = self.controller.state
+        stale_s = time.monotonic() - self._last_valid
+        converged = s.amplitude <= self._settings["converged_amplitude"]
+        if not self.enabled:
+            level, text = DiagnosticStatus.WARN, "disabled: theta held at theta_hat"
+        elif self.held:
+            level, text = DiagnosticStatus.WARN, f"stale input: no valid y for {stale_s:.1f} s"
+        elif self.samples_received == 0:
+            level, text = DiagnosticStatus.WARN, "waiting for the first y"
+        else:
+            level, text = DiagnosticStatus.OK, "converged" if converged else "seeking"
+        values = {
+            "scheme": self.config.scheme, "theta_hat": f"{s.theta_hat:.9g}",
+            "theta": f"{s.theta:.9g}", "amplitude": f"{s.amplitude:.6g}",
+            "samples_received": str(self.samples_received),
+            "samples_rejected": str(self.samples_rejected),
+            "stale_seconds": f"{stale_s:.2f}", "clamped": str(s.windup != 0).lower(),
+            "clamped_samples": str(self.clamped_samples),
+            "converged": str(converged).lower(), "enabled": str(self.enabled).lower(),
+        }
+        status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: ESC",
+                                  message=text, hardware_id=self.config.scheme,
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+    def _restore(self) -> None:
+        if self._state_file is None or not self._state_file.exists():
+            return
+        try:
+            load_checkpoint(self._state_file, self.controller)
+        except CheckpointError as error:
+            if not self._settings["start_fresh_on_bad_state"]:
+                raise NodeStartupError(f"{error} (set start_fresh_on_bad_state:=true to start "
+                                       "from the initial state instead)") from None
+            self.get_logger().warning(f"{error}; starting from the initial state")
+            return
+        s = self.controller.state
+        self.get_logger().info(f"restored {self._state_file}: theta_hat = {s.theta_hat:.6g}, "
+                               f"amplitude = {s.amplitude:.6g}")
+
+    def _checkpoint(self) -> None:
+        if self.controller.state.samples:
+            save_checkpoint(self._state_file, self.controller)
+
+    def close(self) -> None:
+        if self._state_file is not None and self.controller.state.samples:
+            save_checkpoint(self._state_file, self.controller)
+            log_final(self, f"saved {self._state_file}")
 
 
 def main(args: list[str] | None = None) -> int:
