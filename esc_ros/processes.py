@@ -104,6 +104,7 @@ def wait_all(processes: list[NodeProcess], timeout: float) -> bool:
 def start_lockstep_session(
     params_file: Path, out: Path, env: dict[str, str], logs: Path, duration: float,
     namespace: str = "", plant_args: tuple[str, ...] = (), recorder_args: tuple[str, ...] = (),
+    controller_args: tuple[str, ...] = (),
 ) -> list[NodeProcess]:
     """Recorder, controller and lockstep plant; returns them as [recorder, controller, plant].
 
@@ -120,8 +121,8 @@ def start_lockstep_session(
                      "-p", "idle_timeout:=2.0", *recorder_args], env,
         logs / f"recorder_{tag}.log")
     controller = NodeProcess(
-        "controller", [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true"],
-        env, logs / f"controller_{tag}.log")
+        "controller", [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true",
+                       *controller_args], env, logs / f"controller_{tag}.log")
     try:
         recorder.wait_for_output(f"matched {prefix}/theta\n",
                                  f"matched {prefix}/controller/theta_hat\n", timeout=60.0)

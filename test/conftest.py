@@ -72,6 +72,22 @@ def paper_run(example: int, scheme: str, dt: float = 0.1) -> Trajectory:
     return simulate(example, scheme, dt=dt)
 
 
+FAULT_TABLE: list[tuple[str, str, str, str]] = []
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The fault suite's summary table (issue: faults, bad input and safety limits)."""
+    if not FAULT_TABLE:
+        return
+    terminalreporter.section("fault summary")
+    header = ("fault", "expected", "observed", "messages lost")
+    rows = [header, *FAULT_TABLE]
+    widths = [max(len(row[i]) for row in rows) for i in range(4)]
+    for row in rows:
+        cells = (cell.ljust(width) for cell, width in zip(row, widths, strict=True))
+        terminalreporter.write_line(" | ".join(cells))
+
+
 @pytest.fixture(autouse=True)
 def no_process_outlives_its_test():
     """A failing test must not leave nodes running into the next one (or into CI's end)."""

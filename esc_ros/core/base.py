@@ -141,8 +141,9 @@ class EscController(ABC):
 
     def reset(self, keep_theta_hat: bool = False) -> None:
         """Back to the initial state (optionally keeping theta_hat); the dither restarts."""
-        theta_hat = self.state.theta_hat
+        theta_hat, t_last = self.state.theta_hat, self.state.t_last
         self.state = self.initial_state(self.config)
+        self.state.t_last = t_last  # time still only goes forward
         if keep_theta_hat:
             self.state.theta_hat = self.state.theta = theta_hat
 

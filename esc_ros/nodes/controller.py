@@ -101,6 +101,8 @@ class ControllerNode(Node):
         self._state_file = Path(self._settings["state_file"]) if self._settings["state_file"] \
             else None
         self._restore()
+        if self.controller.state.t_last is not None:  # a restored run: time must go on
+            self._last_ns = round(self.controller.state.t_last * 1e9)
 
         self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
         self._theta_message = Float64()
@@ -259,7 +261,6 @@ class ControllerNode(Node):
     # services -------------------------------------------------------------------------------
     def _on_reset(self, _request, response):
         self.controller.reset(self._settings["reset_keeps_theta_hat"])
-        self._last_ns = None
         response.success = True
         response.message = f"reset; theta_hat = {self.controller.state.theta_hat:.6g}"
         self.get_logger().info(response.message)

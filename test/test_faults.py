@@ -1,0 +1,277 @@
+"""Faults on a running controller, as separate processes over DDS (loopback, own domain).
+
+Each test adds a row to the fault summary table printed at the end of the run
+(fault, expected, observed, messages lost).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from conftest import FAULT_TABLE, PAPER
+from ros_probe import Probe
+
+from esc_ros.params import shipped_params_file
+from esc_ros.processes import NodeProcess, start_lockstep_session
+from esc_ros.recording.reader import read_run
+from plant_sim import example_objective
+
+SCHEME2 = shipped_params_file(1, "scheme2")
+FAST = ["-p", "scheme:=scheme2", "-p", "omega:=2.0", "-p", "k:=1.0", "-p", "omega_h:=0.5",
+        "-p", "omega_l:=0.5", "-p", "decay_rate:=0.05", "-p", "gamma:=2.0", "-p", "a0:=0.4",
+        "-p", "theta_hat0:=0.0"]
+
+
+@pytest.fixture
+def probe(ros_env):
+    probe = Probe(ros_env)
+    yield probe
+    probe.close()
+
+
+def _latest(probe: Probe, key: str) -> str | None:
+    return probe.diagnostics[-1].get(key) if probe.diagnostics else None
+
+
+def test_nan_inf_bursts_and_frozen_time_change_nothing(tmp_path, ros_env, probe):
+    controller = NodeProcess("controller", FAST, ros_env, tmp_path / "c.log")
+    try:
+        probe.wait_connected()
+        j = example_objective(1)
+        for _ in range(20):
+            probe.publish_y(j(0.5))
+            probe.spin(0.02)
+        assert probe.wait_for(lambda: len(probe.thetas) == 20)
+        probe.wait_for(lambda: _latest(probe, "samples_received") == "20", 5)
+        theta_hat = float(_latest(probe, "theta_hat"))
+        for value in [math.nan, math.inf, -math.inf] * 10:
+            probe.publish_y(value)
+        assert probe.wait_for(lambda: _latest(probe, "samples_rejected") == "30", 10)
+        assert len(probe.thetas) == 20  # nothing was answered
+        assert float(_latest(probe, "theta_hat")) == theta_hat  # no state change
+        probe.publish_y(j(0.5))
+        assert probe.wait_for(lambda: len(probe.thetas) == 21)
+    finally:
+        controller.stop()
+    FAULT_TABLE.append(("30 NaN/Inf samples", "rejected, counted, no state change",
+                        "30 rejected, theta_hat unchanged", "0"))
+
+    # the same controller on a /clock that does not advance
+    controller = NodeProcess("controller", [*FAST, "-p", "use_sim_time:=true"], ros_env,
+                             tmp_path / "c2.log")
+    try:
+        probe.thetas.clear()
+        probe.diagnostics.clear()
+        probe.wait_connected()
+        probe.publish_clock(5 * 10**9)
+        probe.spin(0.3)
+        for _ in range(10):
+            probe.publish_y(j(0.5))
+            probe.spin(0.02)
+        assert probe.wait_for(lambda: _latest(probe, "samples_received") == "10", 10)
+        assert len(probe.thetas) == 1  # the first sample only; the time never advanced
+        assert _latest(probe, "samples_rejected") == "8"  # the 9th waits for the clock
+        probe.publish_clock(6 * 10**9)
+        assert probe.wait_for(lambda: len(probe.thetas) == 2)  # ...and is taken at t = 6 s
+    finally:
+        controller.stop()
+    FAULT_TABLE.append(("10 samples at one /clock time", "first taken, rest not integrated",
+                        "1 taken, 8 rejected, 1 taken when the clock moved", "0"))
+
+
+def test_enable_and_reset_services(tmp_path, ros_env, probe):
+    controller = NodeProcess("controller", [*FAST, "-p", "reset_keeps_theta_hat:=true"],
+                             ros_env, tmp_path / "c.log")
+    try:
+        probe.wait_connected()
+        j = lambda th: 1.0 + 4.0 * th - th * th  # noqa: E731  (max at 2)
+        theta = 0.0
+        for _ in range(300):
+            probe.publish_y(j(theta))
+            probe.spin(0.01)
+            theta = probe.thetas[-1] if probe.thetas else theta
+        response = probe.enable(False)
+        assert response.success and "disabled" in response.message
+        probe.spin(0.3)
+        held = probe.thetas[-1]
+        assert held == pytest.approx(probe.theta_hats[-1])  # dither stopped at theta_hat
+        count = len(probe.thetas)
+        for _ in range(20):
+            probe.publish_y(j(theta))
+            probe.spin(0.01)
+        assert len(probe.thetas) == count  # disabled: samples do nothing
+        assert probe.enable(True).success
+        probe.publish_y(j(held))
+        assert probe.wait_for(lambda: len(probe.thetas) == count + 1)
+        assert probe.thetas[-1] == pytest.approx(held, abs=1e-12)  # bumpless
+        assert probe.reset().success
+        probe.publish_y(j(held))
+        assert probe.wait_for(lambda: len(probe.thetas) == count + 2)
+        assert probe.thetas[-1] == pytest.approx(held, abs=1e-12)  # reset kept theta_hat
+    finally:
+        controller.stop()
+    FAULT_TABLE.append(("~/enable false, then true", "hold at theta_hat, bumpless resume",
+                        "held, 20 samples ignored, resumed at the held theta", "0"))
+
+
+def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
+    plant_args = ["-p", "model:=static_map", "-p", "polynomial:=[1.0, 4.0, -1.0]",
+                  "-p", "lag_tau:=0.05", "-p", "dt:=0.02", "-p", "mode:=realtime"]
+    controller = NodeProcess("controller", [*FAST, "-p", "input_timeout:=1.0"], ros_env,
+                             tmp_path / "c.log")
+    plant = NodeProcess("plant", plant_args, ros_env, tmp_path / "p1.log")
+    try:
+        probe.spin(8.0)
+        before = float(_latest(probe, "theta_hat"))
+        plant.kill()
+        killed = len(probe.thetas)
+        probe.spin(20.0)
+        stale = [d for d in probe.diagnostics if d["message"].startswith("stale input")]
+        assert stale and stale[-1]["level"] == 1  # WARN
+        assert float(stale[-1]["stale_seconds"]) > 15.0
+        frozen = float(stale[-1]["theta_hat"])
+        assert len(probe.thetas) - killed <= 3  # answers in flight at the kill, then the hold
+        assert probe.thetas[-1] == pytest.approx(frozen)  # held at theta_hat, dither stopped
+        held_count = len(probe.thetas)
+        plant = NodeProcess("plant", plant_args, ros_env, tmp_path / "p2.log")
+        probe.spin(2.0)
+        resumed = probe.thetas[held_count:]
+        assert resumed and abs(resumed[0] - frozen) < 0.05  # no jump when samples return
+        probe.spin(18.0)
+        final = float(_latest(probe, "theta_hat"))
+        assert abs(final - 2.0) < 0.05, final
+        assert _latest(probe, "message") in ("seeking", "converged")
+    finally:
+        plant.stop()
+        controller.stop()
+    FAULT_TABLE.append(("plant killed 20 s, restarted", "hold + WARN stale, resume, converge",
+                        f"held at {frozen:.3f} (was {before:.3f}), theta_hat -> {final:.3f}",
+                        "none recorded (plant down)"))
+
+
+def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_env):
+    state = tmp_path / "controller_state.json"
+    out = tmp_path / "run.mcap"
+    controller_args = ("-p", f"state_file:={state}", "-p", "checkpoint_interval:=0.5")
+    processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 6000.0,
+                                       controller_args=controller_args)
+    recorder, controller, plant = processes
+    try:
+        time.sleep(6.0)
+        assert state.exists() and plant.running()
+        controller.process.send_signal(signal.SIGKILL)
+        controller.wait(10)
+        time.sleep(3.0)  # the plant waits, with a clear log
+        restarted = NodeProcess("controller", ["--params-file", str(SCHEME2), "-p",
+                                               "use_sim_time:=true", *controller_args],
+                                ros_env, tmp_path / "controller_restarted.log")
+        processes.append(restarted)
+        assert plant.wait(180) == 0, plant.output()
+        restarted.stop()
+        assert recorder.wait(30) == 0
+    finally:
+        for process in processes:
+            process.stop()
+    assert "a controller appeared; resending step" in plant.output()
+    assert "restored" in restarted.output()
+    run = read_run(out)
+    theta_hat = run["/controller/theta_hat"]
+    # No new transient from theta_hat(0) = -1: after the restart theta_hat stays near where
+    # the checkpoint left it, never back towards the start.
+    after = theta_hat.values[theta_hat.t > 2000.0]
+    assert after.min() > 0.5, after.min()
+    final = theta_hat.values[-1]
+    theta_star = PAPER[1]["theta_star"]
+    assert abs(final - theta_star) / theta_star < 0.001, final
+    steps = int(6000.0 / 0.1) + 1
+    lost = steps - len(np.unique(run["/y"].t_ns))
+    FAULT_TABLE.append(("controller SIGKILL, restarted with state_file",
+                        "continue from checkpoint, converge",
+                        f"resumed from the checkpoint, theta_hat(T) = {final:.5f} "
+                        f"(theta* {theta_star})", str(lost)))
+
+
+BAD_AT_START = [
+    ("omega", "-1.0", "must be > 0"),
+    ("omega", "0.0", "must be > 0"),
+    ("a0", "-0.5", "must be > 0"),
+    ("gamma", "-1.0", "must be >= 0"),
+    ("k", "'fast'", "wrong type"),
+    ("scheme", "bogus", "one of scheme1, scheme2, tan, classical"),
+    ("slew_rate", "0.0", "must be > 0"),
+    ("input_timeout", "0.0", "input_timeout"),
+]
+
+
+def test_bad_parameters_at_start_stop_the_node_with_one_line(tmp_path, ros_env):
+    processes = []
+    for index, (name, value, _allowed) in enumerate(BAD_AT_START):
+        pairs = [arg for arg in FAST[1::2] if not arg.startswith(f"{name}:=")]
+        args = [part for pair in pairs for part in ("-p", pair)]
+        processes.append(NodeProcess("controller", [*args, "-p", f"{name}:={value}"], ros_env,
+                                     tmp_path / f"c{index}.log"))
+    for process, (name, _value, allowed) in zip(processes, BAD_AT_START, strict=True):
+        assert process.wait(60) == 2, process.output()
+        output = process.output()
+        assert f"'{name}'" in output and allowed in output, output
+        assert "Traceback" not in output and len(output.strip().splitlines()) == 1
+    FAULT_TABLE.append(("bad parameters at start", "exit 2, one line naming it",
+                        f"{len(BAD_AT_START)} of {len(BAD_AT_START)} refused", "-"))
+
+
+BAD_LIVE = [
+    ("k", -1.0, "Min: 0.0"),  # rclpy's descriptor range
+    ("k", 0.0, "'k' = 0.0 is out of range: must be > 0"),
+    ("omega_h", math.nan, "Parameter omega_h out of range"),
+    ("gamma", "strong", "'gamma' = 'strong' has the wrong type"),
+    ("theta_max", math.nan, "'theta_max' = nan is out of range"),
+    ("slew_rate", 0.0, "'slew_rate' = 0.0"),
+    ("input_timeout", -1.0, "Min: 0.0"),
+    ("scheme", "scheme1", "read-only"),
+    ("omega", 0.5, "read-only"),
+]
+
+
+def test_bad_live_changes_are_refused_and_the_node_keeps_its_values(tmp_path, ros_env, probe):
+    controller = NodeProcess("controller", FAST, ros_env, tmp_path / "c.log")
+    try:
+        probe.wait_connected()
+        for name, value, reason in BAD_LIVE:
+            result = probe.set_parameter(name, value)
+            assert not result.successful, (name, value)
+            assert reason in result.reason, (name, value, result.reason)
+        assert probe.get_parameter("k") == 1.0
+        assert probe.get_parameter("scheme") == "scheme2"
+        accepted = probe.set_parameter("k", 2.0)
+        assert accepted.successful and probe.get_parameter("k") == 2.0
+        probe.publish_y(3.0)
+        assert probe.wait_for(lambda: len(probe.thetas) == 1)  # still running
+    finally:
+        controller.stop()
+    assert "Traceback" not in controller.output()
+    FAULT_TABLE.append(("bad live parameter changes", "refused with the range, old values kept",
+                        f"{len(BAD_LIVE)} of {len(BAD_LIVE)} refused; k still 1.0", "-"))
+
+
+def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
+    out = tmp_path / "clamped.mcap"
+    processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 3000.0,
+                                       controller_args=("-p", "theta_max:=0.5"))
+    recorder, controller, plant = processes
+    try:
+        assert plant.wait(120) == 0
+        controller.stop()
+        assert recorder.wait(30) == 0
+    finally:
+        for process in processes:
+            process.stop()
+    run = read_run(out)
+    theta, theta_hat = run["/theta"].values, run["/controller/theta_hat"].values
+    assert theta.max() <= 0.5 and theta_hat.max() <= 0.5
+    FAULT_TABLE.append(("theta_max = 0.5 < theta* = 0.876", "theta <= 0.5, no windup",
+                        f"max theta {theta.max():.4f}, max theta_hat {theta_hat.max():.4f}",
+                        "0"))
