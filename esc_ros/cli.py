@@ -256,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     fix.set_defaults(handler=salvage)
     for node in NODES:
         commands.add_parser(node, help=f"run the {node} node (ROS arguments after --ros-args)")
+    commands.add_parser("two-hosts", help="plant and controller in two network namespaces")
     return parser
 
 
@@ -273,6 +274,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in NODES:
         return run_node_command(argv[0], argv[1:])
+    if argv and argv[0] == "two-hosts":
+        from esc_ros.twohosts import main as two_hosts
+
+        return two_hosts(argv[1:])
     args = build_parser().parse_args(argv)
     if hasattr(args, "scheme"):
         args.scheme_given = args.scheme is not None

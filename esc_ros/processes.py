@@ -41,12 +41,14 @@ class NodeProcess:
     started: list[NodeProcess] = []
 
     def __init__(self, node: str, ros_args: list[str], env: dict[str, str],
-                 log_path: Path) -> None:
+                 log_path: Path, wrapper: list[str] | None = None) -> None:
+        """``wrapper`` prefixes the command (``ip netns exec NS`` for another host)."""
         self.node = node
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "esc_ros.cli", node, "--ros-args", *ros_args],
+            [*(wrapper or []), sys.executable, "-m", "esc_ros.cli", node, "--ros-args",
+             *ros_args],
             env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         )
         NodeProcess.started.append(self)

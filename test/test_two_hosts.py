@@ -1,0 +1,51 @@
+"""Plant on one host, controller and recorder on another: two namespaces and a veth pair.
+
+The namespaces and the pair are made by the test itself and removed even when it fails;
+discovery is limited to the two peers (LOCALHOST range + ROS_STATIC_PEERS).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import uuid
+
+import pytest
+from conftest import PAPER, simulate
+
+from esc_ros.recording.reader import read_run
+from esc_ros.twohosts import NamespaceUnavailable, run_two_hosts, veth_hosts
+
+
+def _namespaces_or_skip(prefix: str) -> None:
+    try:
+        with veth_hosts(prefix):
+            pass
+    except NamespaceUnavailable as error:
+        pytest.skip(f"network namespaces unavailable here: {error}")
+
+
+def _namespaces() -> str:
+    return subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+
+
+def test_example1_scheme2_across_two_hosts_converges_and_is_recorded(tmp_path):
+    prefix = f"t{uuid.uuid4().hex[:6]}"
+    _namespaces_or_skip(prefix)
+    out = tmp_path / "two_hosts.mcap"
+    duration = 3000.0
+    assert run_two_hosts(duration, out, prefix, tmp_path) == 0  # one y/theta/clock per step
+    assert prefix not in _namespaces()  # cleaned up
+    run = read_run(out)
+    theta_hat = run["/controller/theta_hat"].values[-1]
+    assert abs(theta_hat - PAPER[1]["theta_star"]) / PAPER[1]["theta_star"] < 0.01
+    assert abs(theta_hat - simulate(1, "scheme2", duration=duration).theta_hat[-1]) < 1e-9
+
+
+def test_namespaces_are_removed_when_the_run_fails(tmp_path):
+    prefix = f"f{uuid.uuid4().hex[:6]}"
+    _namespaces_or_skip(prefix)
+    with pytest.raises(RuntimeError, match="boom"):
+        with veth_hosts(prefix) as (plant_ns, controller_ns):
+            assert plant_ns in _namespaces() and controller_ns in _namespaces()
+            raise RuntimeError("boom")
+    assert prefix not in _namespaces()
