@@ -260,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-NODES = ("plant", "controller", "recorder", "player")
+NODES = ("plant", "controller", "recorder", "player", "relay")
 
 
 def run_node_command(node: str, ros_argv: list[str]) -> int:

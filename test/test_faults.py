@@ -275,3 +275,38 @@ def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
     FAULT_TABLE.append(("theta_max = 0.5 < theta* = 0.876", "theta <= 0.5, no windup",
                         f"max theta {theta.max():.4f}, max theta_hat {theta_hat.max():.4f}",
                         "0"))
+
+
+def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env):
+    out = tmp_path / "lossy.mcap"
+    recorder = NodeProcess("recorder", [
+        "-p", f"output:={out}", "-p",
+        "topics:=['upstream/y', 'y', 'theta', 'upstream/theta', 'controller/theta_hat']"],
+        ros_env, tmp_path / "recorder.log")
+    relay = NodeProcess("relay", ["-p", "loss:=0.05", "-p", "delay:=0.02", "-p", "seed:=5"],
+                        ros_env, tmp_path / "relay.log")
+    controller = NodeProcess("controller", [*FAST, "-p", "input_timeout:=1.0"], ros_env,
+                             tmp_path / "controller.log")
+    plant = NodeProcess("plant", ["-p", "model:=static_map", "-p", "polynomial:=[1.0, 4.0, -1.0]",
+                                  "-p", "lag_tau:=0.05", "-p", "dt:=0.02", "-p",
+                                  "mode:=realtime", "-r", "y:=upstream/y", "-r",
+                                  "theta:=upstream/theta"], ros_env, tmp_path / "plant.log")
+    processes = [recorder, relay, controller, plant]
+    try:
+        time.sleep(28.0)
+    finally:
+        for process in reversed(processes):
+            process.stop()
+    run = read_run(out)
+    counts = run.counts
+    y_lost = 1 - counts["/y"] / counts["/upstream/y"]
+    theta_lost = 1 - counts["/upstream/theta"] / counts["/theta"]
+    assert 0.02 < y_lost < 0.09 and 0.02 < theta_lost < 0.09, counts
+    final = run["/controller/theta_hat"].values[-1]
+    assert abs(final - 2.0) < 0.1, final
+    assert "relay counts" in relay.output()
+    FAULT_TABLE.append((
+        "5 % loss + 20 ms delay each way, realtime 50 Hz", "converges; counts show the loss",
+        f"theta_hat -> {final:.3f} (optimum 2)",
+        f"y {counts['/upstream/y'] - counts['/y']} of {counts['/upstream/y']}, theta "
+        f"{counts['/theta'] - counts['/upstream/theta']} of {counts['/theta']}"))

@@ -1,0 +1,84 @@
+"""Relay node: a lossy, slow link between a plant and a controller, for fault tests.
+
+The kernel here has no netem qdisc, so link faults are made in the application: the relay
+forwards ``upstream/y`` -> ``y`` (plant to controller) and ``theta`` -> ``upstream/theta``
+(controller to plant), drops each message with probability ``loss`` (seeded) and delivers the
+rest ``delay`` seconds later, in order. Start the plant with ``-r y:=upstream/y -r
+theta:=upstream/theta``.
+"""
+
+from __future__ import annotations
+
+import collections
+import random
+import time
+
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from esc_ros.nodes.common import (
+    DATA_QOS,
+    NodeStartupError,
+    declare_parameters,
+    log_final,
+    run_node,
+)
+
+PARAMETERS = {
+    "loss": "fraction of messages dropped, in [0, 1)",
+    "delay": "seconds each kept message is held back (>= 0)",
+    "seed": "seed of the drops",
+}
+DEFAULTS = {"loss": 0.0, "delay": 0.0, "seed": 0}
+ROUTES = (("upstream/y", "y"), ("theta", "upstream/theta"))
+
+
+class RelayNode(Node):
+    NAME = "relay"
+
+    def __init__(self) -> None:
+        super().__init__(self.NAME)
+        values = {**DEFAULTS, **declare_parameters(self, PARAMETERS, DEFAULTS,
+                                                   read_only=PARAMETERS)}
+        loss, delay = values["loss"], values["delay"]
+        if not isinstance(loss, (int, float)) or not 0.0 <= loss < 1.0:
+            raise NodeStartupError(f"parameter 'loss' = {loss!r} is out of range: must be in "
+                                   "[0, 1)")
+        if not isinstance(delay, (int, float)) or not delay >= 0.0:
+            raise NodeStartupError(f"parameter 'delay' = {delay!r} is out of range: must be "
+                                   ">= 0")
+        self._loss, self._delay = float(loss), float(delay)
+        self._random = random.Random(values["seed"])
+        self._queue: collections.deque = collections.deque()
+        self.counts = {source: {"forwarded": 0, "dropped": 0} for source, _ in ROUTES}
+        for source, target in ROUTES:
+            publisher = self.create_publisher(Float64, target, DATA_QOS)
+            self.create_subscription(
+                Float64, source,
+                lambda message, source=source, publisher=publisher:
+                    self._on_message(source, publisher, message), DATA_QOS)
+        self.create_timer(0.0005, self._deliver, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_message(self, source: str, publisher, message: Float64) -> None:
+        if self._random.random() < self._loss:
+            self.counts[source]["dropped"] += 1
+            return
+        self._queue.append((time.monotonic() + self._delay, source, publisher, message))
+
+    def _deliver(self) -> None:
+        now = time.monotonic()
+        while self._queue and self._queue[0][0] <= now:
+            _due, source, publisher, message = self._queue.popleft()
+            publisher.publish(message)
+            self.counts[source]["forwarded"] += 1
+
+    def close(self) -> None:
+        log_final(self, "relay counts: " + ", ".join(
+            f"{source} forwarded {c['forwarded']} dropped {c['dropped']}"
+            for source, c in self.counts.items()))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(RelayNode, args)
