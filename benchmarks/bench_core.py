@@ -67,19 +67,25 @@ def simulate_wall_time(scheme: str) -> float:
         return time.perf_counter() - started
 
 
-def main() -> None:
+def collect() -> list[tuple[str, str, str, str]]:
+    """Rows (what, figure, ratio to the baseline of this run, goal)."""
     baseline = scalar_scheme2_us_per_step()
-    print(f"{'what':44s} {'us/step':>9s} {'x scalar loop':>14s}")
-    print(f"{'scalar-Python scheme-2 loop (baseline)':44s} {baseline:9.2f} {1.0:14.2f}")
+    rows = [("scalar-Python scheme-2 loop (baseline)", f"{baseline:.2f} us/step", "1.00x", "")]
     for scheme in ("scheme2", "classical", "tan", "scheme1"):
         us = controller_us_per_step(scheme)
-        print(f"{'controller.step ' + scheme:44s} {us:9.2f} {us / baseline:14.2f}"
-              + (f"   ({us * 1e5 / 1e6:.2f} s per 100 000 steps)" if scheme == "scheme1" else ""))
+        figure = f"{us:.2f} us/step"
+        goal = "within 3x" if scheme == "scheme2" else ""
+        if scheme == "scheme1":
+            figure += f" ({us * 1e5 / 1e6:.2f} s per 100 000 steps)"
+            goal = "< 4 s per 100 000 steps"
+        rows.append((f"core step(), {scheme}", figure, f"{us / baseline:.2f}x", goal))
     for scheme in ("scheme2", "scheme1"):
         wall = simulate_wall_time(scheme)
-        print(f"esc_ros simulate Example-1 {scheme}, 10 000 s (100 001 steps, recorded): "
-              f"{wall:.1f} s wall")
+        rows.append((f"esc_ros simulate, 10 000 s Example-1 {scheme}, recorded",
+                     f"{wall:.1f} s wall", f"{wall * 1e6 / 100_001 / baseline:.1f}x", ""))
+    return rows
 
 
-if __name__ == "__main__":
-    main()
+def main() -> None:
+    for row in collect():
+        print(" | ".join(row))

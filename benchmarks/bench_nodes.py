@@ -8,6 +8,7 @@ recorder, full Example-1 with recording under 60 s.
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -30,15 +31,20 @@ def peak_rss_mb(pid: int) -> float:
     return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
 
 
-def pingpong(env: dict[str, str], count: int = 20000) -> float:
+def pingpong(env: dict[str, str], count: int = 10000, repeats: int = 3) -> float:
+    """Best of ``repeats`` runs: the baseline is the ceiling, so noise must not lower it."""
     echo = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), "echo"], env=env)
+    rates = []
     try:
-        out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), "ping", str(count)],
-                             env=env, capture_output=True, text=True, timeout=300).stdout
+        for _ in range(repeats):
+            out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), "ping",
+                                  str(count)], env=env, capture_output=True, text=True,
+                                 timeout=300).stdout
+            rates.append(float(out.split()[0]))
     finally:
         echo.terminate()
         echo.wait()
-    return float(out.split()[0])
+    return max(rates)
 
 
 def _steps_per_s(plant: NodeProcess) -> float:
@@ -73,25 +79,89 @@ def recorded_session(env, logs: Path, duration: float) -> tuple[float, float, di
     return _steps_per_s(plant), wall, peaks
 
 
-def main() -> None:
+REALTIME = re.compile(r"timer jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms; y->theta latency "
+                      r"p50 ([\d.]+) ms, p99 ([\d.]+) ms")
+FAST_CONTROLLER = ["-p", "scheme:=scheme2", "-p", "omega:=2.0", "-p", "k:=1.0", "-p",
+                   "omega_h:=0.5", "-p", "omega_l:=0.5", "-p", "decay_rate:=0.05", "-p",
+                   "gamma:=2.0"]
+
+
+def realtime(env, logs: Path, rate_hz: float, seconds: float = 10.0,
+             wrappers=(None, None), plant_env=None) -> tuple[float, float, float, float]:
+    """(jitter p50, p99, latency p50, p99) in ms of the realtime plant at ``rate_hz``."""
+    controller = NodeProcess("controller", FAST_CONTROLLER, env, logs / f"rc{rate_hz}.log",
+                             wrapper=wrappers[1])
+    time.sleep(2.0)
+    plant = NodeProcess("plant", ["-p", "model:=static_map", "-p",
+                                  "polynomial:=[1.0, 4.0, -1.0]", "-p", "mode:=realtime", "-p",
+                                  f"dt:={1.0 / rate_hz}", "-p", f"duration:={seconds}"],
+                        plant_env or env, logs / f"rp{rate_hz}.log", wrapper=wrappers[0])
+    plant.wait(seconds + 60)
+    controller.stop()
+    match = REALTIME.search(plant.output())
+    return tuple(float(v) for v in match.groups()) if match else (float("nan"),) * 4
+
+
+def _realtime_rows(label: str, figures) -> list[tuple[str, str, str, str]]:
+    rows = []
+    for rate, (j50, j99, l50, l99) in figures:
+        goal_j = "p99 <= 1 ms" if rate == 100 and "one host" in label else ""
+        rows.append((f"realtime {rate} Hz, {label}: timer jitter", f"p50 {j50:.3f} ms, "
+                     f"p99 {j99:.3f} ms", "", goal_j))
+        rows.append((f"realtime {rate} Hz, {label}: y->theta latency", f"p50 {l50:.3f} ms, "
+                     f"p99 {l99:.3f} ms", "", goal_j))
+    return rows
+
+
+def collect() -> list[tuple[str, str, str, str]]:
     env = local_ros_environment()
+    rows = []
     with tempfile.TemporaryDirectory() as folder:
         logs = Path(folder)
         baseline = pingpong(env)
-        print(f"raw rclpy ping-pong, 2 processes (events executor): {baseline:8.0f} round trips/s")
+        rows.append(("raw rclpy ping-pong, 2 processes (baseline)",
+                     f"{baseline:.0f} round trips/s", "1.00x", ""))
         pair = lockstep_pair(env, logs, 2000.0)
-        print(f"lockstep plant + controller:                       {pair:8.0f} steps/s "
-              f"({pair / baseline:.2f}x ping-pong)")
-        short_rate, short_wall, short_peaks = recorded_session(env, logs / "short", 1000.0)
-        print(f"lockstep + recorder (1 000 s):                     {short_rate:8.0f} steps/s "
-              f"({short_rate / baseline:.2f}x ping-pong)")
+        rows.append(("lockstep plant + controller", f"{pair:.0f} steps/s",
+                     f"{pair / baseline:.2f}x", ">= 0.8x"))
+        short_rate, _, short_peaks = recorded_session(env, logs / "short", 1000.0)
+        rows.append(("lockstep + recorder", f"{short_rate:.0f} steps/s",
+                     f"{short_rate / baseline:.2f}x", ">= 0.7x"))
         rate, wall, peaks = recorded_session(env, logs / "full", 10000.0)
-        print(f"full Example-1 demo, 10 000 s recorded:            {wall:8.1f} s wall "
-              f"({rate:.0f} steps/s, {rate / baseline:.2f}x ping-pong)")
-        print("peak memory (VmHWM, MB)     1 000 s run   10 000 s run")
+        rows.append(("full Example-1 demo, 10 000 s, recorded", f"{wall:.1f} s wall "
+                     f"({rate:.0f} steps/s)", f"{rate / baseline:.2f}x", "< 60 s"))
         for node in ("plant", "controller", "recorder"):
-            print(f"  {node:24s} {short_peaks[node]:11.1f} {peaks[node]:14.1f}")
+            rows.append((f"peak RSS {node}, 1 000 s vs 10 000 s run",
+                         f"{short_peaks[node]:.1f} MB vs {peaks[node]:.1f} MB", "", "flat"))
+        rows += _realtime_rows("one host", [(rate, realtime(env, logs, rate))
+                                            for rate in (100, 1000)])
+        rows += _veth_rows(logs)
+    return rows
 
 
-if __name__ == "__main__":
-    main()
+def _veth_rows(logs: Path) -> list[tuple[str, str, str, str]]:
+    from esc_ros.twohosts import (
+        CONTROLLER_ADDRESS,
+        PLANT_ADDRESS,
+        NamespaceUnavailable,
+        host_environment,
+        in_namespace,
+        veth_hosts,
+    )
+
+    try:
+        with veth_hosts(f"bench{os.getpid() % 1000}") as (plant_ns, controller_ns):
+            controller_env = host_environment(PLANT_ADDRESS)
+            plant_env = host_environment(CONTROLLER_ADDRESS,
+                                         int(controller_env["ROS_DOMAIN_ID"]))
+            wrappers = (in_namespace(plant_ns), in_namespace(controller_ns))
+            figures = [(rate, realtime(controller_env, logs, rate, wrappers=wrappers,
+                                       plant_env=plant_env)) for rate in (100, 1000)]
+    except NamespaceUnavailable as error:
+        return [("realtime across a veth pair", f"skipped: {error}", "", "")]
+    return _realtime_rows("across a veth pair", figures)
+
+
+def main() -> None:
+    for row in collect():
+        print(" | ".join(row))

@@ -63,10 +63,16 @@ class EscController(ABC):
     def __init__(self, config: EscConfig) -> None:
         if config.scheme != self.scheme:
             raise ValueError(f"{type(self).__name__} needs scheme {self.scheme!r}")
-        self.config = config
-        self._sign = config.sign
+        self._set_config(config)
         self._omega = config.omega
         self.state = self.initial_state(config)
+
+    def _set_config(self, config: EscConfig) -> None:
+        self.config = config
+        self._sign = config.sign
+        # most runs have no limits: then step() skips the clamping entirely
+        self._limited = math.isfinite(config.theta_min) or math.isfinite(config.theta_max) \
+            or math.isfinite(config.slew_rate)
 
     @staticmethod
     def initial_state(config: EscConfig) -> EscState:
@@ -100,13 +106,16 @@ class EscController(ABC):
             s.t_origin, s.resuming = t, False
         else:
             self._integrate(t - s.t_origin, dt, y)
-            # the integrator itself never leaves the range theta may take
-            s.theta_hat = min(max(s.theta_hat, self.config.theta_min), self.config.theta_max)
+            if self._limited:  # the integrator never leaves the range theta may take
+                s.theta_hat = min(max(s.theta_hat, self.config.theta_min), self.config.theta_max)
         s.t_last = t
         s.samples += 1
         raw = s.theta_hat + s.amplitude * math.sin(self._omega * (t - s.t_origin))
-        s.theta = self._limit(raw, dt)
-        s.windup = (s.theta < raw) - (s.theta > raw)
+        if self._limited:
+            s.theta = self._limit(raw, dt)
+            s.windup = (s.theta < raw) - (s.theta > raw)
+        else:
+            s.theta = raw
         return s.theta
 
     def _limit(self, theta: float, dt: float | None) -> float:
@@ -118,7 +127,8 @@ class EscController(ABC):
 
     def _unwound(self, increment: float) -> float:
         """Anti-windup: no theta_hat increment that pushes further into a clamped limit."""
-        return 0.0 if increment * self.state.windup > 0 else increment
+        windup = self.state.windup
+        return 0.0 if windup and increment * windup > 0 else increment
 
     def hold(self) -> float:
         """Stop the dither and freeze the state; returns theta = theta_hat (within limits)."""
@@ -137,7 +147,7 @@ class EscController(ABC):
         for name in ("scheme", "omega", "goal"):
             if getattr(config, name) != getattr(self.config, name):
                 raise ValueError(f"parameter '{name}' cannot change while running")
-        self.config = config
+        self._set_config(config)
 
     def reset(self, keep_theta_hat: bool = False) -> None:
         """Back to the initial state (optionally keeping theta_hat); the dither restarts."""

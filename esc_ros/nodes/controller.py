@@ -104,6 +104,7 @@ class ControllerNode(Node):
         if self.controller.state.t_last is not None:  # a restored run: time must go on
             self._last_ns = round(self.controller.state.t_last * 1e9)
 
+        self._signals_first = bool(self.get_parameter("use_sim_time").value)
         self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
         self._theta_message = Float64()
         self._signal_pubs = [
@@ -241,13 +242,18 @@ class ControllerNode(Node):
         self._publish(theta)
 
     def _publish(self, theta: float) -> None:
-        # Signals first: a recorder then receives all of step k before the plant's next tick.
+        # On sim time the signals go first, so all of step k is published before the plant's
+        # next /clock tick (a recorder stamps by that order); on the wall clock theta goes
+        # first, for the shortest y -> theta latency.
+        self._theta_message.data = theta
+        if not self._signals_first:
+            self._theta_pub.publish(self._theta_message)
         signals = self.controller.signals
         for field, publisher, message in self._signal_pubs:
             message.data = getattr(signals, field)
             publisher.publish(message)
-        self._theta_message.data = theta
-        self._theta_pub.publish(self._theta_message)
+        if self._signals_first:
+            self._theta_pub.publish(self._theta_message)
 
     def _watch_input(self) -> None:
         stale = time.monotonic() - self._last_valid > self._settings["input_timeout"]

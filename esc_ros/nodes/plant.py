@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
@@ -34,6 +35,7 @@ from esc_ros.simulation import seconds, to_nanoseconds
 from plant_sim.config import PARAMETER_DESCRIPTIONS, PlantConfig
 
 CLOCK_RESEND_S = 0.05
+STATS_SAMPLES = 100_000
 
 
 class PlantNode(Node):
@@ -78,7 +80,10 @@ class PlantNode(Node):
             self._clock_pub = self.create_publisher(Clock, "/clock", DATA_QOS)
             self.create_timer(0.01, self._watch, clock=self._wall)
         else:
-            self._last_tick = time.monotonic()
+            self._started = self._last_tick = time.monotonic()
+            self._intervals: deque[float] = deque(maxlen=STATS_SAMPLES)
+            self._latencies: deque[float] = deque(maxlen=STATS_SAMPLES)
+            self._y_sent_at: float | None = None
             self.create_timer(self.config.dt, self._realtime_tick, clock=self._wall)
         self.get_logger().info(
             f"{self.config.model} plant, {self.config.mode}, dt = {self.config.dt} s, "
@@ -148,6 +153,9 @@ class PlantNode(Node):
     def _on_theta(self, message: Float64) -> None:
         self._theta = message.data
         if self.config.mode != "lockstep":
+            if self._y_sent_at is not None:  # the first theta after a y answers it
+                self._latencies.append(time.monotonic() - self._y_sent_at)
+                self._y_sent_at = None
             return
         if not self._awaiting:
             self.get_logger().warning(
@@ -170,7 +178,22 @@ class PlantNode(Node):
         self._t_ns = self.step * self._dt_ns
         self._publish_sample()
 
+    def _realtime_statistics(self) -> str:
+        """Timer jitter (|interval - dt|) and y -> theta latency, p50/p99 in ms."""
+        def percentiles(values) -> str:
+            if not values:
+                return "no samples"
+            ordered = sorted(values)
+            pick = lambda q: 1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))]  # noqa: E731
+            return f"p50 {pick(0.5):.3f} ms, p99 {pick(0.99):.3f} ms"
+        jitter = [abs(interval - self.config.dt) for interval in list(self._intervals)[1:]]
+        return (f"realtime statistics: timer jitter {percentiles(jitter)}; "
+                f"y->theta latency {percentiles(self._latencies)} "
+                f"({len(self._latencies)} answered of {self.step} samples)")
+
     def _finish(self) -> None:
+        if self.config.mode == "realtime":
+            self.get_logger().info(self._realtime_statistics())
         elapsed = time.monotonic() - self._started
         self.get_logger().info(
             f"done: {self.step + 1} steps to t = {seconds(self._t_ns):.1f} s, "
@@ -187,10 +210,13 @@ class PlantNode(Node):
     def _realtime_tick(self) -> None:
         now = time.monotonic()
         elapsed, self._last_tick = now - self._last_tick, now
+        self._intervals.append(elapsed)
         output = self.plant.step(self._theta, elapsed)
         self._y_pub.publish(Float64(data=output.y))
+        self._y_sent_at = time.monotonic()
         self._u_pub.publish(Float64(data=output.u))
         self.step += 1
+        self._t_ns = self.step * self._dt_ns
         if self._end_ns and self.step * self._dt_ns >= self._end_ns:
             self._finish()
 
