@@ -28,7 +28,7 @@ class SampleRejected(ValueError):
     """A sample that must not change the controller state (non-finite, or time not advancing)."""
 
 
-@dataclass
+@dataclass(slots=True)
 class EscState:
     """Everything needed to continue a run exactly (a checkpoint holds this)."""
 
@@ -95,11 +95,12 @@ class EscController(ABC):
         if not (math.isfinite(t) and math.isfinite(y)):
             raise SampleRejected(f"sample (t={t!r}, y={y!r}) is not finite")
         s = self.state
-        if s.t_last is not None and not t > s.t_last:
+        t_last = s.t_last
+        if t_last is not None and not t > t_last:
             raise SampleRejected(
-                f"sample time t={t!r} does not advance past the previous {s.t_last!r}"
+                f"sample time t={t!r} does not advance past the previous {t_last!r}"
             )
-        dt = None if s.t_last is None else t - s.t_last
+        dt = None if t_last is None else t - t_last
         if s.t_origin is None or s.resuming:
             if s.resuming:
                 self._restart_dither(self._omega * (s.t_last - s.t_origin))

@@ -22,15 +22,12 @@ from esc_ros.core.filters import FirstOrderLag, decay_amplitude
 class FilteredEsc(EscController):
     demodulate_with_amplitude = False
 
-    def __init__(self, config: EscConfig) -> None:
-        super().__init__(config)
+    def _set_config(self, config: EscConfig) -> None:
+        super()._set_config(config)
         self._high_pass = FirstOrderLag(config.omega_h)
         self._low_pass = FirstOrderLag(config.omega_l)
-
-    def reconfigure(self, config: EscConfig) -> None:
-        super().reconfigure(config)
-        self._high_pass = FirstOrderLag(config.omega_h)
-        self._low_pass = FirstOrderLag(config.omega_l)
+        self._k, self._decay_rate, self._gamma = config.k, config.decay_rate, config.gamma
+        self._linear_decay = config.decay_exponent == 1.0
 
     def _integrate(self, tau: float, dt: float, y: float) -> None:
         s = self.state
@@ -40,8 +37,10 @@ class FilteredEsc(EscController):
         if self.demodulate_with_amplitude:
             demodulated *= s.amplitude
         gain, weight_old, weight_input = self._low_pass.coefficients(dt)
-        s.theta_hat += self._unwound(
-            self.config.k * (s.xi * weight_old + demodulated * weight_input))
+        increment = self._k * (s.xi * weight_old + demodulated * weight_input)
+        if s.windup:
+            increment = self._unwound(increment)
+        s.theta_hat += increment
         s.xi += gain * (demodulated - s.xi)
         measure = self._gradient_measure(dt, y)
         if not s.windup:  # a clamped plant does not see the dither: do not shrink it
@@ -50,8 +49,11 @@ class FilteredEsc(EscController):
     def _update_amplitude(self, dt: float, measure: float) -> None:
         """Eqs. (12)/(13): a' = -lambda g(a) exp(-gamma m), with m held over the interval."""
         s = self.state
-        rate = self.config.decay_rate * math.exp(-self.config.gamma * measure)
-        s.amplitude = decay_amplitude(s.amplitude, rate, dt, self.config.decay_exponent)
+        rate = self._decay_rate * math.exp(-self._gamma * measure)
+        if self._linear_decay:  # g(a) = a: exact and the common case, so inlined
+            s.amplitude *= math.exp(-rate * dt)
+        else:
+            s.amplitude = decay_amplitude(s.amplitude, rate, dt, self.config.decay_exponent)
 
     @abstractmethod
     def _gradient_measure(self, dt: float, y: float) -> float:
