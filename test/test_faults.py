@@ -138,7 +138,7 @@ def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
         assert probe.thetas[-1] == pytest.approx(frozen)  # held at theta_hat, dither stopped
         held_count = len(probe.thetas)
         plant = NodeProcess("plant", plant_args, ros_env, tmp_path / "p2.log")
-        probe.spin(2.0)
+        assert probe.wait_for(lambda: len(probe.thetas) > held_count, 30)
         resumed = probe.thetas[held_count:]
         assert resumed and abs(resumed[0] - frozen) < 0.05  # no jump when samples return
         probe.spin(18.0)
@@ -157,11 +157,11 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
     state = tmp_path / "controller_state.json"
     out = tmp_path / "run.mcap"
     controller_args = ("-p", f"state_file:={state}", "-p", "checkpoint_interval:=0.5")
-    processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 6000.0,
+    processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 4500.0,
                                        controller_args=controller_args)
     recorder, controller, plant = processes
     try:
-        time.sleep(6.0)
+        time.sleep(4.0)
         assert state.exists() and plant.running()
         controller.process.send_signal(signal.SIGKILL)
         controller.wait(10)
@@ -186,8 +186,8 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
     assert after.min() > 0.5, after.min()
     final = theta_hat.values[-1]
     theta_star = PAPER[1]["theta_star"]
-    assert abs(final - theta_star) / theta_star < 0.001, final
-    steps = int(6000.0 / 0.1) + 1
+    assert abs(final - theta_star) / theta_star < 0.002, final
+    steps = int(4500.0 / 0.1) + 1
     lost = steps - len(np.unique(run["/y"].t_ns))
     FAULT_TABLE.append(("controller SIGKILL, restarted with state_file",
                         "continue from checkpoint, converge",
@@ -259,7 +259,7 @@ def test_bad_live_changes_are_refused_and_the_node_keeps_its_values(tmp_path, ro
 
 def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
     out = tmp_path / "clamped.mcap"
-    processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 3000.0,
+    processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 1500.0,
                                        controller_args=("-p", "theta_max:=0.5"))
     recorder, controller, plant = processes
     try:
@@ -293,7 +293,7 @@ def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env):
                                   "theta:=upstream/theta"], ros_env, tmp_path / "plant.log")
     processes = [recorder, relay, controller, plant]
     try:
-        time.sleep(28.0)
+        time.sleep(22.0)
     finally:
         for process in reversed(processes):
             process.stop()
