@@ -56,6 +56,12 @@ def declare_parameters(
     return values
 
 
+def declare_settings(node: Node, descriptions: dict[str, str],
+                     defaults: dict[str, Any]) -> dict[str, Any]:
+    """Read-only start-up settings of a tool node (recorder, player, relay), defaults filled."""
+    return {**defaults, **declare_parameters(node, descriptions, defaults, read_only=descriptions)}
+
+
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """Init rclpy, spin until shutdown or until the node sets ``done``; returns the status.
 

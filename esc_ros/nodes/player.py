@@ -19,7 +19,7 @@ from std_msgs.msg import Float64
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,
-    declare_parameters,
+    declare_settings,
     run_node,
 )
 from esc_ros.recording.reader import RunReadError, read_run
@@ -39,8 +39,7 @@ class PlayerNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = {**DEFAULTS, **declare_parameters(self, PARAMETERS, DEFAULTS,
-                                                   read_only=PARAMETERS)}
+        values = declare_settings(self, PARAMETERS, DEFAULTS)
         if not values.get("input"):
             raise NodeStartupError("parameter 'input' is missing: give the .mcap path")
         if values["mode"] not in ("rate", "lockstep"):

@@ -32,7 +32,7 @@ from esc_ros.nodes.common import (
     DATA_QOS,
     LATCHED_QOS,
     NodeStartupError,
-    declare_parameters,
+    declare_settings,
     log_final,
     run_node,
 )
@@ -89,8 +89,7 @@ class RecorderNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = {**DEFAULTS, **declare_parameters(self, PARAMETERS, DEFAULTS,
-                                                   read_only=PARAMETERS)}
+        values = declare_settings(self, PARAMETERS, DEFAULTS)
         if not values.get("output"):
             raise NodeStartupError("parameter 'output' is missing: give the .mcap path")
         self.done = False

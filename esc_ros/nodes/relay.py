@@ -21,7 +21,7 @@ from std_msgs.msg import Float64
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,
-    declare_parameters,
+    declare_settings,
     log_final,
     run_node,
 )
@@ -40,8 +40,7 @@ class RelayNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = {**DEFAULTS, **declare_parameters(self, PARAMETERS, DEFAULTS,
-                                                   read_only=PARAMETERS)}
+        values = declare_settings(self, PARAMETERS, DEFAULTS)
         loss, delay = values["loss"], values["delay"]
         if not isinstance(loss, (int, float)) or not 0.0 <= loss < 1.0:
             raise NodeStartupError(f"parameter 'loss' = {loss!r} is out of range: must be in "
