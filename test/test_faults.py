@@ -310,3 +310,27 @@ def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env):
         f"theta_hat -> {final:.3f} (optimum 2)",
         f"y {counts['/upstream/y'] - counts['/y']} of {counts['/upstream/y']}, theta "
         f"{counts['/theta'] - counts['/upstream/theta']} of {counts['/theta']}"))
+
+
+def test_corrupt_state_file_stops_the_node_unless_told_to_start_fresh(tmp_path, ros_env):
+    state = tmp_path / "state.json"
+    state.write_text('{"format": "esc_ros-checkpoint", "version": 1, "config": {')
+    refused = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}"], ros_env,
+                          tmp_path / "refused.log")
+    assert refused.wait(60) == 2
+    output = refused.output()
+    assert f"state_file {state}: cannot be read" in output and "start_fresh_on_bad_state" in \
+        output and "Traceback" not in output
+    fresh = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}", "-p",
+                                       "start_fresh_on_bad_state:=true"], ros_env,
+                        tmp_path / "fresh.log")
+    try:
+        deadline = time.monotonic() + 30
+        while "starting from the initial state" not in fresh.output() and \
+                time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert fresh.running() and "starting from the initial state" in fresh.output()
+    finally:
+        fresh.stop()
+    FAULT_TABLE.append(("corrupt state_file at start", "refused; fresh start only if told",
+                        "exit 2 naming the file; runs with start_fresh_on_bad_state", "-"))
