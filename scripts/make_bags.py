@@ -44,9 +44,9 @@ def main() -> int:
     env = local_ros_environment()
     lines = ["# Reference recordings", "",
              "Live lockstep runs over DDS (recorder, controller, plant as separate processes),",
-             "made by `python scripts/make_bags.py`; `test/test_recordings.py` verifies and replays",
-             "every one against its `.verify.yaml`, and `scripts/results_table.py` builds the",
-             "README's results table from them.", ""]
+             "made by `python scripts/make_bags.py`; `test/test_recordings.py` verifies and",
+             "replays every one against its `.verify.yaml`, and `scripts/results_table.py`",
+             "builds the README's results table from them.", ""]
     with tempfile.TemporaryDirectory() as folder:
         for example, scheme in RUNS:
             out = record(example, scheme, env, Path(folder))
