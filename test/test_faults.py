@@ -161,7 +161,10 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
                                        controller_args=controller_args)
     recorder, controller, plant = processes
     try:
-        time.sleep(4.0)
+        deadline = time.monotonic() + 60
+        while not state.exists() and time.monotonic() < deadline:  # the run is under way
+            time.sleep(0.2)
+        time.sleep(2.0)
         assert state.exists() and plant.running()
         controller.process.send_signal(signal.SIGKILL)
         controller.wait(10)
