@@ -106,14 +106,18 @@ def wait_all(processes: list[NodeProcess], timeout: float) -> bool:
 def start_lockstep_session(
     params_file: Path, out: Path, env: dict[str, str], logs: Path, duration: float,
     namespace: str = "", plant_args: tuple[str, ...] = (), recorder_args: tuple[str, ...] = (),
-    controller_args: tuple[str, ...] = (),
+    controller_args: tuple[str, ...] = (), plant_host: tuple[dict, list[str]] | None = None,
+    controller_wrapper: list[str] | None = None,
 ) -> list[NodeProcess]:
     """Recorder, controller and lockstep plant; returns them as [recorder, controller, plant].
 
     The plant starts only once the recorder has matched the controller's publishers, so no
     step is published before everything that records it is connected. With a namespace the
-    pair and its ``/clock`` live under it, so several sessions can share a domain.
+    pair and its ``/clock`` live under it, so several sessions can share a domain. On two
+    hosts, ``plant_host`` is the plant's (environment, command wrapper) and
+    ``controller_wrapper`` runs the recorder and controller on the other host.
     """
+    plant_env, plant_wrapper = plant_host or (env, None)
     prefix = f"/{namespace.strip('/')}" if namespace else ""
     scope = ["-r", f"__ns:={prefix}", "-r", f"/clock:={prefix}/clock"] if prefix else []
     tag = namespace.strip("/").replace("/", "_") or "root"
@@ -121,10 +125,11 @@ def start_lockstep_session(
     recorder = NodeProcess(
         "recorder", [*scope, "-p", f"output:={out}", "-p", "use_sim_time:=true",
                      "-p", "idle_timeout:=2.0", *recorder_args], env,
-        logs / f"recorder_{tag}.log")
+        logs / f"recorder_{tag}.log", wrapper=controller_wrapper)
     controller = NodeProcess(
         "controller", [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true",
-                       *controller_args], env, logs / f"controller_{tag}.log")
+                       *controller_args], env, logs / f"controller_{tag}.log",
+        wrapper=controller_wrapper)
     try:
         recorder.wait_for_output(f"matched {prefix}/theta\n",
                                  f"matched {prefix}/controller/theta_hat\n", timeout=60.0)
@@ -134,5 +139,6 @@ def start_lockstep_session(
         raise
     plant = NodeProcess(
         "plant", [*scope, "--params-file", str(params_file), "-p", f"duration:={duration}",
-                  "-p", "wait_for_subscribers:=2", *plant_args], env, logs / f"plant_{tag}.log")
+                  "-p", "wait_for_subscribers:=2", *plant_args], plant_env,
+        logs / f"plant_{tag}.log", wrapper=plant_wrapper)
     return [recorder, controller, plant]

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from esc_ros.params import shipped_params_file
-from esc_ros.processes import NodeProcess, local_ros_environment
+from esc_ros.processes import local_ros_environment, start_lockstep_session
 
 PLANT_ADDRESS, CONTROLLER_ADDRESS = "10.213.7.1", "10.213.7.2"
 
@@ -76,22 +76,13 @@ def run_two_hosts(duration: float, out: Path, prefix: str, logs: Path) -> int:
     with veth_hosts(prefix) as (plant_ns, controller_ns):
         controller_env = host_environment(PLANT_ADDRESS)
         plant_env = host_environment(CONTROLLER_ADDRESS, int(controller_env["ROS_DOMAIN_ID"]))
-        recorder = NodeProcess("recorder", ["-p", f"output:={out}", "-p", "use_sim_time:=true",
-                                            "-p", "idle_timeout:=3.0"], controller_env,
-                               logs / "recorder.log", wrapper=in_namespace(controller_ns))
-        controller = NodeProcess("controller", ["--params-file", str(params), "-p",
-                                                "use_sim_time:=true"], controller_env,
-                                 logs / "controller.log", wrapper=in_namespace(controller_ns))
-        processes = [recorder, controller]
+        processes = start_lockstep_session(
+            params, out, controller_env, logs, duration,
+            plant_args=("-p", "progress_interval:=5.0"),
+            plant_host=(plant_env, in_namespace(plant_ns)),
+            controller_wrapper=in_namespace(controller_ns))
+        recorder, controller, plant = processes
         try:
-            recorder.wait_for_output("matched /theta\n", "matched /controller/theta_hat\n",
-                                     timeout=60)
-            plant = NodeProcess("plant", ["--params-file", str(params), "-p",
-                                          f"duration:={duration}", "-p",
-                                          "wait_for_subscribers:=2", "-p",
-                                          "progress_interval:=5.0"], plant_env,
-                                logs / "plant.log", wrapper=in_namespace(plant_ns))
-            processes.append(plant)
             started = time.monotonic()
             if plant.wait(1800) != 0:
                 raise RuntimeError(f"plant failed:\n{plant.output()}")

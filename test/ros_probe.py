@@ -18,7 +18,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
-from esc_ros.nodes.common import DATA_QOS
+from esc_ros.nodes.common import DATA_QOS, clock_message
 
 
 def parameter_value(value) -> ParameterValue:
@@ -82,9 +82,7 @@ class Probe:
         self.y.publish(Float64(data=value))
 
     def publish_clock(self, t_ns: int) -> None:
-        message = Clock()
-        message.clock.sec, message.clock.nanosec = divmod(t_ns, 1_000_000_000)
-        self.clock.publish(message)
+        self.clock.publish(clock_message(t_ns))
 
     def _call(self, service_type, name: str, request):
         client = self.node.create_client(service_type, name)

@@ -32,8 +32,9 @@ def test_first_order_lag_and_its_integral_are_exact():
     x0, u, dt = 2.0, -1.0, 0.3
     solution = solve_ivp(lambda t, s: [-0.7 * s[0] + 0.7 * u, s[0]], (0, dt), [x0, 0.0],
                          rtol=1e-12, atol=1e-12)
-    assert lag.integral(x0, u, dt) == pytest.approx(solution.y[1, -1], abs=1e-10)
-    assert lag.step(x0, u, dt) == pytest.approx(solution.y[0, -1], abs=1e-10)
+    gain, weight_old, weight_input = lag.coefficients(dt)
+    assert x0 * weight_old + u * weight_input == pytest.approx(solution.y[1, -1], abs=1e-10)
+    assert x0 + gain * (u - x0) == pytest.approx(solution.y[0, -1], abs=1e-10)
 
 
 @pytest.mark.parametrize("exponent", [1.0, 2.0, 3.5])

@@ -16,6 +16,7 @@ import numpy as np
 from esc_ros.core import EscConfig, make_controller
 from esc_ros.params import node_params
 from esc_ros.recording.reader import Run, RunReadError
+from esc_ros.simulation import seconds
 
 SIGNALS = {"theta": "/theta", "theta_hat": "/controller/theta_hat",
            "amplitude": "/controller/amplitude"}
@@ -46,7 +47,7 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Differ
     recomputed = {name: np.empty(len(samples.values)) for name in SIGNALS}
     for k, (t_ns, y) in enumerate(zip(samples.t_ns.tolist(), samples.values.tolist(),
                                       strict=True)):
-        controller.step(t_ns / 1e9, y)
+        controller.step(seconds(t_ns), y)
         signals = controller.signals
         for name in SIGNALS:
             recomputed[name][k] = getattr(signals, name)

@@ -108,7 +108,7 @@ class EscController(ABC):
         else:
             self._integrate(t - s.t_origin, dt, y)
             if self._limited:  # the integrator never leaves the range theta may take
-                s.theta_hat = min(max(s.theta_hat, self.config.theta_min), self.config.theta_max)
+                s.theta_hat = self._within_range(s.theta_hat)
         s.t_last = t
         s.samples += 1
         raw = s.theta_hat + s.amplitude * math.sin(self._omega * (t - s.t_origin))
@@ -119,12 +119,15 @@ class EscController(ABC):
             s.theta = raw
         return s.theta
 
+    def _within_range(self, theta: float) -> float:
+        return min(max(theta, self.config.theta_min), self.config.theta_max)
+
     def _limit(self, theta: float, dt: float | None) -> float:
-        c = self.config
-        if dt is not None and math.isfinite(c.slew_rate):
-            step = c.slew_rate * dt
+        slew_rate = self.config.slew_rate
+        if dt is not None and math.isfinite(slew_rate):
+            step = slew_rate * dt
             theta = min(max(theta, self.state.theta - step), self.state.theta + step)
-        return min(max(theta, c.theta_min), c.theta_max)
+        return self._within_range(theta)
 
     def _unwound(self, increment: float) -> float:
         """Anti-windup: no theta_hat increment that pushes further into a clamped limit."""
@@ -134,7 +137,7 @@ class EscController(ABC):
     def hold(self) -> float:
         """Stop the dither and freeze the state; returns theta = theta_hat (within limits)."""
         s = self.state
-        s.theta = min(max(s.theta_hat, self.config.theta_min), self.config.theta_max)
+        s.theta = self._within_range(s.theta_hat)
         s.windup = 0
         if s.t_origin is not None:
             s.resuming = True

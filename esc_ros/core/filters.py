@@ -34,14 +34,6 @@ class FirstOrderLag:
             self._cached_dt = dt
         return self._cached
 
-    def step(self, x: float, u: float, dt: float) -> float:
-        return x + self.coefficients(dt)[0] * (u - x)
-
-    def integral(self, x: float, u: float, dt: float) -> float:
-        """int of x over the interval starting at x with input u."""
-        _, weight_old, weight_input = self.coefficients(dt)
-        return x * weight_old + u * weight_input
-
 
 def decay_amplitude(a: float, rate: float, dt: float, exponent: float) -> float:
     """Exact solution over dt of a' = -rate g(a), g(a) = a**exponent, rate held.

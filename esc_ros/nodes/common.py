@@ -17,6 +17,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 
 # Deep reliable history: a recorder that falls behind by a burst still gets every sample.
 DATA_QOS = QoSProfile(
@@ -28,6 +29,13 @@ LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+
+def clock_message(t_ns: int) -> Clock:
+    """/clock at ``t_ns`` (builtin_interfaces/Time: seconds and nanoseconds)."""
+    message = Clock()
+    message.clock.sec, message.clock.nanosec = divmod(t_ns, 1_000_000_000)
+    return message
 
 
 class NodeStartupError(Exception):

@@ -53,6 +53,7 @@ from esc_ros.nodes.common import (
     log_final,
     run_node,
 )
+from esc_ros.simulation import seconds
 from esc_ros.topics import CONTROLLER_SIGNALS
 
 NODE_PARAMETERS = {
@@ -233,7 +234,7 @@ class ControllerNode(Node):
             self.held = False
             self.get_logger().info("samples are back; resuming")
         try:
-            theta = self.controller.step(t_ns / 1e9, y)
+            theta = self.controller.step(seconds(t_ns), y)
         except SampleRejected as error:
             self._reject(str(error))
             return

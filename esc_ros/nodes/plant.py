@@ -27,6 +27,7 @@ from esc_ros.nodes.common import (
     DATA_QOS,
     LATCHED_QOS,
     NodeStartupError,
+    clock_message,
     declare_parameters,
     log_final,
     run_node,
@@ -139,9 +140,7 @@ class PlantNode(Node):
             self._progress_at = now
 
     def _publish_clock(self) -> None:
-        clock = Clock()
-        clock.clock.sec, clock.clock.nanosec = divmod(self._t_ns, 1_000_000_000)
-        self._clock_pub.publish(clock)
+        self._clock_pub.publish(clock_message(self._t_ns))
 
     def _publish_sample(self) -> None:
         self._publish_clock()

@@ -19,6 +19,7 @@ from std_msgs.msg import Float64
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,
+    clock_message,
     declare_settings,
     run_node,
 )
@@ -71,9 +72,7 @@ class PlayerNode(Node):
                                f"{values['input']} ({self._mode})")
 
     def _publish(self, k: int) -> None:
-        clock = Clock()
-        clock.clock.sec, clock.clock.nanosec = divmod(self._times[k], 1_000_000_000)
-        self._clock_pub.publish(clock)
+        self._clock_pub.publish(clock_message(self._times[k]))
         self._y_pub.publish(Float64(data=self._values[k]))
 
     def _tick(self) -> None:

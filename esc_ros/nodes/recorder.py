@@ -185,10 +185,10 @@ class RecorderNode(Node):
             return
         if horizon_ns is None:
             ready, self._pending = self._pending, []
-        elif self._pending[0][0] > horizon_ns and self._pending[-1][0] > horizon_ns:
-            return
         else:
             ready = [entry for entry in self._pending if entry[0] <= horizon_ns]
+            if not ready:
+                return
             self._pending = [entry for entry in self._pending if entry[0] > horizon_ns]
         ready.sort(key=lambda entry: entry[:2])  # a tick before what it stamps
         for _source_ns, not_clock, topic, data, received_ns in ready:
