@@ -13,7 +13,7 @@ import os
 import tempfile
 import time
 
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on this machine
 
 from esc_ros.cli import main as esc_ros_main  # noqa: E402
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
