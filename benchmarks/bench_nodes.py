@@ -1,6 +1,8 @@
 """Node benchmark: lockstep steps/s against a raw rclpy ping-pong measured in the same run,
-with and without the recorder; wall time of the full 10 000 s Example-1 demo; and the peak
-memory (VmHWM) of each process for a short and a long run, which must not grow with length.
+with and without the recorder, and against the lockstep floor (our topics, no computation;
+see pingpong.py), which shows how much of the gap the topic contract itself costs; the wall
+time of the full 10 000 s Example-1 demo; and the peak memory (VmHWM) of each process for a
+short and a long run, which must not grow with length.
 
 Prints figures, asserts nothing. Goals: lockstep >= 0.8x ping-pong, >= 0.7x with the
 recorder, full Example-1 with recording under 60 s.
@@ -31,19 +33,31 @@ def peak_rss_mb(pid: int) -> float:
     return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
 
 
-def pingpong(env: dict[str, str], count: int = 10000, repeats: int = 3) -> float:
-    """Best of ``repeats`` runs: the baseline is the ceiling, so noise must not lower it."""
-    echo = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), "echo"], env=env)
+def round_trips(env: dict[str, str], floor: bool = False, count: int = 10000,
+                repeats: int = 3, recorder_out: Path | None = None) -> float:
+    """Best of ``repeats`` runs of the raw ping-pong, or of the lockstep floor (``floor``),
+    optionally recorded by our recorder: a ceiling, so noise must not lower it."""
+    server_role, client_role = ("floor_controller", "floor_plant") if floor else ("echo", "ping")
+    server = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), server_role], env=env)
+    recorder = None
+    if recorder_out is not None:
+        recorder = NodeProcess("recorder", ["-p", f"output:={recorder_out}", "-p",
+                                            "use_sim_time:=true"], env,
+                               recorder_out.with_suffix(".log"))
+        recorder.wait_for_output("matched /theta\n", timeout=60.0)
+    subscribers = "2" if recorder is not None else "1"
     rates = []
     try:
         for _ in range(repeats):
-            out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), "ping",
-                                  str(count)], env=env, capture_output=True, text=True,
-                                 timeout=300).stdout
+            out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), client_role,
+                                  str(count), subscribers], env=env, capture_output=True,
+                                 text=True, timeout=300).stdout
             rates.append(float(out.split()[0]))
     finally:
-        echo.terminate()
-        echo.wait()
+        server.terminate()
+        server.wait()
+        if recorder is not None:
+            recorder.stop()
     return max(rates)
 
 
@@ -118,15 +132,22 @@ def collect() -> list[tuple[str, str, str, str]]:
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         logs = Path(folder)
-        baseline = pingpong(env)
+        baseline = round_trips(env)
         rows.append(("raw rclpy ping-pong, 2 processes (baseline)",
                      f"{baseline:.0f} round trips/s", "1.00x", ""))
+        floor = round_trips(env, floor=True)
+        rows.append(("lockstep floor: our topics, no computation (see pingpong.py)",
+                     f"{floor:.0f} steps/s", f"{floor / baseline:.2f}x", ""))
         pair = lockstep_pair(env, logs, 2000.0)
         rows.append(("lockstep plant + controller", f"{pair:.0f} steps/s",
-                     f"{pair / baseline:.2f}x", ">= 0.8x"))
+                     f"{pair / baseline:.2f}x ({pair / floor:.2f}x floor)", ">= 0.8x"))
+        recorded_floor = round_trips(env, floor=True, recorder_out=logs / "floor.mcap")
+        rows.append(("lockstep floor + our recorder", f"{recorded_floor:.0f} steps/s",
+                     f"{recorded_floor / baseline:.2f}x", ""))
         short_rate, _, short_peaks = recorded_session(env, logs / "short", 1000.0)
         rows.append(("lockstep + recorder", f"{short_rate:.0f} steps/s",
-                     f"{short_rate / baseline:.2f}x", ">= 0.7x"))
+                     f"{short_rate / baseline:.2f}x ({short_rate / recorded_floor:.2f}x "
+                     "floor + recorder)", ">= 0.7x"))
         rate, wall, peaks = recorded_session(env, logs / "full", 10000.0)
         rows.append(("full Example-1 demo, 10 000 s, recorded", f"{wall:.1f} s wall "
                      f"({rate:.0f} steps/s)", f"{rate / baseline:.2f}x", "< 60 s"))

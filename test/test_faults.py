@@ -118,6 +118,24 @@ def test_enable_and_reset_services(tmp_path, ros_env, probe):
                         "held, 20 samples ignored, resumed at the held theta", "0"))
 
 
+def test_nothing_is_sent_before_the_first_sample(tmp_path, ros_env, probe):
+    """A plant that is slow to come up must not get a theta nobody asked for."""
+    controller = NodeProcess("controller", [*FAST, "-p", "input_timeout:=0.5"], ros_env,
+                             tmp_path / "c.log")
+    try:
+        probe.wait_connected()
+        probe.spin(2.0)  # four input timeouts
+        assert probe.thetas == [] and probe.theta_hats == []
+        waiting = [d for d in probe.diagnostics if d["message"] == "waiting for the first y"]
+        assert waiting and waiting[-1]["level"] == 1  # WARN
+        probe.publish_y(1.0)
+        assert probe.wait_for(lambda: len(probe.thetas) == 1)
+        probe.spin(1.5)  # now the timeout is armed: one hold
+        assert len(probe.thetas) == 2 and probe.thetas[-1] == pytest.approx(0.0)  # theta_hat0
+    finally:
+        controller.stop()
+
+
 def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
     plant_args = ["-p", "model:=static_map", "-p", "polynomial:=[1.0, 4.0, -1.0]",
                   "-p", "lag_tau:=0.05", "-p", "dt:=0.02", "-p", "mode:=realtime"]

@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 
 from esc_ros.params import shipped_params_file
 from esc_ros.processes import NodeProcess, start_lockstep_session, wait_all
+from esc_ros.recording.reader import read_run
 
 SCHEME2 = shipped_params_file(1, "scheme2")
 
@@ -65,6 +66,8 @@ def test_lockstep_run_is_recorded_once_per_step_and_equals_offline(tmp_path, ros
     for topic in ("/y", "/theta", "/controller/theta_hat"):
         times, _ = recorded[topic]
         assert times == expected_times, f"{topic}: {len(times)} messages"
+    # the recorder found no publication sequence number skipped, and says so in the file
+    assert read_run(out).metadata["recorder"] == {"missing": {}, "uncounted": []}
     offline = simulate(1, "scheme2", duration=duration)
     theta_hat = recorded["/controller/theta_hat"][1]
     assert abs(theta_hat[-1] - offline.theta_hat[-1]) < 1e-9

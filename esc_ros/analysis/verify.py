@@ -163,6 +163,7 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         }},
         "global_max_reached": _reached_global(settled, theta_star, objective),
         "counts": dict(sorted(run.counts.items())),
+        "missing": _missing(run),
         "gaps": _gaps(y or theta_hat),
     }
     report["checks"] = [check.evaluate(report) for check in options.checks]
@@ -177,6 +178,14 @@ def _reached_global(settled: float, theta_star: float, objective) -> bool:
     maxima = [x for x, kind in objective.stationary_points() if kind == "maximum"]
     nearest = min(maxima, key=lambda x: abs(x - settled))
     return abs(nearest - theta_star) < 1e-6 * max(1.0, abs(theta_star))
+
+
+def _missing(run: Run) -> dict | None:
+    """What the live recorder saw skipped in publication sequence numbers (None: not told)."""
+    recorder = run.metadata.get("recorder")
+    if not isinstance(recorder, dict) or not isinstance(recorder.get("missing"), dict):
+        return None
+    return {"total": sum(recorder["missing"].values()), **recorder}
 
 
 def _gaps(series) -> dict:
@@ -208,6 +217,7 @@ def format_report(report: dict) -> str:
             if name != "window" and value is not None),
         f"  global maximum reached: {'yes' if report['global_max_reached'] else 'NO'}",
         "  messages: " + ", ".join(f"{topic} {n}" for topic, n in report["counts"].items()),
+        "  missing by publication sequence number: " + _missing_text(report["missing"]),
         f"  time axis: {report['gaps']['count']} gap(s)"
         + (f", largest {report['gaps']['largest']:.3f} s" if report["gaps"]["count"] else "")
         + (f", goes backwards {report['gaps']['time_goes_backwards']} time(s)"
@@ -217,6 +227,15 @@ def format_report(report: dict) -> str:
         lines.append(f"  {'ok  ' if check['ok'] else 'FAIL'} {check['metric']} = "
                      f"{_value(check['value'])} (limit {check['limit']})")
     return "\n".join(lines)
+
+
+def _missing_text(missing: dict | None) -> str:
+    if missing is None:
+        return "not known (not recorded by the live recorder)"
+    text = ", ".join(f"{topic} {n}" for topic, n in sorted(missing["missing"].items())) or "none"
+    if missing.get("uncounted"):
+        text += f" (not counted: {', '.join(missing['uncounted'])})"
+    return text
 
 
 def _time(value: float | None) -> str:

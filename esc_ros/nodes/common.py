@@ -3,20 +3,31 @@
 ``main()`` follows ros2/demos: init, build the node, spin, and in ``finally`` destroy the node
 and ``rclpy.try_shutdown()``. Ctrl-C and SIGTERM end the spin quietly; a bad parameter ends
 the process with one line naming it and exit status 2, never a traceback.
+
+Before a node is destroyed it waits (``FLUSH_TIMEOUT_S`` at most) until every reliable
+subscriber has acknowledged what it published. Fast DDS repairs a lost sample only after the
+writer's next heartbeat, so a writer that left at once could take a sample a subscriber (the
+recorder) missed with it. rclpy's own signal handlers would shut the context down first and
+make that wait impossible, so SIGINT and SIGTERM are handled here: they stop the spin, a
+second one skips the wait.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
+import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 # Deep reliable history: a recorder that falls behind by a burst still gets every sample.
@@ -29,6 +40,7 @@ LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+FLUSH_TIMEOUT_S = 3.0
 
 
 def clock_message(t_ns: int) -> Clock:
@@ -70,27 +82,46 @@ def declare_settings(node: Node, descriptions: dict[str, str],
     return {**defaults, **declare_parameters(node, descriptions, defaults, read_only=descriptions)}
 
 
+class StopRequest:
+    """Set by SIGINT or SIGTERM; a second signal while stopping raises KeyboardInterrupt."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self._on_signal)
+
+    def _on_signal(self, _signum, _frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __call__(self) -> bool:
+        return self.requested
+
+
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Init rclpy, spin until shutdown or until the node sets ``done``; returns the status.
+    """Init rclpy, spin until a stop signal or until the node sets ``done``; returns the status.
 
     A node may define ``close()`` (called before it is destroyed, also after Ctrl-C or
-    SIGTERM), ``exit_status``, and ``spin()`` to run its own loop instead of the executor.
-    The events executor is used: it costs a fraction of the single-threaded one per callback,
-    which is what bounds a lockstep loop.
+    SIGTERM), ``exit_status``, and ``spin(stop_requested)`` to run its own loop instead of
+    the executor. The events executor is used: it costs a fraction of the single-threaded one
+    per callback, which is what bounds a lockstep loop.
     """
-    rclpy.init(args=sys.argv if args is None else args)
+    rclpy.init(args=sys.argv if args is None else args,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop_requested = StopRequest()
     node = None
     status = 0
     try:
         node = make_node()
         own_spin = getattr(node, "spin", None)
         if own_spin is not None:
-            own_spin()
+            own_spin(stop_requested)
         else:
             executor = EventsExecutor()
             executor.add_node(node)
-            # rclpy.ok(): after SIGTERM the context is shut down and spin_once returns at once
-            while rclpy.ok(context=node.context) and not getattr(node, "done", False):
+            while not stop_requested() and rclpy.ok(context=node.context) \
+                    and not getattr(node, "done", False):
                 executor.spin_once(timeout_sec=0.1)
         status = getattr(node, "exit_status", 0)
     except NodeStartupError as error:
@@ -100,12 +131,32 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         pass
     finally:
         if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
+            try:
+                close = getattr(node, "close", None)
+                if close is not None:
+                    close()
+                flush_publishers(node, FLUSH_TIMEOUT_S)
+            except KeyboardInterrupt:
+                pass
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def flush_publishers(node: Node, timeout: float) -> None:
+    """Wait until every reliable subscriber has acknowledged every sample, ``timeout`` in all."""
+    if not node.context.ok():
+        return
+    deadline = time.monotonic() + timeout
+    unacked = [
+        publisher.topic_name for publisher in node.publishers
+        if not publisher.wait_for_all_acked(
+            Duration(seconds=max(0.0, deadline - time.monotonic())))
+    ]
+    if unacked:
+        node.get_logger().warning(
+            f"not acknowledged by every subscriber within {timeout} s (a subscriber may have "
+            f"missed samples): {', '.join(unacked)}")
 
 
 def _node_name(make_node: Callable) -> str:

@@ -13,8 +13,8 @@ counted as rejected.
 
 Running on a real plant:
 * NaN/Inf samples change nothing; they are counted and logged at a throttled rate.
-* No valid sample for ``input_timeout`` wall seconds: theta is held at theta_hat, the state
-  frozen, WARN on /diagnostics; the next sample resumes bumplessly.
+* No valid sample for ``input_timeout`` wall seconds (once one came): theta is held at
+  theta_hat, the state frozen, WARN on /diagnostics; the next sample resumes bumplessly.
 * ``~/enable`` (std_srvs/SetBool): disabled holds theta at theta_hat the same way.
 * ``~/reset`` (std_srvs/Trigger): back to the initial state (``reset_keeps_theta_hat``).
 * Parameters are validated by the core when set live; a refused change names the parameter
@@ -99,6 +99,7 @@ class ControllerNode(Node):
         self._last_ns: int | None = None
         self._held_y: float | None = None
         self._last_valid = time.monotonic()
+        self._taken_any = False
         self._state_file = Path(self._settings["state_file"]) if self._settings["state_file"] \
             else None
         self._restore()
@@ -116,11 +117,7 @@ class ControllerNode(Node):
         self._config_pub = self.create_publisher(String, "~/config", LATCHED_QOS)
         self._publish_config()
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._clock_jump = self.get_clock().create_jump_callback(
-            JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None,
-                          on_clock_change=False),
-            post_callback=self._on_clock_advanced,
-        )
+        self._clock_jump = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/enable", self._on_enable)
@@ -213,8 +210,24 @@ class ControllerNode(Node):
             if self._held_y is not None:
                 self._reject("sample time does not advance (a newer sample replaced it)")
             self._held_y = message.data
+            self._watch_clock(True)
             return
+        self._watch_clock(False)
         self._take(now_ns, message.data)
+
+    def _watch_clock(self, watch: bool) -> None:
+        """Have the next clock advance call back, only while samples are being held: a jump
+        callback on every /clock tick would cost a Python call per lockstep step. It is
+        removed here, never inside the callback, where rcl is iterating over its callbacks."""
+        if watch and self._clock_jump is None:
+            self._clock_jump = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None,
+                              on_clock_change=False),
+                post_callback=self._on_clock_advanced,
+            )
+        elif not watch and self._clock_jump is not None:
+            self._clock_jump.unregister()
+            self._clock_jump = None
 
     def _on_clock_advanced(self, _jump) -> None:
         if self._held_y is not None:
@@ -228,6 +241,7 @@ class ControllerNode(Node):
 
     def _take(self, t_ns: int, y: float) -> None:
         self._last_valid = time.monotonic()
+        self._taken_any = True
         if not self.enabled:
             return
         if self.held:
@@ -257,8 +271,10 @@ class ControllerNode(Node):
             self._theta_pub.publish(self._theta_message)
 
     def _watch_input(self) -> None:
+        # Armed by the first valid sample: before it there is nothing to hold, and a theta
+        # sent then would be an answer to a sample nobody published.
         stale = time.monotonic() - self._last_valid > self._settings["input_timeout"]
-        if stale and not self.held and self.enabled:
+        if stale and self._taken_any and not self.held and self.enabled:
             self.held = True
             self.get_logger().warning(
                 f"no valid y for {self._settings['input_timeout']} s: holding theta at "

@@ -13,7 +13,8 @@ The subscriptions are polled directly (no executor): the executors either drop t
 info (the events executor) or cost too much per message to keep up with a lockstep loop.
 
 A kill loses at most about ``reorder_window + flush_interval`` seconds of data; SIGINT or
-SIGTERM writes the summary and index.
+SIGTERM takes what is still queued, writes it, then the summary and index. The closing log
+line gives the count per topic and the messages missing by publication sequence number.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from __future__ import annotations
 import importlib
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
@@ -38,6 +40,7 @@ from esc_ros.nodes.common import (
 )
 from esc_ros.recording.reader import METADATA_NAME
 from esc_ros.recording.schemas import CLOCK, DIAGNOSTIC_ARRAY, FLOAT64, decode_clock
+from esc_ros.recording.sequence import SequenceGaps
 from esc_ros.recording.writer import BagWriter, qos_profiles_yaml
 
 DEFAULT_TOPICS = [
@@ -114,6 +117,7 @@ class RecorderNode(Node):
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._clock_from_topic = self._sim_time and self._clock_topic in self._types
         self._pending: list[tuple[int, bool, str, bytes, int]] = []
+        self.gaps = SequenceGaps()
         self._last_clock_ns = 0
         self._last_receive: float | None = None
         self._run_config: dict[str, dict] = {}
@@ -140,10 +144,10 @@ class RecorderNode(Node):
             (topic, self.create_subscription(message_class, topic, _ignore, DATA_QOS, raw=True))
         )
 
-    def spin(self) -> None:
+    def spin(self, stop_requested: Callable[[], bool]) -> None:
         """Take every waiting message, write those past the reorder window, repeat."""
         context = self.context
-        while rclpy.ok(context=context) and not self.done:
+        while not stop_requested() and rclpy.ok(context=context) and not self.done:
             if not self._take_all():
                 self._check_idle()
                 self._report_matches()
@@ -157,6 +161,7 @@ class RecorderNode(Node):
         for topic, subscription in self._recorded:
             while (taken := _take(subscription)) is not None:
                 data, info = taken
+                self.gaps.add(topic, info["publication_sequence_number"])
                 self._pending.append((info["source_timestamp"], topic != self._clock_topic,
                                       topic, data, info["received_timestamp"]))
                 took = True
@@ -174,6 +179,10 @@ class RecorderNode(Node):
         except ValueError:
             self.get_logger().warning(f"{source}/config is not JSON; not recorded")
             return
+        self._write_metadata()
+
+    def _write_metadata(self) -> None:
+        """The run's record; the last one written wins, so the final one adds the losses."""
         self.writer.add_metadata(METADATA_NAME, {
             "source": json.dumps("live"),
             **{key: json.dumps(value) for key, value in self._run_config.items()},
@@ -226,11 +235,18 @@ class RecorderNode(Node):
         self.writer.add_topic(topic, self._types[topic], qos_profiles_yaml(profiles))
 
     def close(self) -> None:
-        """Write what is still held, then the summary and index."""
+        """Take what DDS still holds for us, write it and what is held, then the summary and
+        index. The context is still valid here: run_node handles the stop signals."""
+        if self.context.ok():
+            self._take_all()
         self._write_ready(None)
+        self._run_config["recorder"] = {"missing": self.gaps.missing,
+                                        "uncounted": sorted(self.gaps.uncounted)}
+        self._write_metadata()
         self.writer.close()
         counts = ", ".join(f"{t} {n}" for t, n in sorted(self.writer.message_counts.items()))
-        log_final(self, f"closed {self.writer.path}: {counts or 'no messages'}")
+        log_final(self, f"closed {self.writer.path}: {counts or 'no messages'}; "
+                        f"{self.gaps.summary()}")
 
 
 def _ignore(_message) -> None:
