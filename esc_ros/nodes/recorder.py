@@ -19,7 +19,9 @@ line gives the count per topic and the messages missing by publication sequence 
 
 from __future__ import annotations
 
+import heapq
 import importlib
+import itertools
 import json
 import time
 from collections.abc import Callable
@@ -116,7 +118,9 @@ class RecorderNode(Node):
         ]
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._clock_from_topic = self._sim_time and self._clock_topic in self._types
-        self._pending: list[tuple[int, bool, str, bytes, int]] = []
+        # a heap in publication order; a tick before what it stamps, then arrival order
+        self._pending: list[tuple[int, bool, int, str, bytes, int]] = []
+        self._arrivals = itertools.count()
         self.gaps = SequenceGaps()
         self._last_clock_ns = 0
         self._last_receive: float | None = None
@@ -162,8 +166,9 @@ class RecorderNode(Node):
             while (taken := _take(subscription)) is not None:
                 data, info = taken
                 self.gaps.add(topic, info["publication_sequence_number"])
-                self._pending.append((info["source_timestamp"], topic != self._clock_topic,
-                                      topic, data, info["received_timestamp"]))
+                heapq.heappush(self._pending, (
+                    info["source_timestamp"], topic != self._clock_topic, next(self._arrivals),
+                    topic, data, info["received_timestamp"]))
                 took = True
         for source, subscription in self._config_sources:
             taken = _take(subscription)
@@ -190,17 +195,9 @@ class RecorderNode(Node):
 
     def _write_ready(self, horizon_ns: int | None) -> None:
         """Write, in publication order, what was published before ``horizon_ns`` (None: all)."""
-        if not self._pending:
-            return
-        if horizon_ns is None:
-            ready, self._pending = self._pending, []
-        else:
-            ready = [entry for entry in self._pending if entry[0] <= horizon_ns]
-            if not ready:
-                return
-            self._pending = [entry for entry in self._pending if entry[0] > horizon_ns]
-        ready.sort(key=lambda entry: entry[:2])  # a tick before what it stamps
-        for _source_ns, not_clock, topic, data, received_ns in ready:
+        pending = self._pending
+        while pending and (horizon_ns is None or pending[0][0] <= horizon_ns):
+            _source_ns, not_clock, _arrival, topic, data, received_ns = heapq.heappop(pending)
             if self._clock_from_topic:
                 if not not_clock:
                     self._last_clock_ns = decode_clock(data)
