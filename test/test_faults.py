@@ -7,6 +7,7 @@ Each test adds a row to the fault summary table printed at the end of the run
 from __future__ import annotations
 
 import math
+import re
 import signal
 import time
 
@@ -214,6 +215,56 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
                         "continue from checkpoint, converge",
                         f"resumed from the checkpoint, theta_hat(T) = {final:.5f} "
                         f"(theta* {theta_star})", str(lost)))
+
+
+def test_a_restarted_controller_answers_again_the_step_its_checkpoint_took(tmp_path, ros_env,
+                                                                           probe):
+    """Killed after checkpointing step k but before the plant got theta_k: the plant sends
+    step k again (same /clock time) and must get an answer, or lockstep would stall."""
+    state = tmp_path / "state.json"
+    args = [*FAST, "-p", "use_sim_time:=true", "-p", f"state_file:={state}", "-p",
+            "checkpoint_interval:=0.2"]
+    j = example_objective(1)
+    controller = NodeProcess("controller", args, ros_env, tmp_path / "c1.log")
+    try:
+        probe.wait_connected()
+        for k in range(1, 31):
+            probe.publish_clock(k * 100_000_000)
+            probe.spin(0.01)
+            probe.publish_y(j(0.5))
+            assert probe.wait_for(lambda k=k: len(probe.thetas) == k)
+        answer = probe.thetas[-1]
+        probe.spin(1.0)  # a checkpoint holding step 30 is written
+        controller.process.send_signal(signal.SIGKILL)
+        controller.wait(10)
+        controller = NodeProcess("controller", args, ros_env, tmp_path / "c2.log")
+        # the killed controller's endpoints still count until their lease ends, so wait for
+        # the new one's start line, then for discovery
+        controller.wait_for_output("one step per sample")
+        probe.spin(1.0)
+        # step 30 again, then 31, each as the lockstep plant sends it: /clock, y, and /clock
+        # again every 50 ms (its subscribers take /clock best effort) until theta comes
+        for k, count in ((30, 31), (31, 32), (32, 33)):
+            probe.publish_clock(k * 100_000_000)
+            probe.spin(0.05)
+            probe.publish_y(j(0.5))
+            for _ in range(100):
+                if probe.wait_for(lambda count=count: len(probe.thetas) == count, 0.05):
+                    break
+                probe.publish_clock(k * 100_000_000)
+            assert len(probe.thetas) == count, controller.output()
+        # answered with the restored theta (= theta_hat: the dither restarts at phase 0 after
+        # a restore, as after any hold), not integrated a second time
+        restored = float(re.search(r"theta_hat = ([-\d.e+]+)", controller.output()).group(1))
+        assert probe.thetas[30] == pytest.approx(restored, rel=1e-5)
+        assert abs(probe.thetas[30] - answer) < 0.4  # within one dither amplitude (a0) of it
+        assert probe.thetas[32] != probe.thetas[30]  # and the run goes on, dither restarted
+    finally:
+        controller.stop()
+    assert "restored" in controller.output()
+    FAULT_TABLE.append(("controller SIGKILL after checkpointing step k, before theta_k",
+                        "the resent step k is answered, run goes on",
+                        "answered with the restored theta, steps k+1, k+2 follow", "0"))
 
 
 BAD_AT_START = [

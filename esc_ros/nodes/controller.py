@@ -21,6 +21,8 @@ Running on a real plant:
   and its range, and the node keeps its old values. Accepted gains apply at the next sample.
 * ``state_file``: the whole state is saved atomically every ``checkpoint_interval`` s and at
   shutdown, and restored at start; a bad file stops the node unless ``start_fresh_on_bad_state``.
+  A sample at exactly the restored last sample time is the plant sending again the step
+  whose answer the kill lost: it is answered with the restored theta, not integrated again.
 * /diagnostics (diagnostic_msgs/DiagnosticArray) about once a second.
 """
 
@@ -105,6 +107,7 @@ class ControllerNode(Node):
         self._restore()
         if self.controller.state.t_last is not None:  # a restored run: time must go on
             self._last_ns = round(self.controller.state.t_last * 1e9)
+        self._restored_ns = self._last_ns
 
         self._signals_first = bool(self.get_parameter("use_sim_time").value)
         self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
@@ -205,15 +208,28 @@ class ControllerNode(Node):
         if not math.isfinite(message.data):
             self._reject(f"y = {message.data!r} is not finite")
             return
-        now_ns = self.get_clock().now().nanoseconds
+        self._offer(self.get_clock().now().nanoseconds, message.data)
+
+    def _offer(self, now_ns: int, y: float, in_jump_callback: bool = False) -> None:
+        """Take a valid sample, hold it until the clock passes the last one, or, for the step
+        a restored checkpoint already took, answer it again."""
+        if now_ns == self._restored_ns:
+            # A plant that never got the answer to the step the checkpoint holds sends that
+            # step again, and its clock will not move on until it is answered.
+            self._restored_ns = None
+            self._last_valid, self._taken_any = time.monotonic(), True
+            self._publish(self.controller.state.theta)
+            return
         if self._last_ns is not None and now_ns <= self._last_ns:
             if self._held_y is not None:
                 self._reject("sample time does not advance (a newer sample replaced it)")
-            self._held_y = message.data
+            self._held_y = y
             self._watch_clock(True)
             return
-        self._watch_clock(False)
-        self._take(now_ns, message.data)
+        if not in_jump_callback:
+            self._watch_clock(False)
+        self._restored_ns = None
+        self._take(now_ns, y)
 
     def _watch_clock(self, watch: bool) -> None:
         """Have the next clock advance call back, only while samples are being held: a jump
@@ -232,7 +248,7 @@ class ControllerNode(Node):
     def _on_clock_advanced(self, _jump) -> None:
         if self._held_y is not None:
             y, self._held_y = self._held_y, None
-            self._take(self.get_clock().now().nanoseconds, y)
+            self._offer(self.get_clock().now().nanoseconds, y, in_jump_callback=True)
 
     def _reject(self, reason: str) -> None:
         self.samples_rejected += 1
