@@ -22,10 +22,11 @@ SCHEME2 = shipped_params_file(1, "scheme2")
 
 
 def _lockstep(tmp_path, env, duration, params=SCHEME2, namespace="", out_name="run.mcap",
-              extra_plant=()):
+              extra_plant=(), extra_controller=()):
     out = tmp_path / out_name
     return out, start_lockstep_session(params, out, env, tmp_path, duration, namespace,
-                                       tuple(extra_plant))
+                                       tuple(extra_plant),
+                                       controller_args=tuple(extra_controller))
 
 
 def _stop(processes):
@@ -145,9 +146,13 @@ def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
 def test_two_namespaced_pairs_do_not_interfere(tmp_path, ros_env):
     duration = 200.0
     tan = shipped_params_file(1, "tan")
-    out_a, pair_a = _lockstep(tmp_path, ros_env, duration, SCHEME2, "a", "a.mcap")
+    # a controller whose plant ended first must not hold (and publish) while the other runs
+    patient = ("-p", "input_timeout:=120.0")
+    out_a, pair_a = _lockstep(tmp_path, ros_env, duration, SCHEME2, "a", "a.mcap",
+                              extra_controller=patient)
     try:
-        out_b, pair_b = _lockstep(tmp_path, ros_env, duration, tan, "b", "b.mcap")
+        out_b, pair_b = _lockstep(tmp_path, ros_env, duration, tan, "b", "b.mcap",
+                                  extra_controller=patient)
     except BaseException:
         _stop(pair_a)
         raise
