@@ -176,7 +176,9 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
     state = tmp_path / "controller_state.json"
     out = tmp_path / "run.mcap"
     controller_args = ("-p", f"state_file:={state}", "-p", "checkpoint_interval:=0.5")
+    dt = 0.25  # coarser than the params file's 0.1 s: the same run in fewer steps
     processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 4500.0,
+                                       plant_args=("-p", f"dt:={dt}"),
                                        controller_args=controller_args)
     recorder, controller, plant = processes
     try:
@@ -209,7 +211,7 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
     final = theta_hat.values[-1]
     theta_star = PAPER[1]["theta_star"]
     assert abs(final - theta_star) / theta_star < 0.002, final
-    steps = int(4500.0 / 0.1) + 1
+    steps = int(4500.0 / dt) + 1
     lost = steps - len(np.unique(run["/y"].t_ns))
     FAULT_TABLE.append(("controller SIGKILL, restarted with state_file",
                         "continue from checkpoint, converge",

@@ -67,7 +67,7 @@ class PlantNode(Node):
         self._warned_at = 0.0
         self._started = self._progress_at = 0.0
         self._ready_since: float | None = None
-        self._controllers = 0
+        self._controllers = self._y_readers = 0
         # The plant's own timers run on the wall clock even if use_sim_time is set for it:
         # in lockstep it is the source of /clock, and in realtime it is the real process.
         self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
@@ -106,6 +106,7 @@ class PlantNode(Node):
                 self._ready_since = now
             elif now - self._ready_since >= self.config.start_delay:
                 self._controllers = self._theta_sub.get_publisher_count()
+                self._y_readers = self._y_pub.get_subscription_count()
                 self._started = self._progress_at = now
                 self._publish_sample()
             return
@@ -113,11 +114,18 @@ class PlantNode(Node):
         if not self._awaiting:
             return
         controllers = self._theta_sub.get_publisher_count()
-        if controllers > self._controllers:
+        y_readers = self._y_pub.get_subscription_count()
+        # A new controller shows as a new theta writer and a new y reader, discovered in
+        # either order; step k is resent once both are there, or the resent y could reach
+        # nobody. The baselines follow departures down, so a restart counts as new.
+        if controllers > self._controllers and y_readers > self._y_readers:
             self.get_logger().info(f"a controller appeared; resending step {self.step}")
             self.retries += 1
             self._publish_sample()
-        self._controllers = controllers
+            self._controllers, self._y_readers = controllers, y_readers
+        else:
+            self._controllers = min(self._controllers, controllers)
+            self._y_readers = min(self._y_readers, y_readers)
         waited = now - self._sent_at
         if waited >= CLOCK_RESEND_S:
             self._publish_clock()
