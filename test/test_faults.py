@@ -239,11 +239,18 @@ def test_a_restarted_controller_answers_again_the_step_its_checkpoint_took(tmp_p
         probe.spin(1.0)  # a checkpoint holding step 30 is written
         controller.process.send_signal(signal.SIGKILL)
         controller.wait(10)
+        # The killed controller's y reader still counts until its lease ends (or drops out
+        # meanwhile): wait, as the plant does, for a reader beyond the fewest seen since.
+        readers = {"fewest": probe.y.get_subscription_count()}
+
+        def new_reader() -> bool:
+            count = probe.y.get_subscription_count()
+            readers["fewest"] = min(readers["fewest"], count)
+            return count > readers["fewest"]
+
         controller = NodeProcess("controller", args, ros_env, tmp_path / "c2.log")
-        # the killed controller's endpoints still count until their lease ends, so wait for
-        # the new one's start line, then for discovery
-        controller.wait_for_output("one step per sample")
-        probe.spin(1.0)
+        assert probe.wait_for(new_reader, 60.0), controller.output()
+        probe.spin(0.2)
         # step 30 again, then 31, each as the lockstep plant sends it: /clock, y, and /clock
         # again every 50 ms (its subscribers take /clock best effort) until theta comes
         for k, count in ((30, 31), (31, 32), (32, 33)):
