@@ -15,6 +15,7 @@ import numpy as np
 
 from esc_ros.analysis.metrics import moving_mean, peak_to_peak, settle_time, time_gaps
 from esc_ros.recording.reader import Run, RunReadError
+from esc_ros.recording.sequence import describe_missing
 from plant_sim import PolynomialObjective, example_objective
 from plant_sim.config import PlantConfig
 
@@ -232,10 +233,7 @@ def format_report(report: dict) -> str:
 def _missing_text(missing: dict | None) -> str:
     if missing is None:
         return "not known (not recorded by the live recorder)"
-    text = ", ".join(f"{topic} {n}" for topic, n in sorted(missing["missing"].items())) or "none"
-    if missing.get("uncounted"):
-        text += f" (not counted: {', '.join(missing['uncounted'])})"
-    return text
+    return describe_missing(missing["missing"], missing.get("uncounted", ()))
 
 
 def _time(value: float | None) -> str:

@@ -2,6 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
+
+
+def describe_missing(missing: Mapping[str, int], uncounted: Iterable[str]) -> str:
+    """'/y 46, /theta 2 (not counted, more than one writer: /diagnostics)', or 'none'."""
+    text = ", ".join(f"{topic} {count}" for topic, count in sorted(missing.items())) or "none"
+    uncounted = sorted(uncounted)
+    if uncounted:
+        text += f" (not counted, more than one writer: {', '.join(uncounted)})"
+    return text
+
 
 class SequenceGaps:
     """Per topic, how many publication sequence numbers were skipped.
@@ -31,8 +42,4 @@ class SequenceGaps:
         self._last[topic] = sequence
 
     def summary(self) -> str:
-        parts = [f"{topic} {count}" for topic, count in sorted(self.missing.items())]
-        text = f"missing by sequence number: {', '.join(parts) or 'none'}"
-        if self.uncounted:
-            text += f" (not counted, more than one writer: {', '.join(sorted(self.uncounted))})"
-        return text
+        return f"missing by sequence number: {describe_missing(self.missing, self.uncounted)}"
