@@ -231,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--require-global", action="store_true", default=None,
                        help="fail unless the global maximum was reached")
     check.add_argument("--spec", help="YAML file with the same thresholds (and 'checks')")
-    for name in ("theta_hat", "theta", "y", "amplitude"):
+    for name in ("theta_hat", "theta", "y", "amplitude", "phase"):
         check.add_argument(f"--{name.replace('_', '-')}-topic", help=f"topic of {name}")
     check.add_argument("--json", action="store_true", help="one JSON object on stdout")
     check.set_defaults(handler=verify)

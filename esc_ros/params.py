@@ -14,6 +14,10 @@ from typing import Any
 import yaml
 
 from esc_ros.core import SCHEMES
+from esc_ros.core.config import closest_name
+
+__all__ = ["closest_name", "command_line_overrides", "load_params_file", "node_params",
+           "shipped_params_file"]
 
 EXAMPLES = (1, 2)
 
@@ -52,3 +56,40 @@ def node_params(path: str | Path, node: str) -> dict[str, Any]:
     params = sections[node]
     params.pop("use_sim_time", None)  # a ROS clock setting, not a controller/plant parameter
     return params
+
+
+def command_line_overrides(argv: list[str], node: str) -> dict[str, str]:
+    """{parameter: where it was given} for the overrides a node gets from its ROS arguments.
+
+    ``-p name:=value`` / ``--param`` (``node:name:=value`` only for that node) and the
+    ``--params-file`` sections addressed to ``node`` by name (``node``, ``/ns/node``,
+    ``/**/node``). Entries of ``/**`` sections apply to every node, so they are not reported:
+    most of them are meant for the other nodes.
+    """
+    overrides: dict[str, str] = {}
+    in_ros_args = False
+    arguments = iter(argv)
+    for argument in arguments:
+        if argument == "--ros-args":
+            in_ros_args = True
+        elif argument == "--":
+            in_ros_args = False
+        elif in_ros_args and argument in ("-p", "--param"):
+            assignment = next(arguments, "")
+            name = assignment.split(":=", 1)[0]
+            target, _, name = name.rpartition(":")
+            if not target or target == node:
+                overrides[name] = f"-p {assignment}"
+        elif in_ros_args and argument == "--params-file":
+            path = next(arguments, "")
+            try:
+                document = yaml.safe_load(Path(path).read_text())
+            except (OSError, yaml.YAMLError):
+                continue  # rcl has read it already, or refused it with its own message
+            for key, section in (document or {}).items():
+                if str(key).rstrip("/").rsplit("/", 1)[-1] != node or not isinstance(
+                        section, dict):
+                    continue
+                for name in section.get("ros__parameters") or {}:
+                    overrides[name] = f"--params-file {path}"
+    return overrides

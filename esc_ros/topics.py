@@ -7,6 +7,7 @@ THETA = "/theta"
 CLOCK = "/clock"
 PLANT_U = "/plant/u"
 DIAGNOSTICS = "/diagnostics"
+PHASE = "/controller/phase"  # std_msgs/String: seeking, settled or probing, when it changes
 
 # controller ~/<signal> topics: private topic name -> EscSignals field
 CONTROLLER_SIGNALS = {

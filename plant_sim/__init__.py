@@ -11,13 +11,14 @@ from plant_sim.objectives import (
     PolynomialObjective,
     example_objective,
 )
-from plant_sim.plants import ExamplePlant, Plant, PlantOutput, StaticMapPlant
+from plant_sim.plants import ExamplePlant, Plant, PlantChange, PlantOutput, StaticMapPlant
 
 __all__ = [
     "EXAMPLE_OBJECTIVES",
     "ExamplePlant",
     "Objective",
     "Plant",
+    "PlantChange",
     "PlantOutput",
     "PolynomialObjective",
     "StaticMapPlant",

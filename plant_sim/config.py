@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from plant_sim.objectives import PolynomialObjective, example_objective
-from plant_sim.plants import ExamplePlant, Plant, StaticMapPlant
+from plant_sim.plants import ExamplePlant, Plant, PlantChange, StaticMapPlant
 
 PARAMETER_DESCRIPTIONS = {
     "model": "example (the Section 4 plant) or static_map (y = J(z), z a first-order lag)",
@@ -26,6 +26,11 @@ PARAMETER_DESCRIPTIONS = {
     "progress_interval": "wall seconds between progress log lines (0: none)",
     "start_delay": "lockstep: wall seconds between finding the subscribers and step 0, so the "
                    "other nodes (a recorder and the controller) discover each other too (>= 0)",
+    "shift_at": "plant time in s from which the map is J(theta - shift) (inf: never)",
+    "shift": "how far the optimum moves at shift_at, in theta units",
+    "shift_offset": "added to y from shift_at on (a move that comes with a rise of y)",
+    "drift_rate": "the optimum moves steadily by this many theta units per second",
+    "drift_start": "plant time in s from which the drift runs (>= 0)",
 }
 MODELS = ("example", "static_map")
 MODES = ("lockstep", "realtime")
@@ -59,6 +64,11 @@ class PlantConfig:
     wait_for_subscribers: int = 1
     progress_interval: float = 0.0
     start_delay: float = 1.0
+    shift_at: float = math.inf
+    shift: float = 0.0
+    shift_offset: float = 0.0
+    drift_rate: float = 0.0
+    drift_start: float = 0.0
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -73,6 +83,13 @@ class PlantConfig:
         _number("progress_interval", self.progress_interval, "finite and >= 0 s",
                 lambda v: v >= 0)
         _number("start_delay", self.start_delay, "finite and >= 0 s", lambda v: v >= 0)
+        if not (isinstance(self.shift_at, (int, float)) and not isinstance(self.shift_at, bool)
+                and self.shift_at >= 0):
+            raise ValueError(f"parameter 'shift_at' = {self.shift_at!r} is out of range: must "
+                             "be >= 0 s (inf: never)")
+        for name in ("shift", "shift_offset", "drift_rate"):
+            _number(name, getattr(self, name), "a finite number", lambda v: True)
+        _number("drift_start", self.drift_start, "finite and >= 0 s", lambda v: v >= 0)
         if not isinstance(self.wait_for_subscribers, int) or self.wait_for_subscribers < 1:
             raise ValueError(
                 f"parameter 'wait_for_subscribers' = {self.wait_for_subscribers!r} is out of "
@@ -87,11 +104,21 @@ class PlantConfig:
             return PolynomialObjective(self.polynomial, name="polynomial")
         return example_objective(self.example)
 
+    def change(self) -> PlantChange:
+        return PlantChange(float(self.shift_at), float(self.shift), float(self.shift_offset),
+                           float(self.drift_rate), float(self.drift_start))
+
+    def optimum(self, t: float) -> float:
+        """theta* at plant time t: the objective's global maximizer, moved by the change."""
+        return self.objective().global_maximizer() + self.change().optimum_shift(t)
+
     def build(self) -> Plant:
         if self.model == "example":
-            return ExamplePlant(self.objective(), tuple(self.x0), self.noise_std, self.seed)
+            return ExamplePlant(self.objective(), tuple(self.x0), self.noise_std, self.seed,
+                                self.change())
         z0 = self.x0[0] if self.x0 else 0.0
-        return StaticMapPlant(self.objective(), self.lag_tau, z0, self.noise_std, self.seed)
+        return StaticMapPlant(self.objective(), self.lag_tau, z0, self.noise_std, self.seed,
+                              self.change())
 
     def to_params(self) -> dict[str, Any]:
         params = asdict(self)

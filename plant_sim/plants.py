@@ -24,6 +24,37 @@ from plant_sim.objectives import Objective
 
 
 @dataclass(frozen=True)
+class PlantChange:
+    """How the plant changes over time (all off by default: a plant that never changes).
+
+    From ``shift_at`` on the equilibrium map is J(theta - shift) and ``shift_offset`` is added
+    to y (a move that comes with a rise or fall of y everywhere); from ``drift_start`` on the
+    optimum also moves steadily by ``drift_rate`` theta units per second.
+    """
+
+    shift_at: float = math.inf
+    shift: float = 0.0
+    shift_offset: float = 0.0
+    drift_rate: float = 0.0
+    drift_start: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return (self.shift_at < math.inf and (self.shift or self.shift_offset)) \
+            or self.drift_rate != 0.0
+
+    def optimum_shift(self, t: float) -> float:
+        """How far the optimum has moved at time t (theta units)."""
+        moved = self.shift if t >= self.shift_at else 0.0
+        if self.drift_rate and t > self.drift_start:
+            moved += self.drift_rate * (t - self.drift_start)
+        return moved
+
+    def output_offset(self, t: float) -> float:
+        return self.shift_offset if t >= self.shift_at else 0.0
+
+
+@dataclass(frozen=True)
 class PlantOutput:
     y: float
     u: float
@@ -40,6 +71,24 @@ def _check_step(theta: float, dt: float) -> None:
         raise ValueError(f"theta = {theta!r} is not finite")
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ValueError(f"parameter 'dt' = {dt!r} is out of range: must be finite and > 0")
+
+
+class _Measurement:
+    """y = J(v - shift(t)) + offset(t) + noise: the map, its changes, and seeded noise."""
+
+    def __init__(self, objective: Objective, change: PlantChange | None, noise_std: float,
+                 seed: int) -> None:
+        self._objective = objective
+        self._change = change if change is not None and change.active else None
+        self._noise = _MeasurementNoise(noise_std, seed)
+        self.t = 0.0
+
+    def __call__(self, v: float) -> float:
+        change = self._change
+        if change is None:
+            return self._objective(v) + self._noise.sample()
+        return (self._objective(v - change.optimum_shift(self.t))
+                + change.output_offset(self.t) + self._noise.sample())
 
 
 class _MeasurementNoise:
@@ -67,13 +116,13 @@ class ExamplePlant:
         x0: tuple[float, float] = (0.0, 0.0),
         noise_std: float = 0.0,
         seed: int = 0,
+        change: PlantChange | None = None,
     ) -> None:
         if len(x0) != 2 or not all(np.isfinite(x0)):
             raise ValueError(f"parameter 'x0' = {x0!r}: must be two finite numbers")
-        self._objective = objective
+        self._measure = _Measurement(objective, change, noise_std, seed)
         self._x = (float(x0[0]), float(x0[1]))
         self._theta = 0.0
-        self._noise = _MeasurementNoise(noise_std, seed)
         self._dt_cached = None
         self._phi = (1.0, 0.0, 0.0, 1.0)
         self._gamma = (0.0, 0.0)
@@ -98,7 +147,7 @@ class ExamplePlant:
     def output(self) -> PlantOutput:
         x1, x2 = self._x
         u = -x1 - 4.0 * x2 + self._theta  # FEEDBACK @ x + theta
-        return PlantOutput(y=self._objective(x1 + 3.0 * x2) + self._noise.sample(), u=u)
+        return PlantOutput(y=self._measure(x1 + 3.0 * x2), u=u)
 
     def step(self, theta: float, dt: float) -> PlantOutput:
         """Hold theta for dt, integrate exactly, return the output at the end of the step."""
@@ -108,6 +157,7 @@ class ExamplePlant:
         x1, x2 = self._x
         self._x = (p11 * x1 + p12 * x2 + g1 * theta, p21 * x1 + p22 * x2 + g2 * theta)
         self._theta = theta
+        self._measure.t += dt
         return self.output()
 
 
@@ -124,19 +174,19 @@ class StaticMapPlant:
         z0: float = 0.0,
         noise_std: float = 0.0,
         seed: int = 0,
+        change: PlantChange | None = None,
     ) -> None:
         if not (lag_tau >= 0.0 and np.isfinite(lag_tau)):
             raise ValueError(f"parameter 'lag_tau' = {lag_tau!r} is out of range: must be >= 0")
         if not np.isfinite(z0):
             raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
-        self._objective = objective
+        self._measure = _Measurement(objective, change, noise_std, seed)
         self._tau = lag_tau
         self._z = float(z0)
         self._theta = float(z0)
-        self._noise = _MeasurementNoise(noise_std, seed)
 
     def output(self) -> PlantOutput:
-        return PlantOutput(y=self._objective(self._z) + self._noise.sample(), u=self._theta)
+        return PlantOutput(y=self._measure(self._z), u=self._theta)
 
     def step(self, theta: float, dt: float) -> PlantOutput:
         _check_step(theta, dt)
@@ -145,4 +195,5 @@ class StaticMapPlant:
         else:
             self._z = theta + (self._z - theta) * float(np.exp(-dt / self._tau))
         self._theta = theta
+        self._measure.t += dt
         return self.output()

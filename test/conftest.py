@@ -54,11 +54,11 @@ def simulate(
     path = shipped_params_file(example, scheme)
     controller_params = {**node_params(path, "controller"), **(controller_overrides or {})}
     plant_params = node_params(path, "plant")
+    if objective is not None:
+        plant_params["polynomial"] = list(objective.coefficients)
     plant_config = PlantConfig.from_params(plant_params)
     controller = make_controller(EscConfig.from_params(controller_params))
     plant = plant_config.build()
-    if objective is not None:
-        plant._objective = objective
     rows = []
     run(controller, plant, step_times(dt, duration or plant_config.duration, jitter, seed=7),
         lambda s: rows.append((s.t_ns / 1e9, s.signals.theta_hat, s.signals.theta,

@@ -45,7 +45,9 @@ def test_rosbags_reads_the_same_values_types_and_counts(scheme1_run):
     expected_topics = {topics.CLOCK, topics.Y, topics.THETA, topics.PLANT_U,
                        *(f"/controller/{s}" for s in
                          ("theta_hat", "amplitude", "xi", "eta", "gradient_estimate"))}
-    assert set(recorded) == expected_topics
+    assert set(recorded) == expected_topics | {topics.PHASE}
+    # the phase is sent when it changes: without settling, once, at the first sample
+    assert recorded.pop(topics.PHASE) == ("std_msgs/msg/String", [0], ["seeking"])
     for topic, (msgtype, stamps, _) in recorded.items():
         expected_type = "rosgraph_msgs/msg/Clock" if topic == topics.CLOCK else \
             "std_msgs/msg/Float64"

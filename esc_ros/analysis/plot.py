@@ -2,7 +2,9 @@
 
 Panels: the output y, the amplitude a, theta_hat, theta, the error of scheme-1's gradient
 magnitude estimate (where the objective, hence the true |J'(theta_hat)|, is known) and the
-control input u. theta* and the local extrema of J are drawn as dashed lines.
+control input u. theta* and the local extrema of J are drawn as dashed lines. When the run
+has phase changes (settle / hold / seek again), the seeking periods of the first run are
+shaded in every panel, and a moving theta* is drawn as it moves.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from esc_ros.recording.reader import Run  # noqa: E402
+from esc_ros.topics import PHASE  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
 
 PANELS = [
@@ -28,14 +31,37 @@ PANELS = [
 ]
 
 
-def _objective(run: Run):
+def _plant(run: Run) -> PlantConfig | None:
     plant = run.metadata.get("plant")
     if isinstance(plant, dict):
         try:
-            return PlantConfig.from_params(plant).objective()
+            return PlantConfig.from_params(plant)
         except (TypeError, ValueError):
             return None
     return None
+
+
+def _objective(run: Run):
+    plant = _plant(run)
+    return plant.objective() if plant is not None else None
+
+
+def seeking_periods(run: Run) -> list[tuple[float, float]]:
+    """(start, end) in s of every seeking period after the first settle; [] without one."""
+    events = run.events.get(PHASE, [])
+    if not any(phase != "seeking" for _, phase in events):
+        return []
+    end_t = max(series.t[-1] for series in run.series.values()) if run.series else 0.0
+    periods, start = [], None
+    for t_ns, phase in events:
+        if phase == "seeking" and start is None:
+            start = t_ns / 1e9
+        elif phase != "seeking" and start is not None:
+            periods.append((start, t_ns / 1e9))
+            start = None
+    if start is not None:
+        periods.append((start, end_t))
+    return periods
 
 
 def _label(run: Run) -> str:
@@ -57,7 +83,11 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
     """Write the figure; returns the panels that had data."""
     shown = []
     fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    shaded = seeking_periods(runs[0]) if runs else []
     for ax, (key, title) in zip(axes.ravel(), PANELS, strict=True):
+        for index, (start, end) in enumerate(shaded):
+            ax.axvspan(start, end, color="orange", alpha=0.12, linewidth=0,
+                       label="seeking" if index == 0 else None)
         has_data = False
         for run in runs:
             objective = _objective(run)
@@ -74,7 +104,7 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
             ax.plot(t[::step], values[::step], linewidth=0.8, label=_label(run))
             has_data = True
             if key in ("/controller/theta_hat", "/theta") and objective is not None:
-                _mark_extrema(ax, objective)
+                _mark_extrema(ax, objective, _plant(run), t)
         ax.set_title(title if has_data else f"{title}: not recorded")
         ax.grid(True, alpha=0.3)
         if has_data:
@@ -88,8 +118,12 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
     return shown
 
 
-def _mark_extrema(ax, objective) -> None:
+def _mark_extrema(ax, objective, plant: PlantConfig | None, t: np.ndarray) -> None:
     theta_star = objective.global_maximizer()
+    if plant is not None and plant.change().active:
+        moved = np.vectorize(plant.change().optimum_shift, otypes=[float])(t)
+        ax.plot(t, theta_star + moved, "--", color="green", linewidth=0.8, label="theta*(t)")
+        return
     for x, kind in objective.stationary_points():
         is_global = abs(x - theta_star) < 1e-9
         ax.axhline(x, linestyle="--", linewidth=0.8,

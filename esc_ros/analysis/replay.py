@@ -17,6 +17,7 @@ from esc_ros.core import EscConfig, make_controller
 from esc_ros.params import node_params
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.simulation import seconds
+from esc_ros.topics import PHASE
 
 SIGNALS = {"theta": "/theta", "theta_hat": "/controller/theta_hat",
            "amplitude": "/controller/amplitude"}
@@ -45,13 +46,19 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Differ
     samples = run[y_topic]
     controller = make_controller(config)
     recomputed = {name: np.empty(len(samples.values)) for name in SIGNALS}
+    phase_changes, phase = [], controller.phase
     for k, (t_ns, y) in enumerate(zip(samples.t_ns.tolist(), samples.values.tolist(),
                                       strict=True)):
         controller.step(seconds(t_ns), y)
         signals = controller.signals
         for name in SIGNALS:
             recomputed[name][k] = getattr(signals, name)
+        if signals.phase != phase:
+            phase = signals.phase
+            phase_changes.append((t_ns, phase))
     differences = {}
+    if PHASE in run.events:
+        differences["phase changes"] = _phase_difference(run.events[PHASE][1:], phase_changes)
     for name, topic in SIGNALS.items():
         if topic not in run.series:
             continue
@@ -65,3 +72,15 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Differ
         differences[name] = Difference(name, float(error[worst]) if n else 0.0,
                                        float(samples.t[worst]) if n else 0.0, n)
     return differences
+
+
+def _phase_difference(recorded: list[tuple[int, str]],
+                      recomputed: list[tuple[int, str]]) -> Difference:
+    """Largest difference in seconds between the recorded and recomputed change times (the
+    first recorded message is the phase at start); inf when the sequences of phases differ."""
+    if [p for _, p in recorded] != [p for _, p in recomputed]:
+        return Difference("phase changes", float("inf"), 0.0, len(recorded))
+    gaps = [(abs(a - b) / 1e9, a / 1e9) for (a, _), (b, _) in zip(recorded, recomputed,
+                                                                 strict=True)]
+    largest, at_t = max(gaps, default=(0.0, 0.0))
+    return Difference("phase changes", largest, at_t, len(recorded))

@@ -2,7 +2,11 @@
 
 Works on any rosbag2-style MCAP with our topics (names configurable). theta* comes from
 ``--theta-star``, ``--example``, or the run's metadata record when the file has one; the
-dither frequency for the one-period moving mean from ``--omega`` or the metadata.
+dither frequency for the one-period moving mean from ``--omega`` or the metadata. When the
+metadata's plant moves its optimum (``shift_at``/``shift``, ``drift_rate``), every error is
+measured against theta*(t) at the time of the sample. The controller's phase changes
+(``/controller/phase``) are listed, with the time each new search took to bring theta_hat back
+into each band.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ class Topics:
     theta: str = "/theta"
     y: str = "/y"
     amplitude: str = "/controller/amplitude"
+    phase: str = "/controller/phase"
 
 
 @dataclass
@@ -92,16 +97,32 @@ def lookup(report: dict, path: str) -> Any:
     return node
 
 
-def _objective(run: Run, options: VerifyOptions) -> tuple[PolynomialObjective | None, str]:
-    if options.example is not None:
-        return example_objective(options.example), f"example {options.example}"
+def _plant(run: Run) -> PlantConfig | None:
     plant = run.metadata.get("plant")
     if isinstance(plant, dict):
         try:
-            return PlantConfig.from_params(plant).objective(), "the run's metadata"
+            return PlantConfig.from_params(plant)
         except (TypeError, ValueError):
             pass
+    return None
+
+
+def _objective(run: Run, options: VerifyOptions) -> tuple[PolynomialObjective | None, str]:
+    if options.example is not None:
+        return example_objective(options.example), f"example {options.example}"
+    plant = _plant(run)
+    if plant is not None:
+        return plant.objective(), "the run's metadata"
     return None, ""
+
+
+def _optimum_shift(run: Run, options: VerifyOptions):
+    """t (s, array) -> how far theta* has moved, from the metadata's plant changes."""
+    plant = _plant(run) if options.theta_star is None and options.example is None else None
+    if plant is None or not plant.change().active:
+        return None
+    change = plant.change()
+    return np.vectorize(change.optimum_shift, otypes=[float])
 
 
 def _series(run: Run, topic: str, required: bool):
@@ -137,11 +158,20 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
     t, values = theta_hat.t, theta_hat.values
     mean_t, mean = moving_mean(t, values, 2 * math.pi / omega) if omega else ([], [])
     final_mean = float(mean[-1]) if len(mean) else None
+    shift = _optimum_shift(run, options)
+    initial_star = theta_star
+    if shift is not None:
+        theta_star = initial_star + float(shift(t[-1]))
+
+    def target(times):
+        return initial_star + shift(times) if shift is not None else theta_star
+
     settled = final_mean if final_mean is not None else float(values[-1])
     report = {
         "file": str(run.path),
         "theta_star": theta_star,
-        "theta_star_from": star_source,
+        "theta_star_from": star_source + (" (moved by the plant's changes; this is theta* at "
+                                          "the end)" if shift is not None else ""),
         "final": {
             "t": float(t[-1]),
             "theta_hat": float(values[-1]),
@@ -151,10 +181,10 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
             if final_mean is not None else None,
             "amplitude": float(amplitude.values[-1]) if amplitude is not None else None,
         },
-        "settle_time": {band_label(b): settle_time(t, values, theta_star, b)
+        "settle_time": {band_label(b): settle_time(t, values, target(t), b)
                         for b in options.bands},
         "settle_time_mean": {
-            band_label(b): settle_time(mean_t, mean, theta_star, b) if len(mean) else None
+            band_label(b): settle_time(mean_t, mean, target(mean_t), b) if len(mean) else None
             for b in options.bands
         },
         "peak_to_peak": {"window": options.window, **{
@@ -162,7 +192,9 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
             if series is not None else None
             for name, series in (("theta", theta), ("theta_hat", theta_hat), ("y", y))
         }},
-        "global_max_reached": _reached_global(settled, theta_star, objective),
+        "global_max_reached": _reached_global(settled, theta_star, objective,
+                                              theta_star - initial_star),
+        "phases": _phases(run.events.get(topics.phase), t, values, target, options.bands),
         "counts": dict(sorted(run.counts.items())),
         "missing": _missing(run),
         "gaps": _gaps(y or theta_hat),
@@ -172,13 +204,34 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
     return report
 
 
-def _reached_global(settled: float, theta_star: float, objective) -> bool:
+def _reached_global(settled: float, theta_star: float, objective, moved: float = 0.0) -> bool:
     """Nearer theta* than any other maximum of J (when J is known), else within 5 %."""
     if objective is None:
         return abs(settled - theta_star) <= 0.05 * abs(theta_star)
-    maxima = [x for x, kind in objective.stationary_points() if kind == "maximum"]
+    maxima = [x + moved for x, kind in objective.stationary_points() if kind == "maximum"]
     nearest = min(maxima, key=lambda x: abs(x - settled))
     return abs(nearest - theta_star) < 1e-6 * max(1.0, abs(theta_star))
+
+
+def _phases(events, t: np.ndarray, values: np.ndarray, target, bands) -> dict | None:
+    """Phase changes, and for each new search (seeking after settled or probing) the seconds
+    until theta_hat stays within each band, up to the next new search (None: it never did)."""
+    if not events:
+        return None
+    changes = [{"t": t_ns / 1e9, "phase": phase} for t_ns, phase in events]
+    starts = [c["t"] for previous, c in zip(changes, changes[1:], strict=False)
+              if c["phase"] == "seeking" and previous["phase"] != "seeking"]
+    searches = []
+    for index, start in enumerate(starts):
+        end = starts[index + 1] if index + 1 < len(starts) else math.inf
+        inside = (t >= start) & (t < end)
+        recovery = {}
+        for band in bands:
+            entered = settle_time(t[inside], values[inside], target(t[inside]), band) \
+                if inside.any() else None
+            recovery[band_label(band)] = None if entered is None else entered - start
+        searches.append({"t": start, "recovery": recovery})
+    return {"changes": changes, "reseeks": len(starts), "searches": searches}
 
 
 def _missing(run: Run) -> dict | None:
@@ -217,6 +270,7 @@ def format_report(report: dict) -> str:
             f"{name} {value:.3e}" for name, value in report["peak_to_peak"].items()
             if name != "window" and value is not None),
         f"  global maximum reached: {'yes' if report['global_max_reached'] else 'NO'}",
+        *_phase_lines(report["phases"]),
         "  messages: " + ", ".join(f"{topic} {n}" for topic, n in report["counts"].items()),
         "  missing by publication sequence number: " + _missing_text(report["missing"]),
         f"  time axis: {report['gaps']['count']} gap(s)"
@@ -228,6 +282,18 @@ def format_report(report: dict) -> str:
         lines.append(f"  {'ok  ' if check['ok'] else 'FAIL'} {check['metric']} = "
                      f"{_value(check['value'])} (limit {check['limit']})")
     return "\n".join(lines)
+
+
+def _phase_lines(phases: dict | None) -> list[str]:
+    if phases is None:
+        return []
+    lines = ["  phases: " + ", ".join(f"{c['phase']} at {c['t']:.1f} s"
+                                    for c in phases["changes"]),
+             f"  new searches: {phases['reseeks']}"]
+    for search in phases["searches"]:
+        lines.append(f"    from {search['t']:.1f} s: back within " + ", ".join(
+            f"{band} after {_time(value)}" for band, value in search["recovery"].items()))
+    return lines
 
 
 def _missing_text(missing: dict | None) -> str:

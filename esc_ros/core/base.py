@@ -13,15 +13,20 @@ seeing the dither the estimate assumes; theta_hat itself stays within the limits
 disabled); the next sample resumes bumplessly: it starts the dither again at phase 0 instead
 of integrating over the gap, so theta leaves theta_hat smoothly. A restored checkpoint
 resumes the same way.
+
+With ``settle_amplitude`` > 0 a supervisor (supervisor.py) ends the search once the amplitude
+has decayed, holds theta_hat, and starts a new search when the plant changes; ``seek()``
+starts one on request.
 """
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 from esc_ros.core.config import EscConfig
+from esc_ros.core.supervisor import PROBING, SEEKING, SETTLED, Supervisor
 
 
 class SampleRejected(ValueError):
@@ -43,6 +48,21 @@ class EscState:
     samples: int = 0
     windup: int = 0  # +1: the last theta was clamped from above, -1: from below
     resuming: bool = False  # the next sample restarts the dither instead of integrating
+    # settle / hold / seek again (supervisor.py); unused while settle_amplitude is 0
+    phase: str = SEEKING
+    reseeks: int = 0
+    last_trigger: str = ""  # what started the last new search: drop, probe or manual
+    settled_at: float = 0.0
+    level: float = 0.0  # goal-signed output level while settled (baseline mean, then a lag)
+    level_m2: float = 0.0
+    level_samples: int = 0  # > 0 while the baseline is being averaged
+    best_level: float = 0.0
+    noise_std: float = 0.0  # of the output, measured over the baseline
+    next_probe_at: float = 0.0
+    probe_start: float = 0.0
+    probe_sums: list[float] = field(default_factory=list)
+    probe_statistic: float = 0.0
+    probe_gradient: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -55,6 +75,7 @@ class EscSignals:
     xi: float
     eta: float
     gradient_estimate: float
+    phase: str = SEEKING
 
 
 class EscController(ABC):
@@ -70,6 +91,8 @@ class EscController(ABC):
     def _set_config(self, config: EscConfig) -> None:
         self.config = config
         self._sign = config.sign
+        self._supervisor = Supervisor(config) if config.supervised else None
+        self._settle_below = config.settle_amplitude
         # most runs have no limits: then step() skips the clamping entirely
         self._limited = math.isfinite(config.theta_min) or math.isfinite(config.theta_max) \
             or math.isfinite(config.slew_rate)
@@ -84,7 +107,13 @@ class EscController(ABC):
     @property
     def signals(self) -> EscSignals:
         s = self.state
-        return EscSignals(s.theta, s.theta_hat, s.amplitude, s.xi, s.eta, s.gradient_estimate)
+        return EscSignals(s.theta, s.theta_hat, s.amplitude, s.xi, s.eta, s.gradient_estimate,
+                          s.phase)
+
+    @property
+    def phase(self) -> str:
+        """seeking, settled or probing (always seeking while settle_amplitude is 0)."""
+        return self.state.phase
 
     def step(self, t: float, y: float) -> float:
         """Take the sample y measured at time t (seconds) and return the new theta.
@@ -101,6 +130,8 @@ class EscController(ABC):
                 f"sample time t={t!r} does not advance past the previous {t_last!r}"
             )
         dt = None if t_last is None else t - t_last
+        if s.phase != SEEKING:
+            return self._held_step(t, dt, y)
         if s.t_origin is None or s.resuming:
             if s.resuming:
                 self._restart_dither(self._omega * (s.t_last - s.t_origin))
@@ -117,7 +148,52 @@ class EscController(ABC):
             s.windup = (s.theta < raw) - (s.theta > raw)
         else:
             s.theta = raw
+        if self._settle_below and s.amplitude < self._settle_below:
+            self._supervisor.settle(s, t)  # from the next sample on, theta = theta_hat
         return s.theta
+
+    def _held_step(self, t: float, dt: float, y: float) -> float:
+        """A sample while settled or probing: theta_hat frozen, the supervisor watches y."""
+        s = self.state
+        offset = 0.0
+        if s.resuming:  # after a hold: a sample across the gap says nothing about a change
+            s.resuming = False
+            if s.phase == PROBING:
+                s.phase, s.next_probe_at = SETTLED, t + self._supervisor.probe_interval
+        else:
+            offset = self._supervisor.hold_step(s, t, dt, self._sign * y)
+            if offset is None:
+                self._start_search(s.level)
+                offset = 0.0
+        s.t_last = t
+        s.samples += 1
+        raw = s.theta_hat + offset
+        if self._limited:
+            s.theta = self._limit(raw, dt)
+            s.windup = (s.theta < raw) - (s.theta > raw)
+        else:
+            s.theta = raw
+        return s.theta
+
+    def seek(self) -> None:
+        """Start a new search from theta_hat now (``~/seek``), in any phase: the amplitude
+        becomes ``reseek_amplitude`` (a0 by default) and the dither restarts at phase 0."""
+        s = self.state
+        s.last_trigger = "manual"
+        self._start_search(s.level if s.phase != SEEKING else None)
+
+    def _start_search(self, level: float | None) -> None:
+        s = self.state
+        s.phase = SEEKING
+        s.amplitude = self._supervisor.reseek_amplitude if self._supervisor else self.config.a0
+        s.reseeks += 1
+        self._restart_filters(level)
+        if s.t_origin is not None:
+            s.resuming = True
+
+    def _restart_filters(self, level: float | None) -> None:  # noqa: B027 (a hook)
+        """A new search begins; schemes with filters start them at the settled ``level``
+        (goal-signed y; None: unknown, keep them)."""
 
     def _within_range(self, theta: float) -> float:
         return min(max(theta, self.config.theta_min), self.config.theta_max)
@@ -152,6 +228,8 @@ class EscController(ABC):
             if getattr(config, name) != getattr(self.config, name):
                 raise ValueError(f"parameter '{name}' cannot change while running")
         self._set_config(config)
+        if not config.supervised and self.state.phase != SEEKING:
+            self._start_search(self.state.level)  # nothing would end the hold any more
 
     def reset(self, keep_theta_hat: bool = False) -> None:
         """Back to the initial state (optionally keeping theta_hat); the dither restarts."""

@@ -9,6 +9,7 @@ theta_hat' = w delta y sin(w t) and a' = -w delta eps g(a), i.e. K' = lambda' = 
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -58,17 +59,43 @@ PARAMETER_DESCRIPTIONS = {
     "theta_min": "lowest theta sent to the plant (-inf: none); must be < theta_max",
     "theta_max": "highest theta sent to the plant (inf: none); must be > theta_min",
     "slew_rate": "largest |d theta / dt| sent to the plant, in 1/s (> 0; inf: none)",
+    "settle_amplitude": "settle and hold once the amplitude falls below this (0: never, the "
+                        "paper's law; not for classical)",
+    "level_window": "time constant in s of the settled output level filter (0: one dither "
+                    "period)",
+    "reseek_drop": "settled: seek again when the output level falls this far (y units) below "
+                   "the settled level (0: never)",
+    "reseek_sigmas": "settled: the drop must also exceed this many standard deviations of the "
+                     "level estimate (0: no noise-relative bound)",
+    "reseek_amplitude": "dither amplitude a new search starts with (0: a0)",
+    "probe_interval": "settled: seconds between gradient probes (0: no probing)",
+    "probe_amplitude": "dither amplitude of a probe (> 0 when probe_interval > 0)",
+    "probe_periods": "length of a probe in dither periods (integer >= 1)",
+    "probe_threshold": "a probe starts a new search when its gradient is this many standard "
+                       "errors from zero (> 0)",
 }
+# Settle, hold and seek again (esc_ros/core/supervisor.py); all off by default.
+SUPERVISOR_PARAMETERS = (
+    "settle_amplitude", "level_window", "reseek_drop", "reseek_sigmas", "reseek_amplitude",
+    "probe_interval", "probe_amplitude", "probe_periods", "probe_threshold",
+)
 # May change while running: gains and limits. The rest shapes the state or its meaning.
 LIVE_PARAMETERS = (
     "gamma", "delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime", "lambda_prime",
     "k", "omega_h", "omega_l", "decay_rate", "decay_exponent", "kalman_q", "kalman_r",
     "theta_min", "theta_max", "slew_rate", "a0", "theta_hat0", "eta0", "xi0", "kalman_p0",
+    *SUPERVISOR_PARAMETERS,
 )
 
 
 class ConfigError(ValueError):
     """A parameter is missing, of the wrong type, or out of its allowed range."""
+
+
+def closest_name(name: str, known: list[str]) -> str:
+    """' (did you mean 'gamma'?)' for a near miss among ``known``, else ''."""
+    match = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    return f" (did you mean '{match[0]}'?)" if match else ""
 
 
 def _require(name: str, value: Any, allowed: str, ok: bool) -> None:
@@ -140,6 +167,9 @@ class EscConfig:
     eqs. (12)/(13) (Tan: w delta eps; unused by classical, whose amplitude is constant a0).
     ``decay_shape`` selects g(a): ``linear`` g(a) = a (the paper's choice) or ``power``
     g(a) = a**decay_exponent with exponent >= 1 (locally Lipschitz, zero at zero).
+
+    The supervisor parameters (``settle_amplitude`` ... ``probe_threshold``, see
+    supervisor.py) are all off at their defaults, which is the paper's law unchanged.
     """
 
     scheme: str
@@ -159,6 +189,15 @@ class EscConfig:
     theta_min: float = -math.inf
     theta_max: float = math.inf
     slew_rate: float = math.inf
+    settle_amplitude: float = 0.0
+    level_window: float = 0.0
+    reseek_drop: float = 0.0
+    reseek_sigmas: float = 0.0
+    reseek_amplitude: float = 0.0
+    probe_interval: float = 0.0
+    probe_amplitude: float = 0.0
+    probe_periods: int = 3
+    probe_threshold: float = 5.0
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -193,10 +232,45 @@ class EscConfig:
                  checked["theta_max"] > checked["theta_min"])
         checked["slew_rate"] = _limit("slew_rate", self.slew_rate)
         _require("slew_rate", self.slew_rate, "> 0 (inf: no limit)", checked["slew_rate"] > 0)
+        checked.update(self._checked_supervisor())
         for name, value in checked.items():
             object.__setattr__(self, name, value)
         if not isinstance(self.kalman, KalmanConfig):
             raise ConfigError(f"parameter 'kalman' = {self.kalman!r}: must be a KalmanConfig")
+
+    def _checked_supervisor(self) -> dict[str, float | int]:
+        checked: dict[str, float | int] = {
+            name: _non_negative(name, getattr(self, name))
+            for name in ("settle_amplitude", "level_window", "reseek_drop", "reseek_sigmas",
+                         "reseek_amplitude", "probe_interval", "probe_amplitude")
+        }
+        checked["probe_threshold"] = _positive("probe_threshold", self.probe_threshold)
+        periods = self.probe_periods
+        _require("probe_periods", periods, "an integer >= 1",
+                 isinstance(periods, int) and not isinstance(periods, bool) and periods >= 1)
+        settle = checked["settle_amplitude"]
+        if settle:
+            _require("settle_amplitude", settle, "0 for scheme classical (its amplitude is "
+                     "constant, it never settles)", self.scheme != "classical")
+            _require("settle_amplitude", settle, f"< a0 = {self.a0!r} (0: never settle)",
+                     settle < self.a0)
+            restart = checked["reseek_amplitude"] or self.a0
+            _require("reseek_amplitude", checked["reseek_amplitude"],
+                     f"> settle_amplitude = {settle!r} (0: a0)", restart > settle)
+        if checked["probe_interval"]:
+            _require("probe_amplitude", checked["probe_amplitude"],
+                     "> 0 when probe_interval > 0", checked["probe_amplitude"] > 0)
+        return checked
+
+    @property
+    def decay_power(self) -> float:
+        """p of g(a) = a**p: 1 for ``decay_shape: linear``, whatever ``decay_exponent`` says."""
+        return 1.0 if self.decay_shape == "linear" else self.decay_exponent
+
+    @property
+    def supervised(self) -> bool:
+        """Whether settle/hold/seek-again is on (``settle_amplitude`` > 0)."""
+        return self.settle_amplitude > 0.0
 
     @property
     def sign(self) -> float:
@@ -221,8 +295,9 @@ class EscConfig:
         known |= {"kalman_q", "kalman_r", "kalman_p0", *NORMALIZED_GAINS}
         unknown = sorted(set(params) - known)
         if unknown:
+            hints = "".join(closest_name(name, sorted(known)) for name in unknown)
             raise ConfigError(
-                f"unknown controller parameter(s) {', '.join(unknown)}; known: "
+                f"unknown controller parameter(s) {', '.join(unknown)}{hints}; known: "
                 f"{', '.join(sorted(known))}"
             )
         if "scheme" not in params:

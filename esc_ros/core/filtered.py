@@ -27,7 +27,7 @@ class FilteredEsc(EscController):
         self._high_pass = FirstOrderLag(config.omega_h)
         self._low_pass = FirstOrderLag(config.omega_l)
         self._k, self._decay_rate, self._gamma = config.k, config.decay_rate, config.gamma
-        self._linear_decay = config.decay_exponent == 1.0
+        self._decay_power = config.decay_power
 
     def _integrate(self, tau: float, dt: float, y: float) -> None:
         s = self.state
@@ -46,14 +46,19 @@ class FilteredEsc(EscController):
         if not s.windup:  # a clamped plant does not see the dither: do not shrink it
             self._update_amplitude(dt, measure)
 
+    def _restart_filters(self, level: float | None) -> None:
+        if level is not None:
+            self.state.eta = level  # y - eta starts at the settled level's noise
+        self.state.xi = 0.0
+
     def _update_amplitude(self, dt: float, measure: float) -> None:
         """Eqs. (12)/(13): a' = -lambda g(a) exp(-gamma m), with m held over the interval."""
         s = self.state
         rate = self._decay_rate * math.exp(-self._gamma * measure)
-        if self._linear_decay:  # g(a) = a: exact and the common case, so inlined
+        if self._decay_power == 1.0:  # g(a) = a: exact and the common case, so inlined
             s.amplitude *= math.exp(-rate * dt)
         else:
-            s.amplitude = decay_amplitude(s.amplitude, rate, dt, self.config.decay_exponent)
+            s.amplitude = decay_amplitude(s.amplitude, rate, dt, self._decay_power)
 
     @abstractmethod
     def _gradient_measure(self, dt: float, y: float) -> float:

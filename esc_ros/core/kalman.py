@@ -77,6 +77,11 @@ class GradientEstimator:
         self._filter.x = rotation @ self._filter.x
         self._filter.P = rotation @ self._filter.P @ rotation.T
 
+    def restart(self, level: float | None) -> None:
+        """Back to the initial estimate psi = (0, 0, level) with P = p0 I (level None: 0)."""
+        self._filter.x = np.array([[0.0], [0.0], [0.0 if level is None else level]])
+        self._filter.P = np.eye(3) * self._config.p0
+
     def reconfigure(self, config: KalmanConfig) -> None:
         """New noise densities from the next sample on; the estimate is kept."""
         self._config = config

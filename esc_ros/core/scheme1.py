@@ -32,6 +32,13 @@ class Scheme1(FilteredEsc):
         # psi = (J' sin wt, J' cos wt): rotate the estimate to the dither's new phase 0
         self.estimator.rotate(-phase)
 
+    def _restart_filters(self, level: float | None) -> None:
+        super()._restart_filters(level)
+        # The old gradient estimate belongs to the old map: start as the paper does, psi =
+        # (0, 0, J) with P0, J at the settled level.
+        self.estimator.restart(None if level is None else self._sign * level)
+        self.state.gradient_estimate = self.estimator.magnitude
+
     def reconfigure(self, config: EscConfig) -> None:
         super().reconfigure(config)
         self.estimator.reconfigure(config.kalman)

@@ -23,5 +23,5 @@ class Tan(EscController):
             self.config.k * self._sign * y * math.sin(self._omega * tau) * dt)
         if not s.windup:
             s.amplitude = decay_amplitude(
-                s.amplitude, self.config.decay_rate, dt, self.config.decay_exponent
+                s.amplitude, self.config.decay_rate, dt, self.config.decay_power
             )

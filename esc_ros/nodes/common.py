@@ -30,6 +30,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
+from esc_ros.params import closest_name, command_line_overrides
+
 # Deep reliable history: a recorder that falls behind by a burst still gets every sample.
 DATA_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -38,6 +40,11 @@ DATA_QOS = QoSProfile(
 # Late joiners (the recorder) still get the configuration a node published at start.
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+# State changes (the controller's phase): late joiners get the recent history of them.
+EVENT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 FLUSH_TIMEOUT_S = 3.0
@@ -114,6 +121,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     status = 0
     try:
         node = make_node()
+        refuse_undeclared_overrides(node, sys.argv if args is None else args)
         own_spin = getattr(node, "spin", None)
         if own_spin is not None:
             own_spin(stop_requested)
@@ -141,6 +149,17 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def refuse_undeclared_overrides(node: Node, argv: list[str]) -> None:
+    """A parameter given for this node that it does not declare is a typo or a wrong node:
+    rclpy would ignore it silently (``-p gamm:=8`` leaving gamma at its default)."""
+    known = list(node.list_parameters([], 0).names)
+    for name, source in command_line_overrides(argv, node.get_name()).items():
+        if not node.has_parameter(name):
+            raise NodeStartupError(
+                f"parameter '{name}' ({source}) is not a parameter of the {node.get_name()} "
+                f"node{closest_name(name, known)}")
 
 
 def flush_publishers(node: Node, timeout: float) -> None:

@@ -17,6 +17,9 @@ Running on a real plant:
   theta_hat, the state frozen, WARN on /diagnostics; the next sample resumes bumplessly.
 * ``~/enable`` (std_srvs/SetBool): disabled holds theta at theta_hat the same way.
 * ``~/reset`` (std_srvs/Trigger): back to the initial state (``reset_keeps_theta_hat``).
+* ``~/seek`` (std_srvs/Trigger): start a new search from theta_hat now (core ``seek()``).
+* ``~/phase`` (std_msgs/String, latched): seeking, settled or probing, published when it
+  changes, before the theta of the same step (see core/supervisor.py).
 * Parameters are validated by the core when set live; a refused change names the parameter
   and its range, and the node keeps its old values. Accepted gains apply at the next sample.
 * ``state_file``: the whole state is saved atomically every ``checkpoint_interval`` s and at
@@ -50,6 +53,7 @@ from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_check
 from esc_ros.core.config import LIVE_PARAMETERS, PARAMETER_DESCRIPTIONS
 from esc_ros.nodes.common import (
     DATA_QOS,
+    EVENT_QOS,
     LATCHED_QOS,
     NodeStartupError,
     log_final,
@@ -68,8 +72,10 @@ NODE_PARAMETERS = {
 }
 POSITIVE = {"omega", "a0", "delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime",
             "lambda_prime", "k", "omega_h", "omega_l", "decay_rate", "kalman_r", "kalman_p0",
-            "slew_rate", "input_timeout", "checkpoint_interval"}
-NON_NEGATIVE = {"gamma", "converged_amplitude"}
+            "slew_rate", "input_timeout", "checkpoint_interval", "probe_threshold"}
+NON_NEGATIVE = {"gamma", "converged_amplitude", "settle_amplitude", "level_window",
+                "reseek_drop", "reseek_sigmas", "reseek_amplitude", "probe_interval",
+                "probe_amplitude"}
 DIAGNOSTIC_PERIOD_S = 1.0
 
 
@@ -117,6 +123,9 @@ class ControllerNode(Node):
             for name, field in CONTROLLER_SIGNALS.items()
             if name != "gradient_estimate" or self.config.scheme == "scheme1"
         ]
+        self._phase_pub = self.create_publisher(String, "~/phase", EVENT_QOS)
+        self._phase = ""
+        self._publish_phase()
         self._config_pub = self.create_publisher(String, "~/config", LATCHED_QOS)
         self._publish_config()
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -124,6 +133,7 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/enable", self._on_enable)
+        self.create_service(Trigger, "~/seek", self._on_seek)
         wall = RosClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.1, self._watch_input, clock=wall)
         self.create_timer(DIAGNOSTIC_PERIOD_S, self._publish_diagnostics, clock=wall)
@@ -283,8 +293,20 @@ class ControllerNode(Node):
         for field, publisher, message in self._signal_pubs:
             message.data = getattr(signals, field)
             publisher.publish(message)
+        if signals.phase != self._phase:
+            self._publish_phase()
         if self._signals_first:
             self._theta_pub.publish(self._theta_message)
+
+    def _publish_phase(self) -> None:
+        phase = self.controller.phase
+        if self._phase and phase != self._phase:
+            s = self.controller.state
+            detail = f" ({s.last_trigger})" if phase == "seeking" and s.last_trigger else ""
+            self.get_logger().info(f"phase: {self._phase} -> {phase}{detail} at theta_hat = "
+                                   f"{s.theta_hat:.6g}")
+        self._phase = phase
+        self._phase_pub.publish(String(data=phase))
 
     def _watch_input(self) -> None:
         # Armed by the first valid sample: before it there is nothing to hold, and a theta
@@ -302,6 +324,14 @@ class ControllerNode(Node):
         self.controller.reset(self._settings["reset_keeps_theta_hat"])
         response.success = True
         response.message = f"reset; theta_hat = {self.controller.state.theta_hat:.6g}"
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_seek(self, _request, response):
+        self.controller.seek()
+        response.success = True
+        response.message = (f"seeking from theta_hat = {self.controller.state.theta_hat:.6g} "
+                            f"with amplitude {self.controller.state.amplitude:.6g}")
         self.get_logger().info(response.message)
         return response
 
@@ -331,7 +361,8 @@ class ControllerNode(Node):
         elif self.samples_received == 0:
             level, text = DiagnosticStatus.WARN, "waiting for the first y"
         else:
-            level, text = DiagnosticStatus.OK, "converged" if converged else "seeking"
+            level = DiagnosticStatus.OK
+            text = s.phase if s.phase != "seeking" else "converged" if converged else "seeking"
         values = {
             "scheme": self.config.scheme, "theta_hat": f"{s.theta_hat:.9g}",
             "theta": f"{s.theta:.9g}", "amplitude": f"{s.amplitude:.6g}",
@@ -340,7 +371,12 @@ class ControllerNode(Node):
             "stale_seconds": f"{stale_s:.2f}", "clamped": str(s.windup != 0).lower(),
             "clamped_samples": str(self.clamped_samples),
             "converged": str(converged).lower(), "enabled": str(self.enabled).lower(),
+            "phase": s.phase, "reseeks": str(s.reseeks),
         }
+        if s.phase != "seeking":
+            values.update(settled_level=f"{self.config.sign * s.level:.9g}",
+                          noise_std=f"{s.noise_std:.6g}",
+                          probe_statistic=f"{s.probe_statistic:.6g}")
         status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: ESC",
                                   message=text, hardware_id=self.config.scheme,
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])

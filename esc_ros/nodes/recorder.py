@@ -34,6 +34,7 @@ from std_msgs.msg import String
 
 from esc_ros.nodes.common import (
     DATA_QOS,
+    EVENT_QOS,
     LATCHED_QOS,
     NodeStartupError,
     declare_settings,
@@ -41,15 +42,17 @@ from esc_ros.nodes.common import (
     run_node,
 )
 from esc_ros.recording.reader import METADATA_NAME
-from esc_ros.recording.schemas import CLOCK, DIAGNOSTIC_ARRAY, FLOAT64, decode_clock
+from esc_ros.recording.schemas import CLOCK, DIAGNOSTIC_ARRAY, FLOAT64, STRING, decode_clock
 from esc_ros.recording.sequence import SequenceGaps
 from esc_ros.recording.writer import BagWriter, qos_profiles_yaml
 
 DEFAULT_TOPICS = [
     "/clock", "y", "theta", "plant/u", "controller/theta_hat", "controller/amplitude",
-    "controller/xi", "controller/eta", "controller/gradient_estimate", "/diagnostics",
+    "controller/xi", "controller/eta", "controller/gradient_estimate", "controller/phase",
+    "/diagnostics",
 ]
-KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY}
+KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/phase": STRING}
+EVENT_TOPICS = {"controller/phase"}  # published latched with a history: subscribe the same way
 PARAMETERS = {
     "output": "path of the .mcap file to write (required)",
     "topics": "topics to record; 'name' for our known topics or 'name:pkg/msg/Type'",
@@ -144,8 +147,9 @@ class RecorderNode(Node):
                 "(expected pkg/msg/Type of an installed package)"
             ) from None
         self._types[topic] = type_name
+        qos = EVENT_QOS if name in EVENT_TOPICS else DATA_QOS
         self._recorded.append(
-            (topic, self.create_subscription(message_class, topic, _ignore, DATA_QOS, raw=True))
+            (topic, self.create_subscription(message_class, topic, _ignore, qos, raw=True))
         )
 
     def spin(self, stop_requested: Callable[[], bool]) -> None:

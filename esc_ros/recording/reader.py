@@ -1,7 +1,8 @@
 """Read a rosbag2-style MCAP run into per-topic time series.
 
 Works on any ``ros2``-profile MCAP: ours (live or ``simulate``) and ``ros2 bag record -s mcap``
-files. Float64 topics become arrays; other topics are counted. Our metadata record, when
+files. Float64 topics become arrays, String topics lists of (time, text) events; other topics
+are counted. Our metadata record, when
 present, is parsed; nothing depends on it being there.
 """
 
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from esc_ros.recording.schemas import FLOAT64, decode_float64
+from esc_ros.recording.schemas import FLOAT64, STRING, decode_float64, decode_string
 
 METADATA_NAME = "esc_ros"
 MAGIC = b"\x89MCAP0\r\n"
@@ -41,6 +42,7 @@ class Run:
     counts: dict[str, int]
     types: dict[str, str]
     metadata: dict[str, dict] = field(default_factory=dict)
+    events: dict[str, list[tuple[int, str]]] = field(default_factory=dict)
 
     def __getitem__(self, topic: str) -> Series:
         try:
@@ -76,6 +78,7 @@ def read_run(path: str | Path) -> Run:
     counts: dict[str, int] = {}
     types: dict[str, str] = {}
     metadata: dict[str, dict] = {}
+    events: dict[str, list[tuple[int, str]]] = {}
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
@@ -86,6 +89,9 @@ def read_run(path: str | Path) -> Run:
                 if types[topic] == FLOAT64:
                     times.setdefault(topic, []).append(message.log_time)
                     values.setdefault(topic, []).append(decode_float64(message.data))
+                elif types[topic] == STRING:
+                    events.setdefault(topic, []).append(
+                        (message.log_time, decode_string(message.data)))
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
                     metadata.update({k: json.loads(v) for k, v in record.metadata.items()})
@@ -95,4 +101,4 @@ def read_run(path: str | Path) -> Run:
         topic: Series(np.asarray(times[topic], dtype=np.int64), np.asarray(values[topic]))
         for topic in times
     }
-    return Run(path, series, counts, types, metadata)
+    return Run(path, series, counts, types, metadata, events)

@@ -8,7 +8,14 @@ from typing import Any
 
 from esc_ros import __version__, topics
 from esc_ros.recording.reader import METADATA_NAME
-from esc_ros.recording.schemas import CLOCK, FLOAT64, encode_clock, encode_float64
+from esc_ros.recording.schemas import (
+    CLOCK,
+    FLOAT64,
+    STRING,
+    encode_clock,
+    encode_float64,
+    encode_string,
+)
 from esc_ros.recording.writer import BagWriter
 from esc_ros.simulation import Sample
 
@@ -26,6 +33,8 @@ class SampleRecorder:
         writer.add_topic(topics.CLOCK, CLOCK)
         for topic in (topics.Y, topics.THETA, topics.PLANT_U, *dict(self._signal_topics)):
             writer.add_topic(topic, FLOAT64)
+        writer.add_topic(topics.PHASE, STRING)
+        self._phase = ""
 
     def __call__(self, sample: Sample) -> None:
         write, t_ns, signals = self._writer.write, sample.t_ns, sample.signals
@@ -35,3 +44,6 @@ class SampleRecorder:
         write(topics.THETA, t_ns, encode_float64(signals.theta))
         for topic, field in self._signal_topics:
             write(topic, t_ns, encode_float64(getattr(signals, field)))
+        if signals.phase != self._phase:  # as the controller node: when it changes
+            self._phase = signals.phase
+            write(topics.PHASE, t_ns, encode_string(signals.phase))

@@ -19,6 +19,7 @@ from pathlib import Path
 FLOAT64 = "std_msgs/msg/Float64"
 CLOCK = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+STRING = "std_msgs/msg/String"
 
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
@@ -110,6 +111,21 @@ def decode_float64(data: bytes) -> float:
     if data[:2] == b"\x00\x00":  # big-endian CDR, allowed by the spec though rare
         return struct.unpack(">d", data[4:12])[0]
     return _FLOAT64_CDR.unpack_from(data)[1]
+
+
+def encode_string(text: str) -> bytes:
+    """CDR of std_msgs/msg/String: uint32 length (with the NUL), the UTF-8 bytes, NUL."""
+    raw = text.encode() + b"\0"
+    return _CDR_LE_HEADER + struct.pack("<I", len(raw)) + raw
+
+
+def decode_string(data: bytes) -> str:
+    if len(data) < 8 or data[:2] not in (b"\x00\x01", b"\x00\x00"):
+        raise ValueError(f"not a CDR std_msgs/msg/String ({len(data)} bytes)")
+    (length,) = struct.unpack_from("<I" if data[:2] == b"\x00\x01" else ">I", data, 4)
+    if length == 0 or 8 + length > len(data):
+        raise ValueError(f"not a CDR std_msgs/msg/String ({len(data)} bytes)")
+    return data[8:8 + length - 1].decode()
 
 
 def decode_clock(data: bytes) -> int:
