@@ -78,9 +78,9 @@ def simulate(args: argparse.Namespace) -> int:
 
 
 def print_summary(last: Sample, plant_config: PlantConfig, wall: float, out) -> None:
-    theta_star = plant_config.objective().global_maximizer()
-    error = abs(last.signals.theta_hat - theta_star) / abs(theta_star)
     t = last.t_ns / 1e9
+    theta_star = plant_config.optimum(t)
+    error = abs(last.signals.theta_hat - theta_star) / abs(theta_star)
     print(
         f"t = {t:.1f} s: theta_hat = {last.signals.theta_hat:.6f} (theta* = {theta_star:.5f}, "
         f"error {100 * error:.4f} %), amplitude = {last.signals.amplitude:.3e}; "

@@ -80,7 +80,7 @@ def summarize(out: Path, plant_config: PlantConfig, wall: float, logs: Path) -> 
     steps = round(plant_config.duration / plant_config.dt) + 1
     theta_hat = run["/controller/theta_hat"].values[-1]
     amplitude = run["/controller/amplitude"].values[-1]
-    theta_star = plant_config.objective().global_maximizer()
+    theta_star = plant_config.optimum(run["/controller/theta_hat"].t[-1])
     error = abs(theta_hat - theta_star) / abs(theta_star)
     counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta", "/clock")}
     print(f"final theta_hat = {theta_hat:.6f}, theta* = {theta_star:.5f}, error "

@@ -7,15 +7,15 @@ with ``--update README.md`` rewrites the table between the README's results mark
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
+
+from readme import update_section
 
 from esc_ros.analysis.verify import VerifyOptions, build_report
 from esc_ros.recording.reader import read_run
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
-BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 PAPER_CLAIMS = {
     "example1_scheme1": "within 0.035 %, settled from ~3000 s",
     "example1_scheme2": "within 0.035 %, settled from ~2000 s",
@@ -57,14 +57,7 @@ def main() -> int:
     args = parser.parse_args()
     text = table(sorted(BAGS.glob("*.mcap")))
     print(text)
-    if args.update:
-        readme = args.update.read_text()
-        if BEGIN not in readme or END not in readme:
-            print(f"{args.update}: no {BEGIN} ... {END} markers", file=sys.stderr)
-            return 2
-        pattern = re.compile(re.escape(BEGIN) + ".*?" + re.escape(END), re.S)
-        args.update.write_text(pattern.sub(f"{BEGIN}\n{text}\n{END}", readme))
-    return 0
+    return update_section(args.update, "results", text) if args.update else 0
 
 
 if __name__ == "__main__":

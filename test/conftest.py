@@ -33,6 +33,7 @@ class Trajectory:
     theta: np.ndarray
     amplitude: np.ndarray
     y: np.ndarray
+    seeking: np.ndarray  # 1.0 while the controller's phase is seeking, else 0.0
 
     def last(self, seconds: float) -> np.ndarray:
         return self.t >= self.t[-1] - seconds
@@ -50,10 +51,11 @@ class Trajectory:
 def simulate(
     example: int, scheme: str, duration: float | None = None, dt: float = 0.1,
     jitter: float = 0.0, controller_overrides: dict | None = None, objective=None,
+    plant_overrides: dict | None = None,
 ) -> Trajectory:
     path = shipped_params_file(example, scheme)
     controller_params = {**node_params(path, "controller"), **(controller_overrides or {})}
-    plant_params = node_params(path, "plant")
+    plant_params = {**node_params(path, "plant"), **(plant_overrides or {})}
     if objective is not None:
         plant_params["polynomial"] = list(objective.coefficients)
     plant_config = PlantConfig.from_params(plant_params)
@@ -62,7 +64,7 @@ def simulate(
     rows = []
     run(controller, plant, step_times(dt, duration or plant_config.duration, jitter, seed=7),
         lambda s: rows.append((s.t_ns / 1e9, s.signals.theta_hat, s.signals.theta,
-                               s.signals.amplitude, s.plant.y)))
+                               s.signals.amplitude, s.plant.y, s.signals.phase == "seeking")))
     return Trajectory(*np.array(rows).T)
 
 

@@ -15,10 +15,10 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
-from esc_ros.nodes.common import DATA_QOS, clock_message
+from esc_ros.nodes.common import DATA_QOS, EVENT_QOS, clock_message
 
 
 def parameter_value(value) -> ParameterValue:
@@ -52,6 +52,9 @@ class Probe:
         self.node.create_subscription(Float64, f"{controller}/theta_hat",
                                       lambda m: self.theta_hats.append(m.data), DATA_QOS)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        self.phases: list[str] = []
+        self.node.create_subscription(String, f"{controller}/phase",
+                                      lambda m: self.phases.append(m.data), EVENT_QOS)
         self._controller = controller
 
     def _on_diagnostics(self, message: DiagnosticArray) -> None:
@@ -113,6 +116,9 @@ class Probe:
 
     def reset(self):
         return self._call(Trigger, f"{self._controller}/reset", Trigger.Request())
+
+    def seek(self):
+        return self._call(Trigger, f"{self._controller}/seek", Trigger.Request())
 
     def close(self) -> None:
         self.executor.shutdown()

@@ -116,3 +116,21 @@ def test_classical_amplitude_is_constant_and_scheme1_reports_a_gradient():
     assert math.isnan(classical.signals.gradient_estimate)
     # at theta_hat = 0 (a local minimum) |J'| is small; from theta in [-1, 1] it is bounded
     assert 0.0 <= scheme1.signals.gradient_estimate < 10.0
+
+
+@pytest.mark.parametrize("scheme", ["scheme2", "tan"])
+def test_decay_shape_linear_ignores_decay_exponent(scheme):
+    """g(a) = a for decay_shape linear whatever decay_exponent says; power uses it.
+
+    a' = -rate g(a) with a0 = 0.5, rate 1, over 1 s: linear 0.5 e^-1 = 0.184; power with
+    p = 2: 1/a = 1/a0 + rate t = 3, a = 0.333 (solved by hand, not by the core).
+    """
+    base = {"scheme": scheme, "omega": 1.0, "k": 1e-9, "decay_rate": 1.0, "a0": 0.5,
+            "decay_exponent": 2.0}
+    if scheme == "scheme2":
+        base.update(omega_h=1.0, omega_l=1.0)
+    for shape, expected in (("linear", 0.5 * math.exp(-1.0)), ("power", 1.0 / 3.0)):
+        controller = make_controller(EscConfig.from_params({**base, "decay_shape": shape}))
+        controller.step(0.0, 0.0)
+        controller.step(1.0, 0.0)  # y = 0: xi = 0, so nothing holds the decay
+        assert controller.state.amplitude == pytest.approx(expected, rel=1e-12), shape

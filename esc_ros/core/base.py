@@ -149,7 +149,7 @@ class EscController(ABC):
         else:
             s.theta = raw
         if self._settle_below and s.amplitude < self._settle_below:
-            self._supervisor.settle(s, t)  # from the next sample on, theta = theta_hat
+            self._supervisor.settle(s, t, self._sign * y)  # from the next sample on, hold
         return s.theta
 
     def _held_step(self, t: float, dt: float, y: float) -> float:

@@ -62,13 +62,13 @@ class Supervisor:
         self.probe_threshold = config.probe_threshold
         self._omega = config.omega
 
-    def settle(self, state, t: float) -> None:
-        """Seeking -> settled at the sample at ``t``: stop the dither, start the baseline."""
+    def settle(self, state, t: float, y_signed: float) -> None:
+        """Seeking -> settled at the sample (t, y): stop the dither, start the baseline."""
         state.phase = SETTLED
         state.amplitude = 0.0
         state.settled_at = t
-        state.level_samples = 0
-        state.level = state.level_m2 = 0.0
+        state.level_samples = 1
+        state.level, state.level_m2 = y_signed, 0.0
         state.next_probe_at = t + max(self.probe_interval,
                                       BASELINE_WINDOWS * self.level_window)
 

@@ -48,6 +48,7 @@ EVENT_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 FLUSH_TIMEOUT_S = 3.0
+COMMAND_LINE = list(sys.argv)  # the arguments the node was started with (set by run_node)
 
 
 def clock_message(t_ns: int) -> Clock:
@@ -86,7 +87,9 @@ def declare_parameters(
 def declare_settings(node: Node, descriptions: dict[str, str],
                      defaults: dict[str, Any]) -> dict[str, Any]:
     """Read-only start-up settings of a tool node (recorder, player, relay), defaults filled."""
-    return {**defaults, **declare_parameters(node, descriptions, defaults, read_only=descriptions)}
+    values = declare_parameters(node, descriptions, defaults, read_only=descriptions)
+    refuse_undeclared_overrides(node)
+    return {**defaults, **values}
 
 
 class StopRequest:
@@ -119,9 +122,10 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     stop_requested = StopRequest()
     node = None
     status = 0
+    global COMMAND_LINE
+    COMMAND_LINE = list(sys.argv if args is None else args)
     try:
         node = make_node()
-        refuse_undeclared_overrides(node, sys.argv if args is None else args)
         own_spin = getattr(node, "spin", None)
         if own_spin is not None:
             own_spin(stop_requested)
@@ -151,11 +155,13 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     return status
 
 
-def refuse_undeclared_overrides(node: Node, argv: list[str]) -> None:
+def refuse_undeclared_overrides(node: Node) -> None:
     """A parameter given for this node that it does not declare is a typo or a wrong node:
-    rclpy would ignore it silently (``-p gamm:=8`` leaving gamma at its default)."""
+    rclpy would ignore it silently (``-p gamm:=8`` leaving gamma at its default). Called by
+    each node once it has declared its parameters, before it checks their values, so a typo
+    in a required one is named as a typo."""
     known = list(node.list_parameters([], 0).names)
-    for name, source in command_line_overrides(argv, node.get_name()).items():
+    for name, source in command_line_overrides(COMMAND_LINE, node.get_name()).items():
         if not node.has_parameter(name):
             raise NodeStartupError(
                 f"parameter '{name}' ({source}) is not a parameter of the {node.get_name()} "

@@ -57,6 +57,7 @@ from esc_ros.nodes.common import (
     LATCHED_QOS,
     NodeStartupError,
     log_final,
+    refuse_undeclared_overrides,
     run_node,
 )
 from esc_ros.simulation import seconds
@@ -167,6 +168,7 @@ class ControllerNode(Node):
             allowed = ">= 0" if name in NON_NEGATIVE else "> 0"
             raise NodeStartupError(f"parameter '{name}' = {value} is out of range: must be "
                                    f"{allowed}") from None
+        refuse_undeclared_overrides(self)
         return values
 
     @staticmethod

@@ -30,6 +30,7 @@ from esc_ros.nodes.common import (
     clock_message,
     declare_parameters,
     log_final,
+    refuse_undeclared_overrides,
     run_node,
 )
 from esc_ros.simulation import seconds, to_nanoseconds
@@ -48,6 +49,7 @@ class PlantNode(Node):
             self, PARAMETER_DESCRIPTIONS, PlantConfig().to_params(),
             read_only=["model", "mode", "dt"],
         )
+        refuse_undeclared_overrides(self)
         try:
             self.config = PlantConfig.from_params(values)
             self.plant = self.config.build()

@@ -1,0 +1,306 @@
+"""Noisy and changing plants: settle, hold, seek again (core/supervisor.py), offline.
+
+The targets are the paper's theta* = 0.87577 moved by the plant's own shift (a number we set),
+never values from the code under test. Noise is seeded, so every number here is reproducible.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import PAPER, simulate
+
+from esc_ros.core import ConfigError, EscConfig, make_controller
+from esc_ros.core.checkpoint import load_checkpoint, save_checkpoint
+from esc_ros.core.supervisor import Supervisor
+from esc_ros.params import node_params, shipped_params_file
+from plant_sim import (
+    ExamplePlant,
+    PlantChange,
+    PolynomialObjective,
+    StaticMapPlant,
+    example_objective,
+)
+
+THETA_STAR = PAPER[1]["theta_star"]
+PERIOD = 2 * math.pi / 0.1  # Example-1's dither period
+NOISY = {"noise_std": 0.05, "seed": 3}  # 0.5 % of J* = 10.41
+SETTLE = {"settle_amplitude": 0.02, "reseek_drop": 0.05}
+PROBE = {"probe_interval": 1000.0, "probe_amplitude": 0.05}
+
+
+def _error(run, target=THETA_STAR) -> np.ndarray:
+    return np.abs(run.theta_hat - target) / abs(target)
+
+
+def _starts_of_new_searches(run) -> np.ndarray:
+    """Times at which the phase goes from settled/probing back to seeking."""
+    return run.t[1:][np.diff(run.seeking) > 0]
+
+
+def _first_settle(run) -> float:
+    return float(run.t[np.argmax(run.seeking == 0)])
+
+
+@pytest.mark.parametrize(("scheme", "dt"), [("scheme2", 0.1), ("scheme1", 0.2)])
+def test_settling_stops_the_random_walk_of_a_decayed_search(scheme, dt):
+    settled = simulate(1, scheme, 40000.0, dt, controller_overrides=SETTLE,
+                       plant_overrides=NOISY)
+    start = _first_settle(settled)
+    assert 2000.0 < start < 10000.0
+    after = settled.t >= start
+    assert _error(settled)[after].max() < 0.005
+    assert len(_starts_of_new_searches(settled)) == 0  # no false re-seek in 36 000 s of noise
+    held = after & (settled.t > start + 1.0)
+    assert np.all(settled.theta[held] == settled.theta_hat[held])  # no dither while held
+    assert np.all(settled.amplitude[held] == 0.0)
+    # The paper's law on the same plant and noise: theta_hat leaves the band.
+    paper = simulate(1, scheme, 40000.0, dt, plant_overrides=NOISY)
+    assert _error(paper)[paper.t >= start].max() > 0.01
+
+
+def test_a_moved_optimum_is_found_again_once():
+    run = simulate(1, "scheme2", 32000.0, controller_overrides=SETTLE,
+                   plant_overrides={**NOISY, "shift_at": 20000.0, "shift": 0.3})
+    new_star = THETA_STAR + 0.3
+    starts = _starts_of_new_searches(run)
+    assert len(starts) == 1
+    assert 20000.0 <= starts[0] <= 20000.0 + 3 * PERIOD
+    before = run.t < 30000.0
+    back = run.t[before & (_error(run, new_star) < 0.01)]
+    assert len(back) and back[0] < 30000.0
+    # settled again before 30 000 s, and holds within 1 % of the new optimum to the end
+    settled_again = run.t[(run.t > starts[0]) & (run.seeking == 0)]
+    assert settled_again[0] < 30000.0
+    assert _error(run, new_star)[run.t >= settled_again[0]].max() < 0.01
+
+
+def test_a_probe_finds_a_move_that_raised_the_output():
+    shifted = {**NOISY, "shift_at": 20000.0, "shift": 0.3, "shift_offset": 0.5}
+    # y at the old optimum rises, so a drop detector has nothing to see (independent check)
+    j = example_objective(1)
+    assert j(THETA_STAR - 0.3) + 0.5 > j(THETA_STAR) + 0.3
+    drop_only = simulate(1, "scheme2", 30000.0, controller_overrides=SETTLE,
+                         plant_overrides=shifted)
+    assert len(_starts_of_new_searches(drop_only)) == 0
+    assert _error(drop_only, THETA_STAR + 0.3)[-1] > 0.2  # left at the old optimum
+    probing = simulate(1, "scheme2", 30000.0, controller_overrides={**SETTLE, **PROBE},
+                       plant_overrides=shifted)
+    starts = _starts_of_new_searches(probing)
+    assert len(starts) == 1 and 20000.0 < starts[0] <= 20000.0 + PROBE["probe_interval"] + \
+        3 * PERIOD
+    assert _error(probing, THETA_STAR + 0.3)[-1] < 0.01
+
+
+def test_probes_without_a_move_never_start_a_search():
+    run = simulate(1, "scheme2", 30000.0, controller_overrides={**SETTLE, **PROBE},
+                   plant_overrides=NOISY)
+    assert len(_starts_of_new_searches(run)) == 0
+    probing = (run.seeking == 0) & (run.theta != run.theta_hat)
+    # a probe is a dither of probe_amplitude, about probe_periods long every probe_interval
+    held = run.seeking == 0
+    assert np.abs(run.theta - run.theta_hat)[held].max() == pytest.approx(0.05, rel=1e-3)
+    assert probing[held].mean() == pytest.approx(3 * PERIOD / (1000.0 + 3 * PERIOD), rel=0.15)
+    assert _error(run)[run.t >= _first_settle(run)].max() < 0.005
+
+
+def test_a_drifting_optimum_is_tracked_with_bounded_error(capsys):
+    drift = {**NOISY, "drift_rate": 1e-5, "drift_start": 5000.0}  # 0.35 over the run
+    target = THETA_STAR + np.clip(np.arange(0.0, 40000.01, 0.1) - 5000.0, 0.0, None) * 1e-5
+    tracking = simulate(1, "scheme2", 40000.0, plant_overrides=drift, controller_overrides={
+        **SETTLE, **PROBE, "reseek_amplitude": 0.2})
+    paper = simulate(1, "scheme2", 40000.0, plant_overrides=drift)
+    late = tracking.t > 5000.0
+    tracking_error = _error(tracking, target)[late]
+    paper_error = _error(paper, target)[late]
+    reseeks = len(_starts_of_new_searches(tracking))
+    with capsys.disabled():
+        print(f"\ndrift 1e-5/s: mean error {100 * tracking_error.mean():.2f} % with "
+              f"{reseeks} new searches, {100 * paper_error.mean():.2f} % with the paper's law")
+    assert tracking_error.mean() < 0.03 and tracking_error.max() < 0.08
+    assert reseeks >= 2
+    assert paper_error.mean() > 0.1
+
+
+def test_static_map_plant_with_lag_settles_and_holds():
+    """The issue's second measurement: a lagged static map with 2 % noise at 100 Hz."""
+    params = {"scheme": "scheme2", "omega": 10.0, "k": 2.0, "omega_h": 2.0, "omega_l": 2.0,
+              "decay_rate": 0.02, "gamma": 2.0, "a0": 0.3, "theta_hat0": 0.0}
+    # J(z) = 1 - (z - 1)^2: optimum 1, peak 1; noise 2 % of the peak
+    polynomial = (0.0, 2.0, -1.0)
+    results = {}
+    for label, extra in (("paper", {}), ("settle", {"settle_amplitude": 0.01,
+                                                    "reseek_drop": 0.2})):
+        controller = make_controller(EscConfig.from_params({**params, **extra}))
+        plant = StaticMapPlant(PolynomialObjective(polynomial), lag_tau=0.05, noise_std=0.02,
+                               seed=4)
+        theta_hats = []
+        output = plant.output()
+        for k in range(100 * 600):
+            theta = controller.step(k * 0.01, output.y)
+            output = plant.step(theta, 0.01)
+            theta_hats.append(controller.state.theta_hat)
+        results[label] = (np.array(theta_hats), controller)
+    settle_hat, settle_controller = results["settle"]
+    assert settle_controller.phase == "settled"
+    assert abs(settle_hat[-1] - 1.0) < 0.05
+    tail = settle_hat[-10000:]
+    assert np.ptp(tail) == 0.0  # held: no random walk over the last 100 s
+    paper_hat = results["paper"][0]
+    assert np.ptp(paper_hat[-10000:]) > 0.01  # still wandering
+    assert abs(paper_hat[-1] - 1.0) > 0.05
+
+
+def test_checkpoint_resumes_in_the_same_phase(tmp_path):
+    config = EscConfig.from_params({**node_params(shipped_params_file(1, "scheme2"),
+                                                  "controller"), **SETTLE, **PROBE})
+    j = example_objective(1)
+    rng = np.random.default_rng(1)
+    controller = make_controller(config)
+    k = 0
+    while controller.phase != "settled" or controller.state.level_samples:
+        controller.step(0.1 * k, j(controller.state.theta) + rng.normal(0.0, 0.05))
+        k += 1
+    path = tmp_path / "state.json"
+    save_checkpoint(path, controller)
+    restored = make_controller(config)
+    load_checkpoint(path, restored)
+    assert restored.phase == "settled"
+    for name in ("level", "best_level", "noise_std", "settled_at", "next_probe_at"):
+        assert getattr(restored.state, name) == getattr(controller.state, name), name
+    controller.hold()  # what a restore does: the next sample is taken as after a gap
+    for _ in range(20000):
+        y = j(controller.state.theta) + rng.normal(0.0, 0.05)
+        assert restored.step(0.1 * k, y) == controller.step(0.1 * k, y)
+        k += 1
+    assert json.dumps(restored.get_state()) == json.dumps(controller.get_state())  # NaN too
+
+
+def test_manual_seek_restarts_the_dither_bumplessly():
+    controller = make_controller(EscConfig.from_params({
+        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE,
+        "reseek_amplitude": 0.3}))
+    j = example_objective(1)
+    k = 0
+    while controller.phase != "settled":
+        controller.step(0.1 * k, j(controller.state.theta))
+        k += 1
+    theta_hat = controller.state.theta_hat
+    controller.seek()
+    assert controller.phase == "seeking" and controller.state.amplitude == 0.3
+    first = controller.step(0.1 * k, j(theta_hat))
+    assert first == theta_hat  # the dither restarts at phase 0
+    thetas = [controller.step(0.1 * (k + n), j(theta_hat)) for n in range(1, 400)]
+    assert max(thetas) - theta_hat == pytest.approx(0.3, rel=0.02)
+    assert np.max(np.abs(np.diff([first, *thetas]))) < 0.3 * 0.1 * 0.1 * 1.01  # a w dt
+
+
+def test_a_hold_while_settled_does_not_count_the_gap_as_a_drop():
+    controller = make_controller(EscConfig.from_params({
+        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}))
+    j = example_objective(1)
+    k = 0
+    while controller.phase != "settled" or \
+            controller.state.t_last < controller.state.settled_at + 4 * PERIOD:  # baseline 3
+        controller.step(0.1 * k, j(controller.state.theta))
+        k += 1
+    controller.hold()
+    # one sample after the gap is far below the level: a drop test would fire on it
+    controller.step(0.1 * k + 100.0, j(controller.state.theta) - 1.0)
+    assert controller.phase == "settled" and controller.state.reseeks == 0
+
+
+def test_probe_statistic_matches_an_independent_least_squares_fit():
+    """The Wald statistic from the running sums equals the one from numpy's lstsq."""
+    config = EscConfig(scheme="scheme2", omega=0.7, k=0.1, decay_rate=0.1, omega_h=1.0,
+                       omega_l=1.0, a0=1.0, settle_amplitude=0.1, probe_interval=10.0,
+                       probe_amplitude=0.2, probe_periods=2)
+    supervisor = Supervisor(config)
+    rng = np.random.default_rng(2)
+    t = np.sort(rng.uniform(0.0, 17.0, 300))
+    y = 3.0 + 0.04 * np.sin(0.7 * t - 0.4) + rng.normal(0.0, 0.05, t.size)
+    s, c = np.sin(0.7 * t), np.cos(0.7 * t)
+    sums = [float(v.sum()) for v in (np.ones_like(t), s, c, s * s, c * c, s * c, y, y * s,
+                                      y * c, y * y)]
+    statistic, gradient = supervisor._probe_result(sums)
+    design = np.column_stack([np.ones_like(t), s, c])
+    beta, residual, *_ = np.linalg.lstsq(design, y, rcond=None)
+    variance = residual[0] / (t.size - 3)
+    covariance = variance * np.linalg.inv(design.T @ design)[1:, 1:]
+    expected = math.sqrt(beta[1:] @ np.linalg.solve(covariance, beta[1:]))
+    assert statistic == pytest.approx(expected, rel=1e-9)
+    assert gradient == pytest.approx(math.hypot(*beta[1:]) / 0.2, rel=1e-9)
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"scheme": "classical", "settle_amplitude": 0.1}, "'settle_amplitude' = 0.1 is out of "
+                                                       "range: must be 0 for scheme classical"),
+    ({"settle_amplitude": 1.0}, "must be < a0 = 1.0"),
+    ({"settle_amplitude": 0.1, "reseek_amplitude": 0.05}, "'reseek_amplitude' = 0.05 is out"),
+    ({"settle_amplitude": -0.1}, "'settle_amplitude' = -0.1 is out of range: must be >= 0"),
+    ({"probe_interval": 100.0}, "'probe_amplitude' = 0.0 is out of range: must be > 0 when"),
+    ({"probe_periods": 2.5}, "'probe_periods' = 2.5 is out of range: must be an integer"),
+    ({"probe_threshold": 0.0}, "'probe_threshold' = 0.0 is out of range: must be > 0"),
+    ({"setle_amplitude": 0.1}, "did you mean 'settle_amplitude'"),
+])
+def test_supervisor_parameters_are_validated(overrides, message):
+    params = {**node_params(shipped_params_file(1, "scheme2"), "controller"), **overrides}
+    if params["scheme"] == "classical":
+        params.pop("lambda_prime")
+        params.pop("gamma")
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        EscConfig.from_params(params)
+
+
+def test_the_plant_changes_as_configured():
+    j = example_objective(1)
+    change = PlantChange(shift_at=10.0, shift=0.3, shift_offset=0.5, drift_rate=0.01,
+                         drift_start=20.0)
+    assert [change.optimum_shift(t) for t in (0.0, 9.9, 10.0, 30.0)] == \
+        pytest.approx([0.0, 0.0, 0.3, 0.4])
+    plant = ExamplePlant(j, x0=(0.2, 0.2), change=change)  # at rest for theta = 0.8
+    for _ in range(9):
+        out = plant.step(0.8, 1.0)
+    assert out.y == pytest.approx(j(0.8), abs=1e-9)  # t = 9 s: before the shift
+    out = plant.step(0.8, 1.0)
+    assert out.y == pytest.approx(j(0.8 - 0.3) + 0.5, abs=1e-9)  # t = 10 s
+    for _ in range(20):
+        out = plant.step(0.8, 1.0)
+    assert out.y == pytest.approx(j(0.8 - 0.4) + 0.5, abs=1e-9)  # t = 30 s: drifted 0.1
+    static = StaticMapPlant(j, change=change)
+    assert static.step(0.8, 10.0).y == pytest.approx(j(0.5) + 0.5)
+
+
+def test_simulate_records_the_phases_and_plot_shades_the_searches(tmp_path):
+    from esc_ros.analysis.plot import plot_runs, seeking_periods
+    from esc_ros.cli import main as cli
+    from esc_ros.recording.reader import read_run
+
+    params = shipped_params_file(1, "scheme2").with_name("example1_scheme2_reseek.yaml")
+    out = tmp_path / "reseek.mcap"
+    assert cli(["simulate", "--params", str(params), "--out", str(out)]) == 0
+    run = read_run(out)
+    events = run.events["/controller/phase"]
+    assert [phase for _, phase in events] == ["seeking", "settled", "seeking", "settled"]
+    times = [t_ns / 1e9 for t_ns, _ in events]
+    assert 8000.0 < times[2] < 8000.0 + 3 * PERIOD  # the optimum moved at 8000 s
+    assert seeking_periods(run) == [(0.0, times[1]), (times[2], times[3])]
+    # every settled sample holds theta = theta_hat, every seeking one after the first dithers
+    theta, theta_hat = run["/theta"], run["/controller/theta_hat"]
+    held = (theta.t > times[1]) & (theta.t < times[2])
+    assert np.all(theta.values[held] == theta_hat.values[held])
+    assert "/controller/theta_hat" in plot_runs([run], tmp_path / "figure.png")
+
+
+def test_tan_settles_and_holds_too():
+    run = simulate(1, "tan", 20000.0, 0.5, controller_overrides={"settle_amplitude": 0.1},
+                   plant_overrides=NOISY)
+    held = run.seeking == 0
+    assert held[-1] and held.sum() > 1000  # settled, and stayed so
+    assert np.ptp(run.theta_hat[held]) == 0.0 and np.all(run.theta[held][1:] ==
+                                                          run.theta_hat[held][1:])
+    # the amplitude fell by its own law a' = -w delta eps a: 1 -> 0.1 takes ln 10 / 2e-4 s
+    assert _first_settle(run) == pytest.approx(math.log(10.0) / (0.1 * 0.02 * 0.1), abs=1.0)
