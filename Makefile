@@ -20,7 +20,7 @@ venv: $(STAMP)
 
 # The main job: Example-1 with scheme-2 over ROS topics in lockstep, recorded and checked.
 demo: $(STAMP)
-	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(VENV)/bin/esc_ros demo --example 1 --scheme scheme2 --out out/demo.mcap
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(VENV)/bin/esc_ros demo --example 1 --scheme scheme2 --out out/demo.mcap --overwrite
 
 test: $(STAMP)
 	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) -m pytest -q

@@ -11,17 +11,19 @@
   <maintainer email="esc-ros@users.noreply.invalid">esc_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Only keys rosdep resolves (test/data/rosdep_keys.yaml, checked by test_manifest.py).
+       mcap and mcap-ros2-support have no rosdep key: pip install -r requirements.txt. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-filterpy</exec_depend>
-  <exec_depend>python3-mcap</exec_depend>
+  <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -60,7 +60,7 @@ def simulate(args: argparse.Namespace) -> int:
     controller, plant = make_controller(config), plant_config.build()
     progress = Progress(plant_config.duration)
     started = time.monotonic()
-    with BagWriter(args.out) as writer:
+    with BagWriter(args.out, overwrite=args.overwrite) as writer:
         write_run_metadata(
             writer, "simulate", controller=config.to_params(), plant=plant_config.to_params()
         )
@@ -210,11 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sample interval jitter as a fraction of dt, in [0, 1)")
     sim.add_argument("--seed", type=int, default=0, help="seed of the jitter")
     sim.add_argument("--out", required=True, help="output .mcap file")
+    sim.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     sim.set_defaults(handler=simulate)
     live = commands.add_parser(
         "demo", help="plant, controller and recorder as processes in lockstep over DDS")
     _add_run_options(live)
     live.add_argument("--out", default="out/demo.mcap", help="output .mcap file")
+    live.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     live.set_defaults(handler=demo)
     check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
     check.add_argument("run", help="the .mcap file")

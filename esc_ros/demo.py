@@ -40,6 +40,9 @@ def run_demo(args: argparse.Namespace) -> int:
     plant_config = PlantConfig.from_params(plant_params)  # refuses bad values before starting
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} exists; not overwriting a recording (remove it, or "
+                              "give --overwrite)")
     env = local_ros_environment()
     logs = Path(tempfile.mkdtemp(prefix="esc_ros_demo_"))
     print(f"demo: Example-{args.example} {args.scheme}, {plant_config.duration:.0f} s simulated, "
@@ -47,7 +50,8 @@ def run_demo(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         processes = start_lockstep_session(params_file, out, env, logs, plant_config.duration,
-                                           plant_args=("-p", "progress_interval:=5.0"))
+                                           plant_args=("-p", "progress_interval:=5.0"),
+                                           recorder_args=("-p", "overwrite:=true"))
     except (TimeoutError, RuntimeError) as error:
         print(f"esc_ros demo: error: the nodes did not connect: {error}", file=sys.stderr)
         return 1

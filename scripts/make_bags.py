@@ -27,7 +27,7 @@ def record(example: int, scheme: str, env: dict[str, str], logs: Path) -> Path:
     out = BAGS / f"example{example}_{scheme}.mcap"
     processes = start_lockstep_session(
         params, out, env, logs / out.stem, duration, plant_args=("-p", f"dt:={DT}"),
-        recorder_args=("-p", "chunk_size:=1048576"))
+        recorder_args=("-p", "chunk_size:=1048576", "-p", "overwrite:=true"))
     recorder, controller, plant = processes
     try:
         if plant.wait(1800) != 0:
@@ -46,7 +46,19 @@ def main() -> int:
              "Live lockstep runs over DDS (recorder, controller, plant as separate processes),",
              "made by `python scripts/make_bags.py`; `test/test_recordings.py` verifies and",
              "replays every one against its `.verify.yaml`, and `scripts/results_table.py`",
-             "builds the README's results table from them.", ""]
+             "builds the README's results table from them.", "",
+             "Checked with three independent readers by `test/test_interop.py` (every channel",
+             "decodes, counts equal the summary statistics, values agree across readers):",
+             "rosbags, mcap_ros2, and Foxglove's TypeScript stack (`@mcap/core`,",
+             "`@foxglove/rosmsg` with `ros2: true`, `@foxglove/rosmsg2-serialization`; versions",
+             "pinned in `test/interop/package-lock.json`). Compared with what Jazzy's",
+             "rosbag2_storage_mcap writes for the same types: the `ros2msg` schema text (each",
+             "dependency under the name its field type is written with, depth first, sorted),",
+             "channel metadata `offered_qos_profiles` (the same YAML keys in the same order, from",
+             "the publishers' offered QoS) and `topic_type_hash` (RIHS01), and the `rosbag2`",
+             "metadata record with `serialized_metadata` (bag metadata version 9). Our run",
+             "configuration is a second metadata record, `esc_ros`, in standard JSON (non-finite",
+             "numbers as the strings \"inf\", \"-inf\", \"nan\").", ""]
     with tempfile.TemporaryDirectory() as folder:
         for example, scheme in RUNS:
             out = record(example, scheme, env, Path(folder))

@@ -73,7 +73,8 @@ def test_file_is_rosbag2_profile_with_verbatim_schemas_and_config(scheme1_run):
     schemas = {s.name: s for s in summary.schemas.values()}
     assert schemas["std_msgs/msg/Float64"].encoding == "ros2msg"
     assert schemas["std_msgs/msg/Float64"].data.decode() == float64_msg
-    assert "MSG: builtin_interfaces/msg/Time" in schemas["rosgraph_msgs/msg/Clock"].data.decode()
+    # as rosbag2 names it: the field type as written in Clock.msg
+    assert "\nMSG: builtin_interfaces/Time\n" in schemas["rosgraph_msgs/msg/Clock"].data.decode()
     for channel in summary.channels.values():
         assert channel.message_encoding == "cdr"
         assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
@@ -128,3 +129,19 @@ def test_bad_controller_value_in_params_file_names_it(tmp_path):
     assert result.returncode == 2
     assert "parameter 'omega' = -0.1 is out of range: must be > 0" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_an_existing_recording_is_not_overwritten_unless_asked(tmp_path, capsys, ros_env):
+    from esc_ros.cli import main as cli
+    from esc_ros.processes import NodeProcess
+
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"precious")
+    assert cli(["simulate", "--duration", "5", "--out", str(out)]) == 2
+    assert f"{out} exists; not overwriting a recording" in capsys.readouterr().err
+    assert out.read_bytes() == b"precious"
+    recorder = NodeProcess("recorder", ["-p", f"output:={out}"], ros_env, tmp_path / "r.log")
+    assert recorder.wait(60.0) == 2 and "not overwriting a recording" in recorder.output()
+    assert out.read_bytes() == b"precious"
+    assert cli(["simulate", "--duration", "5", "--out", str(out), "--overwrite"]) == 0
+    assert out.read_bytes().startswith(b"\x89MCAP0\r\n")

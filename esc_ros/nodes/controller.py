@@ -31,7 +31,6 @@ Running on a real plant:
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import sys
@@ -60,6 +59,7 @@ from esc_ros.nodes.common import (
     refuse_undeclared_overrides,
     run_node,
 )
+from esc_ros.recording import metadata
 from esc_ros.simulation import seconds
 from esc_ros.topics import CONTROLLER_SIGNALS
 
@@ -212,7 +212,7 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _publish_config(self) -> None:
-        self._config_pub.publish(String(data=json.dumps(self.config.to_params())))
+        self._config_pub.publish(String(data=metadata.dumps(self.config.to_params())))
 
     # samples --------------------------------------------------------------------------------
     def _on_y(self, message: Float64) -> None:

@@ -13,7 +13,6 @@ publishes y; no ``/clock``.
 
 from __future__ import annotations
 
-import json
 import time
 from collections import deque
 
@@ -33,6 +32,7 @@ from esc_ros.nodes.common import (
     refuse_undeclared_overrides,
     run_node,
 )
+from esc_ros.recording import metadata
 from esc_ros.simulation import seconds, to_nanoseconds
 from plant_sim.config import PARAMETER_DESCRIPTIONS, PlantConfig
 
@@ -77,7 +77,7 @@ class PlantNode(Node):
         self._y_pub = self.create_publisher(Float64, "y", DATA_QOS)
         self._u_pub = self.create_publisher(Float64, "~/u", DATA_QOS)
         config_pub = self.create_publisher(String, "~/config", LATCHED_QOS)
-        config_pub.publish(String(data=json.dumps(self.config.to_params())))
+        config_pub.publish(String(data=metadata.dumps(self.config.to_params())))
         self._theta_sub = self.create_subscription(Float64, "theta", self._on_theta, DATA_QOS)
         if self.config.mode == "lockstep":
             self._clock_pub = self.create_publisher(Clock, "/clock", DATA_QOS)

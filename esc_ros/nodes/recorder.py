@@ -22,7 +22,6 @@ from __future__ import annotations
 import heapq
 import importlib
 import itertools
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -41,6 +40,7 @@ from esc_ros.nodes.common import (
     log_final,
     run_node,
 )
+from esc_ros.recording import metadata
 from esc_ros.recording.reader import METADATA_NAME
 from esc_ros.recording.schemas import CLOCK, DIAGNOSTIC_ARRAY, FLOAT64, STRING, decode_clock
 from esc_ros.recording.sequence import SequenceGaps
@@ -60,9 +60,10 @@ PARAMETERS = {
     "flush_interval": "seconds between forced chunk ends and file flushes (> 0)",
     "reorder_window": "seconds a message waits to be put in publication order (>= 0)",
     "idle_timeout": "stop after this many seconds without a message, once one came (0: never)",
+    "overwrite": "replace an existing output file (false: refuse to start)",
 }
 DEFAULTS = {"topics": DEFAULT_TOPICS, "chunk_size": 64 * 1024, "flush_interval": 0.5,
-            "reorder_window": 0.2, "idle_timeout": 0.0}
+            "reorder_window": 0.2, "idle_timeout": 0.0, "overwrite": False}
 POLL_PERIOD_S = 0.002
 MATCH_CHECK_S = 0.1
 
@@ -107,6 +108,7 @@ class RecorderNode(Node):
             self.writer = BagWriter(
                 Path(values["output"]), chunk_size=int(values["chunk_size"]),
                 flush_interval=float(values["flush_interval"]),
+                overwrite=values["overwrite"] is True,
             )
         except (OSError, ValueError) as error:
             raise NodeStartupError(f"parameter 'output' = {values['output']!r}: {error}") from None
@@ -184,7 +186,7 @@ class RecorderNode(Node):
 
     def _on_config(self, source: str, text: str) -> None:
         try:
-            self._run_config[source] = json.loads(text)
+            self._run_config[source] = metadata.loads(text)
         except ValueError:
             self.get_logger().warning(f"{source}/config is not JSON; not recorded")
             return
@@ -193,8 +195,8 @@ class RecorderNode(Node):
     def _write_metadata(self) -> None:
         """The run's record; the last one written wins, so the final one adds the losses."""
         self.writer.add_metadata(METADATA_NAME, {
-            "source": json.dumps("live"),
-            **{key: json.dumps(value) for key, value in self._run_config.items()},
+            "source": metadata.dumps("live"),
+            **{key: metadata.dumps(value) for key, value in self._run_config.items()},
         })
 
     def _write_ready(self, horizon_ns: int | None) -> None:

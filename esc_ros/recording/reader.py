@@ -8,13 +8,13 @@ present, is parsed; nothing depends on it being there.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
 
+from esc_ros.recording.metadata import loads
 from esc_ros.recording.schemas import FLOAT64, STRING, decode_float64, decode_string
 
 METADATA_NAME = "esc_ros"
@@ -94,7 +94,7 @@ def read_run(path: str | Path) -> Run:
                         (message.log_time, decode_string(message.data)))
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
-                    metadata.update({k: json.loads(v) for k, v in record.metadata.items()})
+                    metadata.update({k: loads(v) for k, v in record.metadata.items()})
     except Exception as error:  # the mcap reader raises many types on a damaged file
         raise RunReadError(f"{path}: {_diagnose(path, error)}") from None
     series = {

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from typing import Any
 
 from esc_ros import __version__, topics
+from esc_ros.recording.metadata import dumps
 from esc_ros.recording.reader import METADATA_NAME
 from esc_ros.recording.schemas import (
     CLOCK,
@@ -23,7 +23,7 @@ from esc_ros.simulation import Sample
 def write_run_metadata(writer: BagWriter, source: str, **sections: Mapping[str, Any]) -> None:
     """The configuration of the run as one metadata record, each section as JSON."""
     record = {"source": source, "esc_ros_version": __version__, **sections}
-    writer.add_metadata(METADATA_NAME, {key: json.dumps(value) for key, value in record.items()})
+    writer.add_metadata(METADATA_NAME, {key: dumps(value) for key, value in record.items()})
 
 
 class SampleRecorder:

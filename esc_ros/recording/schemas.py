@@ -1,9 +1,13 @@
 """Message definitions, type hashes and CDR for the types we record, read from the ament prefix.
 
-The schema of every channel is the installed ``.msg`` text verbatim, with each dependency
-appended after a line of 80 '=' and ``MSG: pkg/msg/Type`` (rosbag2's ``ros2msg`` encoding), and
-the type hash is the RIHS01 string from the installed type-description JSON, so a file of ours
-carries exactly what ``ros2 bag record`` would write for the same types. No rclpy needed.
+The schema of every channel is built the way rosbag2's ``LocalMessageDefinitionSource``
+builds its ``ros2msg`` text, so a file of ours carries exactly what ``ros2 bag record`` writes
+for the same types: the installed ``.msg`` text verbatim; then, depth first, each dependency
+once, in sorted order of its name as the field type is written (``std_msgs/Header``; a bare
+type gets its package: ``MultiArrayLayout`` in std_msgs is ``std_msgs/MultiArrayLayout``),
+after a newline, a line of 80 '=' and ``MSG: <that name>``. Readers that match fully
+qualified names exactly (Foxglove) depend on those names. The type hash is the RIHS01 string
+from the installed type-description JSON. No rclpy needed.
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
     "uint32", "int64", "uint64", "string", "wstring",
 }
+# The type at the start of a field line: letters, digits, '_' and '/', an optional array
+# suffix, then whitespace (what rosbag2 matches; comments and bounded strings never match).
+_FIELD_TYPE = re.compile(r"\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
 _SEPARATOR = "=" * 80
 _CDR_LE_HEADER = b"\x00\x01\x00\x00"
 _FLOAT64_CDR = struct.Struct("<4sd")
@@ -57,38 +64,43 @@ def _split(type_name: str) -> tuple[str, str, str]:
     return parts[0], parts[1], parts[2]
 
 
-def _field_types(text: str, package: str) -> list[str]:
-    """The non-primitive field types of a .msg text, as full pkg/msg/Type names."""
-    types = []
+def _dependencies(text: str, package: str) -> list[str]:
+    """The non-primitive field types of a .msg text, as written (bare ones get ``package/``),
+    sorted and once each, as rosbag2 collects them."""
+    found = set()
     for line in text.splitlines():
-        tokens = line.split("#", 1)[0].split()
-        if len(tokens) < 2 or "=" in tokens[1]:  # blank, comment, or a constant
+        match = _FIELD_TYPE.match(line)
+        if match is None or match.group(1) in _PRIMITIVES:
             continue
-        field_type = re.sub(r"(<=\d+)?(\[.*\])?$", "", tokens[0])
-        if field_type in _PRIMITIVES:
-            continue
-        if field_type == "Header":
-            field_type = "std_msgs/Header"
-        dependency_package, _, name = field_type.rpartition("/")
-        types.append(f"{dependency_package.split('/')[0] or package}/msg/{name}")
-    return types
+        name = match.group(1)
+        found.add(name if "/" in name else f"{package}/{name}")
+    return sorted(found)
+
+
+def _msg_file(name: str) -> Path:
+    """``pkg/Type`` or ``pkg/msg/Type`` -> the installed .msg file."""
+    parts = name.split("/")
+    if len(parts) == 2:
+        parts.insert(1, "msg")
+    return _interface_file("/".join(parts), ".msg")
 
 
 @cache
 def message_definition(type_name: str) -> str:
-    """The complete ``ros2msg`` definition: the type's text, then its dependencies, once each."""
-    top = _interface_file(type_name, ".msg").read_text()
-    parts, seen = [top], {type_name}
-    pending = _field_types(top, _split(type_name)[0])
-    while pending:
-        dependency = pending.pop(0)
-        if dependency in seen:
-            continue
-        seen.add(dependency)
-        text = _interface_file(dependency, ".msg").read_text()
-        parts.append(f"{_SEPARATOR}\nMSG: {dependency}\n{text}")
-        pending.extend(_field_types(text, _split(dependency)[0]))
-    return "\n".join(parts)
+    """The complete ``ros2msg`` definition of ``pkg/msg/Type``, as rosbag2 writes it."""
+    seen: set[str] = set()
+
+    def with_dependencies(name: str, text: str) -> str:
+        result = text
+        for dependency in _dependencies(text, name.split("/")[0]):
+            if dependency in seen:
+                continue
+            seen.add(dependency)
+            result += (f"\n{_SEPARATOR}\nMSG: {dependency}\n"
+                       + with_dependencies(dependency, _msg_file(dependency).read_text()))
+        return result
+
+    return with_dependencies(type_name, _msg_file(type_name).read_text())
 
 
 @cache

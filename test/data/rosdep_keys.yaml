@@ -1,0 +1,31 @@
+# The rosdep keys package.xml may use, and how each requirements*.txt package is covered.
+# Python keys read from ros/rosdistro rosdep/python.yaml at commit
+# 000730dc5f916eb05b15d3f183bd1c17bf1b4722 (the ROS package keys are Jazzy packages, the ones
+# the ros-jazzy-* wheels in requirements.txt install). test/test_manifest.py checks package.xml
+# and the requirements files against this list; update both together.
+rosdistro_commit: 000730dc5f916eb05b15d3f183bd1c17bf1b4722
+python_keys:
+  python3-numpy: numpy
+  python3-scipy: scipy
+  python3-yaml: pyyaml
+  python3-matplotlib: matplotlib
+  python3-filterpy-pip: filterpy
+  python3-pytest: pytest
+ros_packages:
+  rclpy: ros-jazzy-rclpy
+  std_msgs: ros-jazzy-std-msgs
+  std_srvs: ros-jazzy-std-srvs
+  rosgraph_msgs: ros-jazzy-rosgraph-msgs
+  diagnostic_msgs: ros-jazzy-diagnostic-msgs
+  rcl_interfaces: ros-jazzy-rclpy  # comes with rclpy's wheel
+  builtin_interfaces: ros-jazzy-rclpy
+# requirements*.txt packages with no rosdep key at that commit: why, and how a ROS user gets them
+no_key:
+  mcap: "no rosdep key; pip install -r requirements.txt (a pure-Python wheel)"
+  mcap-ros2-support: "no rosdep key; pip install -r requirements.txt (pure Python)"
+  zstandard: "no rosdep key; a pip dependency of mcap, so it comes with it"
+  rosbags: "test only, no rosdep key; pip install -r requirements-dev.txt"
+  ruff: "lint only (not a test of the package), no rosdep key"
+  colcon-core: "the build tool itself (on a ROS machine it is already there)"
+  colcon-ros: "the build tool itself"
+  colcon-python-setup-py: "the build tool itself"
