@@ -9,12 +9,12 @@ the original schemas, channels (and their metadata), message bytes, times and me
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Header, Message, Metadata, Schema
@@ -102,7 +102,12 @@ def _decompress(compression: str, data: bytes) -> bytes:
     if compression == "":
         return data
     if compression == "zstd":  # a streaming decompressor yields what a cut frame holds
-        return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        import zstandard
+
+        try:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        except zstandard.ZstdError:
+            return b""
     if compression == "lz4":
         import lz4.frame
 
@@ -121,7 +126,7 @@ def _chunk_records(content: bytes) -> bytes:
     offset += name_length + 8  # records length, which a cut chunk does not reach
     try:
         return _decompress(compression, content[offset:])
-    except (zstandard.ZstdError, RuntimeError):
+    except RuntimeError:
         return b""
 
 
@@ -132,7 +137,9 @@ def salvage(source: Path, target: Path) -> SalvageResult:
         raise SalvageError(f"{source}: not an MCAP file (no MCAP magic at the start)")
     header = Header(profile="", library="")
     with open(target, "wb") as stream:
-        writer = Writer(stream, compression=CompressionType.ZSTD)
+        compressed = importlib.util.find_spec("zstandard") is not None
+        writer = Writer(stream, compression=CompressionType.ZSTD if compressed
+                        else CompressionType.NONE)
         collector = None
         last_end = len(MAGIC)
         for opcode, content, end in _records(data, len(MAGIC)):

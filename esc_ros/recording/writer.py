@@ -17,7 +17,9 @@ An existing file is not overwritten unless ``overwrite`` is set: a recording is 
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -89,6 +91,10 @@ class BagWriter:
         except FileExistsError:
             raise FileExistsError(f"{self.path} exists; not overwriting a recording (remove it, "
                                   "or allow it: overwrite:=true / --overwrite)") from None
+        if compression == "zstd" and importlib.util.find_spec("zstandard") is None:
+            print(f"esc_ros: zstandard is not installed; writing {self.path} uncompressed",
+                  file=sys.stderr)
+            compression = "none"
         self._writer = Writer(
             self._stream,
             chunk_size=chunk_size,
