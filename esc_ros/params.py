@@ -14,7 +14,7 @@ from typing import Any
 import yaml
 
 from esc_ros.core import SCHEMES
-from esc_ros.core.config import closest_name
+from esc_ros.core.parameters import closest_name
 
 __all__ = ["closest_name", "command_line_overrides", "load_params_file", "node_params",
            "shipped_params_file"]

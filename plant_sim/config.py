@@ -7,41 +7,57 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from esc_ros.core.parameters import Parameter, by_name, refuse_unknown
 from plant_sim.objectives import PolynomialObjective, example_objective
 from plant_sim.plants import ExamplePlant, Plant, PlantChange, StaticMapPlant
 
-PARAMETER_DESCRIPTIONS = {
-    "model": "example (the Section 4 plant) or static_map (y = J(z), z a first-order lag)",
-    "example": "objective of Section 4: 1 or 2 (ignored when polynomial is given)",
-    "polynomial": "objective J as ascending polynomial coefficients, instead of example",
-    "dt": "plant step in s: the lockstep step, or the realtime publishing period",
-    "duration": "simulated seconds before the plant stops (0: run until stopped)",
-    "x0": "initial state: (x1, x2) for example, (z) for static_map",
-    "lag_tau": "static_map lag time constant in s (0: no lag)",
-    "noise_std": "standard deviation of additive measurement noise on y",
-    "seed": "seed of the measurement noise",
-    "mode": "lockstep (the plant owns /clock and waits for each theta) or realtime (wall clock)",
-    "response_timeout": "lockstep: wall seconds without theta before a warning (> 0)",
-    "wait_for_subscribers": "lockstep: subscribers of y to wait for before step 0 (>= 1)",
-    "progress_interval": "wall seconds between progress log lines (0: none)",
-    "start_delay": "lockstep: wall seconds between finding the subscribers and step 0, so the "
-                   "other nodes (a recorder and the controller) discover each other too (>= 0)",
-    "shift_at": "plant time in s from which the map is J(theta - shift) (inf: never)",
-    "shift": "how far the optimum moves at shift_at, in theta units",
-    "shift_offset": "added to y from shift_at on (a move that comes with a rise of y)",
-    "drift_rate": "the optimum moves steadily by this many theta units per second",
-    "drift_start": "plant time in s from which the drift runs (>= 0)",
-}
 MODELS = ("example", "static_map")
 MODES = ("lockstep", "realtime")
-
-
-def _number(name: str, value: Any, allowed: str, ok) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"parameter '{name}' = {value!r} is out of range: must be {allowed}")
-    if not ok(float(value)):
-        raise ValueError(f"parameter '{name}' = {value!r} is out of range: must be {allowed}")
-    return float(value)
+_SECONDS = dict(kind="float", minimum=0.0, live=False)
+# The plant's parameters (esc_ros.core.parameters: one table, the checks and the ROS
+# descriptors come from it). None of them changes while the plant runs.
+PLANT_PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("model", "str", "example", "example (the Section 4 plant) or static_map (y = "
+              "J(z), z a first-order lag)", choices=MODELS, live=False),
+    Parameter("example", "int", 1, "objective of Section 4: 1 or 2 (ignored when polynomial "
+              "is given)", minimum=1, maximum=2, live=False),
+    Parameter("polynomial", "floats", [], "objective J as ascending polynomial coefficients, "
+              "instead of example", live=False),
+    Parameter("dt", default=0.1, description="plant step in s: the lockstep step, or the "
+              "realtime publishing period", kind="float", minimum=1e-6, live=False),
+    Parameter("duration", default=0.0, description="simulated seconds before the plant stops "
+              "(0: run until stopped)", **_SECONDS),
+    Parameter("x0", "floats", [0.0, 0.0], "initial state: (x1, x2) for example, (z) for "
+              "static_map", live=False),
+    Parameter("lag_tau", default=0.0, description="static_map lag time constant in s (0: no "
+              "lag)", **_SECONDS),
+    Parameter("noise_std", default=0.0, description="standard deviation of additive "
+              "measurement noise on y", **_SECONDS),
+    Parameter("seed", "int", 0, "seed of the measurement noise", live=False),
+    Parameter("mode", "str", "lockstep", "lockstep (the plant owns /clock and waits for each "
+              "theta) or realtime (wall clock)", choices=MODES, live=False),
+    Parameter("response_timeout", default=5.0, description="lockstep: wall seconds without "
+              "theta before a warning", kind="float", minimum=0.0, exclusive_minimum=True,
+              live=False),
+    Parameter("wait_for_subscribers", "int", 1, "lockstep: subscribers of y to wait for "
+              "before step 0", minimum=1, live=False),
+    Parameter("progress_interval", default=0.0, description="wall seconds between progress "
+              "log lines (0: none)", **_SECONDS),
+    Parameter("start_delay", default=1.0, description="lockstep: wall seconds between finding "
+              "the subscribers and step 0, so the other nodes (a recorder and the controller) "
+              "discover each other too", **_SECONDS),
+    Parameter("shift_at", "float", math.inf, "plant time in s from which the map is J(theta - "
+              "shift) (inf: never)", minimum=0.0, finite=False, live=False),
+    Parameter("shift", default=0.0, description="how far the optimum moves at shift_at, in "
+              "theta units", kind="float", live=False),
+    Parameter("shift_offset", default=0.0, description="added to y from shift_at on (a move "
+              "that comes with a rise of y)", kind="float", live=False),
+    Parameter("drift_rate", default=0.0, description="the optimum moves steadily by this many "
+              "theta units per second", kind="float", live=False),
+    Parameter("drift_start", default=0.0, description="plant time in s from which the drift "
+              "runs", **_SECONDS),
+)
+PLANT = by_name(PLANT_PARAMETERS)
 
 
 @dataclass(frozen=True)
@@ -50,53 +66,30 @@ class PlantConfig:
     ``model: static_map`` is y = J(z) with lag ``lag_tau`` and J from ``polynomial`` (ascending
     coefficients) or from ``example``. ``duration`` 0 runs until stopped."""
 
-    model: str = "example"
-    example: int = 1
+    model: str = PLANT["model"].default
+    example: int = PLANT["example"].default
     polynomial: tuple[float, ...] = ()
-    dt: float = 0.1
-    duration: float = 0.0
-    x0: tuple[float, ...] = (0.0, 0.0)
-    lag_tau: float = 0.0
-    noise_std: float = 0.0
-    seed: int = 0
-    mode: str = "lockstep"
-    response_timeout: float = 5.0
-    wait_for_subscribers: int = 1
-    progress_interval: float = 0.0
-    start_delay: float = 1.0
-    shift_at: float = math.inf
-    shift: float = 0.0
-    shift_offset: float = 0.0
-    drift_rate: float = 0.0
-    drift_start: float = 0.0
+    dt: float = PLANT["dt"].default
+    duration: float = PLANT["duration"].default
+    x0: tuple[float, ...] = tuple(PLANT["x0"].default)
+    lag_tau: float = PLANT["lag_tau"].default
+    noise_std: float = PLANT["noise_std"].default
+    seed: int = PLANT["seed"].default
+    mode: str = PLANT["mode"].default
+    response_timeout: float = PLANT["response_timeout"].default
+    wait_for_subscribers: int = PLANT["wait_for_subscribers"].default
+    progress_interval: float = PLANT["progress_interval"].default
+    start_delay: float = PLANT["start_delay"].default
+    shift_at: float = PLANT["shift_at"].default
+    shift: float = PLANT["shift"].default
+    shift_offset: float = PLANT["shift_offset"].default
+    drift_rate: float = PLANT["drift_rate"].default
+    drift_start: float = PLANT["drift_start"].default
 
     def __post_init__(self) -> None:
-        if self.model not in MODELS:
-            raise ValueError(f"parameter 'model' = {self.model!r}: must be one of {MODELS}")
-        if self.mode not in MODES:
-            raise ValueError(f"parameter 'mode' = {self.mode!r}: must be one of {MODES}")
-        _number("dt", self.dt, "finite and >= 1e-6 s", lambda v: v >= 1e-6)
-        _number("duration", self.duration, "finite and >= 0 s (0: no end)", lambda v: v >= 0)
-        _number("lag_tau", self.lag_tau, "finite and >= 0 s", lambda v: v >= 0)
-        _number("noise_std", self.noise_std, "finite and >= 0", lambda v: v >= 0)
-        _number("response_timeout", self.response_timeout, "finite and > 0 s", lambda v: v > 0)
-        _number("progress_interval", self.progress_interval, "finite and >= 0 s",
-                lambda v: v >= 0)
-        _number("start_delay", self.start_delay, "finite and >= 0 s", lambda v: v >= 0)
-        if not (isinstance(self.shift_at, (int, float)) and not isinstance(self.shift_at, bool)
-                and self.shift_at >= 0):
-            raise ValueError(f"parameter 'shift_at' = {self.shift_at!r} is out of range: must "
-                             "be >= 0 s (inf: never)")
-        for name in ("shift", "shift_offset", "drift_rate"):
-            _number(name, getattr(self, name), "a finite number", lambda v: True)
-        _number("drift_start", self.drift_start, "finite and >= 0 s", lambda v: v >= 0)
-        if not isinstance(self.wait_for_subscribers, int) or self.wait_for_subscribers < 1:
-            raise ValueError(
-                f"parameter 'wait_for_subscribers' = {self.wait_for_subscribers!r} is out of "
-                "range: must be an integer >= 1"
-            )
-        object.__setattr__(self, "x0", tuple(float(v) for v in self.x0))
-        object.__setattr__(self, "polynomial", tuple(float(v) for v in self.polynomial))
+        for name in self.__dataclass_fields__:
+            value = PLANT[name].check(getattr(self, name))
+            object.__setattr__(self, name, tuple(value) if isinstance(value, list) else value)
         self.objective()  # validates example / polynomial
 
     def objective(self) -> PolynomialObjective:
@@ -127,10 +120,5 @@ class PlantConfig:
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> PlantConfig:
-        unknown = sorted(set(params) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(
-                f"unknown plant parameter(s) {', '.join(unknown)}; known: "
-                f"{', '.join(sorted(cls.__dataclass_fields__))}"
-            )
+        refuse_unknown(params, PLANT_PARAMETERS, "plant")
         return cls(**params)

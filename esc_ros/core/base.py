@@ -25,7 +25,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
 
-from esc_ros.core.config import EscConfig
+from esc_ros.core.config import FIXED_WHILE_RUNNING, EscConfig
 from esc_ros.core.supervisor import PROBING, SEEKING, SETTLED, Supervisor
 
 
@@ -224,7 +224,7 @@ class EscController(ABC):
 
     def reconfigure(self, config: EscConfig) -> None:
         """New gains or limits from the next sample on; the state (so theta) is unchanged."""
-        for name in ("scheme", "omega", "goal"):
+        for name in FIXED_WHILE_RUNNING:
             if getattr(config, name) != getattr(self.config, name):
                 raise ValueError(f"parameter '{name}' cannot change while running")
         self._set_config(config)

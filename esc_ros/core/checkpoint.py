@@ -15,10 +15,11 @@ import tempfile
 from pathlib import Path
 
 from esc_ros.core.base import EscController
+from esc_ros.core.config import FIXED_WHILE_RUNNING
 
 FORMAT = "esc_ros-checkpoint"
 VERSION = 1
-MUST_MATCH = ("scheme", "omega", "goal")
+MUST_MATCH = FIXED_WHILE_RUNNING  # what shapes the state and its meaning
 
 
 class CheckpointError(ValueError):

@@ -14,6 +14,7 @@ second one skips the wait.
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import time
@@ -21,8 +22,9 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -30,6 +32,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
+from esc_ros.core.parameters import ConfigError, Parameter
 from esc_ros.params import closest_name, command_line_overrides
 
 # Deep reliable history: a recorder that falls behind by a burst still gets every sample.
@@ -62,34 +65,56 @@ class NodeStartupError(Exception):
     """The node cannot start with the parameters it was given; the message says why."""
 
 
-def declare_parameters(
-    node: Node, descriptions: dict[str, str], defaults: dict[str, Any] | None = None,
-    read_only: Iterable[str] = (),
-) -> dict[str, Any]:
-    """Declare each parameter (dynamically typed, validated by the core) and return the set ones.
+def descriptor(parameter: Parameter, read_only: bool | None = None) -> ParameterDescriptor:
+    """The rclpy descriptor of a table entry: its description, allowed values and range, and
+    read-only unless it may change while running. Dynamically typed, so an integer given for
+    a float parameter is taken (the table's check converts it)."""
+    result = ParameterDescriptor(
+        description=parameter.description, additional_constraints=parameter.allowed,
+        dynamic_typing=True, read_only=not parameter.live if read_only is None else read_only)
+    if parameter.kind == "float" and parameter.finite and (
+            parameter.minimum is not None or parameter.maximum is not None):
+        # rclpy's ranges are closed: a bound that excludes its value (> 0) passes rclpy and
+        # is refused by the table's check, with the same message as everywhere else
+        result.floating_point_range = [FloatingPointRange(
+            from_value=-sys.float_info.max if parameter.minimum is None else parameter.minimum,
+            to_value=sys.float_info.max if parameter.maximum is None else parameter.maximum)]
+    elif parameter.kind == "int" and parameter.minimum is not None:
+        result.integer_range = [IntegerRange(from_value=int(parameter.minimum),
+                                             to_value=2**63 - 1, step=1)]
+    return result
 
-    A parameter without a default and not given stays unset and is left out of the result, so
-    the core's own defaults and its missing-parameter errors apply.
-    """
-    defaults = defaults or {}
-    read_only = set(read_only)
+
+def declare_table(node: Node, table: Iterable[Parameter],
+                  read_only: bool | None = None) -> dict[str, Any]:
+    """Declare every parameter of ``table`` and return the set ones (unset ones, default None,
+    are left out so the config's missing-parameter errors apply). An out-of-range override
+    that rclpy refuses at declaration is reported the table's way: one line, name, range."""
     values = {}
-    for name, description in descriptions.items():
-        descriptor = ParameterDescriptor(
-            description=description, dynamic_typing=True, read_only=name in read_only
-        )
-        value = node.declare_parameter(name, defaults.get(name), descriptor).value
+    for parameter in table:
+        try:
+            value = node.declare_parameter(parameter.name, parameter.default,
+                                           descriptor(parameter, read_only)).value
+        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
+            found = re.search(r"value \((.*?)\)", str(error))
+            raise NodeStartupError(
+                f"parameter '{parameter.name}' = {found.group(1) if found else '?'} is out of "
+                f"range: must be {parameter.range_text}") from None
         if value is not None:
-            values[name] = list(value) if isinstance(value, (list, tuple)) else value
+            values[parameter.name] = list(value) if isinstance(value, (list, tuple)) else value
     return values
 
 
-def declare_settings(node: Node, descriptions: dict[str, str],
-                     defaults: dict[str, Any]) -> dict[str, Any]:
-    """Read-only start-up settings of a tool node (recorder, player, relay), defaults filled."""
-    values = declare_parameters(node, descriptions, defaults, read_only=descriptions)
+def declare_settings(node: Node, table: Iterable[Parameter]) -> dict[str, Any]:
+    """Read-only start-up settings of a tool node (recorder, player, relay): declared from the
+    table, typos refused, every value checked; the result has every setting."""
+    table = tuple(table)
+    values = declare_table(node, table, read_only=True)
     refuse_undeclared_overrides(node)
-    return {**defaults, **values}
+    try:
+        return {p.name: p.check(values[p.name]) if p.name in values else None for p in table}
+    except ConfigError as error:
+        raise NodeStartupError(str(error)) from None
 
 
 class StopRequest:

@@ -32,29 +32,32 @@ Running on a real plant:
 from __future__ import annotations
 
 import math
-import re
-import sys
 import time
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType, JumpThreshold
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
 from esc_ros.core import ConfigError, EscConfig, SampleRejected, make_controller
 from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from esc_ros.core.config import LIVE_PARAMETERS, PARAMETER_DESCRIPTIONS
+from esc_ros.core.parameters import (
+    CONTROLLER,
+    CONTROLLER_NODE_PARAMETERS,
+    CONTROLLER_PARAMETERS,
+    by_name,
+)
 from esc_ros.nodes.common import (
     DATA_QOS,
     EVENT_QOS,
     LATCHED_QOS,
     NodeStartupError,
+    declare_table,
     log_final,
     refuse_undeclared_overrides,
     run_node,
@@ -63,31 +66,8 @@ from esc_ros.recording import metadata
 from esc_ros.simulation import seconds
 from esc_ros.topics import CONTROLLER_SIGNALS
 
-NODE_PARAMETERS = {
-    "input_timeout": ("wall seconds without a valid y before theta is held (> 0)", 5.0),
-    "state_file": ("checkpoint file to restore at start and save to ('' : none)", ""),
-    "checkpoint_interval": ("wall seconds between checkpoints (> 0)", 5.0),
-    "start_fresh_on_bad_state": ("start from the initial state if state_file is unusable", False),
-    "reset_keeps_theta_hat": ("~/reset keeps the current theta_hat", False),
-    "converged_amplitude": ("diagnostics report converged below this amplitude (>= 0)", 1e-3),
-}
-POSITIVE = {"omega", "a0", "delta", "epsilon", "k_prime", "omega_h_prime", "omega_l_prime",
-            "lambda_prime", "k", "omega_h", "omega_l", "decay_rate", "kalman_r", "kalman_p0",
-            "slew_rate", "input_timeout", "checkpoint_interval", "probe_threshold"}
-NON_NEGATIVE = {"gamma", "converged_amplitude", "settle_amplitude", "level_window",
-                "reseek_drop", "reseek_sigmas", "reseek_amplitude", "probe_interval",
-                "probe_amplitude"}
+SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
 DIAGNOSTIC_PERIOD_S = 1.0
-
-
-def _descriptor(name: str, description: str, read_only: bool) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description, dynamic_typing=True,
-                                     read_only=read_only)
-    if name in POSITIVE or name in NON_NEGATIVE:
-        # rclpy's ranges are closed: 0 passes here and the core refuses it with "> 0"
-        descriptor.floating_point_range = [FloatingPointRange(
-            from_value=0.0, to_value=sys.float_info.max)]
-    return descriptor
 
 
 class ControllerNode(Node):
@@ -96,10 +76,10 @@ class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__(self.NAME)
         self._core_params = self._declare()
-        self._settings = {name: self.get_parameter(name).value for name in NODE_PARAMETERS}
         try:
             self.config = EscConfig.from_params(self._core_params)
-            self._check_settings(self._settings)
+            self._settings = self._check_settings(
+                {name: self.get_parameter(name).value for name in SETTINGS})
         except ConfigError as error:
             raise NodeStartupError(str(error)) from None
         self.controller = make_controller(self.config)
@@ -149,46 +129,14 @@ class ControllerNode(Node):
 
     # parameters -----------------------------------------------------------------------------
     def _declare(self) -> dict:
-        values = {}
-        name = ""
-        try:
-            for name, description in PARAMETER_DESCRIPTIONS.items():
-                value = self.declare_parameter(
-                    name, None, _descriptor(name, description, name not in LIVE_PARAMETERS)
-                ).value
-                if value is not None:
-                    values[name] = list(value) if isinstance(value, (list, tuple)) else value
-            for name, (description, default) in NODE_PARAMETERS.items():
-                self.declare_parameter(name, default, _descriptor(
-                    name, description, name in ("state_file", "start_fresh_on_bad_state")))
-        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
-            # rclpy's own range check, before the core sees the value: say it the core's way
-            found = re.search(r"value \((.*?)\)", str(error))
-            value = found.group(1) if found else "?"
-            allowed = ">= 0" if name in NON_NEGATIVE else "> 0"
-            raise NodeStartupError(f"parameter '{name}' = {value} is out of range: must be "
-                                   f"{allowed}") from None
+        values = declare_table(self, CONTROLLER_PARAMETERS)
+        declare_table(self, CONTROLLER_NODE_PARAMETERS)
         refuse_undeclared_overrides(self)
         return values
 
     @staticmethod
-    def _check_settings(settings: dict) -> None:
-        for name in ("input_timeout", "checkpoint_interval", "converged_amplitude"):
-            value = settings[name]
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
-                math.isfinite(value) and (value > 0 or name == "converged_amplitude" and
-                                          value >= 0)
-            if not ok:
-                allowed = ">= 0" if name == "converged_amplitude" else "> 0"
-                raise ConfigError(f"parameter '{name}' = {value!r} is out of range: must be "
-                                  f"a finite number {allowed}")
-        for name in ("start_fresh_on_bad_state", "reset_keeps_theta_hat"):
-            if not isinstance(settings[name], bool):
-                raise ConfigError(f"parameter '{name}' = {settings[name]!r} has the wrong "
-                                  "type: must be true or false")
-        if not isinstance(settings["state_file"], str):
-            raise ConfigError(f"parameter 'state_file' = {settings['state_file']!r}: must be "
-                              "a path (string)")
+    def _check_settings(settings: dict) -> dict:
+        return {name: SETTINGS[name].check(value) for name, value in settings.items()}
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         core = dict(self._core_params)
@@ -196,13 +144,13 @@ class ControllerNode(Node):
         for parameter in parameters:
             value = parameter.value
             value = list(value) if isinstance(value, (list, tuple)) else value
-            if parameter.name in PARAMETER_DESCRIPTIONS:
+            if parameter.name in CONTROLLER:
                 core[parameter.name] = value
             elif parameter.name in settings:
                 settings[parameter.name] = value
         try:
             config = EscConfig.from_params(core)
-            self._check_settings(settings)
+            settings = self._check_settings(settings)
             self.controller.reconfigure(config)
         except (ConfigError, ValueError) as error:
             self.get_logger().warning(f"parameter change refused: {error}")

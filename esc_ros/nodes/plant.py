@@ -27,14 +27,14 @@ from esc_ros.nodes.common import (
     LATCHED_QOS,
     NodeStartupError,
     clock_message,
-    declare_parameters,
+    declare_table,
     log_final,
     refuse_undeclared_overrides,
     run_node,
 )
 from esc_ros.recording import metadata
 from esc_ros.simulation import seconds, to_nanoseconds
-from plant_sim.config import PARAMETER_DESCRIPTIONS, PlantConfig
+from plant_sim.config import PLANT_PARAMETERS, PlantConfig
 
 CLOCK_RESEND_S = 0.05
 STATS_SAMPLES = 100_000
@@ -45,10 +45,7 @@ class PlantNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = declare_parameters(
-            self, PARAMETER_DESCRIPTIONS, PlantConfig().to_params(),
-            read_only=["model", "mode", "dt"],
-        )
+        values = declare_table(self, PLANT_PARAMETERS)
         refuse_undeclared_overrides(self)
         try:
             self.config = PlantConfig.from_params(values)

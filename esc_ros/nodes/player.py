@@ -16,6 +16,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
+from esc_ros.core.parameters import Parameter
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,
@@ -25,14 +26,16 @@ from esc_ros.nodes.common import (
 )
 from esc_ros.recording.reader import RunReadError, read_run
 
-PARAMETERS = {
-    "input": "the .mcap file to play (required)",
-    "topic": "the recorded topic of the samples",
-    "mode": "rate (recorded timing scaled by rate) or lockstep (wait for each theta)",
-    "rate": "playback speed factor for mode rate (> 0)",
-    "start_delay": "wall seconds between finding a controller and the first sample (>= 0)",
-}
-DEFAULTS = {"topic": "/y", "mode": "rate", "rate": 1.0, "start_delay": 1.0}
+PARAMETERS = (
+    Parameter("input", "str", None, "the .mcap file to play (required)"),
+    Parameter("topic", "str", "/y", "the recorded topic of the samples"),
+    Parameter("mode", "str", "rate", "rate (recorded timing scaled by rate) or lockstep (wait "
+              "for each theta)", choices=("rate", "lockstep")),
+    Parameter("rate", default=1.0, description="playback speed factor for mode rate",
+              kind="float", minimum=0.0, exclusive_minimum=True),
+    Parameter("start_delay", default=1.0, description="wall seconds between finding a "
+              "controller and the first sample", kind="float", minimum=0.0),
+)
 
 
 class PlayerNode(Node):
@@ -40,15 +43,10 @@ class PlayerNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = declare_settings(self, PARAMETERS, DEFAULTS)
+        values = declare_settings(self, PARAMETERS)
         if not values.get("input"):
             raise NodeStartupError("parameter 'input' is missing: give the .mcap path")
-        if values["mode"] not in ("rate", "lockstep"):
-            raise NodeStartupError(f"parameter 'mode' = {values['mode']!r} is out of range: "
-                                   "must be one of rate, lockstep")
         rate = values["rate"]
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not rate > 0:
-            raise NodeStartupError(f"parameter 'rate' = {rate!r} is out of range: must be > 0")
         try:
             series = read_run(values["input"])[values["topic"]]
         except RunReadError as error:

@@ -31,6 +31,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import String
 
+from esc_ros.core.parameters import Parameter
 from esc_ros.nodes.common import (
     DATA_QOS,
     EVENT_QOS,
@@ -53,17 +54,20 @@ DEFAULT_TOPICS = [
 ]
 KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/phase": STRING}
 EVENT_TOPICS = {"controller/phase"}  # published latched with a history: subscribe the same way
-PARAMETERS = {
-    "output": "path of the .mcap file to write (required)",
-    "topics": "topics to record; 'name' for our known topics or 'name:pkg/msg/Type'",
-    "chunk_size": "MCAP chunk size in bytes (>= 1024)",
-    "flush_interval": "seconds between forced chunk ends and file flushes (> 0)",
-    "reorder_window": "seconds a message waits to be put in publication order (>= 0)",
-    "idle_timeout": "stop after this many seconds without a message, once one came (0: never)",
-    "overwrite": "replace an existing output file (false: refuse to start)",
-}
-DEFAULTS = {"topics": DEFAULT_TOPICS, "chunk_size": 64 * 1024, "flush_interval": 0.5,
-            "reorder_window": 0.2, "idle_timeout": 0.0, "overwrite": False}
+PARAMETERS = (
+    Parameter("output", "str", None, "path of the .mcap file to write (required)"),
+    Parameter("topics", "strs", None, "topics to record (a list); 'name' for our known topics "
+              "or 'name:pkg/msg/Type'"),
+    Parameter("chunk_size", "int", 64 * 1024, "MCAP chunk size in bytes", minimum=1024),
+    Parameter("flush_interval", default=0.5, description="seconds between forced chunk ends "
+              "and file flushes", kind="float", minimum=0.0, exclusive_minimum=True),
+    Parameter("reorder_window", default=0.2, description="seconds a message waits to be put "
+              "in publication order", kind="float", minimum=0.0),
+    Parameter("idle_timeout", default=0.0, description="stop after this many seconds without "
+              "a message, once one came (0: never)", kind="float", minimum=0.0),
+    Parameter("overwrite", "bool", False, "replace an existing output file (false: refuse to "
+              "start)"),
+)
 POLL_PERIOD_S = 0.002
 MATCH_CHECK_S = 0.1
 
@@ -98,7 +102,8 @@ class RecorderNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = declare_settings(self, PARAMETERS, DEFAULTS)
+        values = declare_settings(self, PARAMETERS)
+        values["topics"] = values["topics"] or DEFAULT_TOPICS
         if not values.get("output"):
             raise NodeStartupError("parameter 'output' is missing: give the .mcap path")
         self.done = False

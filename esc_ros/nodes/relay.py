@@ -18,20 +18,21 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
+from esc_ros.core.parameters import Parameter
 from esc_ros.nodes.common import (
     DATA_QOS,
-    NodeStartupError,
     declare_settings,
     log_final,
     run_node,
 )
 
-PARAMETERS = {
-    "loss": "fraction of messages dropped, in [0, 1)",
-    "delay": "seconds each kept message is held back (>= 0)",
-    "seed": "seed of the drops",
-}
-DEFAULTS = {"loss": 0.0, "delay": 0.0, "seed": 0}
+PARAMETERS = (
+    Parameter("loss", default=0.0, description="fraction of messages dropped", kind="float",
+              minimum=0.0, maximum=1.0, exclusive_maximum=True),
+    Parameter("delay", default=0.0, description="seconds each kept message is held back",
+              kind="float", minimum=0.0),
+    Parameter("seed", "int", 0, "seed of the drops"),
+)
 ROUTES = (("upstream/y", "y"), ("theta", "upstream/theta"))
 
 
@@ -40,15 +41,8 @@ class RelayNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = declare_settings(self, PARAMETERS, DEFAULTS)
-        loss, delay = values["loss"], values["delay"]
-        if not isinstance(loss, (int, float)) or not 0.0 <= loss < 1.0:
-            raise NodeStartupError(f"parameter 'loss' = {loss!r} is out of range: must be in "
-                                   "[0, 1)")
-        if not isinstance(delay, (int, float)) or not delay >= 0.0:
-            raise NodeStartupError(f"parameter 'delay' = {delay!r} is out of range: must be "
-                                   ">= 0")
-        self._loss, self._delay = float(loss), float(delay)
+        values = declare_settings(self, PARAMETERS)
+        self._loss, self._delay = values["loss"], values["delay"]
         self._random = random.Random(values["seed"])
         self._queue: collections.deque = collections.deque()
         self.counts = {source: {"forwarded": 0, "dropped": 0} for source, _ in ROUTES}

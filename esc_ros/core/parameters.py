@@ -1,0 +1,273 @@
+"""Every parameter declared once: type, default, allowed range or choices, live or not.
+
+The tables below are the one source the rest is generated from (as ros2_controllers does with
+generate_parameter_library): the config dataclasses' defaults and validation, the rclpy
+ParameterDescriptors (ranges, read-only), which parameters may change while running, which a
+checkpoint must match, the unknown-parameter check, and the README's parameter tables
+(``scripts/parameter_table.py``). Pure Python: the plant simulator uses it too.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A parameter is missing, of the wrong type, or out of its allowed range."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One parameter. ``kind`` is float, int, bool, str, floats or strs (lists).
+
+    ``minimum``/``maximum`` bound the value (``exclusive_*``: strictly); ``finite`` False lets
+    a float be +-inf (no limit) but never NaN. ``default`` None means unset: the parameter
+    has no value unless given (a required one, or one of two alternatives). ``live`` False
+    means it cannot change while running. ``schemes`` lists the schemes that use it (empty:
+    all), ``required_for`` those for which it must be given and > 0, ``per_axis`` that it
+    takes one value or one per axis.
+    """
+
+    name: str
+    kind: str
+    default: Any
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    exclusive_minimum: bool = False
+    exclusive_maximum: bool = False
+    finite: bool = True
+    choices: tuple[str, ...] = ()
+    live: bool = True
+    schemes: tuple[str, ...] = ()
+    required_for: tuple[str, ...] = ()
+    per_axis: bool = False
+    sizes: tuple[int, ...] = ()  # allowed lengths of a floats value (empty: any)
+
+    @property
+    def allowed(self) -> str:
+        """The allowed values in words (README, descriptors)."""
+        if self.choices:
+            return f"one of {', '.join(self.choices)}"
+        if self.kind == "bool":
+            return "true or false"
+        if self.kind == "str":
+            return "a string"
+        if self.kind == "strs":
+            return "a list of strings"
+        return " ".join([self._number_text(), self._bounds_text()]).strip()
+
+    @property
+    def range_text(self) -> str:
+        """Just the bounds ('> 0'), what a value of the right type and out of range breaks."""
+        return self._bounds_text() or self.allowed
+
+    def _number_text(self) -> str:
+        number = {"int": "an integer", "float": "a finite number",
+                  "floats": "finite numbers"}[self.kind]
+        if not self.finite:
+            number = "a number or +-inf (not NaN)"
+        if self.kind == "floats" and self.sizes:
+            number = f"{' or '.join(map(str, self.sizes))} {number}"
+        return number
+
+    def _bounds_text(self) -> str:
+        bounds = []
+        if self.minimum is not None:
+            bounds.append(f"{'>' if self.exclusive_minimum else '>='} {self.minimum:g}")
+        if self.maximum is not None:
+            bounds.append(f"{'<' if self.exclusive_maximum else '<='} {self.maximum:g}")
+        return " and ".join(bounds)
+
+    def check(self, value: Any, minimum: float | None = None, exclusive: bool = False) -> Any:
+        """The value, normalized (numbers as float); ConfigError naming it and the range.
+
+        ``minimum``/``exclusive`` tighten the lower bound for one use (a gain required > 0)."""
+        if self.choices:
+            _require(self, value, value in self.choices)
+            return value
+        if self.kind == "bool":
+            _require(self, value, isinstance(value, bool))
+            return value
+        if self.kind == "str":
+            _require(self, value, isinstance(value, str))
+            return value
+        if self.kind == "strs":
+            _require(self, value, isinstance(value, (list, tuple)) and
+                     all(isinstance(item, str) for item in value))
+            return list(value)
+        if self.kind == "floats":
+            values = list(value) if isinstance(value, (list, tuple)) else [value]
+            _require(self, value, not self.sizes or len(values) in self.sizes,
+                     self._number_text())
+            return [self._number(value, item, minimum, exclusive) for item in values]
+        if self.kind == "int":
+            ok = isinstance(value, int) and not isinstance(value, bool)
+            _require(self, value, ok)
+            self._bounds(value, float(value), minimum, exclusive)
+            return value
+        return self._number(value, value, minimum, exclusive)
+
+    def _number(self, shown: Any, value: Any, minimum: float | None, exclusive: bool) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"parameter '{self.name}' = {shown!r} has the wrong type: must "
+                              f"be {'numbers' if self.kind == 'floats' else 'a number'}")
+        number = float(value)
+        _require(self, shown, not math.isnan(number) and (math.isfinite(number) or
+                                                         not self.finite),
+                 "a finite number" if self.finite else "a number or +-inf (not NaN)")
+        self._bounds(shown, number, minimum, exclusive)
+        return number
+
+    def _bounds(self, shown: Any, number: float, minimum: float | None, exclusive: bool) -> None:
+        low, strict = self.minimum, self.exclusive_minimum
+        if minimum is not None:
+            low, strict = minimum, exclusive
+            if not (number > low if strict else number >= low):
+                raise ConfigError(f"parameter '{self.name}' = {shown!r} is out of range: "
+                                  f"must be {'>' if strict else '>='} {low:g}")
+        ok = (low is None or (number > low if strict else number >= low)) and (
+            self.maximum is None or (number < self.maximum if self.exclusive_maximum
+                                     else number <= self.maximum))
+        text = self._bounds_text()
+        if self.kind == "int":
+            text = f"an integer {text}"
+        _require(self, shown, ok, text)
+
+
+def _require(parameter: Parameter, value: Any, ok: bool, allowed: str | None = None) -> None:
+    if not ok:
+        raise ConfigError(f"parameter '{parameter.name}' = {value!r} is out of range: must be "
+                          f"{allowed or parameter.allowed}")
+
+
+def closest_name(name: str, known: Iterable[str]) -> str:
+    """' (did you mean 'gamma'?)' for a near miss among ``known``, else ''."""
+    match = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f" (did you mean '{match[0]}'?)" if match else ""
+
+
+def refuse_unknown(params: Mapping[str, Any], table: Iterable[Parameter], what: str) -> None:
+    """ConfigError naming every key of ``params`` that is not in ``table``."""
+    known = sorted(parameter.name for parameter in table)
+    unknown = sorted(set(params) - set(known))
+    if unknown:
+        hints = "".join(closest_name(name, known) for name in unknown)
+        raise ConfigError(f"unknown {what} parameter(s) {', '.join(unknown)}{hints}; known: "
+                          f"{', '.join(known)}")
+
+
+def by_name(table: Iterable[Parameter]) -> dict[str, Parameter]:
+    return {parameter.name: parameter for parameter in table}
+
+
+SCHEMES = ("scheme1", "scheme2", "tan", "classical")
+FILTERED = ("scheme1", "scheme2", "classical")
+DECAYING = ("scheme1", "scheme2", "tan")
+_ANY = dict(kind="float", default=0.0)
+_POSITIVE = dict(kind="float", minimum=0.0, exclusive_minimum=True)
+_NON_NEGATIVE = dict(kind="float", minimum=0.0)
+
+CONTROLLER_PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("scheme", "str", None, "ESC scheme: scheme1, scheme2 (the paper's), tan or "
+              "classical (baselines)", choices=SCHEMES, live=False),
+    Parameter("goal", "str", "maximize", "maximize (the paper's case) or minimize the "
+              "measured output y", choices=("maximize", "minimize"), live=False),
+    Parameter("omega", default=None, description="dither frequency w in rad/s", live=False,
+              per_axis=True, **_POSITIVE),
+    Parameter("a0", default=1.0, description="initial dither amplitude a(t0); the constant "
+              "amplitude for classical", per_axis=True, **_POSITIVE),
+    Parameter("theta_hat0", description="initial estimate theta_hat(t0) of the optimizer",
+              per_axis=True, **_ANY),
+    Parameter("eta0", description="initial high-pass filter state eta(t0) (0 as in the "
+              "paper's figures)", schemes=FILTERED, **_ANY),
+    Parameter("xi0", description="initial low-pass filter state xi(t0)", schemes=FILTERED,
+              per_axis=True, **_ANY),
+    Parameter("gamma", default=0.0, description="gamma_i of eqs. (12)/(13): how strongly the "
+              "gradient measure holds the decay", schemes=("scheme1", "scheme2"),
+              **_NON_NEGATIVE),
+    Parameter("delta", default=None, description="normalized time-scale parameter delta; "
+              "gains are w delta times their ' value", **_POSITIVE),
+    Parameter("epsilon", default=None, description="normalized decay time-scale eps: lambda "
+              "= w delta eps lambda'", schemes=DECAYING, **_POSITIVE),
+    Parameter("k_prime", default=None, description="normalized integrator gain K': k = w "
+              "delta K'", schemes=FILTERED, **_POSITIVE),
+    Parameter("omega_h_prime", default=None, description="normalized high-pass corner w'_H: "
+              "w_h = w delta w'_H", schemes=FILTERED, **_POSITIVE),
+    Parameter("omega_l_prime", default=None, description="normalized low-pass corner w'_L: "
+              "w_l = w delta w'_L", schemes=FILTERED, **_POSITIVE),
+    Parameter("lambda_prime", default=None, description="normalized decay rate lambda'_i: "
+              "lambda_i = w delta eps lambda'_i", schemes=("scheme1", "scheme2"), **_POSITIVE),
+    Parameter("k", default=None, description="raw integrator gain k, instead of k_prime "
+              "(Tan: w delta)", required_for=SCHEMES, **_NON_NEGATIVE),
+    Parameter("omega_h", default=None, description="raw high-pass corner w_h in rad/s, instead "
+              "of omega_h_prime", schemes=FILTERED, required_for=FILTERED, **_NON_NEGATIVE),
+    Parameter("omega_l", default=None, description="raw low-pass corner w_l in rad/s, instead "
+              "of omega_l_prime", schemes=FILTERED, required_for=FILTERED, **_NON_NEGATIVE),
+    Parameter("decay_rate", default=None, description="raw amplitude decay rate lambda_i in "
+              "1/s, instead of lambda_prime (Tan: w delta eps)", schemes=DECAYING,
+              required_for=DECAYING, **_NON_NEGATIVE),
+    Parameter("decay_shape", "str", "linear", "g(a): linear (g = a, the paper's) or power "
+              "(g = a**decay_exponent)", choices=("linear", "power"), schemes=DECAYING),
+    Parameter("decay_exponent", default=1.0, description="exponent p of g(a) = a**p for "
+              "decay_shape power (g must be locally Lipschitz)", schemes=DECAYING,
+              kind="float", minimum=1.0),
+    Parameter("kalman_q", "floats", [0.01, 0.01, 0.01], "scheme-1 Kalman process noise "
+              "density: one value or the 3 diagonal entries", minimum=0.0,
+              schemes=("scheme1",), sizes=(1, 3)),
+    Parameter("kalman_r", default=0.01, description="scheme-1 Kalman measurement noise "
+              "density r", schemes=("scheme1",), **_POSITIVE),
+    Parameter("kalman_p0", default=1.0, description="scheme-1 Kalman initial covariance P0 = "
+              "p0 I", schemes=("scheme1",), **_POSITIVE),
+    Parameter("theta_min", "float", -math.inf, "lowest theta sent to the plant (-inf: none); "
+              "must be < theta_max", finite=False, per_axis=True),
+    Parameter("theta_max", "float", math.inf, "highest theta sent to the plant (inf: none); "
+              "must be > theta_min", finite=False, per_axis=True),
+    Parameter("slew_rate", "float", math.inf, "largest |d theta / dt| sent to the plant, in "
+              "1/s (inf: none)", minimum=0.0, exclusive_minimum=True, finite=False,
+              per_axis=True),
+    Parameter("settle_amplitude", default=0.0, description="settle and hold once the "
+              "amplitude falls below this (0: never, the paper's law)", schemes=DECAYING,
+              **_NON_NEGATIVE),
+    Parameter("level_window", default=0.0, description="time constant in s of the settled "
+              "output level filter (0: one dither period)", schemes=DECAYING, **_NON_NEGATIVE),
+    Parameter("reseek_drop", default=0.0, description="settled: seek again when the output "
+              "level falls this far (y units) below the settled level (0: never)",
+              schemes=DECAYING, **_NON_NEGATIVE),
+    Parameter("reseek_sigmas", default=0.0, description="settled: the drop must also exceed "
+              "this many standard deviations of the level estimate (0: no such bound)",
+              schemes=DECAYING, **_NON_NEGATIVE),
+    Parameter("reseek_amplitude", default=0.0, description="dither amplitude a new search "
+              "starts with (0: a0)", schemes=DECAYING, **_NON_NEGATIVE),
+    Parameter("probe_interval", default=0.0, description="settled: seconds between gradient "
+              "probes (0: no probing)", schemes=DECAYING, **_NON_NEGATIVE),
+    Parameter("probe_amplitude", default=0.0, description="dither amplitude of a probe (> 0 "
+              "when probe_interval > 0)", schemes=DECAYING, **_NON_NEGATIVE),
+    Parameter("probe_periods", "int", 3, "length of a probe in dither periods",
+              minimum=1, schemes=DECAYING),
+    Parameter("probe_threshold", default=5.0, description="a probe starts a new search when "
+              "its gradient is this many standard errors from zero", schemes=DECAYING,
+              **_POSITIVE),
+)
+
+CONTROLLER_NODE_PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("input_timeout", default=5.0, description="wall seconds without a valid y "
+              "before theta is held", **_POSITIVE),
+    Parameter("state_file", "str", "", "checkpoint file to restore at start and save to ('': "
+              "none)", live=False),
+    Parameter("checkpoint_interval", default=5.0, description="wall seconds between "
+              "checkpoints", **_POSITIVE),
+    Parameter("start_fresh_on_bad_state", "bool", False, "start from the initial state if "
+              "state_file is unusable", live=False),
+    Parameter("reset_keeps_theta_hat", "bool", False, "~/reset keeps the current theta_hat"),
+    Parameter("converged_amplitude", default=1e-3, description="diagnostics report converged "
+              "below this amplitude", **_NON_NEGATIVE),
+)
+
+CONTROLLER = by_name(CONTROLLER_PARAMETERS)
+# What may not change while running, and what a checkpoint must have been made with.
+FIXED_WHILE_RUNNING = tuple(p.name for p in CONTROLLER_PARAMETERS if not p.live)
