@@ -41,7 +41,8 @@ class NodeProcess:
     started: list[NodeProcess] = []
 
     def __init__(self, node: str, ros_args: list[str], env: dict[str, str],
-                 log_path: Path, wrapper: list[str] | None = None) -> None:
+                 log_path: Path, wrapper: list[str] | None = None,
+                 cwd: Path | None = None) -> None:
         """``wrapper`` prefixes the command (``ip netns exec NS`` for another host)."""
         self.node = node
         self.log_path = log_path
@@ -50,6 +51,7 @@ class NodeProcess:
             [*(wrapper or []), sys.executable, "-m", "esc_ros.cli", node, "--ros-args",
              *ros_args],
             env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            cwd=cwd,
         )
         NodeProcess.started.append(self)
 

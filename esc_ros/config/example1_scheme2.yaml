@@ -10,6 +10,7 @@
     x0: [0.0, 0.0]
 /**/controller:
   ros__parameters:
+    use_sim_time: true  # the lockstep plant owns /clock
     scheme: scheme2
     goal: maximize
     omega: 0.1
@@ -22,3 +23,6 @@
     omega_l_prime: 5.0
     lambda_prime: 5.0
     gamma: 8.0
+/**/recorder:
+  ros__parameters:
+    use_sim_time: true

@@ -15,6 +15,7 @@
     shift: 0.3
 /**/controller:
   ros__parameters:
+    use_sim_time: true  # the lockstep plant owns /clock
     scheme: scheme2
     goal: maximize
     omega: 0.1
@@ -29,3 +30,6 @@
     gamma: 8.0
     settle_amplitude: 0.02
     reseek_drop: 0.05
+/**/recorder:
+  ros__parameters:
+    use_sim_time: true

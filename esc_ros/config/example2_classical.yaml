@@ -10,6 +10,7 @@
     x0: [0.0, 0.0]
 /**/controller:
   ros__parameters:
+    use_sim_time: true  # the lockstep plant owns /clock
     scheme: classical
     goal: maximize
     omega: 0.1
@@ -19,3 +20,6 @@
     k_prime: 6.0
     omega_h_prime: 6.0
     omega_l_prime: 2.0
+/**/recorder:
+  ros__parameters:
+    use_sim_time: true

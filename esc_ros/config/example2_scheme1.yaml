@@ -10,6 +10,7 @@
     x0: [0.0, 0.0]
 /**/controller:
   ros__parameters:
+    use_sim_time: true  # the lockstep plant owns /clock
     scheme: scheme1
     goal: maximize
     omega: 0.1
@@ -24,3 +25,6 @@
     gamma: 0.1
     kalman_q: [0.01, 0.01, 0.01]
     kalman_r: 0.01
+/**/recorder:
+  ros__parameters:
+    use_sim_time: true

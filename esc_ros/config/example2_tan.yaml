@@ -10,6 +10,7 @@
     x0: [0.0, 0.0]
 /**/controller:
   ros__parameters:
+    use_sim_time: true  # the lockstep plant owns /clock
     scheme: tan
     goal: maximize
     omega: 0.1
@@ -17,3 +18,6 @@
     epsilon: 0.1
     a0: 3.5
     theta_hat0: 4.0
+/**/recorder:
+  ros__parameters:
+    use_sim_time: true

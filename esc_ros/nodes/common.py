@@ -23,6 +23,8 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
@@ -115,6 +117,49 @@ def declare_settings(node: Node, table: Iterable[Parameter]) -> dict[str, Any]:
         return {p.name: p.check(values[p.name]) if p.name in values else None for p in table}
     except ConfigError as error:
         raise NodeStartupError(str(error)) from None
+
+
+class ClockCheck:
+    """Warns once, loudly, when a node's clock setting does not fit the graph.
+
+    A controller or recorder on the wall clock next to a lockstep plant (it publishes
+    ``/clock``) integrates or stamps wall time while the plant steps simulated time: the run
+    comes out wrong without any error. The reverse, ``use_sim_time`` with nothing publishing
+    ``/clock``, stops time. Checked every second on the wall clock (a timer, or ``poll()``
+    from a node's own loop), each case said once.
+    """
+
+    def __init__(self, node: Node, grace_s: float = 5.0, timer: bool = True) -> None:
+        self._node = node
+        self._topic = node.resolve_topic_name("/clock")
+        self._sim_time = bool(node.get_parameter("use_sim_time").value)
+        self._started = time.monotonic()
+        self._grace_s = grace_s
+        self._warned: set[str] = set()
+        self._next = 0.0
+        if timer:
+            node.create_timer(1.0, self.poll, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        if now < self._next or len(self._warned) == 2:
+            return
+        self._next = now + 1.0
+        publishers = self._node.count_publishers(self._topic)
+        if not self._sim_time and publishers and "wall" not in self._warned:
+            self._warned.add("wall")
+            self._node.get_logger().warning(
+                f"{self._topic} is published ({publishers} publisher(s)) but this node runs "
+                "on the wall clock: against a lockstep plant its times are wrong. Set "
+                "use_sim_time:=true (-p use_sim_time:=true, or use_sim_time: true in its "
+                "params file section)")
+        elif self._sim_time and not publishers and "sim" not in self._warned and \
+                now - self._started > self._grace_s:
+            self._warned.add("sim")
+            self._node.get_logger().warning(
+                f"use_sim_time is true but nothing publishes {self._topic}: time does not "
+                "move. Start the lockstep plant, or set use_sim_time:=false for a plant on "
+                "the wall clock")
 
 
 class StopRequest:

@@ -56,6 +56,7 @@ from esc_ros.nodes.common import (
     DATA_QOS,
     EVENT_QOS,
     LATCHED_QOS,
+    ClockCheck,
     NodeStartupError,
     declare_table,
     log_final,
@@ -122,6 +123,7 @@ class ControllerNode(Node):
             self.create_timer(self._settings["checkpoint_interval"], self._checkpoint,
                               clock=wall)
         self.create_subscription(Float64, "y", self._on_y, DATA_QOS)
+        self._clock_check = ClockCheck(self)
         self.get_logger().info(
             f"{self.config.scheme} ({self.config.goal}), w = {self.config.omega} rad/s, "
             f"a0 = {self.config.a0}, theta_hat0 = {self.config.theta_hat0}; one step per sample"

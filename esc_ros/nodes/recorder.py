@@ -36,6 +36,7 @@ from esc_ros.nodes.common import (
     DATA_QOS,
     EVENT_QOS,
     LATCHED_QOS,
+    ClockCheck,
     NodeStartupError,
     declare_settings,
     log_final,
@@ -127,6 +128,7 @@ class RecorderNode(Node):
             for source in ("controller", "plant")
         ]
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._clock_check = ClockCheck(self, timer=False)  # no executor: see spin()
         self._clock_from_topic = self._sim_time and self._clock_topic in self._types
         # a heap in publication order; a tick before what it stamps, then arrival order
         self._pending: list[tuple[int, bool, int, str, bytes, int]] = []
@@ -166,6 +168,7 @@ class RecorderNode(Node):
             if not self._take_all():
                 self._check_idle()
                 self._report_matches()
+                self._clock_check.poll()
             self._write_ready(time.time_ns() - self._window_ns)
             # Sleeping even when busy lets messages queue up (the DDS history is deep), so
             # each pass takes a batch instead of spinning on empty takes beside the loop.
