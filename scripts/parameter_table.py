@@ -1,0 +1,83 @@
+"""The README's parameter tables, generated from the parameter tables in the code.
+
+One row per parameter of the controller (the core's and the node's), the plant and the tool
+nodes: type, default, allowed values, live or read-only, which schemes use it. Prints the
+markdown; ``--update README.md`` rewrites it between the README's ``parameters`` markers.
+``test/test_parameter_table.py`` fails when the README is not current.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from readme import update_section
+
+from esc_ros.core.parameters import (
+    CONTROLLER_NODE_PARAMETERS,
+    CONTROLLER_PARAMETERS,
+    SCHEMES,
+    Parameter,
+)
+from esc_ros.nodes.player import PARAMETERS as PLAYER_PARAMETERS
+from esc_ros.nodes.recorder import PARAMETERS as RECORDER_PARAMETERS
+from esc_ros.nodes.relay import PARAMETERS as RELAY_PARAMETERS
+from plant_sim.config import PLANT_PARAMETERS
+
+SECTIONS = [
+    ("controller: the ESC core", CONTROLLER_PARAMETERS, None),
+    ("controller: the node", CONTROLLER_NODE_PARAMETERS, None),
+    ("plant", PLANT_PARAMETERS, True),
+    ("recorder", RECORDER_PARAMETERS, True),
+    ("player", PLAYER_PARAMETERS, True),
+    ("relay", RELAY_PARAMETERS, True),
+]
+
+
+def _default(parameter: Parameter) -> str:
+    value = parameter.default
+    if value is None:
+        return "unset"
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, str):
+        return f"'{value}'" if value == "" else value
+    return str(value)
+
+
+def _row(parameter: Parameter, read_only: bool | None) -> str:
+    fixed = (not parameter.live) if read_only is None else read_only
+    schemes = ", ".join(parameter.schemes) if parameter.schemes and \
+        set(parameter.schemes) != set(SCHEMES) else "all"
+    required = f"; required for {', '.join(parameter.required_for)}" \
+        if parameter.required_for and parameter.default is None else ""
+    return (f"| `{parameter.name}` | {parameter.kind} | {_default(parameter)} | "
+            f"{parameter.allowed}{required} | {'read-only' if fixed else 'live'} | "
+            f"{schemes} | {parameter.description} |")
+
+
+def table() -> str:
+    lines = []
+    for title, parameters, read_only in SECTIONS:
+        lines += [f"**{title}**", "",
+                  "| parameter | type | default | allowed | change | schemes | what |",
+                  "|---|---|---|---|---|---|---|",
+                  *(_row(parameter, read_only) for parameter in parameters), ""]
+    return "\n".join(lines).rstrip("\n")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--update", type=Path, help="README whose parameter tables to rewrite")
+    args = parser.parse_args()
+    text = table()
+    print(text)
+    return update_section(args.update, "parameters", text) if args.update else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
