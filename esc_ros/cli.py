@@ -64,7 +64,7 @@ def simulate(args: argparse.Namespace) -> int:
         write_run_metadata(
             writer, "simulate", controller=config.to_params(), plant=plant_config.to_params()
         )
-        record = SampleRecorder(writer, config.scheme)
+        record = SampleRecorder(writer, controller.signal_names)
 
         def on_sample(sample: Sample) -> None:
             record(sample)

@@ -1,6 +1,6 @@
 """ROS-free core: the four ESC schemes, their filters and their configuration."""
 
-from esc_ros.core.base import EscController, EscSignals, EscState, SampleRejected
+from esc_ros.core.base import EscController, EscSignals, EscState, EscStatus, SampleRejected
 from esc_ros.core.classical import Classical
 from esc_ros.core.config import SCHEMES, ConfigError, EscConfig, KalmanConfig
 from esc_ros.core.scheme1 import Scheme1
@@ -17,6 +17,11 @@ def make_controller(config: EscConfig) -> EscController:
     return _CONTROLLERS[config.scheme](config)
 
 
+def signal_names(scheme: str) -> tuple[str, ...]:
+    """The internal signals of ``scheme`` (controller/<name> topics)."""
+    return _CONTROLLERS[scheme].signal_names
+
+
 __all__ = [
     "SCHEMES",
     "Classical",
@@ -25,10 +30,12 @@ __all__ = [
     "EscController",
     "EscSignals",
     "EscState",
+    "EscStatus",
     "KalmanConfig",
     "SampleRejected",
     "Scheme1",
     "Scheme2",
     "Tan",
     "make_controller",
+    "signal_names",
 ]

@@ -66,6 +66,24 @@ class EscState:
 
 
 @dataclass(frozen=True)
+class EscStatus:
+    """What a node reports about a controller, without reaching into its state."""
+
+    phase: str
+    clamped: bool  # the last theta was clamped by theta_min, theta_max or slew_rate
+    samples: int  # samples taken
+    t_last: float | None  # time of the last sample taken (None: none yet)
+    theta: float
+    theta_hat: float
+    amplitude: float
+    reseeks: int
+    settled_level: float  # the output level while settled (goal-signed back to y units)
+    noise_std: float
+    probe_statistic: float
+    last_trigger: str  # what started the last new search: drop, probe or manual
+
+
+@dataclass(frozen=True)
 class EscSignals:
     """The internal signals users watch; ``gradient_estimate`` is NaN except for scheme-1."""
 
@@ -80,6 +98,8 @@ class EscSignals:
 
 class EscController(ABC):
     scheme: str
+    # the internal signals this scheme has (published and recorded as controller/<name>)
+    signal_names: tuple[str, ...] = ("theta_hat", "amplitude", "xi", "eta")
 
     def __init__(self, config: EscConfig) -> None:
         if config.scheme != self.scheme:
@@ -109,6 +129,13 @@ class EscController(ABC):
         s = self.state
         return EscSignals(s.theta, s.theta_hat, s.amplitude, s.xi, s.eta, s.gradient_estimate,
                           s.phase)
+
+    @property
+    def status(self) -> EscStatus:
+        s = self.state
+        return EscStatus(s.phase, s.windup != 0, s.samples, s.t_last, s.theta, s.theta_hat,
+                         s.amplitude, s.reseeks, self._sign * s.level, s.noise_std,
+                         s.probe_statistic, s.last_trigger)
 
     @property
     def phase(self) -> str:
@@ -222,11 +249,15 @@ class EscController(ABC):
     def _restart_dither(self, phase: float) -> None:  # noqa: B027 (a hook; most need nothing)
         """The dither restarts at phase 0 after a hold; schemes with phase state follow."""
 
-    def reconfigure(self, config: EscConfig) -> None:
-        """New gains or limits from the next sample on; the state (so theta) is unchanged."""
+    def check_reconfigure(self, config: EscConfig) -> None:
+        """ValueError if ``config`` changes what may not change while running."""
         for name in FIXED_WHILE_RUNNING:
             if getattr(config, name) != getattr(self.config, name):
                 raise ValueError(f"parameter '{name}' cannot change while running")
+
+    def reconfigure(self, config: EscConfig) -> None:
+        """New gains or limits from the next sample on; the state (so theta) is unchanged."""
+        self.check_reconfigure(config)
         self._set_config(config)
         if not config.supervised and self.state.phase != SEEKING:
             self._start_search(self.state.level)  # nothing would end the hold any more

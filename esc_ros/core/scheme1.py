@@ -15,6 +15,7 @@ from esc_ros.core.kalman import GradientEstimator
 
 class Scheme1(FilteredEsc):
     scheme = "scheme1"
+    signal_names = (*FilteredEsc.signal_names, "gradient_estimate")
 
     def __init__(self, config: EscConfig) -> None:
         super().__init__(config)

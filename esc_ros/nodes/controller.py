@@ -52,6 +52,7 @@ from esc_ros.core.parameters import (
     CONTROLLER_PARAMETERS,
     by_name,
 )
+from esc_ros.core.sample_gate import Decision, SampleGate
 from esc_ros.nodes.common import (
     DATA_QOS,
     EVENT_QOS,
@@ -65,7 +66,6 @@ from esc_ros.nodes.common import (
 )
 from esc_ros.recording import metadata
 from esc_ros.simulation import seconds
-from esc_ros.topics import CONTROLLER_SIGNALS
 
 SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
 DIAGNOSTIC_PERIOD_S = 1.0
@@ -86,24 +86,21 @@ class ControllerNode(Node):
         self.controller = make_controller(self.config)
         self.samples_received = self.samples_rejected = 0
         self.enabled, self.held, self.clamped_samples = True, False, 0
-        self._last_ns: int | None = None
-        self._held_y: float | None = None
         self._last_valid = time.monotonic()
         self._taken_any = False
         self._state_file = Path(self._settings["state_file"]) if self._settings["state_file"] \
             else None
         self._restore()
-        if self.controller.state.t_last is not None:  # a restored run: time must go on
-            self._last_ns = round(self.controller.state.t_last * 1e9)
-        self._restored_ns = self._last_ns
+        t_last = self.controller.status.t_last  # a restored run: time must go on from there
+        self._gate = SampleGate(None if t_last is None else round(t_last * 1e9))
+        self._pending: tuple[EscConfig, dict, dict] | None = None
 
         self._signals_first = bool(self.get_parameter("use_sim_time").value)
         self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
         self._theta_message = Float64()
         self._signal_pubs = [
-            (field, self.create_publisher(Float64, f"~/{name}", DATA_QOS), Float64())
-            for name, field in CONTROLLER_SIGNALS.items()
-            if name != "gradient_estimate" or self.config.scheme == "scheme1"
+            (name, self.create_publisher(Float64, f"~/{name}", DATA_QOS), Float64())
+            for name in self.controller.signal_names
         ]
         self._phase_pub = self.create_publisher(String, "~/phase", EVENT_QOS)
         self._phase = ""
@@ -112,7 +109,9 @@ class ControllerNode(Node):
         self._publish_config()
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_jump = None
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        # as ros2/demos set_parameters_callback.py: validate on set, apply once accepted
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/enable", self._on_enable)
         self.create_service(Trigger, "~/seek", self._on_seek)
@@ -140,9 +139,10 @@ class ControllerNode(Node):
     def _check_settings(settings: dict) -> dict:
         return {name: SETTINGS[name].check(value) for name, value in settings.items()}
 
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        core = dict(self._core_params)
-        settings = dict(self._settings)
+    def _validate_parameters(self, parameters) -> SetParametersResult:
+        """The new values, all together, checked by the same code as at start; nothing is
+        applied here (another callback may still refuse the change)."""
+        core, settings = dict(self._core_params), dict(self._settings)
         for parameter in parameters:
             value = parameter.value
             value = list(value) if isinstance(value, (list, tuple)) else value
@@ -153,13 +153,19 @@ class ControllerNode(Node):
         try:
             config = EscConfig.from_params(core)
             settings = self._check_settings(settings)
-            self.controller.reconfigure(config)
+            self.controller.check_reconfigure(config)
         except (ConfigError, ValueError) as error:
             self.get_logger().warning(f"parameter change refused: {error}")
             return SetParametersResult(successful=False, reason=str(error))
-        self.config, self._core_params, self._settings = config, core, settings
-        self._publish_config()
+        self._pending = (config, core, settings)
         return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, _parameters) -> None:
+        if self._pending is None:
+            return
+        (self.config, self._core_params, self._settings), self._pending = self._pending, None
+        self.controller.reconfigure(self.config)
+        self._publish_config()
 
     def _publish_config(self) -> None:
         self._config_pub.publish(String(data=metadata.dumps(self.config.to_params())))
@@ -173,25 +179,20 @@ class ControllerNode(Node):
         self._offer(self.get_clock().now().nanoseconds, message.data)
 
     def _offer(self, now_ns: int, y: float, in_jump_callback: bool = False) -> None:
-        """Take a valid sample, hold it until the clock passes the last one, or, for the step
-        a restored checkpoint already took, answer it again."""
-        if now_ns == self._restored_ns:
+        decision = self._gate.offer(now_ns, y)
+        if decision is Decision.ANSWER_RESTORED:
             # A plant that never got the answer to the step the checkpoint holds sends that
             # step again, and its clock will not move on until it is answered.
-            self._restored_ns = None
             self._last_valid, self._taken_any = time.monotonic(), True
-            self._publish(self.controller.state.theta)
-            return
-        if self._last_ns is not None and now_ns <= self._last_ns:
-            if self._held_y is not None:
+            self._publish(self.controller.status.theta)
+        elif decision is not Decision.TAKE:
+            if decision is Decision.HOLD_REPLACING:
                 self._reject("sample time does not advance (a newer sample replaced it)")
-            self._held_y = y
             self._watch_clock(True)
-            return
-        if not in_jump_callback:
-            self._watch_clock(False)
-        self._restored_ns = None
-        self._take(now_ns, y)
+        else:
+            if not in_jump_callback:
+                self._watch_clock(False)
+            self._take(now_ns, y)
 
     def _watch_clock(self, watch: bool) -> None:
         """Have the next clock advance call back, only while samples are being held: a jump
@@ -208,8 +209,8 @@ class ControllerNode(Node):
             self._clock_jump = None
 
     def _on_clock_advanced(self, _jump) -> None:
-        if self._held_y is not None:
-            y, self._held_y = self._held_y, None
+        y = self._gate.release()
+        if y is not None:
             self._offer(self.get_clock().now().nanoseconds, y, in_jump_callback=True)
 
     def _reject(self, reason: str) -> None:
@@ -230,8 +231,8 @@ class ControllerNode(Node):
         except SampleRejected as error:
             self._reject(str(error))
             return
-        self._last_ns = t_ns
-        self.clamped_samples += self.controller.state.windup != 0
+        self._gate.taken(t_ns)
+        self.clamped_samples += self.controller.status.clamped
         self._publish(theta)
 
     def _publish(self, theta: float) -> None:
@@ -253,7 +254,7 @@ class ControllerNode(Node):
     def _publish_phase(self) -> None:
         phase = self.controller.phase
         if self._phase and phase != self._phase:
-            s = self.controller.state
+            s = self.controller.status
             detail = f" ({s.last_trigger})" if phase == "seeking" and s.last_trigger else ""
             self.get_logger().info(f"phase: {self._phase} -> {phase}{detail} at theta_hat = "
                                    f"{s.theta_hat:.6g}")
@@ -268,22 +269,22 @@ class ControllerNode(Node):
             self.held = True
             self.get_logger().warning(
                 f"no valid y for {self._settings['input_timeout']} s: holding theta at "
-                f"theta_hat = {self.controller.state.theta_hat:.6g}")
+                f"theta_hat = {self.controller.status.theta_hat:.6g}")
             self._publish(self.controller.hold())
 
     # services -------------------------------------------------------------------------------
     def _on_reset(self, _request, response):
         self.controller.reset(self._settings["reset_keeps_theta_hat"])
         response.success = True
-        response.message = f"reset; theta_hat = {self.controller.state.theta_hat:.6g}"
+        response.message = f"reset; theta_hat = {self.controller.status.theta_hat:.6g}"
         self.get_logger().info(response.message)
         return response
 
     def _on_seek(self, _request, response):
         self.controller.seek()
         response.success = True
-        response.message = (f"seeking from theta_hat = {self.controller.state.theta_hat:.6g} "
-                            f"with amplitude {self.controller.state.amplitude:.6g}")
+        response.message = (f"seeking from theta_hat = {self.controller.status.theta_hat:.6g} "
+                            f"with amplitude {self.controller.status.amplitude:.6g}")
         self.get_logger().info(response.message)
         return response
 
@@ -294,7 +295,7 @@ class ControllerNode(Node):
         elif not request.data and self.enabled:
             self.enabled = False
             self._publish(self.controller.hold())
-            response.message = f"disabled; theta held at {self.controller.state.theta:.6g}"
+            response.message = f"disabled; theta held at {self.controller.status.theta:.6g}"
         else:
             response.message = "enabled" if self.enabled else "disabled"
         response.success = True
@@ -303,7 +304,7 @@ class ControllerNode(Node):
 
     # diagnostics and checkpoints -------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
-        s = self.controller.state
+        s = self.controller.status
         stale_s = time.monotonic() - self._last_valid
         converged = s.amplitude <= self._settings["converged_amplitude"]
         if not self.enabled:
@@ -320,13 +321,13 @@ class ControllerNode(Node):
             "theta": f"{s.theta:.9g}", "amplitude": f"{s.amplitude:.6g}",
             "samples_received": str(self.samples_received),
             "samples_rejected": str(self.samples_rejected),
-            "stale_seconds": f"{stale_s:.2f}", "clamped": str(s.windup != 0).lower(),
+            "stale_seconds": f"{stale_s:.2f}", "clamped": str(s.clamped).lower(),
             "clamped_samples": str(self.clamped_samples),
             "converged": str(converged).lower(), "enabled": str(self.enabled).lower(),
             "phase": s.phase, "reseeks": str(s.reseeks),
         }
         if s.phase != "seeking":
-            values.update(settled_level=f"{self.config.sign * s.level:.9g}",
+            values.update(settled_level=f"{s.settled_level:.9g}",
                           noise_std=f"{s.noise_std:.6g}",
                           probe_statistic=f"{s.probe_statistic:.6g}")
         status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: ESC",
@@ -347,16 +348,16 @@ class ControllerNode(Node):
                                        "from the initial state instead)") from None
             self.get_logger().warning(f"{error}; starting from the initial state")
             return
-        s = self.controller.state
+        s = self.controller.status
         self.get_logger().info(f"restored {self._state_file}: theta_hat = {s.theta_hat:.6g}, "
                                f"amplitude = {s.amplitude:.6g}")
 
     def _checkpoint(self) -> None:
-        if self.controller.state.samples:
+        if self.controller.status.samples:
             save_checkpoint(self._state_file, self.controller)
 
     def close(self) -> None:
-        if self._state_file is not None and self.controller.state.samples:
+        if self._state_file is not None and self.controller.status.samples:
             save_checkpoint(self._state_file, self.controller)
             log_final(self, f"saved {self._state_file}")
 

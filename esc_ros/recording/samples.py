@@ -27,9 +27,9 @@ def write_run_metadata(writer: BagWriter, source: str, **sections: Mapping[str, 
 
 
 class SampleRecorder:
-    def __init__(self, writer: BagWriter, scheme: str) -> None:
+    def __init__(self, writer: BagWriter, signals: tuple[str, ...]) -> None:
         self._writer = writer
-        self._signal_topics = list(topics.controller_signal_topics(scheme).items())
+        self._signal_topics = list(topics.controller_signal_topics(signals).items())
         writer.add_topic(topics.CLOCK, CLOCK)
         for topic in (topics.Y, topics.THETA, topics.PLANT_U, *dict(self._signal_topics)):
             writer.add_topic(topic, FLOAT64)
