@@ -8,6 +8,14 @@ CLOCK = "/clock"
 PLANT_U = "/plant/u"
 DIAGNOSTICS = "/diagnostics"
 PHASE = "/controller/phase"  # std_msgs/String: seeking, settled or probing, when it changes
+THETA_HAT = "/controller/theta_hat"
+AMPLITUDE = "/controller/amplitude"
+
+# The QoS of every data topic (nodes/common.DATA_QOS is built from it, and the writer puts it
+# in an offline file's channel metadata): deep reliable history, so a recorder that falls
+# behind by a burst still gets every sample.
+DATA_QOS_SETTINGS = {"history": "keep_last", "depth": 1000, "reliability": "reliable",
+                     "durability": "volatile"}
 
 
 def controller_topic(signal: str, node: str = "/controller") -> str:

@@ -17,10 +17,9 @@ from esc_ros.core import EscConfig, make_controller
 from esc_ros.params import node_params
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.simulation import seconds
-from esc_ros.topics import PHASE
+from esc_ros.topics import AMPLITUDE, PHASE, THETA, THETA_HAT
 
-SIGNALS = {"theta": "/theta", "theta_hat": "/controller/theta_hat",
-           "amplitude": "/controller/amplitude"}
+SIGNALS = {"theta": THETA, "theta_hat": THETA_HAT, "amplitude": AMPLITUDE}
 
 
 @dataclass

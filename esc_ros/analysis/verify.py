@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from esc_ros import topics
 from esc_ros.analysis.metrics import moving_mean, peak_to_peak, settle_time, time_gaps
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.recording.sequence import describe_missing
@@ -32,11 +33,11 @@ class VerifyError(ValueError):
 
 @dataclass(frozen=True)
 class Topics:
-    theta_hat: str = "/controller/theta_hat"
-    theta: str = "/theta"
-    y: str = "/y"
-    amplitude: str = "/controller/amplitude"
-    phase: str = "/controller/phase"
+    theta_hat: str = topics.THETA_HAT
+    theta: str = topics.THETA
+    y: str = topics.Y
+    amplitude: str = topics.AMPLITUDE
+    phase: str = topics.PHASE
 
 
 @dataclass
@@ -142,10 +143,10 @@ def _series(run: Run, topic: str, required: bool):
 
 
 def build_report(run: Run, options: VerifyOptions) -> dict:
-    topics = options.topics
-    theta_hat = _series(run, topics.theta_hat, required=True)
+    names = options.topics
+    theta_hat = _series(run, names.theta_hat, required=True)
     theta, y, amplitude = (_series(run, name, False)
-                           for name in (topics.theta, topics.y, topics.amplitude))
+                           for name in (names.theta, names.y, names.amplitude))
     objective, objective_source = _objective(run, options)
     if options.theta_star is not None:
         theta_star, star_source = options.theta_star, "--theta-star"
@@ -194,7 +195,7 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         }},
         "global_max_reached": _reached_global(settled, theta_star, objective,
                                               theta_star - initial_star),
-        "phases": _phases(run.events.get(topics.phase), t, values, target, options.bands),
+        "phases": _phases(run.events.get(names.phase), t, values, target, options.bands),
         "counts": dict(sorted(run.counts.items())),
         "missing": _missing(run),
         "gaps": _gaps(y or theta_hat),

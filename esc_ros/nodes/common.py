@@ -36,11 +36,13 @@ from rosgraph_msgs.msg import Clock
 
 from esc_ros.core.parameters import ConfigError, Parameter
 from esc_ros.params import closest_name, command_line_overrides
+from esc_ros.topics import DATA_QOS_SETTINGS
 
-# Deep reliable history: a recorder that falls behind by a burst still gets every sample.
-DATA_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+DATA_QOS = QoSProfile(  # topics.DATA_QOS_SETTINGS
+    history=HistoryPolicy[DATA_QOS_SETTINGS["history"].upper()],
+    depth=DATA_QOS_SETTINGS["depth"],
+    reliability=ReliabilityPolicy[DATA_QOS_SETTINGS["reliability"].upper()],
+    durability=DurabilityPolicy[DATA_QOS_SETTINGS["durability"].upper()],
 )
 # Late joiners (the recorder) still get the configuration a node published at start.
 LATCHED_QOS = QoSProfile(

@@ -29,6 +29,7 @@ import yaml
 from mcap.writer import CompressionType, Writer
 
 from esc_ros.recording.schemas import message_definition, type_hash
+from esc_ros.topics import DATA_QOS_SETTINGS
 
 PROFILE = "ros2"
 ROSBAG2_METADATA_VERSION = 9  # Jazzy
@@ -64,9 +65,8 @@ def qos_profiles_yaml(profiles: list[dict]) -> str:
     return "".join(entries).rstrip("\n") or "[]"
 
 
-OUR_PUBLISHER_QOS = {
-    "history": "keep_last", "depth": 1000, "reliability": "reliable", "durability": "volatile",
-    "liveliness": "automatic", "deadline_ns": 0, "lifespan_ns": 0,
+OUR_PUBLISHER_QOS = {  # what our nodes offer (an offline file records it as theirs)
+    **DATA_QOS_SETTINGS, "liveliness": "automatic", "deadline_ns": 0, "lifespan_ns": 0,
     "liveliness_lease_duration_ns": 0,
 }
 RELIABLE_QOS_YAML = qos_profiles_yaml([OUR_PUBLISHER_QOS])
