@@ -18,8 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from esc_ros.launcher.processes import NodeProcess, local_ros_environment, start_lockstep_session
 from esc_ros.params import shipped_params_file
-from esc_ros.processes import NodeProcess, local_ros_environment, start_lockstep_session
 
 HERE = Path(__file__).resolve().parent
 PARAMS = shipped_params_file(1, "scheme2")
@@ -161,7 +161,7 @@ def collect() -> list[tuple[str, str, str, str]]:
 
 
 def _veth_rows(logs: Path) -> list[tuple[str, str, str, str]]:
-    from esc_ros.twohosts import (
+    from esc_ros.launcher.twohosts import (
         CONTROLLER_ADDRESS,
         PLANT_ADDRESS,
         NamespaceUnavailable,

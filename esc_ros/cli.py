@@ -196,7 +196,7 @@ def salvage(args: argparse.Namespace) -> int:
 
 
 def demo(args: argparse.Namespace) -> int:
-    from esc_ros.demo import run_demo  # imports nothing of rclpy: the nodes are processes
+    from esc_ros.launcher.demo import run_demo  # no rclpy here: the nodes are processes
 
     return run_demo(args)
 
@@ -277,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in NODES:
         return run_node_command(argv[0], argv[1:])
     if argv and argv[0] == "two-hosts":
-        from esc_ros.twohosts import main as two_hosts
+        from esc_ros.launcher.twohosts import main as two_hosts
 
         return two_hosts(argv[1:])
     args = build_parser().parse_args(argv)

@@ -12,8 +12,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from esc_ros.launcher.processes import local_ros_environment, start_lockstep_session
 from esc_ros.params import node_params, shipped_params_file
-from esc_ros.processes import local_ros_environment, start_lockstep_session
 from plant_sim.config import PlantConfig
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"

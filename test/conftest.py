@@ -93,7 +93,7 @@ def pytest_terminal_summary(terminalreporter):
 @pytest.fixture(autouse=True)
 def no_process_outlives_its_test():
     """A failing test must not leave nodes running into the next one (or into CI's end)."""
-    from esc_ros.processes import NodeProcess
+    from esc_ros.launcher.processes import NodeProcess
 
     yield
     while NodeProcess.started:

@@ -15,7 +15,7 @@ import pytest
 
 from esc_ros.analysis.verify import VerifyOptions, build_report
 from esc_ros.cli import main as cli
-from esc_ros.processes import NodeProcess
+from esc_ros.launcher.processes import NodeProcess
 from esc_ros.recording.reader import read_run
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -16,8 +16,8 @@ import pytest
 from conftest import FAULT_TABLE, PAPER
 from ros_probe import Probe
 
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
 from esc_ros.params import shipped_params_file
-from esc_ros.processes import NodeProcess, start_lockstep_session
 from esc_ros.recording.reader import read_run
 from plant_sim import example_objective
 

@@ -23,8 +23,8 @@ from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
+from esc_ros.launcher.processes import start_lockstep_session
 from esc_ros.params import shipped_params_file
-from esc_ros.processes import start_lockstep_session
 from esc_ros.recording.salvage import salvage
 from esc_ros.recording.schemas import message_definition
 

@@ -14,8 +14,8 @@ from conftest import simulate
 from mcap.reader import NonSeekingReader
 from rosbags.highlevel import AnyReader
 
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session, wait_all
 from esc_ros.params import shipped_params_file
-from esc_ros.processes import NodeProcess, start_lockstep_session, wait_all
 from esc_ros.recording.reader import read_run
 
 SCHEME2 = shipped_params_file(1, "scheme2")

@@ -11,8 +11,8 @@ from conftest import PAPER
 
 from esc_ros.analysis.replay import controller_config, replay
 from esc_ros.analysis.verify import VerifyOptions, build_report
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
 from esc_ros.params import shipped_params_file
-from esc_ros.processes import NodeProcess, start_lockstep_session
 from esc_ros.recording.reader import read_run
 
 RESEEK = shipped_params_file(1, "scheme2").with_name("example1_scheme2_reseek.yaml")

@@ -20,7 +20,7 @@ from rosbags.rosbag2 import Writer as Rosbag2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from esc_ros.cli import main
-from esc_ros.processes import NodeProcess, start_lockstep_session
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
 from esc_ros.recording.reader import read_run
 
 BAGS = sorted((Path(__file__).resolve().parents[1] / "bags").glob("*.mcap"))

@@ -133,7 +133,7 @@ def test_bad_controller_value_in_params_file_names_it(tmp_path):
 
 def test_an_existing_recording_is_not_overwritten_unless_asked(tmp_path, capsys, ros_env):
     from esc_ros.cli import main as cli
-    from esc_ros.processes import NodeProcess
+    from esc_ros.launcher.processes import NodeProcess
 
     out = tmp_path / "run.mcap"
     out.write_bytes(b"precious")

@@ -12,8 +12,8 @@ import uuid
 import pytest
 from conftest import PAPER, simulate
 
+from esc_ros.launcher.twohosts import NamespaceUnavailable, run_two_hosts, veth_hosts
 from esc_ros.recording.reader import read_run
-from esc_ros.twohosts import NamespaceUnavailable, run_two_hosts, veth_hosts
 
 
 def _namespaces_or_skip(prefix: str) -> None:

@@ -19,8 +19,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from esc_ros.launcher.processes import local_ros_environment, start_lockstep_session
 from esc_ros.params import shipped_params_file
-from esc_ros.processes import local_ros_environment, start_lockstep_session
 
 PLANT_ADDRESS, CONTROLLER_ADDRESS = "10.213.7.1", "10.213.7.2"
 

@@ -13,8 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from esc_ros.launcher.processes import NodeProcess, local_ros_environment, start_lockstep_session
 from esc_ros.params import node_params, shipped_params_file
-from esc_ros.processes import NodeProcess, local_ros_environment, start_lockstep_session
 from esc_ros.recording.reader import read_run
 from plant_sim.config import PlantConfig
 
