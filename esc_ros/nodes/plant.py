@@ -1,13 +1,17 @@
 """Plant node: wraps a ``plant_sim`` model; publishes ``y`` and ``~/u``, subscribes ``theta``.
 
-``mode: lockstep`` (simulation): the plant owns time. It publishes ``/clock`` = t_k and y_k,
-waits for the controller's theta_k, integrates dt with theta_k held and repeats, so a run is
-deterministic and as fast as DDS allows. While it waits it never hangs silently: it resends
-``/clock`` (its subscribers take it best effort) after a short pause, warns every
-``response_timeout`` wall seconds, and when a new controller appears (a restart) it resends
-step k to it. The sequence is the one ``esc_ros simulate`` runs offline.
+The node holds what both modes share (parameters, the model, the topics, progress and the
+closing lines); how time goes is a class of its own, chosen by ``mode``:
 
-``mode: realtime``: a wall-clock timer every dt integrates with the latest theta received and
+``LockstepLoop`` (simulation): the plant owns time. It publishes ``/clock`` = t_k and y_k,
+waits for the controller's theta_k, integrates dt with theta_k held and repeats, so a run is
+deterministic and as fast as DDS allows. It starts once the graph is there (matched events of
+the ``y`` publisher and the ``theta`` subscription, no polling). While it waits it never hangs
+silently: it resends ``/clock`` (its subscribers take it best effort) after a short pause,
+warns every ``response_timeout`` wall seconds, and when a new controller appears (a restart)
+it resends step k to it. The sequence is the one ``esc_ros simulate`` runs offline.
+
+``RealtimeLoop``: a wall-clock timer every dt integrates with the latest theta received and
 publishes y; no ``/clock``.
 """
 
@@ -18,6 +22,7 @@ from collections import deque
 
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, String
@@ -50,141 +55,228 @@ class PlantNode(Node):
         try:
             self.config = PlantConfig.from_params(values)
             self.plant = self.config.build()
-            self._dt_ns = to_nanoseconds(self.config.dt)
+            self.dt_ns = to_nanoseconds(self.config.dt)
         except ValueError as error:
             raise NodeStartupError(str(error)) from None
-        self._end_ns = round(self.config.duration * 1e9)
+        self.end_ns = round(self.config.duration * 1e9)
         self.exit_status = 0
         self.done = False
         self.step = 0
-        self.retries = 0
-        self._t_ns = 0
-        self._theta = 0.0
-        self._output = self.plant.output()
-        self._awaiting = False
-        self._sent_at = 0.0
-        self._warned_at = 0.0
-        self._started = self._progress_at = 0.0
-        self._ready_since: float | None = None
-        self._controllers = self._y_readers = 0
+        self.t_ns = 0
+        self.started = self._progress_at = 0.0
         # The plant's own timers run on the wall clock even if use_sim_time is set for it:
         # in lockstep it is the source of /clock, and in realtime it is the real process.
-        self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
-
-        self._y_pub = self.create_publisher(Float64, "y", DATA_QOS)
-        self._u_pub = self.create_publisher(Float64, "~/u", DATA_QOS)
-        config_pub = self.create_publisher(String, "~/config", LATCHED_QOS)
-        config_pub.publish(String(data=metadata.dumps(self.config.to_params())))
-        self._theta_sub = self.create_subscription(Float64, "theta", self._on_theta, DATA_QOS)
-        if self.config.mode == "lockstep":
-            self._clock_pub = self.create_publisher(Clock, "/clock", DATA_QOS)
-            self.create_timer(0.01, self._watch, clock=self._wall)
-        else:
-            self._started = self._last_tick = time.monotonic()
-            self._intervals: deque[float] = deque(maxlen=STATS_SAMPLES)
-            self._latencies: deque[float] = deque(maxlen=STATS_SAMPLES)
-            self._y_sent_at: float | None = None
-            self.create_timer(self.config.dt, self._realtime_tick, clock=self._wall)
+        self.wall = RosClock(clock_type=ClockType.STEADY_TIME)
+        loop_class = LockstepLoop if self.config.mode == "lockstep" else RealtimeLoop
+        self.y_pub = self.create_publisher(Float64, "y", DATA_QOS,
+                                           event_callbacks=loop_class.y_events(self))
+        self.u_pub = self.create_publisher(Float64, "~/u", DATA_QOS)
+        self.create_publisher(String, "~/config", LATCHED_QOS).publish(
+            String(data=metadata.dumps(self.config.to_params())))
+        self.theta_sub = self.create_subscription(
+            Float64, "theta", self._on_theta, DATA_QOS,
+            event_callbacks=loop_class.theta_events(self))
+        self.loop = loop_class(self)
         self.get_logger().info(
             f"{self.config.model} plant, {self.config.mode}, dt = {self.config.dt} s, "
             f"duration = {self.config.duration or 'unlimited'} s"
         )
 
-    # lockstep -------------------------------------------------------------------------------
-    def _ready_to_start(self) -> bool:
-        return (self._y_pub.get_subscription_count() >= self.config.wait_for_subscribers
-                and self._theta_sub.get_publisher_count() >= 1)
+    def _on_theta(self, message: Float64) -> None:
+        self.loop.on_theta(message.data)
 
-    def _watch(self) -> None:
-        """Start when subscribers are there; while waiting for theta, resend and warn."""
-        now = time.monotonic()
-        if self.step == 0 and not self._awaiting:
-            if not self._ready_to_start():
-                self._ready_since = None
-            elif self._ready_since is None:
-                self._ready_since = now
-            elif now - self._ready_since >= self.config.start_delay:
-                self._controllers = self._theta_sub.get_publisher_count()
-                self._y_readers = self._y_pub.get_subscription_count()
-                self._started = self._progress_at = now
-                self._publish_sample()
+    def publish_output(self, output) -> None:
+        self.y_pub.publish(Float64(data=output.y))
+        self.u_pub.publish(Float64(data=output.u))
+
+    def log_progress(self, now: float) -> None:
+        interval = self.config.progress_interval
+        if interval and now - self._progress_at >= interval:
+            rate = self.step / (now - self.started)
+            self.get_logger().info(
+                f"progress: t = {seconds(self.t_ns):.1f} s of {self.config.duration or '-'} s, "
+                f"{rate:.0f} steps/s"
+            )
+            self._progress_at = now
+
+    def start_clock(self) -> None:
+        self.started = self._progress_at = time.monotonic()
+
+    def finish(self, detail: str = "") -> None:
+        elapsed = time.monotonic() - self.started
+        self.get_logger().info(
+            f"done: {self.step + 1} steps to t = {seconds(self.t_ns):.1f} s{detail}, "
+            f"{self.step / elapsed:.0f} steps/s"
+        )
+        self.done = True
+
+    def close(self) -> None:
+        if not self.done:
+            log_final(self, f"stopped at step {self.step} (t = {seconds(self.t_ns):.1f} s)"
+                            f"{self.loop.summary()}")
+
+
+class LockstepLoop:
+    """One step per theta; the plant is the source of ``/clock``."""
+
+    def __init__(self, node: PlantNode) -> None:
+        self.node = node
+        self.retries = 0
+        self._theta = 0.0
+        self._output = node.plant.output()
+        self._awaiting = False
+        self._sent_at = self._warned_at = 0.0
+        self._controllers = self._y_readers = 0  # what the step in flight was sent to
+        self._start_timer = None
+        self._clock_pub = node.create_publisher(Clock, "/clock", DATA_QOS)
+        node.create_timer(CLOCK_RESEND_S, self._watch, clock=node.wall)
+
+    @staticmethod
+    def y_events(node: PlantNode) -> PublisherEventCallbacks:
+        return PublisherEventCallbacks(matched=lambda _info: node.loop.graph_changed())
+
+    @staticmethod
+    def theta_events(node: PlantNode) -> SubscriptionEventCallbacks:
+        return SubscriptionEventCallbacks(matched=lambda _info: node.loop.graph_changed())
+
+    def graph_changed(self) -> None:
+        """A y reader or theta writer came or went: start, or resend to a new controller."""
+        node = self.node
+        y_readers = node.y_pub.get_subscription_count()
+        controllers = node.theta_sub.get_publisher_count()
+        if node.step == 0 and not self._awaiting:
+            ready = y_readers >= node.config.wait_for_subscribers and controllers >= 1
+            if ready and self._start_timer is None:
+                # let the other nodes (the recorder and the controller) discover each other
+                self._start_timer = node.create_timer(node.config.start_delay or 1e-3,
+                                                      self._start, clock=node.wall)
+            elif not ready and self._start_timer is not None:
+                self._start_timer.cancel()
+                self._start_timer = None
             return
-        self._log_progress(now)
-        if not self._awaiting:
-            return
-        controllers = self._theta_sub.get_publisher_count()
-        y_readers = self._y_pub.get_subscription_count()
         # A new controller shows as a new theta writer and a new y reader, discovered in
         # either order; step k is resent once both are there, or the resent y could reach
         # nobody. The baselines follow departures down, so a restart counts as new.
-        if controllers > self._controllers and y_readers > self._y_readers:
-            self.get_logger().info(f"a controller appeared; resending step {self.step}")
+        if self._awaiting and controllers > self._controllers and y_readers > self._y_readers:
+            node.get_logger().info(f"a controller appeared; resending step {node.step}")
             self.retries += 1
             self._publish_sample()
             self._controllers, self._y_readers = controllers, y_readers
         else:
             self._controllers = min(self._controllers, controllers)
             self._y_readers = min(self._y_readers, y_readers)
+
+    def _start(self) -> None:
+        node = self.node
+        self._start_timer.cancel()  # one shot (cancelled, not destroyed, inside its callback)
+        if node.step or self._awaiting:
+            return
+        self._controllers = node.theta_sub.get_publisher_count()
+        self._y_readers = node.y_pub.get_subscription_count()
+        node.start_clock()
+        self._publish_sample()
+
+    def _watch(self) -> None:
+        """While waiting for theta: resend /clock, warn every response_timeout."""
+        node = self.node
+        now = time.monotonic()
+        if not self._awaiting:
+            return
+        node.log_progress(now)
         waited = now - self._sent_at
         if waited >= CLOCK_RESEND_S:
             self._publish_clock()
-        if waited >= self.config.response_timeout and now - self._warned_at >= \
-                self.config.response_timeout:
+        timeout = node.config.response_timeout
+        if waited >= timeout and now - self._warned_at >= timeout:
             self._warned_at = now
-            self.get_logger().warning(
-                f"no theta for step {self.step} (t = {seconds(self._t_ns):.3f} s) after "
-                f"{waited:.1f} s; {controllers} controller(s) connected; waiting"
+            node.get_logger().warning(
+                f"no theta for step {node.step} (t = {seconds(node.t_ns):.3f} s) after "
+                f"{waited:.1f} s; {node.theta_sub.get_publisher_count()} controller(s) "
+                "connected; waiting"
             )
-
-    def _log_progress(self, now: float) -> None:
-        interval = self.config.progress_interval
-        if interval and now - self._progress_at >= interval:
-            rate = self.step / (now - self._started)
-            self.get_logger().info(
-                f"progress: t = {seconds(self._t_ns):.1f} s of {self.config.duration or '-'} s, "
-                f"{rate:.0f} steps/s"
-            )
-            self._progress_at = now
 
     def _publish_clock(self) -> None:
-        self._clock_pub.publish(clock_message(self._t_ns))
+        self._clock_pub.publish(clock_message(self.node.t_ns))
 
     def _publish_sample(self) -> None:
         self._publish_clock()
-        self._y_pub.publish(Float64(data=self._output.y))
-        self._u_pub.publish(Float64(data=self._output.u))
+        self.node.publish_output(self._output)
         self._awaiting = True
         self._sent_at = time.monotonic()
 
-    def _on_theta(self, message: Float64) -> None:
-        self._theta = message.data
-        if self.config.mode != "lockstep":
-            if self._y_sent_at is not None:  # the first theta after a y answers it
-                self._latencies.append(time.monotonic() - self._y_sent_at)
-                self._y_sent_at = None
-            return
+    def on_theta(self, theta: float) -> None:
+        node = self.node
+        self._theta = theta
         if not self._awaiting:
-            self.get_logger().warning(
+            node.get_logger().warning(
                 "theta received while not waiting for one (more than one controller?)",
                 throttle_duration_sec=5.0,
             )
             return
         self._awaiting = False
-        if self._end_ns and self._t_ns >= self._end_ns:
-            self._finish()
+        if node.end_ns and node.t_ns >= node.end_ns:
+            node.finish(self.summary())
             return
         try:
-            self._output = self.plant.step(self._theta, self._dt_ns / 1e9)
+            self._output = node.plant.step(self._theta, node.dt_ns / 1e9)
         except ValueError as error:
-            self.get_logger().error(f"stopping: {error}")
-            self.exit_status = 1
-            self._finish()
+            node.get_logger().error(f"stopping: {error}")
+            node.exit_status = 1
+            node.finish(self.summary())
             return
-        self.step += 1
-        self._t_ns = self.step * self._dt_ns
+        node.step += 1
+        node.t_ns = node.step * node.dt_ns
         self._publish_sample()
+        node.log_progress(self._sent_at)
 
-    def _realtime_statistics(self) -> str:
+    def summary(self) -> str:
+        return f", {self.retries} resend(s)"
+
+
+class RealtimeLoop:
+    """The real process: a wall-clock timer every dt with the latest theta received."""
+
+    def __init__(self, node: PlantNode) -> None:
+        self.node = node
+        self._theta = 0.0
+        node.start_clock()
+        self._last_tick = node.started
+        self._intervals: deque[float] = deque(maxlen=STATS_SAMPLES)
+        self._latencies: deque[float] = deque(maxlen=STATS_SAMPLES)
+        self._y_sent_at: float | None = None
+        node.create_timer(node.config.dt, self._tick, clock=node.wall)
+
+    @staticmethod
+    def y_events(_node: PlantNode) -> None:
+        return None
+
+    @staticmethod
+    def theta_events(_node: PlantNode) -> None:
+        return None
+
+    def on_theta(self, theta: float) -> None:
+        self._theta = theta
+        if self._y_sent_at is not None:  # the first theta after a y answers it
+            self._latencies.append(time.monotonic() - self._y_sent_at)
+            self._y_sent_at = None
+
+    def _tick(self) -> None:
+        node = self.node
+        now = time.monotonic()
+        elapsed, self._last_tick = now - self._last_tick, now
+        self._intervals.append(elapsed)
+        output = node.plant.step(self._theta, elapsed)
+        node.y_pub.publish(Float64(data=output.y))
+        self._y_sent_at = time.monotonic()
+        node.u_pub.publish(Float64(data=output.u))
+        node.step += 1
+        node.t_ns = node.step * node.dt_ns
+        node.log_progress(now)
+        if node.end_ns and node.t_ns >= node.end_ns:
+            node.get_logger().info(self._statistics())
+            node.finish()
+
+    def _statistics(self) -> str:
         """Timer jitter (|interval - dt|) and y -> theta latency, p50/p99 in ms."""
         def percentiles(values) -> str:
             if not values:
@@ -192,39 +284,13 @@ class PlantNode(Node):
             ordered = sorted(values)
             pick = lambda q: 1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))]  # noqa: E731
             return f"p50 {pick(0.5):.3f} ms, p99 {pick(0.99):.3f} ms"
-        jitter = [abs(interval - self.config.dt) for interval in list(self._intervals)[1:]]
+        jitter = [abs(interval - self.node.config.dt) for interval in list(self._intervals)[1:]]
         return (f"realtime statistics: timer jitter {percentiles(jitter)}; "
                 f"y->theta latency {percentiles(self._latencies)} "
-                f"({len(self._latencies)} answered of {self.step} samples)")
+                f"({len(self._latencies)} answered of {self.node.step} samples)")
 
-    def _finish(self) -> None:
-        if self.config.mode == "realtime":
-            self.get_logger().info(self._realtime_statistics())
-        elapsed = time.monotonic() - self._started
-        self.get_logger().info(
-            f"done: {self.step + 1} steps to t = {seconds(self._t_ns):.1f} s, "
-            f"{self.retries} resend(s), {self.step / elapsed:.0f} steps/s"
-        )
-        self.done = True
-
-    def close(self) -> None:
-        if not self.done:
-            log_final(self, f"stopped at step {self.step} (t = {seconds(self._t_ns):.1f} s), "
-                            f"{self.retries} resend(s)")
-
-    # realtime -------------------------------------------------------------------------------
-    def _realtime_tick(self) -> None:
-        now = time.monotonic()
-        elapsed, self._last_tick = now - self._last_tick, now
-        self._intervals.append(elapsed)
-        output = self.plant.step(self._theta, elapsed)
-        self._y_pub.publish(Float64(data=output.y))
-        self._y_sent_at = time.monotonic()
-        self._u_pub.publish(Float64(data=output.u))
-        self.step += 1
-        self._t_ns = self.step * self._dt_ns
-        if self._end_ns and self.step * self._dt_ns >= self._end_ns:
-            self._finish()
+    def summary(self) -> str:
+        return ""
 
 
 def main(args: list[str] | None = None) -> int:
