@@ -10,14 +10,13 @@ README.md`` rewrites it between the README's ``noisy`` markers and redraws
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
-from readme import update_section
+from readme import script_main
 
 from esc_ros.core import EscConfig, make_controller
 from esc_ros.params import node_params, shipped_params_file
@@ -89,15 +88,8 @@ def figure(output: Path) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--update", type=Path, help="README whose noisy-plants table to rewrite")
-    args = parser.parse_args()
-    text = table()
-    print(text)
-    if not args.update:
-        return 0
-    figure(ROOT / "docs" / "reseek_shift.png")
-    return update_section(args.update, "noisy", text)
+    return script_main(__doc__, "noisy", table,
+                       after_update=lambda: figure(ROOT / "docs" / "reseek_shift.png"))
 
 
 if __name__ == "__main__":

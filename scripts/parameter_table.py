@@ -8,12 +8,10 @@ markdown; ``--update README.md`` rewrites it between the README's ``parameters``
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
-from pathlib import Path
 
-from readme import update_section
+from readme import script_main
 
 from esc_ros.core.parameters import (
     CONTROLLER_NODE_PARAMETERS,
@@ -71,12 +69,7 @@ def table() -> str:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--update", type=Path, help="README whose parameter tables to rewrite")
-    args = parser.parse_args()
-    text = table()
-    print(text)
-    return update_section(args.update, "parameters", text) if args.update else 0
+    return script_main(__doc__, "parameters", table)
 
 
 if __name__ == "__main__":

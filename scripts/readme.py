@@ -3,9 +3,25 @@
 
 from __future__ import annotations
 
+import argparse
 import re
 import sys
 from pathlib import Path
+
+
+def script_main(doc: str, section: str, build, after_update=None) -> int:
+    """A README-table script: print what ``build()`` makes; with ``--update README.md`` also
+    rewrite the ``section`` markers (and run ``after_update``, e.g. to redraw a figure)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--update", type=Path, help=f"README whose {section} section to rewrite")
+    args = parser.parse_args()
+    text = build()
+    print(text)
+    if not args.update:
+        return 0
+    if after_update is not None:
+        after_update()
+    return update_section(args.update, section, text)
 
 
 def update_section(readme: Path, name: str, content: str) -> int:

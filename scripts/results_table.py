@@ -6,11 +6,10 @@ with ``--update README.md`` rewrites the table between the README's results mark
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from readme import update_section
+from readme import script_main
 
 from esc_ros.analysis.verify import VerifyOptions, build_report
 from esc_ros.recording.reader import read_run
@@ -52,12 +51,7 @@ def table(bags: list[Path]) -> str:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--update", type=Path, help="README whose results table to rewrite")
-    args = parser.parse_args()
-    text = table(sorted(BAGS.glob("*.mcap")))
-    print(text)
-    return update_section(args.update, "results", text) if args.update else 0
+    return script_main(__doc__, "results", lambda: table(sorted(BAGS.glob("*.mcap"))))
 
 
 if __name__ == "__main__":

@@ -102,6 +102,24 @@ def no_process_outlives_its_test():
             process.kill()
 
 
+def record_lockstep(params_file, out, env, logs, duration: float,
+                    timeout: float = 180.0) -> list:
+    """A recorded lockstep session to its end: the plant finishes, the controller is stopped,
+    the recorder closes the file on its idle timeout. Returns [recorder, controller, plant]."""
+    from esc_ros.launcher.processes import start_lockstep_session
+
+    processes = start_lockstep_session(params_file, out, env, logs, duration)
+    recorder, controller, plant = processes
+    try:
+        assert plant.wait(timeout) == 0, plant.output()
+        assert controller.stop() == 0, controller.output()
+        assert recorder.wait(30.0) == 0, recorder.output()
+    finally:
+        for process in processes:
+            process.stop()
+    return processes
+
+
 @pytest.fixture
 def ros_env(tmp_path):
     """Environment for child processes: loopback-only DDS and a domain of this test's own."""

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import record_lockstep
 from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
-from esc_ros.launcher.processes import start_lockstep_session
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.salvage import salvage
 from esc_ros.recording.schemas import message_definition
@@ -159,16 +159,7 @@ def test_simulate_and_salvaged_files_read_the_same_in_three_readers(tmp_path, fo
 def test_a_live_recording_with_diagnostics_reads_the_same_in_three_readers(
         tmp_path, ros_env, foxglove_reader):
     out = tmp_path / "live.mcap"
-    processes = start_lockstep_session(shipped_params_file(1, "scheme2"), out, ros_env,
-                                       tmp_path, 1500.0)
-    recorder, controller, plant = processes
-    try:
-        assert plant.wait(120.0) == 0, plant.output()
-        assert controller.stop() == 0, controller.output()
-        assert recorder.wait(30.0) == 0, recorder.output()
-    finally:
-        for process in processes:
-            process.stop()
+    record_lockstep(shipped_params_file(1, "scheme2"), out, ros_env, tmp_path, 1500.0)
     topics = _agree(out, foxglove_reader)
     assert topics["/diagnostics"]["schema"] == "diagnostic_msgs/msg/DiagnosticArray"
 

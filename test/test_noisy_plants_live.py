@@ -7,11 +7,11 @@ import subprocess
 import sys
 
 import pytest
-from conftest import PAPER
+from conftest import PAPER, record_lockstep
 
 from esc_ros.analysis.replay import controller_config, replay
 from esc_ros.analysis.verify import VerifyOptions, build_report
-from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
+from esc_ros.launcher.processes import NodeProcess
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
 
@@ -20,15 +20,7 @@ RESEEK = shipped_params_file(1, "scheme2").with_name("example1_scheme2_reseek.ya
 
 def test_a_moved_optimum_is_found_again_live_and_replays_exactly(tmp_path, ros_env):
     out = tmp_path / "reseek.mcap"
-    processes = start_lockstep_session(RESEEK, out, ros_env, tmp_path, 14000.0)
-    recorder, controller, plant = processes
-    try:
-        assert plant.wait(180.0) == 0, plant.output()
-        assert controller.stop() == 0, controller.output()
-        assert recorder.wait(30.0) == 0, recorder.output()
-    finally:
-        for process in processes:
-            process.stop()
+    _recorder, controller, _plant = record_lockstep(RESEEK, out, ros_env, tmp_path, 14000.0)
     run = read_run(out)
     report = build_report(run, VerifyOptions())
     new_star = PAPER[1]["theta_star"] + 0.3
