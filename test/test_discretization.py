@@ -114,8 +114,8 @@ def test_classical_amplitude_is_constant_and_scheme1_reports_a_gradient():
         scheme1.step(t, j(scheme1.state.theta))
     assert classical.state.amplitude == 0.2
     assert math.isnan(classical.signals.gradient_estimate)
-    # at theta_hat = 0 (a local minimum) |J'| is small; from theta in [-1, 1] it is bounded
-    assert 0.0 <= scheme1.signals.gradient_estimate < 10.0
+    # scheme-1 alone reports one (its accuracy against |J'| is in test_claims.py)
+    assert scheme1.signals.gradient_estimate > 0.0
 
 
 @pytest.mark.parametrize("scheme", ["scheme2", "tan"])
