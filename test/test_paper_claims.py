@@ -19,17 +19,20 @@ def moving_mean(values: np.ndarray, dt: float = 0.1) -> np.ndarray:
 
 
 @pytest.mark.parametrize(
-    ("scheme", "paper_settle_1pct"), [("scheme1", 3100.0), ("scheme2", 2600.0)]
+    # The paper: theta_hat settled "from 3000 and 2000 seconds". Its 2000 s for scheme-2 is
+    # the figure read at a looser band than 1 % (our 1 % time, 2580 s, is checked against
+    # the paper's ODEs in test_independent_ode.py); 15 % is how well a figure can be read.
+    ("scheme", "paper_settle", "band"), [("scheme1", 3000.0, 0.01), ("scheme2", 2000.0, 0.05)]
 )
-def test_example1_proposed_schemes_reach_global_maximum(scheme, paper_settle_1pct):
+def test_example1_proposed_schemes_reach_global_maximum(scheme, paper_settle, band):
     run = paper_run(1, scheme)
     theta_star = PAPER[1]["theta_star"]
     assert run.theta_hat[0] < PAPER[1]["local_max"] < theta_star
     # passed the local maximum and the local minimum for good
-    assert np.all(run.theta_hat[run.t > paper_settle_1pct * 1.2] > PAPER[1]["local_min"])
+    assert np.all(run.theta_hat[run.t > paper_settle * 1.2] > PAPER[1]["local_min"])
     assert abs(run.theta_hat[-1] - theta_star) / theta_star < 0.0005
-    settle = run.settle_time(theta_star, 0.01)
-    assert abs(settle - paper_settle_1pct) < 0.1 * paper_settle_1pct, settle
+    settle = run.settle_time(theta_star, band)
+    assert abs(settle - paper_settle) < 0.15 * paper_settle, settle
     assert run.amplitude[-1] < 1e-3
     assert np.ptp(run.theta[run.last(1000.0)]) < 1e-3
 
@@ -66,7 +69,10 @@ def test_example2_proposed_schemes_pass_the_local_maximum(scheme):
     assert run.theta_hat[0] > PAPER[2]["local_max"]
     late = run.t > 8000.0
     assert np.all(run.theta_hat[late] < PAPER[2]["local_min"])
-    assert abs(run.theta_hat[-1] - PAPER[2]["theta_star"]) < 0.05 * abs(PAPER[2]["theta_star"])
+    # the paper: near the global maximum from about 6000 s
+    star = PAPER[2]["theta_star"]
+    assert np.all(np.abs(run.theta_hat[run.t >= 6000.0] - star) < 0.05 * abs(star))
+    assert run.amplitude[-1] < 0.6 * run.amplitude[0]  # and the dither has decayed
 
 
 def test_example2_scheme2_within_0p2_percent_by_15000s():

@@ -1,0 +1,94 @@
+"""Our discretized core against the paper's ODEs integrated by scipy, written here from the
+paper (Sections 2-4), not from the core: where our numbers differ from the paper's figures,
+this is what says they are right.
+
+    plant (Section 4):  x1' = -x1 + x2,  x2' = x2 + u,  u = -x1 - 4 x2 + theta,
+                        y = J(x1 + 3 x2),  theta = theta_hat + a sin(w t)
+    scheme-2 (Fig. 2, eq. 13):  eta' = w_h (y - eta),  xi' = w_l ((y - eta) sin(w t) - xi),
+                                theta_hat' = k xi,  a' = -lambda_2 a exp(-gamma_2 |xi|)
+    Tan et al. (the paper's Remark):  theta_hat' = w delta y sin(w t),  a' = -w delta eps a
+with k = w delta K', w_h = w delta w'_H, w_l = w delta w'_L, lambda = w delta eps lambda'.
+The core holds theta over each 0.1 s sample (zero-order hold); the ODE does not, so the two
+agree to the hold's effect, far inside the paper's claims.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import PAPER, paper_run
+from scipy.integrate import solve_ivp
+
+W, EPS = 0.1, 0.1
+COEFFICIENTS = {1: (10.0, 0.0, 5 / 6, 8 / 15, -1.0), 2: (-4.0, -3.0, 20.0, -1.0, -1.0)}
+# Section 4's values: (delta, a0, theta_hat0, K', w'_H, w'_L, lambda', gamma, duration)
+SCHEME2 = {1: (0.02, 1.0, -1.0, 15.0, 15.0, 5.0, 5.0, 8.0, 10000.0),
+           2: (0.0075, 1.0, 4.0, 6.0, 6.0, 2.0, 2.0, 1.0, 15000.0)}
+
+
+def _objective(example: int):
+    c = COEFFICIENTS[example]
+    return lambda z: c[0] + c[1] * z + c[2] * z * z + c[3] * z ** 3 + c[4] * z ** 4
+
+
+def _scheme2_ode(example: int):
+    delta, a0, theta_hat0, k_prime, w_h_prime, w_l_prime, lambda_prime, gamma, duration = \
+        SCHEME2[example]
+    k, w_h, w_l = W * delta * k_prime, W * delta * w_h_prime, W * delta * w_l_prime
+    decay = W * delta * EPS * lambda_prime
+    j = _objective(example)
+
+    def rates(t, s):
+        x1, x2, eta, xi, theta_hat, a = s
+        dither = math.sin(W * t)
+        y = j(x1 + 3.0 * x2)
+        return [-x1 + x2, -x1 - 3.0 * x2 + theta_hat + a * dither, w_h * (y - eta),
+                w_l * ((y - eta) * dither - xi), k * xi, -decay * a * math.exp(-gamma * abs(xi))]
+
+    return solve_ivp(rates, (0.0, duration), [0.0, 0.0, 0.0, 0.0, theta_hat0, a0],
+                     method="RK45", rtol=1e-9, atol=1e-11, max_step=0.5,
+                     t_eval=np.arange(0.0, duration + 1e-9, 1.0))
+
+
+def _settle(t: np.ndarray, theta_hat: np.ndarray, star: float, band: float) -> float:
+    outside = np.nonzero(np.abs(theta_hat - star) > band * abs(star))[0]
+    return float(t[outside[-1] + 1])
+
+
+@pytest.mark.parametrize("example", [1, 2])
+def test_scheme2_matches_the_papers_odes(example):
+    ode = _scheme2_ode(example)
+    assert ode.success
+    ode_theta_hat, ode_amplitude = ode.y[4], ode.y[5]
+    ours = paper_run(example, "scheme2")
+    star = PAPER[example]["theta_star"]
+    assert ours.theta_hat[-1] == pytest.approx(ode_theta_hat[-1], abs=1e-4)
+    assert ours.amplitude[-1] == pytest.approx(ode_amplitude[-1], rel=0.01)
+    # the 1 % settle time (where we differ from the paper's figure) is the ODE's to 0.5 %
+    assert ours.settle_time(star, 0.01) == pytest.approx(
+        _settle(ode.t, ode_theta_hat, star, 0.01), rel=0.005)
+
+
+def test_tan_matches_its_ode():
+    delta, duration = 0.02, 10000.0
+    j = _objective(1)
+
+    def rates(t, s):
+        x1, x2, theta_hat, a = s
+        y = j(x1 + 3.0 * x2)
+        dither = math.sin(W * t)
+        return [-x1 + x2, -x1 - 3.0 * x2 + theta_hat + a * dither, W * delta * y * dither,
+                -W * delta * EPS * a]
+
+    ode = solve_ivp(rates, (0.0, duration), [0.0, 0.0, -1.0, 1.0], method="RK45", rtol=1e-9,
+                    atol=1e-11, max_step=0.5, t_eval=np.arange(0.0, duration + 1e-9, 1.0))
+    ours = paper_run(1, "tan")
+    # a(T) = exp(-w delta eps T) exactly; theta_hat keeps swinging by about delta J(theta*)
+    assert ours.amplitude[-1] == pytest.approx(math.exp(-W * delta * EPS * duration), rel=1e-6)
+    assert ode.y[3][-1] == pytest.approx(ours.amplitude[-1], rel=1e-6)
+    window = ode.t >= duration - 2000.0
+    assert ours.theta_hat[-1] == pytest.approx(ode.y[2][-1], abs=5e-3)
+    assert np.ptp(ours.theta_hat[ours.last(2000.0)]) == pytest.approx(
+        np.ptp(ode.y[2][window]), rel=0.02)
