@@ -49,3 +49,24 @@ def test_namespaces_are_removed_when_the_run_fails(tmp_path):
             assert plant_ns in _namespaces() and controller_ns in _namespaces()
             raise RuntimeError("boom")
     assert prefix not in _namespaces()
+
+
+def test_a_set_up_that_fails_part_way_is_an_error_not_a_skip(tmp_path, monkeypatch):
+    """Only a machine that cannot make namespaces at all skips; a failing later step (here:
+    a veth name that is too long) raises, and what was made is removed."""
+    prefix = f"e{uuid.uuid4().hex[:6]}"
+    _namespaces_or_skip(prefix)
+    from esc_ros.launcher import twohosts
+
+    real_ip = twohosts._ip
+
+    def failing_link(*args, **kwargs):
+        if args[:2] == ("link", "add"):
+            args = ("link", "add", "x" * 40, *args[3:])  # the kernel refuses names > 15
+        real_ip(*args, **kwargs)
+
+    monkeypatch.setattr(twohosts, "_ip", failing_link)
+    with pytest.raises(twohosts.NamespaceSetupError, match="ip link add"):
+        with veth_hosts(prefix):
+            pass
+    assert prefix not in _namespaces()

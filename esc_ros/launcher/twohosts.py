@@ -29,10 +29,15 @@ class NamespaceUnavailable(RuntimeError):
     """Network namespaces cannot be made here (not root, no iproute2, no permission)."""
 
 
-def _ip(*args: str) -> None:
+class NamespaceSetupError(RuntimeError):
+    """Namespaces can be made here, but setting up the two hosts failed part-way: a bug or a
+    broken machine, not a reason to skip."""
+
+
+def _ip(*args: str, error: type[RuntimeError] = NamespaceSetupError) -> None:
     result = subprocess.run(["ip", *args], capture_output=True, text=True)
     if result.returncode != 0:
-        raise NamespaceUnavailable(f"ip {' '.join(args)}: {result.stderr.strip()}")
+        raise error(f"ip {' '.join(args)}: {result.stderr.strip()}")
 
 
 @contextmanager
@@ -45,7 +50,8 @@ def veth_hosts(prefix: str):
     plant, controller = f"{prefix}_plant", f"{prefix}_ctrl"
     veth_plant, veth_controller = f"{prefix[:8]}p", f"{prefix[:8]}c"
     try:
-        _ip("netns", "add", plant)
+        # only the very first namespace tells whether this machine allows them at all
+        _ip("netns", "add", plant, error=NamespaceUnavailable)
         _ip("netns", "add", controller)
         _ip("link", "add", veth_plant, "type", "veth", "peer", "name", veth_controller)
         for namespace, device, address in ((plant, veth_plant, PLANT_ADDRESS),

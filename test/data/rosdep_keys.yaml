@@ -11,6 +11,7 @@ python_keys:
   python3-matplotlib: matplotlib
   python3-filterpy-pip: filterpy
   python3-pytest: pytest
+  python3-hypothesis: hypothesis
 ros_packages:
   rclpy: ros-jazzy-rclpy
   std_msgs: ros-jazzy-std-msgs
