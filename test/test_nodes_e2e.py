@@ -14,7 +14,7 @@ from conftest import simulate
 from mcap.reader import NonSeekingReader
 from rosbags.highlevel import AnyReader
 
-from esc_ros.launcher.processes import NodeProcess, start_lockstep_session, wait_all
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
 
@@ -255,4 +255,3 @@ def test_interrupt_exits_cleanly(tmp_path, ros_env, signum):
     controller.process.send_signal(signum)
     assert controller.wait(10) == 0
     assert "Traceback" not in controller.output()
-    assert wait_all([controller], 1.0)

@@ -111,11 +111,14 @@ def test_bad_input_gives_one_line_and_exit_2(tmp_path, args, message):
     assert "Traceback" not in result.stderr
 
 
-def test_missing_gain_is_named(tmp_path):
+def test_missing_gain_is_named(tmp_path, capsys):
     params = tmp_path / "missing.yaml"
     params.write_text("plant:\n  ros__parameters:\n    duration: 10.0\n"
                       "controller:\n  ros__parameters:\n    scheme: scheme2\n    omega: 0.1\n")
     assert main(["simulate", "--params", str(params), "--out", str(tmp_path / "x.mcap")]) == 2
+    error = capsys.readouterr().err
+    assert "parameter 'k' is missing for scheme scheme2: give k > 0, or k_prime > 0" in error
+    assert not (tmp_path / "x.mcap").exists()  # nothing half-written
 
 
 def test_bad_controller_value_in_params_file_names_it(tmp_path):

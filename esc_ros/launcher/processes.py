@@ -97,14 +97,6 @@ class NodeProcess:
             time.sleep(0.1)
 
 
-def wait_all(processes: list[NodeProcess], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    for process in processes:
-        if process.wait(max(0.0, deadline - time.monotonic())) is None:
-            return False
-    return True
-
-
 def start_lockstep_session(
     params_file: Path, out: Path, env: dict[str, str], logs: Path, duration: float,
     namespace: str = "", plant_args: tuple[str, ...] = (), recorder_args: tuple[str, ...] = (),
