@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, field, make_dataclass
 from typing import Any
 
 from esc_ros.core.parameters import Parameter, by_name, refuse_unknown
@@ -60,31 +60,8 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
 PLANT = by_name(PLANT_PARAMETERS)
 
 
-@dataclass(frozen=True)
-class PlantConfig:
-    """``model: example`` is the Section 4 plant with objective ``example`` (1 or 2);
-    ``model: static_map`` is y = J(z) with lag ``lag_tau`` and J from ``polynomial`` (ascending
-    coefficients) or from ``example``. ``duration`` 0 runs until stopped."""
-
-    model: str = PLANT["model"].default
-    example: int = PLANT["example"].default
-    polynomial: tuple[float, ...] = ()
-    dt: float = PLANT["dt"].default
-    duration: float = PLANT["duration"].default
-    x0: tuple[float, ...] = tuple(PLANT["x0"].default)
-    lag_tau: float = PLANT["lag_tau"].default
-    noise_std: float = PLANT["noise_std"].default
-    seed: int = PLANT["seed"].default
-    mode: str = PLANT["mode"].default
-    response_timeout: float = PLANT["response_timeout"].default
-    wait_for_subscribers: int = PLANT["wait_for_subscribers"].default
-    progress_interval: float = PLANT["progress_interval"].default
-    start_delay: float = PLANT["start_delay"].default
-    shift_at: float = PLANT["shift_at"].default
-    shift: float = PLANT["shift"].default
-    shift_offset: float = PLANT["shift_offset"].default
-    drift_rate: float = PLANT["drift_rate"].default
-    drift_start: float = PLANT["drift_start"].default
+class _PlantConfigMethods:
+    """What PlantConfig does; its fields are generated from PLANT_PARAMETERS below."""
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -122,3 +99,18 @@ class PlantConfig:
     def from_params(cls, params: Mapping[str, Any]) -> PlantConfig:
         refuse_unknown(params, PLANT_PARAMETERS, "plant")
         return cls(**params)
+
+
+_TYPES = {"str": str, "int": int, "float": float, "floats": tuple[float, ...]}
+# One field per table entry, its default the table's (lists as tuples: frozen and hashable).
+PlantConfig = make_dataclass(
+    "PlantConfig",
+    [(p.name, _TYPES[p.kind],
+      field(default=tuple(p.default) if isinstance(p.default, list) else p.default))
+     for p in PLANT_PARAMETERS],
+    bases=(_PlantConfigMethods,), frozen=True)
+PlantConfig.__module__ = __name__
+PlantConfig.__doc__ = """A validated plant configuration. ``model: example`` is the Section 4
+plant with objective ``example`` (1 or 2); ``model: static_map`` is y = J(z) with lag
+``lag_tau`` and J from ``polynomial`` (ascending coefficients) or from ``example``.
+``duration`` 0 runs until stopped. The fields are PLANT_PARAMETERS'."""
