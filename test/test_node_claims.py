@@ -1,0 +1,80 @@
+"""README claims about the controller node that no other test held it to (live, over DDS)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from ros_probe import Probe
+from test_faults import FAST
+
+from esc_ros.core import EscConfig, make_controller
+from esc_ros.core.checkpoint import save_checkpoint
+from esc_ros.launcher.processes import NodeProcess
+
+J = lambda theta: 1.0 + 4.0 * theta - theta * theta  # noqa: E731  (maximum at 2)
+DIAGNOSTIC_KEYS = {"scheme", "theta_hat", "theta", "amplitude", "samples_received",
+                   "samples_rejected", "stale_seconds", "clamped", "clamped_samples",
+                   "converged", "enabled", "phase", "reseeks"}
+
+
+def _drive(probe: Probe, samples: int) -> None:
+    """Lockstep from the probe: /clock 50 ms on, then y, then wait for the answer."""
+    for _ in range(samples):
+        count = len(probe.thetas)
+        probe.clock_ns = getattr(probe, "clock_ns", 0) + 50_000_000
+        probe.publish_clock(probe.clock_ns)
+        probe.publish_y(J(probe.thetas[-1] if probe.thetas else 0.0))
+        assert probe.wait_for(lambda n=count: len(probe.thetas) > n, 10.0)
+
+
+def test_reset_read_only_goal_diagnostics_and_the_checkpoint_at_shutdown(tmp_path, ros_env):
+    state = tmp_path / "state.json"
+    controller = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}",
+                                            "-p", "checkpoint_interval:=1000.0",
+                                            "-p", "use_sim_time:=true"],
+                             ros_env, tmp_path / "c.log")
+    probe = Probe(ros_env)
+    try:
+        probe.wait_connected()
+        _drive(probe, 200)
+        assert probe.theta_hats[-1] > 0.05  # it has moved off theta_hat0 = 0
+        # ~/reset without reset_keeps_theta_hat: back to theta_hat0, the dither from phase 0
+        assert probe.reset().success
+        _drive(probe, 1)
+        assert probe.wait_for(lambda: len(probe.theta_hats) == len(probe.thetas), 10.0)
+        assert probe.theta_hats[-1] == 0.0 and probe.thetas[-1] == 0.0
+        # read-only: goal may not change while running; the refusal says so
+        result = probe.set_parameter("goal", "minimize")
+        assert not result.successful and "read-only" in result.reason
+        assert probe.get_parameter("goal") == "maximize"
+        assert probe.wait_for(lambda: probe.diagnostics and
+                              DIAGNOSTIC_KEYS <= set(probe.diagnostics[-1]), 10.0)
+        entry = probe.diagnostics[-1]
+        assert entry["level"] == 0 and entry["phase"] == "seeking"
+        assert int(entry["samples_received"]) == 201
+        _drive(probe, 50)
+        # theta_hat travels on its own topic: wait until the last step's has come too
+        assert probe.wait_for(lambda: len(probe.theta_hats) == len(probe.thetas), 10.0)
+        last = probe.theta_hats[-1]
+    finally:
+        probe.close()
+        assert controller.stop() == 0
+    # the interval is far too long for a periodic checkpoint: this one is the shutdown's
+    saved = json.loads(state.read_text())
+    assert saved["state"]["theta_hat"] == pytest.approx(last, abs=1e-12)
+    assert "saved" in controller.output()
+
+
+def test_a_checkpoint_of_another_controller_stops_the_node_naming_why(tmp_path, ros_env):
+    state = tmp_path / "state.json"
+    other = make_controller(EscConfig(scheme="scheme2", omega=5.0, k=1.0, omega_h=0.5,
+                                      omega_l=0.5, decay_rate=0.05, gamma=2.0))
+    other.step(0.0, 1.0)
+    save_checkpoint(state, other)
+    controller = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}"], ros_env,
+                             tmp_path / "c.log")
+    assert controller.wait(60) == 2
+    assert "made by a controller with omega = 5.0, this one has omega = 2.0" in \
+        controller.output()
+    assert "Traceback" not in controller.output()
