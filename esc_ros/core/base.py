@@ -138,6 +138,11 @@ class EscController(ABC):
                          s.probe_statistic, s.last_trigger)
 
     @property
+    def clamped(self) -> bool:
+        """The last theta was clamped (``status.clamped``, without building the status)."""
+        return self.state.windup != 0
+
+    @property
     def phase(self) -> str:
         """seeking, settled or probing (always seeking while settle_amplitude is 0)."""
         return self.state.phase

@@ -86,7 +86,10 @@ def summarize(out: Path, plant_config: PlantConfig, wall: float, logs: Path) -> 
     amplitude = run["/controller/amplitude"].values[-1]
     theta_star = plant_config.optimum(run["/controller/theta_hat"].t[-1])
     error = abs(theta_hat - theta_star) / abs(theta_star)
-    counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta", "/clock")}
+    # y and theta once per step; /clock once per step too, except a tick the plant sent again
+    # while it waited for a late theta (same time: not a step, not a loss)
+    counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta")}
+    counts["/clock ticks"] = len(run.times.get("/clock", ()))
     print(f"final theta_hat = {theta_hat:.6f}, theta* = {theta_star:.5f}, error "
           f"{100 * error:.4f} %, amplitude = {amplitude:.3e}")
     print(f"wall time {wall:.1f} s for {plant_config.duration:.0f} s simulated "

@@ -232,7 +232,7 @@ class ControllerNode(Node):
             self._reject(str(error))
             return
         self._gate.taken(t_ns)
-        self.clamped_samples += self.controller.status.clamped
+        self.clamped_samples += self.controller.clamped
         self._publish(theta)
 
     def _publish(self, theta: float) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from esc_ros.recording.metadata import loads
-from esc_ros.recording.schemas import FLOAT64, STRING, decode_float64, decode_string
+from esc_ros.recording.schemas import CLOCK, FLOAT64, STRING, decode_float64, decode_string
 
 METADATA_NAME = "esc_ros"
 MAGIC = b"\x89MCAP0\r\n"
@@ -43,6 +43,8 @@ class Run:
     types: dict[str, str]
     metadata: dict[str, dict] = field(default_factory=dict)
     events: dict[str, list[tuple[int, str]]] = field(default_factory=dict)
+    # distinct log times of each rosgraph_msgs/Clock topic (a tick sent again counts once)
+    times: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __getitem__(self, topic: str) -> Series:
         try:
@@ -79,6 +81,7 @@ def read_run(path: str | Path) -> Run:
     types: dict[str, str] = {}
     metadata: dict[str, dict] = {}
     events: dict[str, list[tuple[int, str]]] = {}
+    clock_times: dict[str, set[int]] = {}
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
@@ -89,6 +92,8 @@ def read_run(path: str | Path) -> Run:
                 if types[topic] == FLOAT64:
                     times.setdefault(topic, []).append(message.log_time)
                     values.setdefault(topic, []).append(decode_float64(message.data))
+                elif types[topic] == CLOCK:
+                    clock_times.setdefault(topic, set()).add(message.log_time)
                 elif types[topic] == STRING:
                     events.setdefault(topic, []).append(
                         (message.log_time, decode_string(message.data)))
@@ -101,4 +106,6 @@ def read_run(path: str | Path) -> Run:
         topic: Series(np.asarray(times[topic], dtype=np.int64), np.asarray(values[topic]))
         for topic in times
     }
-    return Run(path, series, counts, types, metadata, events)
+    times = {topic: np.array(sorted(ticks), dtype=np.int64)
+             for topic, ticks in clock_times.items()}
+    return Run(path, series, counts, types, metadata, events, times)
