@@ -17,11 +17,6 @@ def make_controller(config: EscConfig) -> EscController:
     return _CONTROLLERS[config.scheme](config)
 
 
-def signal_names(scheme: str) -> tuple[str, ...]:
-    """The internal signals of ``scheme`` (controller/<name> topics)."""
-    return _CONTROLLERS[scheme].signal_names
-
-
 __all__ = [
     "SCHEMES",
     "Classical",
@@ -37,5 +32,4 @@ __all__ = [
     "Scheme2",
     "Tan",
     "make_controller",
-    "signal_names",
 ]

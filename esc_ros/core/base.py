@@ -174,12 +174,7 @@ class EscController(ABC):
                 s.theta_hat = self._within_range(s.theta_hat)
         s.t_last = t
         s.samples += 1
-        raw = s.theta_hat + s.amplitude * math.sin(self._omega * (t - s.t_origin))
-        if self._limited:
-            s.theta = self._limit(raw, dt)
-            s.windup = (s.theta < raw) - (s.theta > raw)
-        else:
-            s.theta = raw
+        self._send(s.theta_hat + s.amplitude * math.sin(self._omega * (t - s.t_origin)), dt)
         if self._settle_below and s.amplitude < self._settle_below:
             self._supervisor.settle(s, t, self._sign * y)  # from the next sample on, hold
         return s.theta
@@ -199,7 +194,12 @@ class EscController(ABC):
                 offset = 0.0
         s.t_last = t
         s.samples += 1
-        raw = s.theta_hat + offset
+        return self._send(s.theta_hat + offset, dt)
+
+    def _send(self, raw: float, dt: float | None) -> float:
+        """theta from the unlimited value: clamped to the limits, the clamping remembered for
+        anti-windup (most runs have no limits and skip it)."""
+        s = self.state
         if self._limited:
             s.theta = self._limit(raw, dt)
             s.windup = (s.theta < raw) - (s.theta > raw)

@@ -19,7 +19,6 @@ from esc_ros.core.parameters import (
     FIXED_WHILE_RUNNING,
     SCHEMES,
     ConfigError,
-    closest_name,
     refuse_unknown,
 )
 
@@ -28,8 +27,6 @@ RAW_FOR_NORMALIZED = {"k_prime": "k", "omega_h_prime": "omega_h",
                       "omega_l_prime": "omega_l", "lambda_prime": "decay_rate"}
 NORMALIZED_GAINS = ("delta", "epsilon", *RAW_FOR_NORMALIZED)
 KALMAN_FIELDS = {"kalman_q": "q", "kalman_r": "r", "kalman_p0": "p0"}
-PARAMETER_DESCRIPTIONS = {p.name: p.description for p in CONTROLLER_PARAMETERS}
-LIVE_PARAMETERS = tuple(p.name for p in CONTROLLER_PARAMETERS if p.live)
 
 
 def _default(name: str) -> Any:
@@ -216,5 +213,4 @@ def _raw_from_normalized(
     return result
 
 
-__all__ = ["FIXED_WHILE_RUNNING", "LIVE_PARAMETERS", "PARAMETER_DESCRIPTIONS", "SCHEMES",
-           "ConfigError", "EscConfig", "KalmanConfig", "closest_name"]
+__all__ = ["FIXED_WHILE_RUNNING", "SCHEMES", "ConfigError", "EscConfig", "KalmanConfig"]

@@ -40,7 +40,6 @@ import numpy as np
 from esc_ros.core.config import EscConfig
 
 SEEKING, SETTLED, PROBING = "seeking", "settled", "probing"
-PHASES = (SEEKING, SETTLED, PROBING)
 BASELINE_WINDOWS = 3.0
 # Least-squares sums of a probe over [1, sin, cos]: n, s, c, ss, cc, sc, y, ys, yc, yy
 _PROBE_SUMS = 10
@@ -50,7 +49,6 @@ class Supervisor:
     """Stateless rules over ``EscState``; owned by an ``EscController``."""
 
     def __init__(self, config: EscConfig) -> None:
-        self.settle_amplitude = config.settle_amplitude
         period = 2.0 * math.pi / config.omega
         self.level_window = config.level_window or period
         self.reseek_drop = config.reseek_drop
