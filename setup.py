@@ -29,6 +29,7 @@ setup(
             "esc_ros = esc_ros.cli:main",
             "plant = esc_ros.nodes.plant:main",
             "controller = esc_ros.nodes.controller:main",
+            "managed_controller = esc_ros.nodes.managed_controller:main",
             "recorder = esc_ros.nodes.recorder:main",
         ],
     },

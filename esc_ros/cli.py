@@ -202,6 +202,8 @@ def demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from esc_ros.analysis.verify import Topics
+
     parser = argparse.ArgumentParser(prog="esc_ros", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
     sim = commands.add_parser("simulate", help="plant + controller in one process, to MCAP")
@@ -233,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--require-global", action="store_true", default=None,
                        help="fail unless the global maximum was reached")
     check.add_argument("--spec", help="YAML file with the same thresholds (and 'checks')")
-    for name in ("theta_hat", "theta", "y", "amplitude", "phase"):
+    for name in vars(Topics()):
         check.add_argument(f"--{name.replace('_', '-')}-topic", help=f"topic of {name}")
     check.add_argument("--json", action="store_true", help="one JSON object on stdout")
     check.set_defaults(handler=verify)
@@ -259,10 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
     for node in NODES:
         commands.add_parser(node, help=f"run the {node} node (ROS arguments after --ros-args)")
     commands.add_parser("two-hosts", help="plant and controller in two network namespaces")
+    commands.add_parser("lifecycle", help="get or change a managed node's state (as ros2 "
+                        "lifecycle get/set)")
     return parser
 
 
-NODES = ("plant", "controller", "recorder", "player", "relay")
+NODES = ("plant", "controller", "managed_controller", "recorder", "player", "relay")
 
 
 def run_node_command(node: str, ros_argv: list[str]) -> int:
@@ -276,6 +280,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in NODES:
         return run_node_command(argv[0], argv[1:])
+    if argv and argv[0] == "lifecycle":
+        from esc_ros.launcher.lifecycle import main as lifecycle
+
+        return lifecycle(argv[1:])
     if argv and argv[0] == "two-hosts":
         from esc_ros.launcher.twohosts import main as two_hosts
 

@@ -8,6 +8,8 @@ CLOCK = "/clock"
 PLANT_U = "/plant/u"
 DIAGNOSTICS = "/diagnostics"
 PHASE = "/controller/phase"  # std_msgs/String: seeking, settled or probing, when it changes
+# lifecycle_msgs/TransitionEvent of the managed controller (nodes/managed_controller.py)
+TRANSITION_EVENT = "/controller/transition_event"
 THETA_HAT = "/controller/theta_hat"
 AMPLITUDE = "/controller/amplitude"
 

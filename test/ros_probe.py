@@ -11,6 +11,8 @@ import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
@@ -119,6 +121,15 @@ class Probe:
 
     def seek(self):
         return self._call(Trigger, f"{self._controller}/seek", Trigger.Request())
+
+    def change_state(self, label: str) -> bool:
+        """Request a lifecycle transition of a managed controller; True if it succeeded."""
+        return self._call(ChangeState, f"{self._controller}/change_state",
+                          ChangeState.Request(transition=Transition(label=label))).success
+
+    def lifecycle_state(self) -> str:
+        return self._call(GetState, f"{self._controller}/get_state",
+                          GetState.Request()).current_state.label
 
     def close(self) -> None:
         self.executor.shutdown()

@@ -45,17 +45,23 @@ def test_install_has_the_ament_layout(colcon_install):
     assert (package / "share/ament_index/resource_index/packages/esc_ros").is_file()
     assert (package / "share/esc_ros/package.xml").is_file()
     assert (package / "share/esc_ros/config/example1_scheme2.yaml").is_file()
-    for exe in ("plant", "controller", "recorder", "esc_ros"):
+    for exe in ("plant", "controller", "managed_controller", "recorder", "esc_ros"):
         assert (package / "lib/esc_ros" / exe).stat().st_mode & 0o111, exe
 
 
-def test_executables_found_like_ros2_run_run_a_lockstep_pair(colcon_install, ros_env):
+def _lib(colcon_install, ros_env) -> Path:
+    """Where ``ros2 run esc_ros X`` looks: the package prefix from the ament index."""
     find_prefix = (f"{sys.executable} -c \"from ament_index_python.packages import "
                    "get_package_prefix; print(get_package_prefix('esc_ros'))\"")
     prefix = _sourced(colcon_install, ros_env, find_prefix)
     assert prefix.returncode == 0, prefix.stderr
     lib = Path(prefix.stdout.strip()) / "lib" / "esc_ros"
     assert lib.parent.parent == colcon_install / "esc_ros"
+    return lib
+
+
+def test_executables_found_like_ros2_run_run_a_lockstep_pair(colcon_install, ros_env):
+    lib = _lib(colcon_install, ros_env)
     module = _sourced(colcon_install, ros_env,
                       f"{sys.executable} -c 'import esc_ros; print(esc_ros.__file__)'")
     assert str(colcon_install) in module.stdout  # the installed copy, not the checkout
@@ -69,3 +75,19 @@ def test_executables_found_like_ros2_run_run_a_lockstep_pair(colcon_install, ros
     assert result.returncode == 0, result.stdout + result.stderr
     assert "done: 201 steps to t = 20.0 s" in result.stdout + result.stderr
     assert "Traceback" not in result.stdout + result.stderr
+
+
+def test_the_installed_managed_controller_is_driven_by_lifecycle_calls(colcon_install, ros_env):
+    lib = _lib(colcon_install, ros_env)
+    config = colcon_install / "esc_ros/share/esc_ros/config/example1_scheme2.yaml"
+    result = _sourced(
+        colcon_install, ros_env,
+        f"({lib}/managed_controller --ros-args --params-file {config} -p use_sim_time:=true & "
+        f"{lib}/esc_ros lifecycle /controller configure activate && "
+        f"{lib}/plant --ros-args --params-file {config} -p duration:=20.0; status=$?; "
+        "kill -INT %1; wait %1; exit $status)",
+    )
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output
+    assert "/controller: activate: inactive -> active" in output
+    assert "done: 201 steps to t = 20.0 s" in output

@@ -2,7 +2,9 @@
 
 The controller configuration comes from the run's metadata record (or a params file), the
 samples from the ``/y`` topic: each y at its log time, which is the time the controller took
-it at in a lockstep run. A recording of ours must replay to within 1e-9; a different result
+it at in a lockstep run. A managed controller's recorded transitions are replayed too: leaving
+active holds theta at theta_hat, samples while inactive are not taken, and the newest of them
+is taken at activation. A recording of ours must replay to within 1e-9; a different result
 means the code, the configuration or the recording changed.
 """
 
@@ -17,7 +19,7 @@ from esc_ros.core import EscConfig, make_controller
 from esc_ros.params import node_params
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.simulation import seconds
-from esc_ros.topics import AMPLITUDE, PHASE, THETA, THETA_HAT
+from esc_ros.topics import AMPLITUDE, PHASE, THETA, THETA_HAT, TRANSITION_EVENT
 
 SIGNALS = {"theta": THETA, "theta_hat": THETA_HAT, "amplitude": AMPLITUDE}
 
@@ -41,19 +43,40 @@ def controller_config(run: Run, params_file: Path | None) -> EscConfig:
 
 
 def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Difference]:
-    """Largest |recorded - recomputed| per signal, sample by sample."""
-    samples = run[y_topic]
+    """Largest |recorded - recomputed| per signal, message by message."""
     controller = make_controller(config)
-    recomputed = {name: np.empty(len(samples.values)) for name in SIGNALS}
+    recomputed: dict[str, list[float]] = {name: [] for name in SIGNALS}
+    times: list[float] = []
     phase_changes, phase = [], controller.phase
-    for k, (t_ns, y) in enumerate(zip(samples.t_ns.tolist(), samples.values.tolist(),
-                                      strict=True)):
-        controller.step(seconds(t_ns), y)
+
+    def publish(t_ns: int) -> None:  # what the node publishes after a step or a hold
         signals = controller.signals
         for name in SIGNALS:
-            recomputed[name][k] = getattr(signals, name)
-        if signals.phase != phase:
-            phase = signals.phase
+            recomputed[name].append(getattr(signals, name))
+        times.append(seconds(t_ns))
+
+    active = TRANSITION_EVENT not in run.events  # a managed one starts inactive
+    waiting = None
+    for t_ns, kind, y in _inputs(run, y_topic):
+        if kind == ACTIVATE:
+            active = True
+            if waiting is not None:  # answered at activation (managed_controller.py)
+                t_ns, y, kind = *waiting, SAMPLE
+                waiting = None
+        elif kind == DEACTIVATE:
+            if active and controller.status.samples:
+                controller.hold()
+                publish(t_ns)
+            active = False
+        if kind != SAMPLE:
+            continue
+        if not active:
+            waiting = (t_ns, y)
+            continue
+        controller.step(seconds(t_ns), y)
+        publish(t_ns)
+        if controller.phase != phase:
+            phase = controller.phase
             phase_changes.append((t_ns, phase))
     differences = {}
     if PHASE in run.events:
@@ -66,11 +89,33 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Differ
         if len(recorded) != len(recomputed[name]):
             differences[f"{name} count"] = Difference(
                 f"{name} count", float(abs(len(recorded) - len(recomputed[name]))), 0.0, n)
-        error = np.abs(recorded[:n] - recomputed[name][:n])
+        error = np.abs(recorded[:n] - np.asarray(recomputed[name][:n]))
         worst = int(np.nanargmax(error)) if n else 0
         differences[name] = Difference(name, float(error[worst]) if n else 0.0,
-                                       float(samples.t[worst]) if n else 0.0, n)
+                                       times[worst] if n else 0.0, n)
     return differences
+
+
+SAMPLE, ACTIVATE, DEACTIVATE = 0, 1, 2
+
+
+def _inputs(run: Run, y_topic: str) -> list[tuple[int, int, float]]:
+    """(t_ns, kind, y): the recorded samples and a managed controller's activations and
+    deactivations (leaving active holds theta), in the order it met them: at equal times the
+    sample first, since in lockstep the plant's next sample carries a new time. A transition
+    is placed by its first event (inactive -> activating): the node acts in the callback, so
+    the event that ends the transition may already carry the next step's time."""
+    samples = run[y_topic]
+    inputs = [(t_ns, SAMPLE, y) for t_ns, y in zip(samples.t_ns.tolist(),
+                                                   samples.values.tolist(), strict=True)]
+    for t_ns, text in run.events.get(TRANSITION_EVENT, ()):
+        start, goal = text.split(" -> ", 1)
+        if goal == "activating":
+            inputs.append((t_ns, ACTIVATE, 0.0))
+        elif start == "active":
+            inputs.append((t_ns, DEACTIVATE, 0.0))
+    inputs.sort(key=lambda entry: entry[:2])
+    return inputs
 
 
 def _phase_difference(recorded: list[tuple[int, str]],

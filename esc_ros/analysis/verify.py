@@ -38,6 +38,7 @@ class Topics:
     y: str = topics.Y
     amplitude: str = topics.AMPLITUDE
     phase: str = topics.PHASE
+    transitions: str = topics.TRANSITION_EVENT
 
 
 @dataclass
@@ -196,6 +197,7 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         "global_max_reached": _reached_global(settled, theta_star, objective,
                                               theta_star - initial_star),
         "phases": _phases(run.events.get(names.phase), t, values, target, options.bands),
+        "lifecycle": _lifecycle(run.events.get(names.transitions)),
         "counts": dict(sorted(run.counts.items())),
         "missing": _missing(run),
         "gaps": _gaps(y or theta_hat),
@@ -235,6 +237,20 @@ def _phases(events, t: np.ndarray, values: np.ndarray, target, bands) -> dict | 
     return {"changes": changes, "reseeks": len(starts), "searches": searches}
 
 
+PRIMARY_STATES = ("unconfigured", "inactive", "active", "finalized")
+# a transition step that ends in the state it started from failed (rcl lifecycle design)
+FAILED_IF_BACK_TO = {"unconfigured": ("configuring",), "inactive": ("activating", "cleaningup"),
+                     "active": ("deactivating",)}
+
+
+def _lifecycle(events) -> list[dict] | None:
+    """A managed controller's transitions, each ``{"t", "from", "to"}`` (None: unmanaged)."""
+    if not events:
+        return None
+    return [dict(zip(("from", "to"), text.split(" -> ", 1), strict=True), t=t_ns / 1e9)
+            for t_ns, text in events]
+
+
 def _missing(run: Run) -> dict | None:
     """What the live recorder saw skipped in publication sequence numbers (None: not told)."""
     recorder = run.metadata.get("recorder")
@@ -272,6 +288,7 @@ def format_report(report: dict) -> str:
             if name != "window" and value is not None),
         f"  global maximum reached: {'yes' if report['global_max_reached'] else 'NO'}",
         *_phase_lines(report["phases"]),
+        *_lifecycle_lines(report["lifecycle"]),
         "  messages: " + ", ".join(f"{topic} {n}" for topic, n in report["counts"].items()),
         "  missing by publication sequence number: " + _missing_text(report["missing"]),
         f"  time axis: {report['gaps']['count']} gap(s)"
@@ -295,6 +312,20 @@ def _phase_lines(phases: dict | None) -> list[str]:
         lines.append(f"    from {search['t']:.1f} s: back within " + ", ".join(
             f"{band} after {_time(value)}" for band, value in search["recovery"].items()))
     return lines
+
+
+def _lifecycle_lines(transitions: list[dict] | None) -> list[str]:
+    """The primary states a managed controller reached, each with the step that led there
+    (configuring, activating, ...); a step that went back to where it started failed."""
+    if transitions is None:
+        return []
+    reached = []
+    for change in transitions:
+        if change["to"] in PRIMARY_STATES:
+            failed = change["from"] in FAILED_IF_BACK_TO.get(change["to"], ())
+            reached.append(f"{change['to']} at {change['t']:.1f} s ({change['from']}"
+                           f"{': failed' if failed else ''})")
+    return ["  lifecycle: " + ", ".join(reached)]
 
 
 def _missing_text(missing: dict | None) -> str:

@@ -101,9 +101,13 @@ def start_lockstep_session(
     params_file: Path, out: Path, env: dict[str, str], logs: Path, duration: float,
     namespace: str = "", plant_args: tuple[str, ...] = (), recorder_args: tuple[str, ...] = (),
     controller_args: tuple[str, ...] = (), plant_host: tuple[dict, list[str]] | None = None,
-    controller_wrapper: list[str] | None = None,
+    controller_wrapper: list[str] | None = None, managed: bool = False,
 ) -> list[NodeProcess]:
     """Recorder, controller and lockstep plant; returns them as [recorder, controller, plant].
+
+    ``managed`` starts the managed controller and configures and activates it (plain service
+    calls, ``esc_ros lifecycle``) once the recorder is listening, so its transitions are
+    recorded too.
 
     The plant starts only once the recorder has matched the controller's publishers, so no
     step is published before everything that records it is connected. With a namespace the
@@ -121,10 +125,14 @@ def start_lockstep_session(
                      "-p", "idle_timeout:=2.0", *recorder_args], env,
         logs / f"recorder_{tag}.log", wrapper=controller_wrapper)
     controller = NodeProcess(
-        "controller", [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true",
-                       *controller_args], env, logs / f"controller_{tag}.log",
-        wrapper=controller_wrapper)
+        "managed_controller" if managed else "controller",
+        [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true",
+         *controller_args], env, logs / f"controller_{tag}.log", wrapper=controller_wrapper)
     try:
+        if managed:
+            recorder.wait_for_output("recording ", timeout=60.0)
+            lifecycle(f"{prefix}/controller", ["configure", "activate"], env,
+                      wrapper=controller_wrapper)
         recorder.wait_for_output(f"matched {prefix}/theta\n",
                                  f"matched {prefix}/controller/theta_hat\n", timeout=60.0)
     except (TimeoutError, RuntimeError):
@@ -136,3 +144,17 @@ def start_lockstep_session(
                   "-p", "wait_for_subscribers:=2", *plant_args], plant_env,
         logs / f"plant_{tag}.log", wrapper=plant_wrapper)
     return [recorder, controller, plant]
+
+
+def lifecycle(node: str, transitions: list[str], env: dict[str, str],
+              wrapper: list[str] | None = None, timeout: float = 60.0) -> str:
+    """Request ``transitions`` of a managed node (``esc_ros lifecycle``); returns its output.
+    RuntimeError, with that output, if one fails."""
+    result = subprocess.run(
+        [*(wrapper or []), sys.executable, "-m", "esc_ros.cli", "lifecycle", node,
+         *transitions], env=env, capture_output=True, text=True, timeout=timeout,
+        stdin=subprocess.DEVNULL)
+    if result.returncode != 0:
+        raise RuntimeError(f"esc_ros lifecycle {node} {' '.join(transitions)} exited "
+                           f"{result.returncode}:\n{result.stdout}{result.stderr}")
+    return result.stdout

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -45,6 +46,7 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
 from esc_ros.core import ConfigError, EscConfig, SampleRejected, make_controller
+from esc_ros.core.base import EscController
 from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from esc_ros.core.parameters import (
     CONTROLLER,
@@ -68,84 +70,121 @@ from esc_ros.recording import metadata
 from esc_ros.simulation import seconds
 
 SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
+FIXED_SETTINGS = tuple(name for name, p in SETTINGS.items() if not p.live)
 DIAGNOSTIC_PERIOD_S = 1.0
 
 
-class ControllerNode(Node):
-    NAME = "controller"
+class ControllerBehaviour:
+    """What the controller does with samples, parameters, services and checkpoints; mixed
+    into ``Node`` here and into ``LifecycleNode`` by the managed controller, which starts it
+    at configure instead of at construction (``_start``) and releases it at cleanup."""
 
-    def __init__(self) -> None:
-        super().__init__(self.NAME)
-        self._core_params = self._declare()
-        try:
-            self.config = EscConfig.from_params(self._core_params)
-            self._settings = self._check_settings(
-                {name: self.get_parameter(name).value for name in SETTINGS})
-        except ConfigError as error:
-            raise NodeStartupError(str(error)) from None
-        self.controller = make_controller(self.config)
+    NAME = "controller"
+    controller: EscController | None = None
+    active = True  # False: a managed controller not active (samples are kept, not taken)
+    _clock_jump = None
+
+    def _declare(self, read_only: bool | None = None) -> None:
+        """Declare every parameter; validated on set, applied once accepted (as ros2/demos
+        set_parameters_callback.py)."""
+        declare_table(self, CONTROLLER_PARAMETERS, read_only)
+        declare_table(self, CONTROLLER_NODE_PARAMETERS, read_only)
+        refuse_undeclared_overrides(self)
+        self._pending: tuple[EscConfig, dict, dict] | None = None
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _read_parameters(self) -> tuple[EscConfig, dict, dict]:
+        """(config, core parameters, settings) from the node's parameters; ConfigError names
+        the first bad one."""
+        core = {name: _plain(self.get_parameter(name).value) for name in CONTROLLER
+                if self.get_parameter(name).value is not None}
+        settings = self._check_settings(
+            {name: self.get_parameter(name).value for name in SETTINGS})
+        return EscConfig.from_params(core), core, settings
+
+    def _start(self, config: EscConfig, core: dict, settings: dict) -> None:
+        """Build the controller (restoring ``state_file``) and everything it talks through.
+        NodeStartupError if the checkpoint is unusable."""
+        self.config, self._core_params, self._settings = config, core, settings
+        self.controller = make_controller(config)
         self.samples_received = self.samples_rejected = 0
         self.enabled, self.held, self.clamped_samples = True, False, 0
         self._last_valid = time.monotonic()
         self._taken_any = False
-        self._state_file = Path(self._settings["state_file"]) if self._settings["state_file"] \
-            else None
+        self._waiting: tuple[int, float] | None = None  # the newest sample while not active
+        self._entities: list[tuple[Callable, object]] = []
+        self._state_file = Path(settings["state_file"]) if settings["state_file"] else None
         self._restore()
         t_last = self.controller.status.t_last  # a restored run: time must go on from there
         self._gate = SampleGate(None if t_last is None else round(t_last * 1e9))
-        self._pending: tuple[EscConfig, dict, dict] | None = None
 
         self._signals_first = bool(self.get_parameter("use_sim_time").value)
-        self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
+        self._theta_pub = self._output_publisher("theta")
         self._theta_message = Float64()
         self._signal_pubs = [
-            (name, self.create_publisher(Float64, f"~/{name}", DATA_QOS), Float64())
+            (name, self._output_publisher(f"~/{name}"), Float64())
             for name in self.controller.signal_names
         ]
-        self._phase_pub = self.create_publisher(String, "~/phase", EVENT_QOS)
+        self._phase_pub = self._own(self.destroy_publisher,
+                                    self.create_publisher(String, "~/phase", EVENT_QOS))
         self._phase = ""
         self._publish_phase()
-        self._config_pub = self.create_publisher(String, "~/config", LATCHED_QOS)
+        self._config_pub = self._own(self.destroy_publisher,
+                                     self.create_publisher(String, "~/config", LATCHED_QOS))
         self._publish_config()
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._clock_jump = None
-        # as ros2/demos set_parameters_callback.py: validate on set, apply once accepted
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self.create_service(Trigger, "~/reset", self._on_reset)
-        self.create_service(SetBool, "~/enable", self._on_enable)
-        self.create_service(Trigger, "~/seek", self._on_seek)
+        self._diagnostics_pub = self._own(
+            self.destroy_publisher, self.create_publisher(DiagnosticArray, "/diagnostics", 10))
+        for kind, name, callback in ((Trigger, "~/reset", self._on_reset),
+                                     (SetBool, "~/enable", self._on_enable),
+                                     (Trigger, "~/seek", self._on_seek)):
+            self._own(self.destroy_service, self.create_service(kind, name, callback))
         wall = RosClock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.1, self._watch_input, clock=wall)
-        self.create_timer(DIAGNOSTIC_PERIOD_S, self._publish_diagnostics, clock=wall)
+        timers = [(0.1, self._watch_input), (DIAGNOSTIC_PERIOD_S, self._publish_diagnostics)]
         if self._state_file is not None:
-            self.create_timer(self._settings["checkpoint_interval"], self._checkpoint,
-                              clock=wall)
-        self.create_subscription(Float64, "y", self._on_y, DATA_QOS)
-        self._clock_check = ClockCheck(self)
+            timers.append((settings["checkpoint_interval"], self._checkpoint))
+        for period, callback in timers:
+            self._own(self.destroy_timer, self.create_timer(period, callback, clock=wall))
+        self._own(self.destroy_subscription,
+                  self.create_subscription(Float64, "y", self._on_y, DATA_QOS))
+        self._clock_check = ClockCheck(self, timer=False)
+        self._own(self.destroy_timer, self.create_timer(1.0, self._clock_check.poll, clock=wall))
         self.get_logger().info(
-            f"{self.config.scheme} ({self.config.goal}), w = {self.config.omega} rad/s, "
-            f"a0 = {self.config.a0}, theta_hat0 = {self.config.theta_hat0}; one step per sample"
+            f"{config.scheme} ({config.goal}), w = {config.omega} rad/s, a0 = {config.a0}, "
+            f"theta_hat0 = {config.theta_hat0}; one step per sample"
         )
 
-    # parameters -----------------------------------------------------------------------------
-    def _declare(self) -> dict:
-        values = declare_table(self, CONTROLLER_PARAMETERS)
-        declare_table(self, CONTROLLER_NODE_PARAMETERS)
-        refuse_undeclared_overrides(self)
-        return values
+    def _own(self, destroy: Callable, entity):
+        """Remember an entity ``_start`` made, so that ``_release`` can destroy it."""
+        self._entities.append((destroy, entity))
+        return entity
 
+    def _output_publisher(self, topic: str):
+        return self._own(self.destroy_publisher,
+                         self.create_publisher(Float64, topic, DATA_QOS))
+
+    def _release(self) -> None:
+        """Destroy what ``_start`` made; the node is left as before it (managed cleanup)."""
+        self._watch_clock(False)
+        for destroy, entity in reversed(getattr(self, "_entities", [])):
+            destroy(entity)
+        self._entities = []
+        self.controller = None
+
+    # parameters -----------------------------------------------------------------------------
     @staticmethod
     def _check_settings(settings: dict) -> dict:
         return {name: SETTINGS[name].check(value) for name, value in settings.items()}
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """The new values, all together, checked by the same code as at start; nothing is
-        applied here (another callback may still refuse the change)."""
+        applied here (another callback may still refuse the change). A managed controller
+        that is not configured takes any value: configure checks them all."""
+        if self.controller is None:
+            return SetParametersResult(successful=True)
         core, settings = dict(self._core_params), dict(self._settings)
         for parameter in parameters:
-            value = parameter.value
-            value = list(value) if isinstance(value, (list, tuple)) else value
+            value = _plain(parameter.value)
             if parameter.name in CONTROLLER:
                 core[parameter.name] = value
             elif parameter.name in settings:
@@ -154,6 +193,9 @@ class ControllerNode(Node):
             config = EscConfig.from_params(core)
             settings = self._check_settings(settings)
             self.controller.check_reconfigure(config)
+            for name in FIXED_SETTINGS:  # read-only descriptors refuse them on the plain node
+                if settings[name] != self._settings[name]:
+                    raise ValueError(f"parameter '{name}' cannot change while configured")
         except (ConfigError, ValueError) as error:
             self.get_logger().warning(f"parameter change refused: {error}")
             return SetParametersResult(successful=False, reason=str(error))
@@ -175,6 +217,9 @@ class ControllerNode(Node):
         self.samples_received += 1
         if not math.isfinite(message.data):
             self._reject(f"y = {message.data!r} is not finite")
+            return
+        if not self.active:  # taken at activation: a lockstep plant waits for its answer
+            self._waiting = (self.get_clock().now().nanoseconds, message.data)
             return
         self._offer(self.get_clock().now().nanoseconds, message.data)
 
@@ -265,7 +310,7 @@ class ControllerNode(Node):
         # Armed by the first valid sample: before it there is nothing to hold, and a theta
         # sent then would be an answer to a sample nobody published.
         stale = time.monotonic() - self._last_valid > self._settings["input_timeout"]
-        if stale and self._taken_any and not self.held and self.enabled:
+        if stale and self._taken_any and not self.held and self.enabled and self.active:
             self.held = True
             self.get_logger().warning(
                 f"no valid y for {self._settings['input_timeout']} s: holding theta at "
@@ -307,7 +352,9 @@ class ControllerNode(Node):
         s = self.controller.status
         stale_s = time.monotonic() - self._last_valid
         converged = s.amplitude <= self._settings["converged_amplitude"]
-        if not self.enabled:
+        if not self.active:
+            level, text = DiagnosticStatus.WARN, "inactive (lifecycle): theta held at theta_hat"
+        elif not self.enabled:
             level, text = DiagnosticStatus.WARN, "disabled: theta held at theta_hat"
         elif self.held:
             level, text = DiagnosticStatus.WARN, f"stale input: no valid y for {stale_s:.1f} s"
@@ -324,6 +371,7 @@ class ControllerNode(Node):
             "stale_seconds": f"{stale_s:.2f}", "clamped": str(s.clamped).lower(),
             "clamped_samples": str(self.clamped_samples),
             "converged": str(converged).lower(), "enabled": str(self.enabled).lower(),
+            "active": str(self.active).lower(),
             "phase": s.phase, "reseeks": str(s.reseeks),
         }
         if s.phase != "seeking":
@@ -352,14 +400,32 @@ class ControllerNode(Node):
         self.get_logger().info(f"restored {self._state_file}: theta_hat = {s.theta_hat:.6g}, "
                                f"amplitude = {s.amplitude:.6g}")
 
-    def _checkpoint(self) -> None:
-        if self.controller.status.samples:
-            save_checkpoint(self._state_file, self.controller)
-
-    def close(self) -> None:
+    def _checkpoint(self, final: bool = False) -> None:
         if self._state_file is not None and self.controller.status.samples:
             save_checkpoint(self._state_file, self.controller)
-            log_final(self, f"saved {self._state_file}")
+            if final:
+                log_final(self, f"saved {self._state_file}")
+
+    def close(self) -> None:
+        if self.controller is not None:
+            self._checkpoint(final=True)
+
+
+class ControllerNode(ControllerBehaviour, Node):
+    """The controller as a plain node: started at construction, stepping from the first y."""
+
+    def __init__(self) -> None:
+        super().__init__(self.NAME)
+        self._declare()
+        try:
+            self._start(*self._read_parameters())
+        except ConfigError as error:
+            raise NodeStartupError(str(error)) from None
+
+
+def _plain(value):
+    """A parameter value as the config takes it (rclpy arrays become lists)."""
+    return list(value) if isinstance(value, (list, tuple)) else value
 
 
 def main(args: list[str] | None = None) -> int:

@@ -44,16 +44,24 @@ from esc_ros.nodes.common import (
 )
 from esc_ros.recording import metadata
 from esc_ros.recording.reader import METADATA_NAME
-from esc_ros.recording.schemas import CLOCK, DIAGNOSTIC_ARRAY, FLOAT64, STRING, decode_clock
+from esc_ros.recording.schemas import (
+    CLOCK,
+    DIAGNOSTIC_ARRAY,
+    FLOAT64,
+    STRING,
+    TRANSITION_EVENT,
+    decode_clock,
+)
 from esc_ros.recording.sequence import SequenceGaps
 from esc_ros.recording.writer import BagWriter, qos_profiles_yaml
 
 DEFAULT_TOPICS = [
     "/clock", "y", "theta", "plant/u", "controller/theta_hat", "controller/amplitude",
     "controller/xi", "controller/eta", "controller/gradient_estimate", "controller/phase",
-    "/diagnostics",
+    "controller/transition_event", "/diagnostics",
 ]
-KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/phase": STRING}
+KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/phase": STRING,
+               "controller/transition_event": TRANSITION_EVENT}
 EVENT_TOPICS = {"controller/phase"}  # published latched with a history: subscribe the same way
 PARAMETERS = (
     Parameter("output", "str", None, "path of the .mcap file to write (required)"),

@@ -1,9 +1,9 @@
 """Read a rosbag2-style MCAP run into per-topic time series.
 
 Works on any ``ros2``-profile MCAP: ours (live or ``simulate``) and ``ros2 bag record -s mcap``
-files. Float64 topics become arrays, String topics lists of (time, text) events; other topics
-are counted. Our metadata record, when
-present, is parsed; nothing depends on it being there.
+files. Float64 topics become arrays, String topics lists of (time, text) events, lifecycle
+TransitionEvent topics lists of (time, "start -> goal") events; other topics are counted.
+Our metadata record, when present, is parsed; nothing depends on it being there.
 """
 
 from __future__ import annotations
@@ -13,9 +13,17 @@ from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from esc_ros.recording.metadata import loads
-from esc_ros.recording.schemas import CLOCK, FLOAT64, STRING, decode_float64, decode_string
+from esc_ros.recording.schemas import (
+    CLOCK,
+    FLOAT64,
+    STRING,
+    TRANSITION_EVENT,
+    decode_float64,
+    decode_string,
+)
 
 METADATA_NAME = "esc_ros"
 MAGIC = b"\x89MCAP0\r\n"
@@ -82,6 +90,7 @@ def read_run(path: str | Path) -> Run:
     metadata: dict[str, dict] = {}
     events: dict[str, list[tuple[int, str]]] = {}
     clock_times: dict[str, set[int]] = {}
+    decoders: dict[str, object] = {}
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
@@ -97,6 +106,13 @@ def read_run(path: str | Path) -> Run:
                 elif types[topic] == STRING:
                     events.setdefault(topic, []).append(
                         (message.log_time, decode_string(message.data)))
+                elif types[topic] == TRANSITION_EVENT:
+                    if topic not in decoders:
+                        decoders[topic] = DecoderFactory().decoder_for("cdr", schema)
+                    event = decoders[topic](message.data)
+                    events.setdefault(topic, []).append(
+                        (message.log_time,
+                         f"{event.start_state.label} -> {event.goal_state.label}"))
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
                     metadata.update({k: loads(v) for k, v in record.metadata.items()})

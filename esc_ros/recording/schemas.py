@@ -24,6 +24,7 @@ FLOAT64 = "std_msgs/msg/Float64"
 CLOCK = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 STRING = "std_msgs/msg/String"
+TRANSITION_EVENT = "lifecycle_msgs/msg/TransitionEvent"  # a managed controller's transitions
 
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",

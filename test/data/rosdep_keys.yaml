@@ -18,6 +18,7 @@ ros_packages:
   std_srvs: ros-jazzy-std-srvs
   rosgraph_msgs: ros-jazzy-rosgraph-msgs
   diagnostic_msgs: ros-jazzy-diagnostic-msgs
+  lifecycle_msgs: ros-jazzy-lifecycle-msgs
   rcl_interfaces: ros-jazzy-rclpy  # comes with rclpy's wheel
   builtin_interfaces: ros-jazzy-rclpy
 # requirements*.txt packages with no rosdep key at that commit: why, and how a ROS user gets them
