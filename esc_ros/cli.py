@@ -219,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(live)
     live.add_argument("--out", default="out/demo.mcap", help="output .mcap file")
     live.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    live.add_argument("--managed", action="store_true",
+                      help="run the managed (lifecycle) controller, configured and activated "
+                      "by service calls")
     live.set_defaults(handler=demo)
     check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
     check.add_argument("run", help="the .mcap file")

@@ -16,6 +16,7 @@ from pathlib import Path
 from esc_ros.launcher.processes import NodeProcess, local_ros_environment, start_lockstep_session
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.reader import read_run
+from esc_ros.topics import TRANSITION_EVENT
 from plant_sim.config import PlantConfig
 
 PROGRESS = re.compile(r"progress: (.*)$")
@@ -45,13 +46,16 @@ def run_demo(args: argparse.Namespace) -> int:
                               "give --overwrite)")
     env = local_ros_environment()
     logs = Path(tempfile.mkdtemp(prefix="esc_ros_demo_"))
-    print(f"demo: Example-{args.example} {args.scheme}, {plant_config.duration:.0f} s simulated, "
-          f"lockstep over DDS (domain {env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
+    print(f"demo: Example-{args.example} {args.scheme}"
+          f"{' (managed controller)' if args.managed else ''}, "
+          f"{plant_config.duration:.0f} s simulated, lockstep over DDS (domain "
+          f"{env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
     started = time.monotonic()
     try:
         processes = start_lockstep_session(params_file, out, env, logs, plant_config.duration,
                                            plant_args=("-p", "progress_interval:=5.0"),
-                                           recorder_args=("-p", "overwrite:=true"))
+                                           recorder_args=("-p", "overwrite:=true"),
+                                           managed=args.managed)
     except (TimeoutError, RuntimeError) as error:
         print(f"esc_ros demo: error: the nodes did not connect: {error}", file=sys.stderr)
         return 1
@@ -96,6 +100,9 @@ def summarize(out: Path, plant_config: PlantConfig, wall: float, logs: Path) -> 
           f"({plant_config.duration / wall:.0f}x real time, {steps / wall:.0f} steps/s)")
     print(f"recorded {', '.join(f'{t} {n}' for t, n in counts.items())} "
           f"(expected {steps} each) in {out}; node logs in {logs}")
+    transitions = run.events.get(TRANSITION_EVENT)
+    if transitions:
+        print("lifecycle transitions: " + ", ".join(text for _t, text in transitions))
     if any(n != steps for n in counts.values()):
         print("esc_ros demo: error: the recording does not hold one message per step",
               file=sys.stderr)
