@@ -27,7 +27,15 @@ def shipped_params_file(example: int, scheme: str) -> Path:
         raise ValueError(f"--example {example!r} is out of range: must be one of {EXAMPLES}")
     if scheme not in SCHEMES:
         raise ValueError(f"--scheme {scheme!r} is out of range: must be one of {SCHEMES}")
-    return Path(str(resources.files("esc_ros") / "config" / f"example{example}_{scheme}.yaml"))
+    return shipped_file(f"example{example}_{scheme}")
+
+
+def shipped_file(name: str) -> Path:
+    """A params file that comes with the package (``esc_ros/config/<name>.yaml``)."""
+    path = Path(str(resources.files("esc_ros") / "config" / f"{name}.yaml"))
+    if not path.is_file():
+        raise ValueError(f"no shipped params file {name!r}")
+    return path
 
 
 def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:

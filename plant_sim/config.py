@@ -7,18 +7,27 @@ from collections.abc import Mapping
 from dataclasses import asdict, field, make_dataclass
 from typing import Any
 
+import numpy as np
+
 from esc_ros.core.parameters import Parameter, by_name, refuse_unknown
-from plant_sim.objectives import PolynomialObjective, example_objective
+from plant_sim.objectives import (
+    CurvedValleyMap,
+    PolynomialObjective,
+    QuadraticMap,
+    example_objective,
+)
 from plant_sim.plants import ExamplePlant, Plant, PlantChange, StaticMapPlant
 
-MODELS = ("example", "static_map")
+MODELS = ("example", "static_map", "quadratic", "rosenbrock")
+MULTI_INPUT = ("quadratic", "rosenbrock")  # theta has one entry per entry of centre
 MODES = ("lockstep", "realtime")
 _SECONDS = dict(kind="float", minimum=0.0, live=False)
 # The plant's parameters (esc_ros.core.parameters: one table, the checks and the ROS
 # descriptors come from it). None of them changes while the plant runs.
 PLANT_PARAMETERS: tuple[Parameter, ...] = (
-    Parameter("model", "str", "example", "example (the Section 4 plant) or static_map (y = "
-              "J(z), z a first-order lag)", choices=MODELS, live=False),
+    Parameter("model", "str", "example", "example (the Section 4 plant), static_map (y = "
+              "J(z), z a first-order lag), or for several inputs quadratic or rosenbrock (a "
+              "curved valley), lagged the same way", choices=MODELS, live=False),
     Parameter("example", "int", 1, "objective of Section 4: 1 or 2 (ignored when polynomial "
               "is given)", minimum=1, maximum=2, live=False),
     Parameter("polynomial", "floats", [], "objective J as ascending polynomial coefficients, "
@@ -28,7 +37,17 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("duration", default=0.0, description="simulated seconds before the plant stops "
               "(0: run until stopped)", **_SECONDS),
     Parameter("x0", "floats", [0.0, 0.0], "initial state: (x1, x2) for example, (z) for "
-              "static_map", live=False),
+              "static_map, z (1 value, or 1 per input) for quadratic and rosenbrock",
+              live=False),
+    Parameter("centre", "floats", [0.0, 0.0], "quadratic, rosenbrock: the optimum; its length "
+              "is the number of inputs", live=False),
+    Parameter("peak", default=0.0, description="quadratic, rosenbrock: J at the optimum",
+              kind="float", live=False),
+    Parameter("hessian", "floats", [], "quadratic: the Hessian of J, row-major, n x n values, "
+              "symmetric and definite ([]: -I)", live=False),
+    Parameter("valley", default=10.0, description="rosenbrock: steepness of the valley walls "
+              "(larger: narrower)", kind="float", minimum=0.0, exclusive_minimum=True,
+              live=False),
     Parameter("lag_tau", default=0.0, description="static_map lag time constant in s (0: no "
               "lag)", **_SECONDS),
     Parameter("noise_std", default=0.0, description="standard deviation of additive "
@@ -49,11 +68,11 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("shift_at", "float", math.inf, "plant time in s from which the map is J(theta - "
               "shift) (inf: never)", minimum=0.0, finite=False, live=False),
     Parameter("shift", default=0.0, description="how far the optimum moves at shift_at, in "
-              "theta units", kind="float", live=False),
+              "theta units", kind="float", live=False, per_axis=True),
     Parameter("shift_offset", default=0.0, description="added to y from shift_at on (a move "
               "that comes with a rise of y)", kind="float", live=False),
     Parameter("drift_rate", default=0.0, description="the optimum moves steadily by this many "
-              "theta units per second", kind="float", live=False),
+              "theta units per second", kind="float", live=False, per_axis=True),
     Parameter("drift_start", default=0.0, description="plant time in s from which the drift "
               "runs", **_SECONDS),
 )
@@ -65,20 +84,42 @@ class _PlantConfigMethods:
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
-            value = PLANT[name].check(getattr(self, name))
+            value = PLANT[name].check_axes(getattr(self, name))
             object.__setattr__(self, name, tuple(value) if isinstance(value, list) else value)
-        self.objective()  # validates example / polynomial
+        self.objective()  # validates example / polynomial / centre and hessian
+        n = self.inputs
+        for name in ("shift", "drift_rate"):
+            value = getattr(self, name)
+            if isinstance(value, tuple) and len(value) != n:
+                raise ValueError(f"parameter '{name}' has {len(value)} values: the plant has "
+                                 f"{n} input(s); give one value or one per input")
+        if self.model in MULTI_INPUT and len(self.x0) not in (1, n):
+            raise ValueError(f"parameter 'x0' has {len(self.x0)} values: {self.model} with "
+                             f"{n} inputs needs 1 or {n}")
 
-    def objective(self) -> PolynomialObjective:
+    @property
+    def inputs(self) -> int:
+        """How many entries theta has for this plant."""
+        return len(self.centre) if self.model in MULTI_INPUT else 1
+
+    def objective(self) -> PolynomialObjective | QuadraticMap | CurvedValleyMap:
+        if self.model == "quadratic":
+            return QuadraticMap(self.centre, self.peak, self.hessian)
+        if self.model == "rosenbrock":
+            return CurvedValleyMap(self.centre, self.peak, self.valley)
         if self.polynomial:
             return PolynomialObjective(self.polynomial, name="polynomial")
         return example_objective(self.example)
 
     def change(self) -> PlantChange:
-        return PlantChange(float(self.shift_at), float(self.shift), float(self.shift_offset),
-                           float(self.drift_rate), float(self.drift_start))
+        def per_input(value):
+            return np.array(value) if isinstance(value, tuple) else float(value)
 
-    def optimum(self, t: float) -> float:
+        return PlantChange(float(self.shift_at), per_input(self.shift),
+                           float(self.shift_offset), per_input(self.drift_rate),
+                           float(self.drift_start))
+
+    def optimum(self, t: float) -> float | np.ndarray:
         """theta* at plant time t: the objective's global maximizer, moved by the change."""
         return self.objective().global_maximizer() + self.change().optimum_shift(t)
 
@@ -87,12 +128,16 @@ class _PlantConfigMethods:
             return ExamplePlant(self.objective(), tuple(self.x0), self.noise_std, self.seed,
                                 self.change())
         z0 = self.x0[0] if self.x0 else 0.0
+        if self.model in MULTI_INPUT:
+            z0 = np.broadcast_to(np.array(self.x0, dtype=float), (self.inputs,)).copy()
         return StaticMapPlant(self.objective(), self.lag_tau, z0, self.noise_std, self.seed,
                               self.change())
 
     def to_params(self) -> dict[str, Any]:
         params = asdict(self)
-        params["x0"], params["polynomial"] = list(self.x0), list(self.polynomial)
+        for name, value in params.items():
+            if isinstance(value, tuple):
+                params[name] = list(value)
         return params
 
     @classmethod

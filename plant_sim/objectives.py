@@ -80,3 +80,96 @@ def example_objective(example: int) -> PolynomialObjective:
             f"parameter 'example' = {example!r} is out of range: must be one of "
             f"{sorted(EXAMPLE_OBJECTIVES)}"
         ) from None
+
+
+def _vector(values, name: str) -> np.ndarray:
+    array = np.asarray(values, dtype=float).ravel()
+    if array.size == 0 or not np.all(np.isfinite(array)):
+        raise ValueError(f"parameter '{name}' = {list(values)!r}: need finite numbers")
+    return array
+
+
+@dataclass(frozen=True)
+class QuadraticMap:
+    """J(theta) = peak + 1/2 (theta - centre)^T H (theta - centre), several inputs.
+
+    H is the Hessian of J, given row-major as a flat list (a ROS parameter cannot be a
+    matrix); it must be symmetric and definite: negative for a maximum at ``centre`` (the
+    default, -I), positive for a minimum. Off-diagonal entries make the map non-separable.
+    """
+
+    centre: tuple[float, ...]
+    peak: float = 0.0
+    hessian: tuple[float, ...] = ()
+    name: str = "quadratic"
+    _h: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        centre = _vector(self.centre, "centre")
+        n = centre.size
+        h = -np.eye(n) if not self.hessian else _vector(self.hessian, "hessian")
+        if h.size != n * n:
+            raise ValueError(f"parameter 'hessian' has {h.size} entries: {n} inputs (the "
+                             f"length of centre) need {n * n}, row-major")
+        h = h.reshape(n, n)
+        if not np.allclose(h, h.T):
+            raise ValueError(f"parameter 'hessian' = {h.ravel().tolist()!r} is not symmetric")
+        eigenvalues = np.linalg.eigvalsh(h)
+        if not (np.all(eigenvalues < 0) or np.all(eigenvalues > 0)):
+            raise ValueError(f"parameter 'hessian' is not definite (eigenvalues "
+                             f"{np.round(eigenvalues, 6).tolist()}): J has no optimum")
+        object.__setattr__(self, "_h", h)
+
+    @property
+    def inputs(self) -> int:
+        return len(self.centre)
+
+    def __call__(self, theta) -> float:
+        d = np.asarray(theta, dtype=float) - self.centre
+        return float(self.peak + 0.5 * d @ self._h @ d)
+
+    def gradient(self, theta) -> np.ndarray:
+        return self._h @ (np.asarray(theta, dtype=float) - self.centre)
+
+    def global_maximizer(self) -> np.ndarray:
+        """The optimum (a maximum for a negative definite H, else the minimum)."""
+        return np.array(self.centre, dtype=float)
+
+
+@dataclass(frozen=True)
+class CurvedValleyMap:
+    """A Rosenbrock-like map with its optimum at ``centre``: with u = theta - centre + 1,
+    J = peak - sum_i [(1 - u_i)^2 + valley (u_(i+1) - u_i^2)^2]. The maximum sits in a
+    curved, narrow valley (narrower for a larger ``valley``): hard for a gradient method,
+    which is what it is for."""
+
+    centre: tuple[float, ...]
+    peak: float = 0.0
+    valley: float = 10.0
+    name: str = "rosenbrock"
+
+    def __post_init__(self) -> None:
+        if _vector(self.centre, "centre").size < 2:
+            raise ValueError("parameter 'centre': the curved valley needs at least 2 inputs")
+        if not (self.valley > 0.0 and np.isfinite(self.valley)):
+            raise ValueError(f"parameter 'valley' = {self.valley!r}: must be > 0")
+
+    @property
+    def inputs(self) -> int:
+        return len(self.centre)
+
+    def __call__(self, theta) -> float:
+        u = np.asarray(theta, dtype=float) - self.centre + 1.0
+        return float(self.peak - np.sum((1.0 - u[:-1]) ** 2
+                                        + self.valley * (u[1:] - u[:-1] ** 2) ** 2))
+
+    def gradient(self, theta) -> np.ndarray:
+        u = np.asarray(theta, dtype=float) - self.centre + 1.0
+        inner = u[1:] - u[:-1] ** 2
+        grad = np.zeros_like(u)
+        grad[:-1] += 2.0 * (1.0 - u[:-1]) + 4.0 * self.valley * inner * u[:-1]
+        grad[1:] -= 2.0 * self.valley * inner
+        return grad
+
+    def global_maximizer(self) -> np.ndarray:
+        return np.array(self.centre, dtype=float)

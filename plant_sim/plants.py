@@ -29,25 +29,26 @@ class PlantChange:
 
     From ``shift_at`` on the equilibrium map is J(theta - shift) and ``shift_offset`` is added
     to y (a move that comes with a rise or fall of y everywhere); from ``drift_start`` on the
-    optimum also moves steadily by ``drift_rate`` theta units per second.
+    optimum also moves steadily by ``drift_rate`` theta units per second. For a plant with
+    several inputs ``shift`` and ``drift_rate`` may be arrays, one entry per input.
     """
 
     shift_at: float = math.inf
-    shift: float = 0.0
+    shift: float | np.ndarray = 0.0
     shift_offset: float = 0.0
-    drift_rate: float = 0.0
+    drift_rate: float | np.ndarray = 0.0
     drift_start: float = 0.0
 
     @property
     def active(self) -> bool:
-        return (self.shift_at < math.inf and (self.shift or self.shift_offset)) \
-            or self.drift_rate != 0.0
+        return bool((self.shift_at < math.inf and (np.any(self.shift) or self.shift_offset))
+                    or np.any(self.drift_rate))
 
-    def optimum_shift(self, t: float) -> float:
+    def optimum_shift(self, t: float) -> float | np.ndarray:
         """How far the optimum has moved at time t (theta units)."""
         moved = self.shift if t >= self.shift_at else 0.0
-        if self.drift_rate and t > self.drift_start:
-            moved += self.drift_rate * (t - self.drift_start)
+        if np.any(self.drift_rate) and t > self.drift_start:
+            moved = moved + self.drift_rate * (t - self.drift_start)
         return moved
 
     def output_offset(self, t: float) -> float:
@@ -66,8 +67,8 @@ class Plant(Protocol):
     def step(self, theta: float, dt: float) -> PlantOutput: ...
 
 
-def _check_step(theta: float, dt: float) -> None:
-    if not math.isfinite(theta):
+def _check_step(theta, dt: float) -> None:
+    if not np.all(np.isfinite(theta)):
         raise ValueError(f"theta = {theta!r} is not finite")
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ValueError(f"parameter 'dt' = {dt!r} is out of range: must be finite and > 0")
@@ -165,25 +166,27 @@ class StaticMapPlant:
     """y = J(z) + noise with a first-order lag z' = (theta - z) / tau (tau = 0: no lag).
 
     A stand-in for a user's own process: any objective, any lag, seeded measurement noise.
+    With several inputs (a ``QuadraticMap`` or ``CurvedValleyMap``) z0, z and theta are
+    arrays, each input lagged by the same tau.
     """
 
     def __init__(
         self,
         objective: Objective,
         lag_tau: float = 0.0,
-        z0: float = 0.0,
+        z0: float | np.ndarray = 0.0,
         noise_std: float = 0.0,
         seed: int = 0,
         change: PlantChange | None = None,
     ) -> None:
         if not (lag_tau >= 0.0 and np.isfinite(lag_tau)):
             raise ValueError(f"parameter 'lag_tau' = {lag_tau!r} is out of range: must be >= 0")
-        if not np.isfinite(z0):
+        if not np.all(np.isfinite(z0)):
             raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
         self._measure = _Measurement(objective, change, noise_std, seed)
         self._tau = lag_tau
-        self._z = float(z0)
-        self._theta = float(z0)
+        self._z = np.array(z0, dtype=float) if np.ndim(z0) else float(z0)
+        self._theta = self._z
 
     def output(self) -> PlantOutput:
         return PlantOutput(y=self._measure(self._z), u=self._theta)

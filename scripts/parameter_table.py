@@ -53,7 +53,8 @@ def _row(parameter: Parameter, read_only: bool | None) -> str:
         set(parameter.schemes) != set(SCHEMES) else "all"
     required = f"; required for {', '.join(parameter.required_for)}" \
         if parameter.required_for and parameter.default is None else ""
-    return (f"| `{parameter.name}` | {parameter.kind} | {_default(parameter)} | "
+    kind = f"{parameter.kind} or list (per axis)" if parameter.per_axis else parameter.kind
+    return (f"| `{parameter.name}` | {kind} | {_default(parameter)} | "
             f"{parameter.allowed}{required} | {'read-only' if fixed else 'live'} | "
             f"{schemes} | {parameter.description} |")
 

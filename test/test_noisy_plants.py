@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import PAPER, simulate
 
-from esc_ros.core import ConfigError, EscConfig, make_controller
+from esc_ros.core import ConfigError, EscConfig, EscState, make_controller
 from esc_ros.core.checkpoint import load_checkpoint, save_checkpoint
 from esc_ros.core.supervisor import Supervisor
 from esc_ros.params import node_params, shipped_params_file
@@ -213,26 +213,30 @@ def test_a_hold_while_settled_does_not_count_the_gap_as_a_drop():
     assert controller.phase == "settled" and controller.state.reseeks == 0
 
 
-def test_probe_statistic_matches_an_independent_least_squares_fit():
+@pytest.mark.parametrize("omegas", [(0.7,), (0.7, 1.1)], ids=["one axis", "two axes"])
+def test_probe_statistic_matches_an_independent_least_squares_fit(omegas):
     """The Wald statistic from the running sums equals the one from numpy's lstsq."""
-    config = EscConfig(scheme="scheme2", omega=0.7, k=0.1, decay_rate=0.1, omega_h=1.0,
-                       omega_l=1.0, a0=1.0, settle_amplitude=0.1, probe_interval=10.0,
+    omega = omegas if len(omegas) > 1 else omegas[0]
+    config = EscConfig(scheme="scheme2", omega=omega, k=0.1, decay_rate=0.1, omega_h=1.0,
+                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, probe_interval=10.0,
                        probe_amplitude=0.2, probe_periods=2)
     supervisor = Supervisor(config)
     rng = np.random.default_rng(2)
     t = np.sort(rng.uniform(0.0, 17.0, 300))
     y = 3.0 + 0.04 * np.sin(0.7 * t - 0.4) + rng.normal(0.0, 0.05, t.size)
-    s, c = np.sin(0.7 * t), np.cos(0.7 * t)
-    sums = [float(v.sum()) for v in (np.ones_like(t), s, c, s * s, c * c, s * c, y, y * s,
-                                      y * c, y * y)]
-    statistic, gradient = supervisor._probe_result(sums)
-    design = np.column_stack([np.ones_like(t), s, c])
+    design = np.column_stack([np.ones_like(t)] + [f(w * t) for w in omegas
+                                                   for f in (np.sin, np.cos)])
+    state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0)
+    state.probe_sums = [0.0] * (design.shape[1] * (design.shape[1] + 1) + 1)
+    for tau, value in zip(t, y, strict=True):
+        supervisor._probe_step(state, float(tau), float(value))  # probe_start 0: tau = t
+    statistic, gradient = supervisor._probe_result(state.probe_sums)
     beta, residual, *_ = np.linalg.lstsq(design, y, rcond=None)
-    variance = residual[0] / (t.size - 3)
+    variance = residual[0] / (t.size - design.shape[1])
     covariance = variance * np.linalg.inv(design.T @ design)[1:, 1:]
     expected = math.sqrt(beta[1:] @ np.linalg.solve(covariance, beta[1:]))
     assert statistic == pytest.approx(expected, rel=1e-9)
-    assert gradient == pytest.approx(math.hypot(*beta[1:]) / 0.2, rel=1e-9)
+    assert gradient == pytest.approx(np.linalg.norm(beta[1:]) / 0.2, rel=1e-9)
 
 
 @pytest.mark.parametrize(("overrides", "message"), [

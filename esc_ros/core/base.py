@@ -17,6 +17,13 @@ resumes the same way.
 With ``settle_amplitude`` > 0 a supervisor (supervisor.py) ends the search once the amplitude
 has decayed, holds theta_hat, and starts a new search when the plant changes; ``seek()``
 starts one on request.
+
+Several axes (axes.py): theta, theta_hat, the amplitude, xi, the clamping and the gradient
+estimate are numpy arrays, one entry per axis, and every rule above applies per axis (the
+supervisor's to the whole vector: it settles once every amplitude has decayed). y and eta stay
+scalars: ESC has one output. With one axis they are floats, and the arithmetic is the scalar
+one it always was; updates are written ``x = x + dx``, never in place, so an array handed out
+in the signals is never changed afterwards.
 """
 
 from __future__ import annotations
@@ -25,8 +32,13 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
+from esc_ros.core.axes import ops_for
 from esc_ros.core.config import FIXED_WHILE_RUNNING, EscConfig
 from esc_ros.core.supervisor import PROBING, SEEKING, SETTLED, Supervisor
+
+AxisValue = float | np.ndarray  # a float for one axis, an array of one entry per axis
 
 
 class SampleRejected(ValueError):
@@ -37,16 +49,16 @@ class SampleRejected(ValueError):
 class EscState:
     """Everything needed to continue a run exactly (a checkpoint holds this)."""
 
-    theta_hat: float
-    amplitude: float
+    theta_hat: AxisValue
+    amplitude: AxisValue
     eta: float
-    xi: float
-    theta: float
-    gradient_estimate: float = math.nan
+    xi: AxisValue
+    theta: AxisValue
+    gradient_estimate: AxisValue = math.nan
     t_origin: float | None = None
     t_last: float | None = None
     samples: int = 0
-    windup: int = 0  # +1: the last theta was clamped from above, -1: from below
+    windup: int | np.ndarray = 0  # +1: the last theta was clamped from above, -1: from below
     resuming: bool = False  # the next sample restarts the dither instead of integrating
     # settle / hold / seek again (supervisor.py); unused while settle_amplitude is 0
     phase: str = SEEKING
@@ -73,9 +85,9 @@ class EscStatus:
     clamped: bool  # the last theta was clamped by theta_min, theta_max or slew_rate
     samples: int  # samples taken
     t_last: float | None  # time of the last sample taken (None: none yet)
-    theta: float
-    theta_hat: float
-    amplitude: float
+    theta: AxisValue
+    theta_hat: AxisValue
+    amplitude: AxisValue
     reseeks: int
     settled_level: float  # the output level while settled (goal-signed back to y units)
     noise_std: float
@@ -87,13 +99,16 @@ class EscStatus:
 class EscSignals:
     """The internal signals users watch; ``gradient_estimate`` is NaN except for scheme-1."""
 
-    theta: float
-    theta_hat: float
-    amplitude: float
-    xi: float
+    theta: AxisValue
+    theta_hat: AxisValue
+    amplitude: AxisValue
+    xi: AxisValue
     eta: float
-    gradient_estimate: float
+    gradient_estimate: AxisValue
     phase: str = SEEKING
+
+
+AXIS_FIELDS = ("theta_hat", "amplitude", "xi", "theta", "gradient_estimate", "windup")
 
 
 class EscController(ABC):
@@ -105,23 +120,37 @@ class EscController(ABC):
         if config.scheme != self.scheme:
             raise ValueError(f"{type(self).__name__} needs scheme {self.scheme!r}")
         self._set_config(config)
-        self._omega = config.omega
+        self._omega = self._axis_value(config.omega)
         self.state = self.initial_state(config)
 
     def _set_config(self, config: EscConfig) -> None:
         self.config = config
+        self.axes = config.axes
+        self._ops = ops_for(config.axes)
         self._sign = config.sign
         self._supervisor = Supervisor(config) if config.supervised else None
         self._settle_below = config.settle_amplitude
+        self._theta_min = self._axis_value(config.theta_min)
+        self._theta_max = self._axis_value(config.theta_max)
+        self._slew_rate = self._axis_value(config.slew_rate)
         # most runs have no limits: then step() skips the clamping entirely
-        self._limited = math.isfinite(config.theta_min) or math.isfinite(config.theta_max) \
-            or math.isfinite(config.slew_rate)
+        self._slew_limited = any(map(math.isfinite, config.per_axis("slew_rate")))
+        self._limited = self._slew_limited or any(
+            map(math.isfinite, (*config.per_axis("theta_min"), *config.per_axis("theta_max"))))
 
-    @staticmethod
-    def initial_state(config: EscConfig) -> EscState:
+    def _axis_value(self, value: float | tuple[float, ...]) -> AxisValue:
+        """A per-axis parameter as the state holds it: a float, or an array for several."""
+        return np.array(value, dtype=float) if isinstance(value, tuple) else value
+
+    def initial_state(self, config: EscConfig) -> EscState:
         return EscState(
-            theta_hat=config.theta_hat0, amplitude=config.a0, eta=config.eta0, xi=config.xi0,
-            theta=config.theta_hat0,
+            theta_hat=self._axis_value(config.theta_hat0),
+            amplitude=self._axis_value(config.a0), eta=config.eta0,
+            xi=self._axis_value(config.xi0), theta=self._axis_value(config.theta_hat0),
+            gradient_estimate=self._axis_value((math.nan,) * config.axes
+                                               if config.axes > 1 else math.nan),
+            windup=self._ops.zeros_like(self._axis_value(config.a0)).astype(np.int64)
+            if config.axes > 1 else 0,
         )
 
     @property
@@ -133,14 +162,15 @@ class EscController(ABC):
     @property
     def status(self) -> EscStatus:
         s = self.state
-        return EscStatus(s.phase, s.windup != 0, s.samples, s.t_last, s.theta, s.theta_hat,
+        return EscStatus(s.phase, self.clamped, s.samples, s.t_last, s.theta, s.theta_hat,
                          s.amplitude, s.reseeks, self._sign * s.level, s.noise_std,
                          s.probe_statistic, s.last_trigger)
 
     @property
     def clamped(self) -> bool:
-        """The last theta was clamped (``status.clamped``, without building the status)."""
-        return self.state.windup != 0
+        """The last theta was clamped, on any axis (``status.clamped``, without building the
+        status)."""
+        return self._ops.any(self.state.windup)
 
     @property
     def phase(self) -> str:
@@ -174,8 +204,9 @@ class EscController(ABC):
                 s.theta_hat = self._within_range(s.theta_hat)
         s.t_last = t
         s.samples += 1
-        self._send(s.theta_hat + s.amplitude * math.sin(self._omega * (t - s.t_origin)), dt)
-        if self._settle_below and s.amplitude < self._settle_below:
+        self._send(s.theta_hat + s.amplitude * self._ops.sin(self._omega * (t - s.t_origin)),
+                   dt)
+        if self._settle_below and self._ops.largest(s.amplitude) < self._settle_below:
             self._supervisor.settle(s, t, self._sign * y)  # from the next sample on, hold
         return s.theta
 
@@ -202,7 +233,7 @@ class EscController(ABC):
         s = self.state
         if self._limited:
             s.theta = self._limit(raw, dt)
-            s.windup = (s.theta < raw) - (s.theta > raw)
+            s.windup = self._ops.windup(raw, s.theta)
         else:
             s.theta = raw
         return s.theta
@@ -218,6 +249,9 @@ class EscController(ABC):
         s = self.state
         s.phase = SEEKING
         s.amplitude = self._supervisor.reseek_amplitude if self._supervisor else self.config.a0
+        if self.axes > 1:
+            s.amplitude = np.broadcast_to(np.asarray(s.amplitude, dtype=float),
+                                          (self.axes,)).copy()
         s.reseeks += 1
         self._restart_filters(level)
         if s.t_origin is not None:
@@ -227,26 +261,32 @@ class EscController(ABC):
         """A new search begins; schemes with filters start them at the settled ``level``
         (goal-signed y; None: unknown, keep them)."""
 
-    def _within_range(self, theta: float) -> float:
-        return min(max(theta, self.config.theta_min), self.config.theta_max)
+    def _within_range(self, theta: AxisValue) -> AxisValue:
+        return self._ops.clip(theta, self._theta_min, self._theta_max)
 
-    def _limit(self, theta: float, dt: float | None) -> float:
-        slew_rate = self.config.slew_rate
-        if dt is not None and math.isfinite(slew_rate):
-            step = slew_rate * dt
-            theta = min(max(theta, self.state.theta - step), self.state.theta + step)
+    def _limit(self, theta: AxisValue, dt: float | None) -> AxisValue:
+        if dt is not None and self._slew_limited:
+            step = self._slew_rate * dt
+            theta = self._ops.clip(theta, self.state.theta - step, self.state.theta + step)
         return self._within_range(theta)
 
-    def _unwound(self, increment: float) -> float:
+    def _unwound(self, increment: AxisValue) -> AxisValue:
         """Anti-windup: no theta_hat increment that pushes further into a clamped limit."""
+        return self._ops.where(increment * self.state.windup > 0, 0.0, increment)
+
+    def _unless_clamped(self, amplitude: AxisValue) -> AxisValue:
+        """The new amplitude, except on a clamped axis: a plant that is not seeing the dither
+        the estimate assumes must not shrink it."""
         windup = self.state.windup
-        return 0.0 if windup and increment * windup > 0 else increment
+        if not self._ops.any(windup):
+            return amplitude
+        return self._ops.where(windup != 0, self.state.amplitude, amplitude)
 
     def hold(self) -> float:
         """Stop the dither and freeze the state; returns theta = theta_hat (within limits)."""
         s = self.state
         s.theta = self._within_range(s.theta_hat)
-        s.windup = 0
+        s.windup = self._ops.zeros_like(s.windup)
         if s.t_origin is not None:
             s.resuming = True
         return s.theta
@@ -280,7 +320,13 @@ class EscController(ABC):
         """Advance the state over (tau - dt, tau] with y held; tau is time since t0."""
 
     def get_state(self) -> dict:
-        return asdict(self.state)
+        """The state as plain data (lists for the per-axis values of several axes)."""
+        return {name: self._ops.plain(value) if name in AXIS_FIELDS else value
+                for name, value in asdict(self.state).items()}
 
     def set_state(self, state: dict) -> None:
+        state = {name: self._ops.restore(value) if name in AXIS_FIELDS else value
+                 for name, value in state.items()}
+        if self.axes > 1:
+            state["windup"] = state["windup"].astype(np.int64)
         self.state = EscState(**state)

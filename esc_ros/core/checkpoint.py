@@ -9,13 +9,15 @@ new transient from theta_hat(0).
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from esc_ros.core.base import EscController
 from esc_ros.core.config import FIXED_WHILE_RUNNING
+from esc_ros.core.parameters import CONTROLLER
 
 FORMAT = "esc_ros-checkpoint"
 VERSION = 1
@@ -57,17 +59,20 @@ def load_checkpoint(path: str | os.PathLike, controller: EscController) -> None:
         raise CheckpointError(f"state_file {path}: version {document.get('version')!r}, "
                               f"this controller reads version {VERSION}")
     saved = document.get("config", {})
+    current = controller.config.to_params()
     for name in MUST_MATCH:
-        if saved.get(name) != getattr(controller.config, name):
+        # a parameter the saving version did not have yet was at its default there
+        value = saved.get(name, CONTROLLER[name].default)
+        if value != current[name]:
             raise CheckpointError(
-                f"state_file {path}: made by a controller with {name} = {saved.get(name)!r}, "
-                f"this one has {name} = {getattr(controller.config, name)!r}"
+                f"state_file {path}: made by a controller with {name} = {value!r}, "
+                f"this one has {name} = {current[name]!r}"
             )
     before = controller.get_state()
     try:
         state = dict(document["state"])
         for key in ("theta_hat", "amplitude", "eta", "xi", "theta"):
-            if not math.isfinite(state[key]):
+            if not np.all(np.isfinite(state[key])):
                 raise ValueError(f"{key} is not finite")
         controller.set_state(state)
     except (KeyError, TypeError, ValueError) as error:

@@ -9,8 +9,9 @@ class Classical(FilteredEsc):
     scheme = "classical"
     demodulate_with_amplitude = True
 
-    def _update_amplitude(self, dt: float, measure: float) -> None:
+    def _decayed(self, dt: float, measure: float):
         """The amplitude stays a0: that is what leaves the steady-state oscillation."""
+        return self.state.amplitude
 
     def _gradient_measure(self, dt: float, y: float) -> float:
         return 0.0

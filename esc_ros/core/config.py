@@ -13,9 +13,11 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from esc_ros.core.axes import check_frequencies
 from esc_ros.core.parameters import (
     CONTROLLER,
     CONTROLLER_PARAMETERS,
+    FILTERED,
     FIXED_WHILE_RUNNING,
     SCHEMES,
     ConfigError,
@@ -27,6 +29,7 @@ RAW_FOR_NORMALIZED = {"k_prime": "k", "omega_h_prime": "omega_h",
                       "omega_l_prime": "omega_l", "lambda_prime": "decay_rate"}
 NORMALIZED_GAINS = ("delta", "epsilon", *RAW_FOR_NORMALIZED)
 KALMAN_FIELDS = {"kalman_q": "q", "kalman_r": "r", "kalman_p0": "p0"}
+PER_AXIS = tuple(p.name for p in CONTROLLER_PARAMETERS if p.per_axis)
 
 
 def _default(name: str) -> Any:
@@ -60,25 +63,32 @@ class EscConfig:
 
     The supervisor parameters (``settle_amplitude`` ... ``probe_threshold``, see
     supervisor.py) are all off at their defaults, which is the paper's law unchanged.
+
+    Several parameters at once (axes.py): the per-axis parameters (``omega``, ``a0``,
+    ``theta_hat0``, ``xi0``, ``k``, ``theta_min``, ``theta_max``, ``slew_rate``) take one value
+    for every axis or a list, one per axis; the lists give the number of axes ``axes`` and
+    must agree. With one axis every one of them is a float, as it always was; with several,
+    a tuple of floats of that length. ``decay_coupling`` chooses the gradient measure of the
+    amplitude law for several axes (see filtered.py).
     """
 
     scheme: str
-    omega: float
-    k: float
+    omega: float | tuple[float, ...]
+    k: float | tuple[float, ...]
     decay_rate: float = 0.0
     omega_h: float = 0.0
     omega_l: float = 0.0
     gamma: float = _default("gamma")
-    a0: float = _default("a0")
-    theta_hat0: float = _default("theta_hat0")
+    a0: float | tuple[float, ...] = _default("a0")
+    theta_hat0: float | tuple[float, ...] = _default("theta_hat0")
     eta0: float = _default("eta0")
-    xi0: float = _default("xi0")
+    xi0: float | tuple[float, ...] = _default("xi0")
     goal: str = _default("goal")
     decay_shape: str = _default("decay_shape")
     decay_exponent: float = _default("decay_exponent")
-    theta_min: float = _default("theta_min")
-    theta_max: float = _default("theta_max")
-    slew_rate: float = _default("slew_rate")
+    theta_min: float | tuple[float, ...] = _default("theta_min")
+    theta_max: float | tuple[float, ...] = _default("theta_max")
+    slew_rate: float | tuple[float, ...] = _default("slew_rate")
     settle_amplitude: float = _default("settle_amplitude")
     level_window: float = _default("level_window")
     reseek_drop: float = _default("reseek_drop")
@@ -88,6 +98,8 @@ class EscConfig:
     probe_amplitude: float = _default("probe_amplitude")
     probe_periods: int = _default("probe_periods")
     probe_threshold: float = _default("probe_threshold")
+    axis_names: tuple[str, ...] = ()
+    decay_coupling: str = _default("decay_coupling")
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -97,25 +109,68 @@ class EscConfig:
                 continue
             parameter = CONTROLLER[name]
             required = self.scheme in parameter.required_for  # this scheme's gains are > 0
-            value = parameter.check(getattr(self, name), 0.0 if required else None, required)
-            object.__setattr__(self, name, value)
-        if self.theta_max <= self.theta_min:
-            raise ConfigError(f"parameter 'theta_max' = {self.theta_max!r} is out of range: "
-                              f"must be > theta_min = {self.theta_min!r}")
+            value = parameter.check_axes(getattr(self, name), 0.0 if required else None,
+                                         required)
+            object.__setattr__(self, name, tuple(value) if isinstance(value, list) else value)
+        self._broadcast_axes()
+        for low, high in zip(self.per_axis("theta_min"), self.per_axis("theta_max"),
+                             strict=True):
+            if high <= low:
+                raise ConfigError(f"parameter 'theta_max' = {self.theta_max!r} is out of "
+                                  f"range: must be > theta_min = {self.theta_min!r}")
+        if self.axes > 1:
+            try:
+                check_frequencies(self.omega, self.omega_l if self.scheme in FILTERED
+                                  else None)
+            except ValueError as error:
+                raise ConfigError(str(error)) from None
         self._check_supervisor()
         if not isinstance(self.kalman, KalmanConfig):
             raise ConfigError(f"parameter 'kalman' = {self.kalman!r}: must be a KalmanConfig")
+
+    def _broadcast_axes(self) -> None:
+        """Every per-axis parameter as a tuple of ``axes`` values when there are several."""
+        lengths = {name: len(value) for name in PER_AXIS
+                   if isinstance(value := getattr(self, name), tuple)}
+        if self.axis_names:
+            lengths["axis_names"] = len(self.axis_names)
+        axes = max(lengths.values(), default=1)
+        for name, length in lengths.items():
+            if length != axes:
+                longest = max(lengths, key=lengths.get)
+                raise ConfigError(
+                    f"parameter '{name}' has {length} value(s) but '{longest}' has {axes}: "
+                    "give one value (every axis) or one per axis")
+        if len(set(self.axis_names)) != len(self.axis_names):
+            raise ConfigError(f"parameter 'axis_names' = {list(self.axis_names)!r}: the names "
+                              "must differ")
+        if axes > 1:
+            for name in PER_AXIS:
+                value = getattr(self, name)
+                if not isinstance(value, tuple):
+                    object.__setattr__(self, name, (value,) * axes)
+
+    @property
+    def axes(self) -> int:
+        """How many parameters theta has."""
+        return len(self.omega) if isinstance(self.omega, tuple) else 1
+
+    def per_axis(self, name: str) -> tuple[float, ...]:
+        """A per-axis parameter as a tuple (one value per axis, also for one axis)."""
+        value = getattr(self, name)
+        return value if isinstance(value, tuple) else (value,)
 
     def _check_supervisor(self) -> None:
         settle = self.settle_amplitude
         if settle:
             _require("settle_amplitude", settle, "0 for scheme classical (its amplitude is "
                      "constant, it never settles)", self.scheme != "classical")
+            smallest_a0 = min(self.per_axis("a0"))
             _require("settle_amplitude", settle, f"< a0 = {self.a0!r} (0: never settle)",
-                     settle < self.a0)
+                     settle < smallest_a0)
             _require("reseek_amplitude", self.reseek_amplitude,
                      f"> settle_amplitude = {settle!r} (0: a0)",
-                     (self.reseek_amplitude or self.a0) > settle)
+                     (self.reseek_amplitude or smallest_a0) > settle)
         if self.probe_interval:
             _require("probe_amplitude", self.probe_amplitude, "> 0 when probe_interval > 0",
                      self.probe_amplitude > 0)
@@ -141,6 +196,10 @@ class EscConfig:
         kalman = params.pop("kalman")
         params.update({name: kalman[key] for name, key in KALMAN_FIELDS.items()})
         params["kalman_q"] = list(params["kalman_q"])
+        params["axis_names"] = list(params["axis_names"])
+        for name in PER_AXIS:
+            if isinstance(params[name], tuple):
+                params[name] = list(params[name])
         return params
 
     @classmethod
@@ -157,7 +216,9 @@ class EscConfig:
         scheme = CONTROLLER["scheme"].check(params["scheme"])
         if params.get("omega") is None:
             raise ConfigError("parameter 'omega' is missing: must be > 0")
-        CONTROLLER["omega"].check(params["omega"])
+        omega = params["omega"]
+        for value in omega if isinstance(omega, (list, tuple)) else [omega]:
+            CONTROLLER["omega"].check(value)
         kalman = KalmanConfig(**{key: value for name, key in KALMAN_FIELDS.items()
                                  if (value := params.pop(name, None)) is not None})
         normalized = {name: value for name in NORMALIZED_GAINS
@@ -182,7 +243,12 @@ def _raw_from_normalized(
     scheme: str, raw: Mapping[str, Any], normalized: Mapping[str, Any]
 ) -> dict[str, float]:
     """Section 3: every gain is w delta times its O(1) normalized value (decay also times eps)."""
-    omega = CONTROLLER["omega"].check(raw["omega"])
+    if isinstance(raw["omega"], (list, tuple)) and len(raw["omega"]) > 1:
+        raise ConfigError(f"parameters {', '.join(sorted(normalized))}: normalized gains "
+                          "need one dither frequency w; with several axes give the raw gains "
+                          "(k, omega_h, omega_l, decay_rate)")
+    omega = CONTROLLER["omega"].check(raw["omega"][0] if isinstance(raw["omega"], (list, tuple))
+                                      else raw["omega"])
     if normalized.get("delta") is None:
         raise ConfigError("parameter 'delta' is missing: normalized gains need delta > 0")
     delta = CONTROLLER["delta"].check(normalized["delta"])

@@ -7,14 +7,21 @@
 
 with c(a) = 1 for the proposed schemes and c(a) = a for classical ESC (Section 2, step (c)),
 and m the scheme's gradient measure (eq. 12: Kalman |J'_hat|; eq. 13: |xi|).
+
+Several axes: xi_i from (y - eta) sin(w_i t), theta_hat_i' = k_i xi_i, and every a_i decays
+by the scheme's law. ``decay_coupling`` says with which measure. ``norm`` (the default): every
+axis uses the norm of the gradient measure over all axes, so no axis stops searching while
+another still moves; on a map that is not separable (an off-diagonal Hessian) the gradient of
+an axis that is already near its own optimum grows again as the others move, and an amplitude
+that had decayed on its own small component would leave that axis without a dither just when
+it needs one. ``per_axis``: each a_i by its own |xi_i| (or |J'_i|), for separable maps.
 """
 
 from __future__ import annotations
 
-import math
 from abc import abstractmethod
 
-from esc_ros.core.base import EscController
+from esc_ros.core.base import AxisValue, EscController
 from esc_ros.core.config import EscConfig
 from esc_ros.core.filters import FirstOrderLag, decay_amplitude
 
@@ -28,38 +35,43 @@ class FilteredEsc(EscController):
         self._low_pass = FirstOrderLag(config.omega_l)
         self._k, self._decay_rate, self._gamma = config.k, config.decay_rate, config.gamma
         self._decay_power = config.decay_power
+        self._k = self._axis_value(config.k)
+        self._per_axis = config.decay_coupling == "per_axis"
 
     def _integrate(self, tau: float, dt: float, y: float) -> None:
         s = self.state
         y = self._sign * y
         s.eta += self._high_pass.coefficients(dt)[0] * (y - s.eta)
-        demodulated = (y - s.eta) * math.sin(self._omega * tau)
+        demodulated = (y - s.eta) * self._ops.sin(self._omega * tau)
         if self.demodulate_with_amplitude:
-            demodulated *= s.amplitude
+            demodulated = demodulated * s.amplitude
         gain, weight_old, weight_input = self._low_pass.coefficients(dt)
         increment = self._k * (s.xi * weight_old + demodulated * weight_input)
-        if s.windup:
+        if self._ops.any(s.windup):
             increment = self._unwound(increment)
-        s.theta_hat += increment
-        s.xi += gain * (demodulated - s.xi)
+        s.theta_hat = s.theta_hat + increment
+        s.xi = s.xi + gain * (demodulated - s.xi)
         measure = self._gradient_measure(dt, y)
-        if not s.windup:  # a clamped plant does not see the dither: do not shrink it
-            self._update_amplitude(dt, measure)
+        s.amplitude = self._unless_clamped(self._decayed(dt, measure))
 
     def _restart_filters(self, level: float | None) -> None:
         if level is not None:
             self.state.eta = level  # y - eta starts at the settled level's noise
         self.state.xi = 0.0
 
-    def _update_amplitude(self, dt: float, measure: float) -> None:
+    def _decayed(self, dt: float, measure: AxisValue) -> AxisValue:
         """Eqs. (12)/(13): a' = -lambda g(a) exp(-gamma m), with m held over the interval."""
         s = self.state
-        rate = self._decay_rate * math.exp(-self._gamma * measure)
+        rate = self._decay_rate * self._ops.exp(-self._gamma * measure)
         if self._decay_power == 1.0:  # g(a) = a: exact and the common case, so inlined
-            s.amplitude *= math.exp(-rate * dt)
-        else:
-            s.amplitude = decay_amplitude(s.amplitude, rate, dt, self._decay_power)
+            return s.amplitude * self._ops.exp(-rate * dt)
+        return decay_amplitude(s.amplitude, rate, dt, self._decay_power)
+
+    def _coupled(self, measures: AxisValue) -> AxisValue:
+        """The measure each axis's amplitude law uses (``decay_coupling``): the norm over the
+        axes, or each axis its own (the same for one axis)."""
+        return measures if self._per_axis else self._ops.norm(measures)
 
     @abstractmethod
-    def _gradient_measure(self, dt: float, y: float) -> float:
+    def _gradient_measure(self, dt: float, y: float) -> AxisValue:
         """The non-negative gradient measure m driving the amplitude decay."""

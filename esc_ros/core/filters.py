@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 class FirstOrderLag:
     """x' = -w x + w u with u held over dt: x <- x + (1 - exp(-w dt)) (u - x).
@@ -35,12 +37,19 @@ class FirstOrderLag:
         return self._cached
 
 
-def decay_amplitude(a: float, rate: float, dt: float, exponent: float) -> float:
+def decay_amplitude(a, rate, dt: float, exponent: float):
     """Exact solution over dt of a' = -rate g(a), g(a) = a**exponent, rate held.
 
     For exponent 1 (the paper's g(a) = a): a exp(-rate dt), so a stays positive. For p > 1,
     d(a^(1-p))/dt = (p - 1) rate gives a(dt) = (a^(1-p) + (p - 1) rate dt)^(1/(1-p)) > 0.
+    ``a`` (and ``rate``) may be arrays, one entry per axis.
     """
+    if isinstance(a, np.ndarray):
+        if exponent == 1.0:
+            return a * np.exp(-rate * dt)
+        power = 1.0 - exponent
+        with np.errstate(divide="ignore"):  # a = 0 stays 0: inf ** (1 / power) is 0
+            return np.where(a > 0.0, (a**power - power * rate * dt) ** (1.0 / power), 0.0)
     if a <= 0.0:
         return 0.0
     if exponent == 1.0:

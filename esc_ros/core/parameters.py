@@ -112,6 +112,16 @@ class Parameter:
             return value
         return self._number(value, value, minimum, exclusive)
 
+    def check_axes(self, value: Any, minimum: float | None = None,
+                   exclusive: bool = False) -> Any:
+        """``check``, and for a per-axis parameter also a list: one value per axis, returned
+        as a tuple (a list of one as that one value)."""
+        if not (self.per_axis and isinstance(value, (list, tuple))):
+            return self.check(value, minimum, exclusive)
+        _require(self, value, bool(value), "one number or a non-empty list of numbers")
+        values = tuple(self.check(item, minimum, exclusive) for item in value)
+        return values[0] if len(values) == 1 else values
+
     def _number(self, shown: Any, value: Any, minimum: float | None, exclusive: bool) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"parameter '{self.name}' = {shown!r} has the wrong type: must "
@@ -203,7 +213,7 @@ CONTROLLER_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("lambda_prime", default=None, description="normalized decay rate lambda'_i: "
               "lambda_i = w delta eps lambda'_i", schemes=("scheme1", "scheme2"), **_POSITIVE),
     Parameter("k", default=None, description="raw integrator gain k, instead of k_prime "
-              "(Tan: w delta)", required_for=SCHEMES, **_NON_NEGATIVE),
+              "(Tan: w delta)", required_for=SCHEMES, per_axis=True, **_NON_NEGATIVE),
     Parameter("omega_h", default=None, description="raw high-pass corner w_h in rad/s, instead "
               "of omega_h_prime", schemes=FILTERED, required_for=FILTERED, **_NON_NEGATIVE),
     Parameter("omega_l", default=None, description="raw low-pass corner w_l in rad/s, instead "
@@ -252,6 +262,11 @@ CONTROLLER_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("probe_threshold", default=5.0, description="a probe starts a new search when "
               "its gradient is this many standard errors from zero", schemes=DECAYING,
               **_POSITIVE),
+    Parameter("axis_names", "strs", [], "names of the axes of theta (several parameters: "
+              "one per axis; also publishes theta/<name>)", live=False),
+    Parameter("decay_coupling", "str", "norm", "several axes: norm (every amplitude decays "
+              "by the gradient norm) or per_axis (each by its own component)",
+              choices=("norm", "per_axis"), schemes=("scheme1", "scheme2"), live=False),
 )
 
 CONTROLLER_NODE_PARAMETERS: tuple[Parameter, ...] = (

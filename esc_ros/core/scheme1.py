@@ -3,7 +3,8 @@
     a' = -lambda_1 g_1(a) exp(-gamma_1 |J'_hat(theta_hat)|),  |J'_hat| = hypot(psi1, psi2)
 
 from the filter of eq. (5) (see kalman.py), which is fed the raw measurement y and H = [a, 0, 1]
-with the amplitude that produced that measurement.
+with the amplitude that produced that measurement. Several axes: the filter has a pair per
+axis, and the measure is the norm of the |J'_i| or each axis's own (``decay_coupling``).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ class Scheme1(FilteredEsc):
         self.estimator.predict(dt)
         self.estimator.update(self._sign * y, self.state.amplitude)
         self.state.gradient_estimate = self.estimator.magnitude
-        return self.state.gradient_estimate
+        return self._coupled(self.state.gradient_estimate)
 
     def _restart_dither(self, phase: float) -> None:
         # psi = (J' sin wt, J' cos wt): rotate the estimate to the dither's new phase 0

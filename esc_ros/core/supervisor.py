@@ -22,6 +22,8 @@ and with a ~ 0 nothing can notice that the optimum moved. Phases:
   for a small dither. If |(c1, c2)| is more than ``probe_threshold`` standard errors from zero
   (Wald test with the fit's own residual noise), a new search starts; else the hold goes on.
   A probe catches a move that a drop cannot: y rising everywhere while the optimum moves.
+  With several axes every axis is dithered at its own frequency (periods of the slowest) and
+  the fit has a sine and a cosine per axis; the Wald statistic takes all of them together.
 
 A new search starts from the current theta_hat with amplitude ``reseek_amplitude`` (default
 a0); the dither restarts at phase 0 (bumpless, as after a hold), the high-pass state starts at
@@ -41,15 +43,13 @@ from esc_ros.core.config import EscConfig
 
 SEEKING, SETTLED, PROBING = "seeking", "settled", "probing"
 BASELINE_WINDOWS = 3.0
-# Least-squares sums of a probe over [1, sin, cos]: n, s, c, ss, cc, sc, y, ys, yc, yy
-_PROBE_SUMS = 10
 
 
 class Supervisor:
     """Stateless rules over ``EscState``; owned by an ``EscController``."""
 
     def __init__(self, config: EscConfig) -> None:
-        period = 2.0 * math.pi / config.omega
+        period = 2.0 * math.pi / min(config.per_axis("omega"))
         self.level_window = config.level_window or period
         self.reseek_drop = config.reseek_drop
         self.reseek_sigmas = config.reseek_sigmas
@@ -58,12 +58,16 @@ class Supervisor:
         self.probe_amplitude = config.probe_amplitude
         self.probe_length = config.probe_periods * period
         self.probe_threshold = config.probe_threshold
-        self._omega = config.omega
+        self._omega = np.array(config.per_axis("omega"))
+        self._axes = config.axes
+        # least-squares sums of a probe over r = [1, sin w_1 tau, cos w_1 tau, ...]: the Gram
+        # matrix sum r r^T (flat), sum y r, and sum y^2
+        self._regressors = 2 * config.axes + 1
 
     def settle(self, state, t: float, y_signed: float) -> None:
         """Seeking -> settled at the sample (t, y): stop the dither, start the baseline."""
         state.phase = SETTLED
-        state.amplitude = 0.0
+        state.amplitude = 0.0 if self._axes == 1 else np.zeros(self._axes)
         state.settled_at = t
         state.level_samples = 1
         state.level, state.level_m2 = y_signed, 0.0
@@ -88,7 +92,7 @@ class Supervisor:
         if self.probe_interval and t >= state.next_probe_at:
             state.phase = PROBING
             state.probe_start = t
-            state.probe_sums = [0.0] * _PROBE_SUMS
+            state.probe_sums = [0.0] * (self._regressors * (self._regressors + 1) + 1)
         return 0.0
 
     def _baseline(self, state, y_signed: float) -> None:
@@ -123,28 +127,35 @@ class Supervisor:
             state.phase = SETTLED
             state.next_probe_at = t + self.probe_interval
             return 0.0
-        s, c = math.sin(self._omega * tau), math.cos(self._omega * tau)
-        sums = state.probe_sums
-        for index, value in enumerate((1.0, s, c, s * s, c * c, s * c, y_signed,
-                                       y_signed * s, y_signed * c, y_signed * y_signed)):
-            sums[index] += value
-        return self.probe_amplitude * s
+        sines, cosines = np.sin(self._omega * tau), np.cos(self._omega * tau)
+        regressors = np.empty(self._regressors)
+        regressors[0], regressors[1::2], regressors[2::2] = 1.0, sines, cosines
+        m = self._regressors
+        sums = np.asarray(state.probe_sums)
+        sums[:m * m] += np.outer(regressors, regressors).ravel()
+        sums[m * m:-1] += y_signed * regressors
+        sums[-1] += y_signed * y_signed
+        state.probe_sums = sums.tolist()
+        offset = self.probe_amplitude * sines
+        return float(offset[0]) if self._axes == 1 else offset
 
     def _probe_result(self, sums: list[float]) -> tuple[float, float]:
-        """(Wald statistic of the sine and cosine terms in standard errors, |J'| estimate)."""
-        n, s, c, ss, cc, sc, y, ys, yc, yy = sums
-        if n < 4:
+        """(Wald statistic of the sine and cosine terms in standard errors, |J'| estimate:
+        the norm over the axes)."""
+        m = self._regressors
+        sums = np.asarray(sums)
+        gram, moments, yy = sums[:m * m].reshape(m, m), sums[m * m:-1], float(sums[-1])
+        n = gram[0, 0]
+        if n < m + 1:
             return 0.0, 0.0
-        gram = np.array([[n, s, c], [s, ss, sc], [c, sc, cc]])
-        moments = np.array([y, ys, yc])
         try:
             coefficients = np.linalg.solve(gram, moments)
             inverse = np.linalg.inv(gram)
         except np.linalg.LinAlgError:
             return 0.0, 0.0
-        residual = max(yy - float(coefficients @ moments), 0.0) / (n - 3)
+        residual = max(yy - float(coefficients @ moments), 0.0) / (n - m)
         harmonic = coefficients[1:]
-        gradient = math.hypot(*harmonic) / self.probe_amplitude
+        gradient = float(np.sqrt(harmonic @ harmonic)) / self.probe_amplitude
         if residual == 0.0:
             return (math.inf if gradient else 0.0), gradient
         wald = float(harmonic @ np.linalg.solve(inverse[1:, 1:] * residual, harmonic))

@@ -8,8 +8,6 @@ keeps oscillating with amplitude about delta J(theta*), which is the baseline's 
 
 from __future__ import annotations
 
-import math
-
 from esc_ros.core.base import EscController
 from esc_ros.core.filters import decay_amplitude
 
@@ -19,9 +17,11 @@ class Tan(EscController):
 
     def _integrate(self, tau: float, dt: float, y: float) -> None:
         s = self.state
-        s.theta_hat += self._unwound(
-            self.config.k * self._sign * y * math.sin(self._omega * tau) * dt)
-        if not s.windup:
-            s.amplitude = decay_amplitude(
-                s.amplitude, self.config.decay_rate, dt, self.config.decay_power
-            )
+        s.theta_hat = s.theta_hat + self._unwound(
+            self._k * self._sign * y * self._ops.sin(self._omega * tau) * dt)
+        s.amplitude = self._unless_clamped(decay_amplitude(
+            s.amplitude, self.config.decay_rate, dt, self.config.decay_power))
+
+    def _set_config(self, config) -> None:
+        super()._set_config(config)
+        self._k = self._axis_value(config.k)

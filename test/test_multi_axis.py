@@ -1,0 +1,178 @@
+"""Several parameters at once (core/axes.py): offline claims of the vector schemes.
+
+References are the maps' own optima (given in the shipped params files and the tests), not
+the code under test; the one-axis claim is checked against the reference bags, recorded before
+axes existed, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from esc_ros.analysis.replay import controller_config, replay
+from esc_ros.core import ConfigError, EscConfig, make_controller
+from esc_ros.core.axes import check_frequencies, propose_frequencies
+from esc_ros.core.checkpoint import load_checkpoint, save_checkpoint
+from esc_ros.params import node_params, shipped_file
+from esc_ros.recording.reader import read_run
+from esc_ros.simulation import run, step_times
+from plant_sim.config import PlantConfig
+
+
+def _closed_loop(controller_params: dict, plant_params: dict, every: int = 10):
+    """(controller, plant config, theta rows every ``every`` steps) of one offline run."""
+    plant = PlantConfig.from_params(plant_params)
+    controller = make_controller(EscConfig.from_params(controller_params))
+    rows = []
+    run(controller, plant.build(), step_times(plant.dt, plant.duration),
+        lambda s: rows.append(np.array(s.signals.theta)) if s.step % every == 0 else None)
+    return controller, plant, np.array(rows)
+
+
+def _shipped(name: str) -> tuple[dict, dict]:
+    path = shipped_file(name)
+    return node_params(path, "controller"), node_params(path, "plant")
+
+
+@pytest.mark.parametrize("name", ["quadratic2_scheme2", "quadratic3_scheme1"])
+def test_the_shipped_multi_axis_runs_converge_and_stop_dithering(name):
+    controller, plant, thetas = _closed_loop(*_shipped(name))
+    star = plant.optimum(plant.duration)
+    state = controller.state
+    assert np.linalg.norm(state.theta_hat - star) < 0.01 * np.linalg.norm(star)
+    assert np.all(state.amplitude < 1e-3)  # from a0 = 0.1
+    last = thetas[-100:]  # the last 100 s
+    assert np.all(last.max(axis=0) - last.min(axis=0) < 0.005)  # vs 2 a0 = 0.2 dithered
+
+
+def test_classical_keeps_its_dither_on_every_axis():
+    controller_params, plant_params = _shipped("quadratic2_scheme2")
+    controller_params.update(scheme="classical")
+    controller_params.pop("decay_rate"), controller_params.pop("gamma")
+    controller, plant, thetas = _closed_loop(controller_params, plant_params)
+    assert np.all(controller.state.amplitude == 0.1)
+    last = thetas[-100:]
+    assert np.all(last.max(axis=0) - last.min(axis=0) > 0.19)  # about 2 a0 on each axis
+    star = plant.optimum(plant.duration)
+    assert np.linalg.norm(controller.state.theta_hat - star) < 0.05 * np.linalg.norm(star)
+
+
+def test_the_curved_valley_is_followed_to_its_optimum():
+    """Rosenbrock-like: from a start in the valley, along it to the optimum at the centre."""
+    centre = [0.5, -0.3]
+    start = [c - 1.0 for c in centre]  # u = (0, 0): on the valley floor u2 = u1^2
+    plant = {"model": "rosenbrock", "centre": centre, "peak": 1.0, "valley": 10.0,
+             "lag_tau": 0.5, "noise_std": 0.0002, "x0": start, "dt": 0.25,
+             "duration": 20000.0}
+    controller = {"scheme": "scheme2", "omega": [1.0, 1.8], "a0": 0.05, "theta_hat0": start,
+                  "k": 1.0, "omega_h": 0.1, "omega_l": 0.03, "decay_rate": 0.0003,
+                  "gamma": 200.0}
+    result, plant_config, _ = _closed_loop(controller, plant)
+    assert np.linalg.norm(np.array(start) - centre) > 1.0
+    assert np.linalg.norm(result.state.theta_hat - centre) < 0.01 * np.linalg.norm(centre)
+
+
+def test_norm_coupling_keeps_an_axis_dithering_while_another_still_moves():
+    """Axis 1 starts at its own optimum and axis 2 far from it: by its own measure axis 1
+    would stop searching (per_axis); by the norm it keeps its dither until both are done."""
+    plant = {"model": "quadratic", "centre": [0.0, 1.0], "peak": 1.0,
+             "hessian": [-1.0, 0.0, 0.0, -1.0], "x0": [0.0], "dt": 0.1, "duration": 300.0}
+    amplitudes = {}
+    for coupling in ("norm", "per_axis"):
+        controller = {"scheme": "scheme2", "omega": [1.0, 1.8], "a0": 0.1, "k": 0.2,
+                      "omega_h": 0.2, "omega_l": 0.1, "decay_rate": 0.05, "gamma": 200.0,
+                      "decay_coupling": coupling}
+        result, _, _ = _closed_loop(controller, plant)
+        amplitudes[coupling] = result.state.amplitude
+    assert amplitudes["norm"][0] > 5 * amplitudes["per_axis"][0]
+    assert amplitudes["norm"][0] == amplitudes["norm"][1]  # one measure for both
+
+
+@pytest.mark.parametrize(("omegas", "omega_l", "named"), [
+    ((1.0, 1.05), 0.01, "omega[1] = 1, omega[2] = 1.05 are not distinct"),
+    ((1.0, 2.0), 0.01, "omega[2] is twice omega[1]"),
+    ((1.0, 1.5, 2.5), 0.01, "omega[1] = omega[3] - omega[2]"),  # a sum is a difference
+    ((1.0, 1.7, 0.7), 0.01, "omega[1] = omega[2] - omega[3]"),
+    ((1.0, 1.5), 0.6, "'omega_l' = 0.6 must be below the smallest difference"),
+])
+def test_colliding_dither_frequencies_are_refused_naming_them(omegas, omega_l, named):
+    with pytest.raises(ValueError, match=re.escape(named)):
+        check_frequencies(omegas, omega_l)
+    with pytest.raises(ConfigError, match="omega"):
+        EscConfig(scheme="scheme2", omega=omegas, k=1.0, omega_h=0.1, omega_l=omega_l,
+                  decay_rate=0.01)
+
+
+@pytest.mark.parametrize("n", range(2, 9))
+def test_the_proposed_frequencies_pass_the_check(n):
+    omegas = propose_frequencies(n, 0.5)
+    spacing = min(b - a for a, b in zip(omegas, omegas[1:], strict=False))
+    check_frequencies(omegas, 0.9 * spacing)
+    for i, w in enumerate(omegas):  # no double, sum or difference on another (brute force)
+        others = [x for j, x in enumerate(omegas) if j != i]
+        combinations = [2 * x for x in others] + [a + b for a in others for b in others] + \
+            [abs(a - b) for a in others for b in others if a != b]
+        assert min(abs(w - c) for c in combinations) > 0.1 * min(omegas)
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"a0": [0.1, 0.1, 0.1]}, "'omega' has 2 value(s) but 'a0' has 3"),
+    ({"axis_names": ["x"]}, "'axis_names' has 1 value(s)"),
+    ({"axis_names": ["x", "x"]}, "the names must differ"),
+    ({"theta_max": [1.0, -1.0], "theta_min": -0.5}, "'theta_max'"),
+    ({"k_prime": 1.0, "delta": 0.1, "k": None}, "normalized gains need one dither frequency"),
+])
+def test_lists_that_do_not_fit_are_refused_naming_the_parameter(overrides, message):
+    params = {"scheme": "scheme2", "omega": [1.0, 1.8], "k": 1.0, "omega_h": 0.2,
+              "omega_l": 0.1, "decay_rate": 0.002, **overrides}
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        EscConfig.from_params({k: v for k, v in params.items() if v is not None})
+
+
+def test_limits_and_anti_windup_act_per_axis():
+    """theta_max on axis 1 only: axis 1 clamps, theta_hat_1 does not wind past the limit and
+    a_1 does not decay while clamped; axis 2 converges as if alone."""
+    controller_params, plant_params = _shipped("quadratic2_scheme2")
+    controller_params["theta_max"] = [0.3, math.inf]
+    plant_params["hessian"] = [-2.0, 0.0, 0.0, -1.0]  # separable
+    plant = PlantConfig.from_params(plant_params)
+    controller = make_controller(EscConfig.from_params(controller_params))
+    rows = []
+    run(controller, plant.build(), step_times(plant.dt, plant.duration),
+        lambda s: rows.append((*controller.state.theta, *controller.state.theta_hat,
+                               *controller.state.amplitude, *controller.state.windup)))
+    theta1, _theta2, theta_hat1, theta_hat2, a1, a2, windup1, windup2 = np.array(rows).T
+    assert theta1.max() <= 0.3 and theta_hat1.max() <= 0.3
+    clamped = np.flatnonzero(windup1[:-1] != 0)
+    assert clamped.size > 1000 and not np.any(windup2)
+    np.testing.assert_array_equal(a1[clamped + 1], a1[clamped])  # no decay while clamped
+    assert np.all(np.diff(a2) <= 0) and a2[-1] < a1[-1]  # axis 2 decays on its own
+    assert theta_hat2[-1] == pytest.approx(-0.3, abs=0.003)
+
+
+def test_a_vector_checkpoint_round_trip_is_exact(tmp_path):
+    controller_params, plant_params = _shipped("quadratic3_scheme1")
+    plant_params["duration"] = 300.0
+    first, plant, _ = _closed_loop(controller_params, plant_params)
+    save_checkpoint(tmp_path / "state.json", first)
+    second = make_controller(EscConfig.from_params(controller_params))
+    load_checkpoint(tmp_path / "state.json", second)
+    for name in ("theta_hat", "amplitude", "xi", "gradient_estimate"):
+        np.testing.assert_array_equal(getattr(second.state, name), getattr(first.state, name))
+    np.testing.assert_array_equal(second.estimator.get_state()["covariance"],
+                                  first.estimator.get_state()["covariance"])
+    # both go on identically from the same sample (a restore resumes like after a hold)
+    first.hold()
+    t = first.state.t_last + 0.1
+    np.testing.assert_array_equal(first.step(t, 0.9), second.step(t, 0.9))
+
+
+@pytest.mark.parametrize("bag", ["example1_scheme1", "example1_scheme2", "example1_tan"])
+def test_one_axis_is_bit_identical_to_the_recordings_made_before_axes(bag):
+    run_ = read_run(f"bags/{bag}.mcap")
+    differences = replay(run_, controller_config(run_, None))
+    assert all(d.largest == 0.0 for d in differences.values()), differences
