@@ -17,6 +17,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on this m
 
 from esc_ros.cli import main as esc_ros_main  # noqa: E402
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
+from esc_ros.core.axes import propose_frequencies  # noqa: E402
 from esc_ros.params import node_params, shipped_params_file  # noqa: E402
 from plant_sim import example_objective  # noqa: E402
 
@@ -33,6 +34,23 @@ def controller_us_per_step(scheme: str) -> float:
     for k in range(STEPS):
         controller.step(k * DT, ys[k])
     return (time.perf_counter() - started) / STEPS * 1e6
+
+
+def axes_us_per_step(scheme: str, n: int, steps: int = 20_000) -> float:
+    """step() with n axes (frequencies from propose_frequencies) on a quadratic map's y."""
+    omegas = propose_frequencies(n, 1.0)
+    params = {"scheme": scheme, "omega": omegas if n > 1 else omegas[0], "k": 1.0,
+              "a0": 0.1, "decay_rate": 0.002, "gamma": 10.0}
+    if scheme != "tan":
+        params.update(omega_h=0.2, omega_l=0.5 * (omegas[1] - omegas[0]) if n > 1 else 0.1)
+    if scheme == "classical":
+        params.pop("gamma")
+    controller = make_controller(EscConfig.from_params(params))
+    ys = [1.0 - 0.5 * math.sin(0.01 * k) ** 2 for k in range(steps)]
+    started = time.perf_counter()
+    for k in range(steps):
+        controller.step(k * DT, ys[k])
+    return (time.perf_counter() - started) / steps * 1e6
 
 
 def scalar_scheme2_us_per_step() -> float:
@@ -79,6 +97,13 @@ def collect() -> list[tuple[str, str, str, str]]:
             figure += f" ({us * 1e5 / 1e6:.2f} s per 100 000 steps)"
             goal = "< 4 s per 100 000 steps"
         rows.append((f"core step(), {scheme}", figure, f"{us / baseline:.2f}x", goal))
+    for scheme in ("scheme2", "classical", "tan", "scheme1"):
+        one = axes_us_per_step(scheme, 1)
+        for n in (1, 2, 4, 8):
+            us = one if n == 1 else axes_us_per_step(scheme, n)
+            rows.append((f"core step(), {scheme}, {n} axes", f"{us:.2f} us/step",
+                         f"{us / one:.2f}x of 1 axis",
+                         "n = 8 within 3x of n = 1" if n == 8 and scheme != "scheme1" else ""))
     for scheme in ("scheme2", "scheme1"):
         wall = simulate_wall_time(scheme)
         rows.append((f"esc_ros simulate, 10 000 s Example-1 {scheme}, recorded",

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from esc_ros.core import ConfigError, EscConfig, make_controller
+from esc_ros.core.axes import number_text, relative_error
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.samples import SampleRecorder, write_run_metadata
 from esc_ros.recording.writer import BagWriter
@@ -64,7 +65,7 @@ def simulate(args: argparse.Namespace) -> int:
         write_run_metadata(
             writer, "simulate", controller=config.to_params(), plant=plant_config.to_params()
         )
-        record = SampleRecorder(writer, controller.signal_names)
+        record = SampleRecorder(writer, controller.signal_names, config.axes, config.axis_names)
 
         def on_sample(sample: Sample) -> None:
             record(sample)
@@ -80,10 +81,11 @@ def simulate(args: argparse.Namespace) -> int:
 def print_summary(last: Sample, plant_config: PlantConfig, wall: float, out) -> None:
     t = last.t_ns / 1e9
     theta_star = plant_config.optimum(t)
-    error = abs(last.signals.theta_hat - theta_star) / abs(theta_star)
+    error = relative_error(last.signals.theta_hat, theta_star)
     print(
-        f"t = {t:.1f} s: theta_hat = {last.signals.theta_hat:.6f} (theta* = {theta_star:.5f}, "
-        f"error {100 * error:.4f} %), amplitude = {last.signals.amplitude:.3e}; "
+        f"t = {t:.1f} s: theta_hat = {number_text(last.signals.theta_hat, '.6f')} (theta* = "
+        f"{number_text(theta_star, '.5f')}, error {100 * error:.4f} %), amplitude = "
+        f"{number_text(last.signals.amplitude, '.3e')}; "
         f"wall {wall:.1f} s ({t / wall:.0f}x real time) -> {out}"
     )
 

@@ -20,6 +20,11 @@ DATA_QOS_SETTINGS = {"history": "keep_last", "depth": 1000, "reliability": "reli
                      "durability": "volatile"}
 
 
+# The controller's signals of one value per axis (the rest, eta, filters the one output y);
+# with several axes these and theta are std_msgs/Float64MultiArray.
+AXIS_SIGNALS = ("theta", "theta_hat", "amplitude", "xi", "gradient_estimate")
+
+
 def controller_topic(signal: str, node: str = "/controller") -> str:
     return f"{node}/{signal}"
 
@@ -27,3 +32,9 @@ def controller_topic(signal: str, node: str = "/controller") -> str:
 def controller_signal_topics(signals: tuple[str, ...]) -> dict[str, str]:
     """{recorded topic: EscSignals field} for a scheme's signals (core ``signal_names``)."""
     return {controller_topic(name): name for name in signals}
+
+
+def axis_label(names: tuple[str, ...] | list[str]) -> str:
+    """layout.dim[0].label of a value per axis: the axis names, comma-separated ("axis" when
+    the axes have no names), so a reader can tell the entries apart."""
+    return ",".join(names) if names else "axis"

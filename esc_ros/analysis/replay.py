@@ -90,6 +90,8 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Differ
             differences[f"{name} count"] = Difference(
                 f"{name} count", float(abs(len(recorded) - len(recomputed[name]))), 0.0, n)
         error = np.abs(recorded[:n] - np.asarray(recomputed[name][:n]))
+        if error.ndim == 2:  # several axes: the worst axis of each sample
+            error = error.max(axis=1)
         worst = int(np.nanargmax(error)) if n else 0
         differences[name] = Difference(name, float(error[worst]) if n else 0.0,
                                        times[worst] if n else 0.0, n)

@@ -19,6 +19,7 @@ import numpy as np
 
 from esc_ros import topics
 from esc_ros.analysis.metrics import moving_mean, peak_to_peak, settle_time, time_gaps
+from esc_ros.core.axes import number_text, relative_error
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.recording.sequence import describe_missing
 from plant_sim import PolynomialObjective, example_objective
@@ -124,6 +125,9 @@ def _optimum_shift(run: Run, options: VerifyOptions):
     if plant is None or not plant.change().active:
         return None
     change = plant.change()
+    if plant.inputs > 1:
+        return lambda times: np.array([change.optimum_shift(t) for t in np.atleast_1d(times)]
+                                      ).reshape(*np.shape(times), plant.inputs)
     return np.vectorize(change.optimum_shift, otypes=[float])
 
 
@@ -157,31 +161,42 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         raise VerifyError("no theta*: give --theta-star or --example (the file has no "
                           "esc_ros metadata naming its plant)")
     omega = options.omega or run.metadata.get("controller", {}).get("omega")
+    slowest = min(omega) if isinstance(omega, list) else omega  # its period averages all
     t, values = theta_hat.t, theta_hat.values
-    mean_t, mean = moving_mean(t, values, 2 * math.pi / omega) if omega else ([], [])
-    final_mean = float(mean[-1]) if len(mean) else None
+    axes = values.shape[1] if values.ndim == 2 else 1
+    theta_star = np.asarray(theta_star, dtype=float) if axes > 1 else theta_star
+    if axes > 1 and np.shape(theta_star) != (axes,):
+        raise VerifyError(f"theta* {number_text(theta_star)} has not the {axes} entries of "
+                          f"{names.theta_hat}")
+    mean_t, mean = moving_mean(t, values, 2 * math.pi / slowest) if slowest else ([], [])
+    final_mean = _plain(mean[-1]) if len(mean) else None
     shift = _optimum_shift(run, options)
     initial_star = theta_star
     if shift is not None:
-        theta_star = initial_star + float(shift(t[-1]))
+        theta_star = initial_star + shift(t[-1])
 
     def target(times):
         return initial_star + shift(times) if shift is not None else theta_star
 
-    settled = final_mean if final_mean is not None else float(values[-1])
+    settled = final_mean if final_mean is not None else _plain(values[-1])
     report = {
         "file": str(run.path),
-        "theta_star": theta_star,
+        "axes": axes,
+        "theta_star": _plain(theta_star),
         "theta_star_from": star_source + (" (moved by the plant's changes; this is theta* at "
                                           "the end)" if shift is not None else ""),
         "final": {
             "t": float(t[-1]),
-            "theta_hat": float(values[-1]),
+            "theta_hat": _plain(values[-1]),
             "theta_hat_mean": final_mean,
-            "error": abs(values[-1] - theta_star) / abs(theta_star),
-            "mean_error": abs(final_mean - theta_star) / abs(theta_star)
+            "error": relative_error(values[-1], theta_star),
+            "mean_error": relative_error(final_mean, theta_star)
             if final_mean is not None else None,
-            "amplitude": float(amplitude.values[-1]) if amplitude is not None else None,
+            # the largest of the axes' amplitudes: what a limit on it bounds
+            "amplitude": float(np.max(amplitude.values[-1])) if amplitude is not None
+            else None,
+            **({"axis_errors": [abs(v - s) / abs(s) if s else abs(v - s) for v, s in
+                                zip(values[-1], theta_star, strict=True)]} if axes > 1 else {}),
         },
         "settle_time": {band_label(b): settle_time(t, values, target(t), b)
                         for b in options.bands},
@@ -195,7 +210,8 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
             for name, series in (("theta", theta), ("theta_hat", theta_hat), ("y", y))
         }},
         "global_max_reached": _reached_global(settled, theta_star, objective,
-                                              theta_star - initial_star),
+                                              theta_star - initial_star)
+        if axes == 1 else relative_error(settled, theta_star) <= 0.05,
         "phases": _phases(run.events.get(names.phase), t, values, target, options.bands),
         "lifecycle": _lifecycle(run.events.get(names.transitions)),
         "counts": dict(sorted(run.counts.items())),
@@ -205,6 +221,11 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
     report["checks"] = [check.evaluate(report) for check in options.checks]
     report["ok"] = all(check["ok"] for check in report["checks"])
     return report
+
+
+def _plain(value):
+    """A report value: a float, or a list of one per axis."""
+    return value.tolist() if isinstance(value, np.ndarray) and value.ndim else float(value)
 
 
 def _reached_global(settled: float, theta_star: float, objective, moved: float = 0.0) -> bool:
@@ -274,10 +295,12 @@ def format_report(report: dict) -> str:
     final = report["final"]
     lines = [
         f"{report['file']}",
-        f"  theta* = {report['theta_star']:.6g} (from {report['theta_star_from']})",
-        f"  final (t = {final['t']:.1f} s): theta_hat = {final['theta_hat']:.6f}, error "
-        f"{100 * final['error']:.4f} %"
-        + (f", period mean {final['theta_hat_mean']:.6f}"
+        f"  theta* = {number_text(report['theta_star'])} (from {report['theta_star_from']})",
+        f"  final (t = {final['t']:.1f} s): theta_hat = {number_text(final['theta_hat'], '.6f')}"
+        f", error {100 * final['error']:.4f} %"
+        + (" (per axis " + ", ".join(f"{100 * e:.4f} %" for e in final["axis_errors"]) + ")"
+           if "axis_errors" in final else "")
+        + (f", period mean {number_text(final['theta_hat_mean'], '.6f')}"
            if final["theta_hat_mean"] is not None else "")
         + (f", amplitude {final['amplitude']:.3e}" if final["amplitude"] is not None else ""),
         "  stays within: " + ", ".join(

@@ -19,7 +19,7 @@
     use_sim_time: true  # the lockstep plant owns /clock
     scheme: scheme2
     goal: maximize
-    axis_names: [x, y]
+    axis_names: [x1, x2]
     omega: [1.0, 1.8]
     a0: 0.1
     theta_hat0: 0.0

@@ -83,6 +83,21 @@ def propose_frequencies(n: int, base: float) -> list[float]:
     return [base * (1.0 + SPREAD * i / (n - 1)) for i in range(n)]
 
 
+def number_text(value, spec: str = ".6g") -> str:
+    """A float, or a value per axis as [a, b, ...], for logs, diagnostics and summaries."""
+    if isinstance(value, (np.ndarray, list, tuple)):
+        return "[" + ", ".join(format(float(v), spec) for v in value) + "]"
+    return format(value, spec)
+
+
+def relative_error(value, target) -> float:
+    """|value - target| / |target|, with the Euclidean norm for a value per axis."""
+    if np.ndim(value) == 0 and np.ndim(target) == 0:
+        return float(abs(value - target) / abs(target))
+    difference = np.asarray(value, dtype=float) - np.asarray(target, dtype=float)
+    return float(np.linalg.norm(difference) / np.linalg.norm(np.asarray(target, dtype=float)))
+
+
 class ScalarOps:
     """One axis: Python floats and the math module (the arithmetic of the scalar schemes)."""
 
@@ -138,16 +153,16 @@ class VectorOps:
     where = staticmethod(np.where)
 
     @staticmethod
-    def any(x) -> bool:
-        return bool(np.any(x))
+    def any(x: np.ndarray) -> bool:
+        return bool(x.any())
 
     @staticmethod
     def largest(x: np.ndarray) -> float:
-        return float(np.max(x))
+        return float(x.max())
 
     @staticmethod
     def norm(x: np.ndarray) -> float:
-        return float(np.sqrt(np.dot(x, x)))
+        return math.sqrt(float(x @ x))
 
     @staticmethod
     def windup(raw: np.ndarray, sent: np.ndarray) -> np.ndarray:

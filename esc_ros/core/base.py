@@ -198,14 +198,16 @@ class EscController(ABC):
             if s.resuming:
                 self._restart_dither(self._omega * (s.t_last - s.t_origin))
             s.t_origin, s.resuming = t, False
+            sine = self._ops.sin(self._omega * 0.0)
         else:
-            self._integrate(t - s.t_origin, dt, y)
+            # sin(w tau) demodulates y and dithers theta at the same instant: computed once
+            sine = self._ops.sin(self._omega * (t - s.t_origin))
+            self._integrate(sine, dt, y)
             if self._limited:  # the integrator never leaves the range theta may take
                 s.theta_hat = self._within_range(s.theta_hat)
         s.t_last = t
         s.samples += 1
-        self._send(s.theta_hat + s.amplitude * self._ops.sin(self._omega * (t - s.t_origin)),
-                   dt)
+        self._send(s.theta_hat + s.amplitude * sine, dt)
         if self._settle_below and self._ops.largest(s.amplitude) < self._settle_below:
             self._supervisor.settle(s, t, self._sign * y)  # from the next sample on, hold
         return s.theta
@@ -272,13 +274,15 @@ class EscController(ABC):
 
     def _unwound(self, increment: AxisValue) -> AxisValue:
         """Anti-windup: no theta_hat increment that pushes further into a clamped limit."""
+        if not (self._limited and self._ops.any(self.state.windup)):
+            return increment
         return self._ops.where(increment * self.state.windup > 0, 0.0, increment)
 
     def _unless_clamped(self, amplitude: AxisValue) -> AxisValue:
         """The new amplitude, except on a clamped axis: a plant that is not seeing the dither
         the estimate assumes must not shrink it."""
         windup = self.state.windup
-        if not self._ops.any(windup):
+        if not (self._limited and self._ops.any(windup)):
             return amplitude
         return self._ops.where(windup != 0, self.state.amplitude, amplitude)
 
@@ -316,8 +320,9 @@ class EscController(ABC):
             self.state.theta_hat = self.state.theta = theta_hat
 
     @abstractmethod
-    def _integrate(self, tau: float, dt: float, y: float) -> None:
-        """Advance the state over (tau - dt, tau] with y held; tau is time since t0."""
+    def _integrate(self, sine: AxisValue, dt: float, y: float) -> None:
+        """Advance the state over (tau - dt, tau] with y held; tau is the time since t0 and
+        ``sine`` is sin(w tau), the dither's phase at the sample."""
 
     def get_state(self) -> dict:
         """The state as plain data (lists for the per-axis values of several axes)."""

@@ -19,7 +19,10 @@ it needs one. ``per_axis``: each a_i by its own |xi_i| (or |J'_i|), for separabl
 
 from __future__ import annotations
 
+import math
 from abc import abstractmethod
+
+import numpy as np
 
 from esc_ros.core.base import AxisValue, EscController
 from esc_ros.core.config import EscConfig
@@ -37,18 +40,18 @@ class FilteredEsc(EscController):
         self._decay_power = config.decay_power
         self._k = self._axis_value(config.k)
         self._per_axis = config.decay_coupling == "per_axis"
+        # the measure is one number unless each of several axes has its own
+        self._measure_exp = np.exp if self._per_axis and config.axes > 1 else math.exp
 
-    def _integrate(self, tau: float, dt: float, y: float) -> None:
+    def _integrate(self, sine: AxisValue, dt: float, y: float) -> None:
         s = self.state
         y = self._sign * y
         s.eta += self._high_pass.coefficients(dt)[0] * (y - s.eta)
-        demodulated = (y - s.eta) * self._ops.sin(self._omega * tau)
+        demodulated = (y - s.eta) * sine
         if self.demodulate_with_amplitude:
             demodulated = demodulated * s.amplitude
         gain, weight_old, weight_input = self._low_pass.coefficients(dt)
-        increment = self._k * (s.xi * weight_old + demodulated * weight_input)
-        if self._ops.any(s.windup):
-            increment = self._unwound(increment)
+        increment = self._unwound(self._k * (s.xi * weight_old + demodulated * weight_input))
         s.theta_hat = s.theta_hat + increment
         s.xi = s.xi + gain * (demodulated - s.xi)
         measure = self._gradient_measure(dt, y)
@@ -62,9 +65,10 @@ class FilteredEsc(EscController):
     def _decayed(self, dt: float, measure: AxisValue) -> AxisValue:
         """Eqs. (12)/(13): a' = -lambda g(a) exp(-gamma m), with m held over the interval."""
         s = self.state
-        rate = self._decay_rate * self._ops.exp(-self._gamma * measure)
+        exp = self._measure_exp
+        rate = self._decay_rate * exp(-self._gamma * measure)
         if self._decay_power == 1.0:  # g(a) = a: exact and the common case, so inlined
-            return s.amplitude * self._ops.exp(-rate * dt)
+            return s.amplitude * exp(-rate * dt)
         return decay_amplitude(s.amplitude, rate, dt, self._decay_power)
 
     def _coupled(self, measures: AxisValue) -> AxisValue:

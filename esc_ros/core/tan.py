@@ -15,10 +15,9 @@ from esc_ros.core.filters import decay_amplitude
 class Tan(EscController):
     scheme = "tan"
 
-    def _integrate(self, tau: float, dt: float, y: float) -> None:
+    def _integrate(self, sine, dt: float, y: float) -> None:
         s = self.state
-        s.theta_hat = s.theta_hat + self._unwound(
-            self._k * self._sign * y * self._ops.sin(self._omega * tau) * dt)
+        s.theta_hat = s.theta_hat + self._unwound(self._k * self._sign * y * sine * dt)
         s.amplitude = self._unless_clamped(decay_amplitude(
             s.amplitude, self.config.decay_rate, dt, self.config.decay_power))
 

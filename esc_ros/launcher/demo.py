@@ -13,6 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from esc_ros.core.axes import number_text, relative_error
 from esc_ros.launcher.processes import NodeProcess, local_ros_environment, start_lockstep_session
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.reader import read_run
@@ -46,7 +47,8 @@ def run_demo(args: argparse.Namespace) -> int:
                               "give --overwrite)")
     env = local_ros_environment()
     logs = Path(tempfile.mkdtemp(prefix="esc_ros_demo_"))
-    print(f"demo: Example-{args.example} {args.scheme}"
+    what = params_file.name if args.params else f"Example-{args.example} {args.scheme}"
+    print(f"demo: {what}"
           f"{' (managed controller)' if args.managed else ''}, "
           f"{plant_config.duration:.0f} s simulated, lockstep over DDS (domain "
           f"{env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
@@ -89,13 +91,14 @@ def summarize(out: Path, plant_config: PlantConfig, wall: float, logs: Path) -> 
     theta_hat = run["/controller/theta_hat"].values[-1]
     amplitude = run["/controller/amplitude"].values[-1]
     theta_star = plant_config.optimum(run["/controller/theta_hat"].t[-1])
-    error = abs(theta_hat - theta_star) / abs(theta_star)
+    error = relative_error(theta_hat, theta_star)
     # y and theta once per step; /clock once per step too, except a tick the plant sent again
     # while it waited for a late theta (same time: not a step, not a loss)
     counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta")}
     counts["/clock ticks"] = len(run.times.get("/clock", ()))
-    print(f"final theta_hat = {theta_hat:.6f}, theta* = {theta_star:.5f}, error "
-          f"{100 * error:.4f} %, amplitude = {amplitude:.3e}")
+    print(f"final theta_hat = {number_text(theta_hat, '.6f')}, theta* = "
+          f"{number_text(theta_star, '.5f')}, error {100 * error:.4f} %, amplitude = "
+          f"{number_text(amplitude, '.3e')}")
     print(f"wall time {wall:.1f} s for {plant_config.duration:.0f} s simulated "
           f"({plant_config.duration / wall:.0f}x real time, {steps / wall:.0f} steps/s)")
     print(f"recorded {', '.join(f'{t} {n}' for t, n in counts.items())} "

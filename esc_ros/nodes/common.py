@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
@@ -33,10 +34,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from esc_ros.core.axes import number_text  # noqa: F401 (the nodes format values with it)
 from esc_ros.core.parameters import ConfigError, Parameter
 from esc_ros.params import closest_name, command_line_overrides
-from esc_ros.topics import DATA_QOS_SETTINGS
+from esc_ros.topics import DATA_QOS_SETTINGS, axis_label
 
 DATA_QOS = QoSProfile(  # topics.DATA_QOS_SETTINGS
     history=HistoryPolicy[DATA_QOS_SETTINGS["history"].upper()],
@@ -56,6 +59,20 @@ EVENT_QOS = QoSProfile(
 )
 FLUSH_TIMEOUT_S = 3.0
 COMMAND_LINE = list(sys.argv)  # the arguments the node was started with (set by run_node)
+
+
+def axis_array_message(names: tuple[str, ...], axes: int) -> Float64MultiArray:
+    """A Float64MultiArray for a value per axis: layout.dim[0] sized, labelled with the axis
+    names (topics.axis_label), data filled in at each publish."""
+    message = Float64MultiArray()
+    message.layout.dim = [MultiArrayDimension(label=axis_label(names), size=axes,
+                                              stride=axes)]
+    return message
+
+
+def set_data(message, value) -> None:
+    """Put a float (Float64) or an array of one entry per axis (Float64MultiArray)."""
+    message.data = value.tolist() if isinstance(value, np.ndarray) else value
 
 
 def clock_message(t_ns: int) -> Clock:
@@ -189,8 +206,14 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     the executor. The events executor is used: it costs a fraction of the single-threaded one
     per callback, which is what bounds a lockstep loop.
     """
-    rclpy.init(args=sys.argv if args is None else args,
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=sys.argv if args is None else args,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # noqa: BLE001 (rcl's own error type is not public API)
+        # a ROS argument rcl cannot take, a params file it cannot parse: say it in one line
+        print(f"[{_node_name(make_node)}] error: {' '.join(str(error).split())}",
+              file=sys.stderr)
+        return 2
     stop_requested = StopRequest()
     node = None
     status = 0

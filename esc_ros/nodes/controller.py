@@ -36,13 +36,14 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.node import Node
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from esc_ros.core import ConfigError, EscConfig, SampleRejected, make_controller
@@ -61,13 +62,17 @@ from esc_ros.nodes.common import (
     LATCHED_QOS,
     ClockCheck,
     NodeStartupError,
+    axis_array_message,
     declare_table,
     log_final,
+    number_text,
     refuse_undeclared_overrides,
     run_node,
+    set_data,
 )
 from esc_ros.recording import metadata
 from esc_ros.simulation import seconds
+from esc_ros.topics import AXIS_SIGNALS
 
 SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
 FIXED_SETTINGS = tuple(name for name, p in SETTINGS.items() if not p.live)
@@ -120,12 +125,14 @@ class ControllerBehaviour:
         self._gate = SampleGate(None if t_last is None else round(t_last * 1e9))
 
         self._signals_first = bool(self.get_parameter("use_sim_time").value)
-        self._theta_pub = self._output_publisher("theta")
-        self._theta_message = Float64()
+        self._theta_pub, self._theta_message = self._output("theta", per_axis=True)
         self._signal_pubs = [
-            (name, self._output_publisher(f"~/{name}"), Float64())
+            (name, *self._output(f"~/{name}", per_axis=name in AXIS_SIGNALS))
             for name in self.controller.signal_names
         ]
+        # one Float64 per axis too, for plants whose drivers take one setpoint each
+        self._axis_pubs = [(i, *self._output(f"theta/{name}", per_axis=False))
+                           for i, name in enumerate(config.axis_names)]
         self._phase_pub = self._own(self.destroy_publisher,
                                     self.create_publisher(String, "~/phase", EVENT_QOS))
         self._phase = ""
@@ -159,9 +166,18 @@ class ControllerBehaviour:
         self._entities.append((destroy, entity))
         return entity
 
-    def _output_publisher(self, topic: str):
+    def _output(self, topic: str, per_axis: bool):
+        """(publisher, reused message) of an output: std_msgs/Float64, or for a per-axis
+        value of several axes std_msgs/Float64MultiArray with its one dimension labelled
+        (the ros2_controllers convention for command vectors)."""
+        if per_axis and self.controller.axes > 1:
+            return (self._output_publisher(topic, Float64MultiArray),
+                    axis_array_message(self.config.axis_names, self.controller.axes))
+        return self._output_publisher(topic, Float64), Float64()
+
+    def _output_publisher(self, topic: str, message_type):
         return self._own(self.destroy_publisher,
-                         self.create_publisher(Float64, topic, DATA_QOS))
+                         self.create_publisher(message_type, topic, DATA_QOS))
 
     def _release(self) -> None:
         """Destroy what ``_start`` made; the node is left as before it (managed cleanup)."""
@@ -284,17 +300,23 @@ class ControllerBehaviour:
         # On sim time the signals go first, so all of step k is published before the plant's
         # next /clock tick (a recorder stamps by that order); on the wall clock theta goes
         # first, for the shortest y -> theta latency.
-        self._theta_message.data = theta
+        set_data(self._theta_message, theta)
         if not self._signals_first:
-            self._theta_pub.publish(self._theta_message)
+            self._publish_theta(theta)
         signals = self.controller.signals
         for field, publisher, message in self._signal_pubs:
-            message.data = getattr(signals, field)
+            set_data(message, getattr(signals, field))
             publisher.publish(message)
         if signals.phase != self._phase:
             self._publish_phase()
         if self._signals_first:
-            self._theta_pub.publish(self._theta_message)
+            self._publish_theta(theta)
+
+    def _publish_theta(self, theta) -> None:
+        self._theta_pub.publish(self._theta_message)
+        for axis, publisher, message in self._axis_pubs:
+            message.data = float(theta[axis])
+            publisher.publish(message)
 
     def _publish_phase(self) -> None:
         phase = self.controller.phase
@@ -302,7 +324,7 @@ class ControllerBehaviour:
             s = self.controller.status
             detail = f" ({s.last_trigger})" if phase == "seeking" and s.last_trigger else ""
             self.get_logger().info(f"phase: {self._phase} -> {phase}{detail} at theta_hat = "
-                                   f"{s.theta_hat:.6g}")
+                                   f"{number_text(s.theta_hat)}")
         self._phase = phase
         self._phase_pub.publish(String(data=phase))
 
@@ -314,22 +336,24 @@ class ControllerBehaviour:
             self.held = True
             self.get_logger().warning(
                 f"no valid y for {self._settings['input_timeout']} s: holding theta at "
-                f"theta_hat = {self.controller.status.theta_hat:.6g}")
+                f"theta_hat = {number_text(self.controller.status.theta_hat)}")
             self._publish(self.controller.hold())
 
     # services -------------------------------------------------------------------------------
     def _on_reset(self, _request, response):
         self.controller.reset(self._settings["reset_keeps_theta_hat"])
         response.success = True
-        response.message = f"reset; theta_hat = {self.controller.status.theta_hat:.6g}"
+        status = self.controller.status
+        response.message = f"reset; theta_hat = {number_text(status.theta_hat)}"
         self.get_logger().info(response.message)
         return response
 
     def _on_seek(self, _request, response):
         self.controller.seek()
         response.success = True
-        response.message = (f"seeking from theta_hat = {self.controller.status.theta_hat:.6g} "
-                            f"with amplitude {self.controller.status.amplitude:.6g}")
+        status = self.controller.status
+        response.message = (f"seeking from theta_hat = {number_text(status.theta_hat)} "
+                            f"with amplitude {number_text(status.amplitude)}")
         self.get_logger().info(response.message)
         return response
 
@@ -340,7 +364,8 @@ class ControllerBehaviour:
         elif not request.data and self.enabled:
             self.enabled = False
             self._publish(self.controller.hold())
-            response.message = f"disabled; theta held at {self.controller.status.theta:.6g}"
+            held = self.controller.status.theta
+            response.message = f"disabled; theta held at {number_text(held)}"
         else:
             response.message = "enabled" if self.enabled else "disabled"
         response.success = True
@@ -351,7 +376,7 @@ class ControllerBehaviour:
     def _publish_diagnostics(self) -> None:
         s = self.controller.status
         stale_s = time.monotonic() - self._last_valid
-        converged = s.amplitude <= self._settings["converged_amplitude"]
+        converged = bool(np.all(s.amplitude <= self._settings["converged_amplitude"]))
         if not self.active:
             level, text = DiagnosticStatus.WARN, "inactive (lifecycle): theta held at theta_hat"
         elif not self.enabled:
@@ -364,8 +389,8 @@ class ControllerBehaviour:
             level = DiagnosticStatus.OK
             text = s.phase if s.phase != "seeking" else "converged" if converged else "seeking"
         values = {
-            "scheme": self.config.scheme, "theta_hat": f"{s.theta_hat:.9g}",
-            "theta": f"{s.theta:.9g}", "amplitude": f"{s.amplitude:.6g}",
+            "scheme": self.config.scheme, "theta_hat": number_text(s.theta_hat, ".9g"),
+            "theta": number_text(s.theta, ".9g"), "amplitude": number_text(s.amplitude),
             "samples_received": str(self.samples_received),
             "samples_rejected": str(self.samples_rejected),
             "stale_seconds": f"{stale_s:.2f}", "clamped": str(s.clamped).lower(),
@@ -397,8 +422,9 @@ class ControllerBehaviour:
             self.get_logger().warning(f"{error}; starting from the initial state")
             return
         s = self.controller.status
-        self.get_logger().info(f"restored {self._state_file}: theta_hat = {s.theta_hat:.6g}, "
-                               f"amplitude = {s.amplitude:.6g}")
+        self.get_logger().info(f"restored {self._state_file}: theta_hat = "
+                               f"{number_text(s.theta_hat)}, amplitude = "
+                               f"{number_text(s.amplitude)}")
 
     def _checkpoint(self, final: bool = False) -> None:
         if self._state_file is not None and self.controller.status.samples:

@@ -37,10 +37,9 @@ import traceback
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from std_msgs.msg import Float64
 
 from esc_ros.core import ConfigError
-from esc_ros.nodes.common import DATA_QOS, NodeStartupError, run_node
+from esc_ros.nodes.common import DATA_QOS, NodeStartupError, number_text, run_node
 from esc_ros.nodes.controller import ControllerBehaviour
 
 SUCCESS, FAILURE, ERROR = (TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE,
@@ -74,9 +73,9 @@ class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
         self.get_logger().info("unconfigured; configure, then activate, to start "
                                f"(services {self.get_fully_qualified_name()}/change_state)")
 
-    def _output_publisher(self, topic: str):
+    def _output_publisher(self, topic: str, message_type):
         return self._own(self.destroy_lifecycle_publisher,
-                         self.create_lifecycle_publisher(Float64, topic, DATA_QOS))
+                         self.create_lifecycle_publisher(message_type, topic, DATA_QOS))
 
     @_transition
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -139,7 +138,7 @@ class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
             self._publish(self.controller.hold())
         self.active = False
         s = self.controller.status
-        self.get_logger().info(f"inactive: theta held at theta_hat = {s.theta_hat:.6g}")
+        self.get_logger().info(f"inactive: theta held at theta_hat = {number_text(s.theta_hat)}")
 
     def _exit(self) -> None:
         self.done = True

@@ -13,29 +13,39 @@ it resends step k to it. The sequence is the one ``esc_ros simulate`` runs offli
 
 ``RealtimeLoop``: a wall-clock timer every dt integrates with the latest theta received and
 publishes y; no ``/clock``.
+
+A plant with several inputs (``model: quadratic`` or ``rosenbrock``) takes ``theta`` as a
+std_msgs/Float64MultiArray of one entry per input and publishes ``~/u`` the same way; ``y``
+stays one Float64. A theta of the wrong length or with a NaN or Inf in it (also a scalar one)
+is refused with a counted, throttled warning and changes nothing: the plant keeps the theta it
+had, and in lockstep goes on waiting for a usable one.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 
+import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 
 from esc_ros.nodes.common import (
     DATA_QOS,
     LATCHED_QOS,
     NodeStartupError,
+    axis_array_message,
     clock_message,
     declare_table,
     log_final,
     refuse_undeclared_overrides,
     run_node,
+    set_data,
 )
 from esc_ros.recording import metadata
 from esc_ros.simulation import seconds, to_nanoseconds
@@ -64,30 +74,54 @@ class PlantNode(Node):
         self.step = 0
         self.t_ns = 0
         self.started = self._progress_at = 0.0
+        self.inputs = self.config.inputs
+        self.thetas_rejected = 0
+        self.initial_theta = 0.0 if self.inputs == 1 else np.zeros(self.inputs)
+        theta_type = Float64 if self.inputs == 1 else Float64MultiArray
         # The plant's own timers run on the wall clock even if use_sim_time is set for it:
         # in lockstep it is the source of /clock, and in realtime it is the real process.
         self.wall = RosClock(clock_type=ClockType.STEADY_TIME)
         loop_class = LockstepLoop if self.config.mode == "lockstep" else RealtimeLoop
         self.y_pub = self.create_publisher(Float64, "y", DATA_QOS,
                                            event_callbacks=loop_class.y_events(self))
-        self.u_pub = self.create_publisher(Float64, "~/u", DATA_QOS)
+        self.u_pub = self.create_publisher(theta_type, "~/u", DATA_QOS)
+        self._u_message = Float64() if self.inputs == 1 else axis_array_message((), self.inputs)
         self.create_publisher(String, "~/config", LATCHED_QOS).publish(
             String(data=metadata.dumps(self.config.to_params())))
         self.theta_sub = self.create_subscription(
-            Float64, "theta", self._on_theta, DATA_QOS,
+            theta_type, "theta", self._on_theta, DATA_QOS,
             event_callbacks=loop_class.theta_events(self))
         self.loop = loop_class(self)
         self.get_logger().info(
             f"{self.config.model} plant, {self.config.mode}, dt = {self.config.dt} s, "
             f"duration = {self.config.duration or 'unlimited'} s"
+            + (f", {self.inputs} inputs" if self.inputs > 1 else "")
         )
 
-    def _on_theta(self, message: Float64) -> None:
-        self.loop.on_theta(message.data)
+    def _on_theta(self, message) -> None:
+        if self.inputs == 1:
+            theta = message.data
+            problem = None if math.isfinite(theta) else f"theta = {theta!r} is not finite"
+        else:
+            theta = np.array(message.data, dtype=float)
+            problem = (f"theta has {theta.size} entries, this plant has {self.inputs} inputs"
+                       if theta.size != self.inputs else None if np.all(np.isfinite(theta))
+                       else f"theta = {theta.tolist()!r} is not finite")
+        if problem is not None:
+            self.thetas_rejected += 1
+            self.get_logger().warning(f"theta rejected: {problem}; keeping the last one "
+                                      f"({self.thetas_rejected} rejected so far)",
+                                      throttle_duration_sec=5.0)
+            return
+        self.loop.on_theta(theta)
 
     def publish_output(self, output) -> None:
         self.y_pub.publish(Float64(data=output.y))
-        self.u_pub.publish(Float64(data=output.u))
+        self.publish_u(output.u)
+
+    def publish_u(self, u) -> None:
+        set_data(self._u_message, u)
+        self.u_pub.publish(self._u_message)
 
     def log_progress(self, now: float) -> None:
         interval = self.config.progress_interval
@@ -104,8 +138,9 @@ class PlantNode(Node):
 
     def finish(self, detail: str = "") -> None:
         elapsed = time.monotonic() - self.started
+        rejected = f", {self.thetas_rejected} theta(s) rejected" if self.thetas_rejected else ""
         self.get_logger().info(
-            f"done: {self.step + 1} steps to t = {seconds(self.t_ns):.1f} s{detail}, "
+            f"done: {self.step + 1} steps to t = {seconds(self.t_ns):.1f} s{detail}{rejected}, "
             f"{self.step / elapsed:.0f} steps/s"
         )
         self.done = True
@@ -122,7 +157,7 @@ class LockstepLoop:
     def __init__(self, node: PlantNode) -> None:
         self.node = node
         self.retries = 0
-        self._theta = 0.0
+        self._theta = node.initial_theta
         self._output = node.plant.output()
         self._awaiting = False
         self._sent_at = self._warned_at = 0.0
@@ -238,7 +273,7 @@ class RealtimeLoop:
 
     def __init__(self, node: PlantNode) -> None:
         self.node = node
-        self._theta = 0.0
+        self._theta = node.initial_theta
         node.start_clock()
         self._last_tick = node.started
         self._intervals: deque[float] = deque(maxlen=STATS_SAMPLES)
@@ -268,7 +303,7 @@ class RealtimeLoop:
         output = node.plant.step(self._theta, elapsed)
         node.y_pub.publish(Float64(data=output.y))
         self._y_sent_at = time.monotonic()
-        node.u_pub.publish(Float64(data=output.u))
+        node.publish_u(output.u)
         node.step += 1
         node.t_ns = node.step * node.dt_ns
         node.log_progress(now)

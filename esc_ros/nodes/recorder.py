@@ -47,7 +47,6 @@ from esc_ros.recording.reader import METADATA_NAME
 from esc_ros.recording.schemas import (
     CLOCK,
     DIAGNOSTIC_ARRAY,
-    FLOAT64,
     STRING,
     TRANSITION_EVENT,
     decode_clock,
@@ -129,6 +128,7 @@ class RecorderNode(Node):
         self._clock_topic = self.resolve_topic_name("/clock")
         self._types: dict[str, str] = {}
         self._recorded: list[tuple[str, object]] = []
+        self._undiscovered: dict[str, str] = {}  # topic: entry name, until a publisher shows
         for entry in values["topics"]:
             self._subscribe(entry)
         self._config_sources = [
@@ -148,14 +148,20 @@ class RecorderNode(Node):
         self._matched: set[str] = set()
         self._next_match_check = 0.0
         self.get_logger().info(
-            f"recording {len(self._types)} topics to {values['output']} "
+            f"recording {len(values['topics'])} topics to {values['output']} "
             f"({'sim' if self._clock_from_topic else 'wall'} time)"
         )
 
     def _subscribe(self, entry: str) -> None:
+        """Subscribe now when the type is known (given, or one of ours with a fixed type);
+        otherwise once a publisher shows the type (theta is Float64 for one axis and
+        Float64MultiArray for several; a user's plant may publish y as it likes)."""
         name, _, type_name = entry.partition(":")
         topic = self.resolve_topic_name(name)
-        type_name = type_name or KNOWN_TYPES.get(name, FLOAT64)
+        type_name = type_name or KNOWN_TYPES.get(name)
+        if type_name is None:
+            self._undiscovered[topic] = name
+            return
         try:
             message_class = _message_class(type_name)
         except (ValueError, ImportError, AttributeError):
@@ -169,14 +175,30 @@ class RecorderNode(Node):
             (topic, self.create_subscription(message_class, topic, _ignore, qos, raw=True))
         )
 
+    def _discover(self) -> None:
+        """Subscribe each waiting topic with the type its first publisher offers."""
+        offered = dict(self.get_topic_names_and_types())
+        for topic, name in list(self._undiscovered.items()):
+            if topic not in offered:
+                continue
+            del self._undiscovered[topic]
+            type_name = offered[topic][0]
+            try:
+                _message_class(type_name)
+            except (ValueError, ImportError, AttributeError):
+                self.get_logger().warning(f"{topic}: type {type_name} is not installed here; "
+                                          "not recorded")
+                continue
+            self._subscribe(f"{name}:{type_name}")
+
     def spin(self, stop_requested: Callable[[], bool]) -> None:
         """Take every waiting message, write those past the reorder window, repeat."""
         context = self.context
         while not stop_requested() and rclpy.ok(context=context) and not self.done:
             if not self._take_all():
                 self._check_idle()
-                self._report_matches()
                 self._clock_check.poll()
+            self._report_matches()
             self._write_ready(time.time_ns() - self._window_ns)
             # Sleeping even when busy lets messages queue up (the DDS history is deep), so
             # each pass takes a batch instead of spinning on empty takes beside the loop.
@@ -231,11 +253,14 @@ class RecorderNode(Node):
             self.writer.write(topic, log_ns, data)
 
     def _report_matches(self) -> None:
-        """Log each topic once it has a publisher, so a launcher can wait for the graph."""
+        """Subscribe topics whose publishers appeared; log each topic once it has a publisher,
+        so a launcher can wait for the graph."""
         now = time.monotonic()
         if now < self._next_match_check:
             return
         self._next_match_check = now + MATCH_CHECK_S
+        if self._undiscovered:
+            self._discover()
         for topic, subscription in self._recorded:
             if topic not in self._matched and subscription.get_publisher_count() > 0:
                 self._matched.add(topic)

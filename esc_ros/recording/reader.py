@@ -1,7 +1,8 @@
 """Read a rosbag2-style MCAP run into per-topic time series.
 
 Works on any ``ros2``-profile MCAP: ours (live or ``simulate``) and ``ros2 bag record -s mcap``
-files. Float64 topics become arrays, String topics lists of (time, text) events, lifecycle
+files. Float64 topics become arrays, Float64MultiArray topics (a value per axis) arrays of one
+row per message with the layout's label kept, String topics lists of (time, text) events, lifecycle
 TransitionEvent topics lists of (time, "start -> goal") events; other topics are counted.
 Our metadata record, when present, is parsed; nothing depends on it being there.
 """
@@ -19,9 +20,11 @@ from esc_ros.recording.metadata import loads
 from esc_ros.recording.schemas import (
     CLOCK,
     FLOAT64,
+    FLOAT64_ARRAY,
     STRING,
     TRANSITION_EVENT,
     decode_float64,
+    decode_float64_array,
     decode_string,
 )
 
@@ -36,7 +39,8 @@ class RunReadError(ValueError):
 @dataclass
 class Series:
     t_ns: np.ndarray
-    values: np.ndarray
+    values: np.ndarray  # (N,) for Float64, (N, axes) for Float64MultiArray
+    label: str = ""  # layout.dim[0].label of a Float64MultiArray (the axis names)
 
     @property
     def t(self) -> np.ndarray:
@@ -91,6 +95,7 @@ def read_run(path: str | Path) -> Run:
     events: dict[str, list[tuple[int, str]]] = {}
     clock_times: dict[str, set[int]] = {}
     decoders: dict[str, object] = {}
+    labels: dict[str, str] = {}
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
@@ -101,6 +106,11 @@ def read_run(path: str | Path) -> Run:
                 if types[topic] == FLOAT64:
                     times.setdefault(topic, []).append(message.log_time)
                     values.setdefault(topic, []).append(decode_float64(message.data))
+                elif types[topic] == FLOAT64_ARRAY:
+                    row, dims = decode_float64_array(message.data)
+                    times.setdefault(topic, []).append(message.log_time)
+                    values.setdefault(topic, []).append(row)
+                    labels.setdefault(topic, dims[0] if dims else "")
                 elif types[topic] == CLOCK:
                     clock_times.setdefault(topic, set()).add(message.log_time)
                 elif types[topic] == STRING:
@@ -118,10 +128,12 @@ def read_run(path: str | Path) -> Run:
                     metadata.update({k: loads(v) for k, v in record.metadata.items()})
     except Exception as error:  # the mcap reader raises many types on a damaged file
         raise RunReadError(f"{path}: {_diagnose(path, error)}") from None
-    series = {
-        topic: Series(np.asarray(times[topic], dtype=np.int64), np.asarray(values[topic]))
-        for topic in times
-    }
+    series = {}
+    for topic in times:
+        if topic in labels and len({len(row) for row in values[topic]}) > 1:
+            raise RunReadError(f"{path}: {topic} has messages with different numbers of axes")
+        series[topic] = Series(np.asarray(times[topic], dtype=np.int64),
+                               np.asarray(values[topic], dtype=float), labels.get(topic, ""))
     times = {topic: np.array(sorted(ticks), dtype=np.int64)
              for topic, ticks in clock_times.items()}
     return Run(path, series, counts, types, metadata, events, times)

@@ -11,9 +11,11 @@ from esc_ros.recording.reader import METADATA_NAME
 from esc_ros.recording.schemas import (
     CLOCK,
     FLOAT64,
+    FLOAT64_ARRAY,
     STRING,
     encode_clock,
     encode_float64,
+    encode_float64_array,
     encode_string,
 )
 from esc_ros.recording.writer import BagWriter
@@ -27,12 +29,29 @@ def write_run_metadata(writer: BagWriter, source: str, **sections: Mapping[str, 
 
 
 class SampleRecorder:
-    def __init__(self, writer: BagWriter, signals: tuple[str, ...]) -> None:
+    """The topics and types the live nodes publish: with several axes theta, ~/u and the
+    per-axis signals as Float64MultiArray labelled with the axis names."""
+
+    def __init__(self, writer: BagWriter, signals: tuple[str, ...], axes: int = 1,
+                 axis_names: tuple[str, ...] = ()) -> None:
         self._writer = writer
-        self._signal_topics = list(topics.controller_signal_topics(signals).items())
+        label = topics.axis_label(axis_names)
+
+        def encoder(per_axis: bool):
+            if per_axis and axes > 1:
+                return FLOAT64_ARRAY, lambda value: encode_float64_array(value, label)
+            return FLOAT64, encode_float64
+
+        self._signal_topics = [(topic, field, encoder(field in topics.AXIS_SIGNALS)[1])
+                               for topic, field in
+                               topics.controller_signal_topics(signals).items()]
         writer.add_topic(topics.CLOCK, CLOCK)
-        for topic in (topics.Y, topics.THETA, topics.PLANT_U, *dict(self._signal_topics)):
-            writer.add_topic(topic, FLOAT64)
+        writer.add_topic(topics.Y, FLOAT64)
+        (array_type, self._encode_axes) = encoder(True)
+        for topic in (topics.THETA, topics.PLANT_U):
+            writer.add_topic(topic, array_type)
+        for topic, field, _ in self._signal_topics:
+            writer.add_topic(topic, encoder(field in topics.AXIS_SIGNALS)[0])
         writer.add_topic(topics.PHASE, STRING)
         self._phase = ""
 
@@ -40,10 +59,10 @@ class SampleRecorder:
         write, t_ns, signals = self._writer.write, sample.t_ns, sample.signals
         write(topics.CLOCK, t_ns, encode_clock(t_ns))
         write(topics.Y, t_ns, encode_float64(sample.plant.y))
-        write(topics.PLANT_U, t_ns, encode_float64(sample.plant.u))
-        write(topics.THETA, t_ns, encode_float64(signals.theta))
-        for topic, field in self._signal_topics:
-            write(topic, t_ns, encode_float64(getattr(signals, field)))
+        write(topics.PLANT_U, t_ns, self._encode_axes(sample.plant.u))
+        write(topics.THETA, t_ns, self._encode_axes(signals.theta))
+        for topic, field, encode in self._signal_topics:
+            write(topic, t_ns, encode(getattr(signals, field)))
         if signals.phase != self._phase:  # as the controller node: when it changes
             self._phase = signals.phase
             write(topics.PHASE, t_ns, encode_string(signals.phase))

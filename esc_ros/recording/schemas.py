@@ -25,6 +25,7 @@ CLOCK = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 STRING = "std_msgs/msg/String"
 TRANSITION_EVENT = "lifecycle_msgs/msg/TransitionEvent"  # a managed controller's transitions
+FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"  # a value per axis (several parameters)
 
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
@@ -151,3 +152,41 @@ def encode_clock(t_ns: int) -> bytes:
     """CDR of rosgraph_msgs/msg/Clock (builtin_interfaces/Time: int32 sec, uint32 nanosec)."""
     sec, nanosec = divmod(t_ns, 1_000_000_000)
     return _CLOCK_CDR.pack(_CDR_LE_HEADER, sec, nanosec)
+
+
+def encode_float64_array(values, label: str) -> bytes:
+    """CDR of std_msgs/msg/Float64MultiArray with one labelled dimension (what the nodes
+    publish for several axes): dim = [(label, n, n)], data_offset 0, the n doubles."""
+    raw = label.encode() + b"\0"
+    n = len(values)
+    body = struct.pack("<II", 1, len(raw)) + raw
+    body += b"\0" * (-len(body) % 4) + struct.pack("<III", n, n, 0)
+    body += struct.pack("<I", n)
+    body += b"\0" * (-len(body) % 8) + struct.pack(f"<{n}d", *values)
+    return _CDR_LE_HEADER + body
+
+
+def decode_float64_array(data: bytes) -> tuple[list[float], list[str]]:
+    """(data, labels of layout.dim) of a CDR std_msgs/msg/Float64MultiArray; alignment is
+    relative to the end of the 4-byte encapsulation header, as CDR has it."""
+    if len(data) < 16 or data[:2] not in (b"\x00\x01", b"\x00\x00"):
+        raise ValueError(f"not a CDR std_msgs/msg/Float64MultiArray ({len(data)} bytes)")
+    order = "<" if data[:2] == b"\x00\x01" else ">"
+    body, offset = data[4:], 0
+
+    def take(fmt: str, align: int):
+        nonlocal offset
+        offset += -offset % align
+        values = struct.unpack_from(order + fmt, body, offset)
+        offset += struct.calcsize(order + fmt)
+        return values
+
+    labels = []
+    for _ in range(take("I", 4)[0]):
+        (length,) = take("I", 4)
+        labels.append(body[offset:offset + length - 1].decode())
+        offset += length
+        take("II", 4)  # size, stride
+    take("I", 4)  # data_offset
+    (n,) = take("I", 4)
+    return list(take(f"{n}d", 8)) if n else [], labels
