@@ -24,7 +24,8 @@ from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
-from esc_ros.params import shipped_params_file
+from esc_ros.params import shipped_file, shipped_params_file
+from esc_ros.recording.reader import read_run
 from esc_ros.recording.salvage import salvage
 from esc_ros.recording.schemas import message_definition
 
@@ -204,3 +205,22 @@ def test_metadata_is_standard_json_that_non_python_tools_parse(tmp_path):
     assert y["message_count"] == 101
     assert yaml.safe_load(y["topic_metadata"]["offered_qos_profiles"])[0]["reliability"] == \
         "reliable"
+
+
+def test_a_run_with_several_axes_reads_the_same_in_three_readers_and_ours(tmp_path,
+                                                                           foxglove_reader):
+    from esc_ros.cli import main as cli
+
+    out = tmp_path / "axes.mcap"
+    assert cli(["simulate", "--params", str(shipped_file("quadratic2_scheme2")), "--duration",
+                "100", "--out", str(out)]) == 0
+    topics = _agree(out, foxglove_reader)
+    assert topics["/theta"]["schema"] == "std_msgs/msg/Float64MultiArray"
+    assert topics["/controller/eta"]["schema"] == "std_msgs/msg/Float64"  # of the one y
+    with AnyReader([out]) as reader:
+        thetas = [reader.deserialize(raw, connection.msgtype)
+                  for connection, _t, raw in reader.messages() if connection.topic == "/theta"]
+    ours = read_run(out)["/theta"]
+    np.testing.assert_array_equal(ours.values, [message.data for message in thetas])
+    assert {(m.layout.dim[0].label, m.layout.dim[0].size) for m in thetas} == {("x1,x2", 2)}
+    assert ours.label == "x1,x2"

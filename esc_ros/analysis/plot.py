@@ -5,6 +5,10 @@ magnitude estimate (where the objective, hence the true |J'(theta_hat)|, is know
 control input u. theta* and the local extrema of J are drawn as dashed lines. When the run
 has phase changes (settle / hold / seek again), the seeking periods of the first run are
 shaded in every panel, and a moving theta* is drawn as it moves.
+
+A run with several axes gets one panel row per axis (theta_i and theta_hat_i, theta*_i
+dashed), then y and the amplitudes; with two axes also the path of (theta_1, theta_2) over the
+contours of J, when the run's metadata names its map.
 """
 
 from __future__ import annotations
@@ -81,6 +85,11 @@ def _gradient_error(run: Run, objective):
 
 def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[str]:
     """Write the figure; returns the panels that had data."""
+    vector = [run for run in runs if run["/controller/theta_hat"].values.ndim == 2]
+    if vector:
+        if len(runs) > 1:
+            raise ValueError("a run with several axes is plotted on its own: give one file")
+        return _plot_axes(vector[0], output, max_points)
     shown = []
     fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
     shaded = seeking_periods(runs[0]) if runs else []
@@ -132,3 +141,64 @@ def _mark_extrema(ax, objective, plant: PlantConfig | None, t: np.ndarray) -> No
         ax.annotate(("theta* " if is_global else f"local {kind[:3]} ") + f"{x:.5g}",
                     (0.99, x), xycoords=("axes fraction", "data"), ha="right", va="bottom",
                     fontsize=7, color="green" if is_global else "grey")
+
+
+def _plot_axes(run: Run, output: Path, max_points: int) -> list[str]:
+    """Panels of a run with several axes (see the module docstring)."""
+    theta_hat, theta = run["/controller/theta_hat"], run.series.get("/theta")
+    axes_count = theta_hat.values.shape[1]
+    names = theta_hat.label.split(",") if theta_hat.label and theta_hat.label != "axis" \
+        else [f"theta_{i + 1}" for i in range(axes_count)]
+    plant = _plant(run)
+    star = plant.optimum(float(theta_hat.t[-1])) if plant is not None else None
+    contour = axes_count == 2 and plant is not None
+    fig = plt.figure(figsize=(13 if contour else 9, 2.4 * (axes_count + 1)))
+    grid = fig.add_gridspec(axes_count + 1, 2 if contour else 1)
+    step = max(1, len(theta_hat.t) // max_points)
+    shown = []
+    for i, name in enumerate(names):
+        ax = fig.add_subplot(grid[i, 0])
+        if theta is not None:
+            ax.plot(theta.t[::step], theta.values[::step, i], linewidth=0.5, alpha=0.6,
+                    label="theta")
+        ax.plot(theta_hat.t[::step], theta_hat.values[::step, i], linewidth=0.9,
+                label="theta_hat")
+        if star is not None:
+            ax.axhline(star[i], linestyle="--", color="green", linewidth=0.8, label="theta*")
+        ax.set_title(f"axis {name}")
+        ax.grid(True, alpha=0.3)
+        if i == 0:
+            ax.legend(loc="best", fontsize=8)
+        shown.append(f"axis {name}")
+    ax = fig.add_subplot(grid[axes_count, 0])
+    for key, label in (("/y", "y"), ("/controller/amplitude", "amplitude")):
+        if key in run.series:
+            series = run.series[key]
+            values = series.values if series.values.ndim == 1 else series.values.max(axis=1)
+            ax.plot(series.t[::step], values[::step], linewidth=0.8, label=label)
+            shown.append(key)
+    ax.set_xlabel("t [s]")
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    if contour:
+        ax = fig.add_subplot(grid[:, 1])
+        path = theta_hat.values[::step]
+        span = np.ptp(np.vstack([path, star]), axis=0).max() * 0.6 + 1e-3
+        centre = (path.min(axis=0) + path.max(axis=0)) / 2
+        x = np.linspace(centre[0] - span, centre[0] + span, 120)
+        y = np.linspace(centre[1] - span, centre[1] + span, 120)
+        objective = plant.objective()
+        values = np.array([[objective(np.array([a, b])) for a in x] for b in y])
+        ax.contour(x, y, values, levels=25, linewidths=0.6, cmap="viridis")
+        ax.plot(path[:, 0], path[:, 1], color="black", linewidth=0.9, label="theta_hat")
+        ax.plot(*star, "*", color="green", markersize=12, label="theta*")
+        ax.set_xlabel(names[0])
+        ax.set_ylabel(names[1])
+        ax.set_title("path over the contours of J")
+        ax.legend(loc="best", fontsize=8)
+        shown.append("path")
+    fig.tight_layout()
+    fig.savefig(output, dpi=110)
+    plt.close(fig)
+    return shown

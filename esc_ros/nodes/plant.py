@@ -138,17 +138,19 @@ class PlantNode(Node):
 
     def finish(self, detail: str = "") -> None:
         elapsed = time.monotonic() - self.started
-        rejected = f", {self.thetas_rejected} theta(s) rejected" if self.thetas_rejected else ""
         self.get_logger().info(
-            f"done: {self.step + 1} steps to t = {seconds(self.t_ns):.1f} s{detail}{rejected}, "
-            f"{self.step / elapsed:.0f} steps/s"
+            f"done: {self.step + 1} steps to t = {seconds(self.t_ns):.1f} s{detail}"
+            f"{self._rejected_text()}, {self.step / elapsed:.0f} steps/s"
         )
         self.done = True
 
     def close(self) -> None:
         if not self.done:
             log_final(self, f"stopped at step {self.step} (t = {seconds(self.t_ns):.1f} s)"
-                            f"{self.loop.summary()}")
+                            f"{self.loop.summary()}{self._rejected_text()}")
+
+    def _rejected_text(self) -> str:
+        return f", {self.thetas_rejected} theta(s) rejected" if self.thetas_rejected else ""
 
 
 class LockstepLoop:

@@ -1,0 +1,109 @@
+"""Several parameters over DDS: separate processes, loopback only, a domain of its own."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import rclpy
+from conftest import record_lockstep
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import Float64, Float64MultiArray
+
+from esc_ros.analysis.replay import controller_config, replay
+from esc_ros.launcher.processes import NodeProcess
+from esc_ros.nodes.common import DATA_QOS
+from esc_ros.params import shipped_file
+from esc_ros.recording.reader import read_run
+
+
+def test_two_axes_in_lockstep_are_recorded_replayed_and_verified(tmp_path, ros_env):
+    out = tmp_path / "axes.mcap"
+    record_lockstep(shipped_file("quadratic2_scheme2"), out, ros_env, tmp_path, 1500.0)
+    run = read_run(out)
+    assert run.types["/theta"] == "std_msgs/msg/Float64MultiArray"
+    assert run.types["/y"] == "std_msgs/msg/Float64"  # ESC has one output
+    theta = run["/theta"]
+    assert theta.values.shape == (15001, 2) and theta.label == "x1,x2"
+    differences = replay(run, controller_config(run, None))
+    assert max(d.largest for d in differences.values()) < 1e-9, differences
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("max_error: 1%\nrequire_global: true\n")
+    verify = subprocess.run([sys.executable, "-m", "esc_ros.cli", "verify", str(out), "--spec",
+                             str(spec)], capture_output=True, text=True, env=ros_env)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    assert "per axis" in verify.stdout
+
+
+class _PlantDriver:
+    """Stands in for a controller: Float64MultiArray theta to the plant, y back."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("plant_driver", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.ys: list[float] = []
+        self.theta = self.node.create_publisher(Float64MultiArray, "/theta", DATA_QOS)
+        self.node.create_subscription(Float64, "/y", lambda m: self.ys.append(m.data),
+                                      DATA_QOS)
+
+    def wait_for(self, predicate, timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return False
+
+    def send(self, values) -> None:
+        self.theta.publish(Float64MultiArray(data=[float(v) for v in values]))
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def test_the_plant_refuses_a_theta_of_the_wrong_length_or_not_finite(tmp_path, ros_env):
+    plant = NodeProcess("plant", ["-p", "model:=quadratic", "-p", "centre:=[0.5, -0.3]",
+                                  "-p", "x0:=[0.0]", "-p", "dt:=0.1", "-p", "start_delay:=0.2"],
+                        ros_env, tmp_path / "plant.log")
+    driver = _PlantDriver(ros_env)
+    try:
+        assert driver.wait_for(lambda: len(driver.ys) == 1), plant.output()  # step 0
+        y0 = driver.ys[0]
+        assert y0 == pytest.approx(-0.5 * (0.5**2 + 0.3**2))  # J(0, 0) with H = -I
+        for bad in ([0.1, 0.2, 0.3], [math.nan, 0.0], [0.0, math.inf], [0.4]):
+            driver.send(bad)
+        driver.wait_for(lambda: False, 1.0)
+        assert len(driver.ys) == 1  # no step taken: the plant still waits for a usable theta
+        driver.send([0.5, -0.3])
+        assert driver.wait_for(lambda: len(driver.ys) == 2)
+        # with theta held at (0.5, -0.3) for dt and no lag, y is J at the optimum: 0
+        assert driver.ys[1] == pytest.approx(0.0, abs=1e-12)
+    finally:
+        driver.close()
+        plant.stop()
+    log = plant.output()
+    assert "theta rejected: theta has 3 entries, this plant has 2 inputs" in log
+    assert "(1 rejected so far)" in log
+    assert "stopped at step 1 (t = 0.1 s), 0 resend(s), 4 theta(s) rejected" in log
+
+
+def test_a_list_parameter_of_the_wrong_length_stops_the_controller_naming_it(tmp_path,
+                                                                           ros_env):
+    controller = NodeProcess(
+        "controller", ["-p", "scheme:=scheme2", "-p", "omega:=[1.0, 1.8]", "-p",
+                       "a0:=[0.1, 0.1, 0.1]", "-p", "k:=1.0", "-p", "omega_h:=0.2", "-p",
+                       "omega_l:=0.1", "-p", "decay_rate:=0.01"], ros_env, tmp_path / "c.log")
+    assert controller.wait(60.0) == 2, controller.output()
+    errors = [line for line in controller.output().splitlines() if "error" in line]
+    assert errors == ["[controller] error: parameter 'omega' has 2 value(s) but 'a0' has 3: "
+                      "give one value (every axis) or one per axis"], controller.output()
