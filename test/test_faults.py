@@ -6,6 +6,7 @@ Each test adds a row to the fault summary table printed at the end of the run
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import signal
@@ -32,6 +33,23 @@ def probe(ros_env):
     probe = Probe(ros_env)
     yield probe
     probe.close()
+
+
+def _wait(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
+def _checkpointed_samples(state) -> int:
+    """Samples taken by the controller state in a checkpoint file (0: none yet)."""
+    try:
+        return json.loads(state.read_text())["state"]["samples"]
+    except (OSError, ValueError, KeyError):
+        return 0
 
 
 def _latest(probe: Probe, key: str) -> str | None:
@@ -143,15 +161,18 @@ def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
     controller = NodeProcess("controller", [*FAST, "-p", "input_timeout:=1.0"], ros_env,
                              tmp_path / "c.log")
     plant = NodeProcess("plant", plant_args, ros_env, tmp_path / "p1.log")
+    def stale_for(seconds: float) -> list[dict]:
+        stale = [d for d in probe.diagnostics if d["message"].startswith("stale input")]
+        return stale if stale and float(stale[-1]["stale_seconds"]) > seconds else []
+
     try:
-        probe.spin(8.0)
+        assert probe.wait_for(lambda: len(probe.thetas) >= 300 and probe.diagnostics, 60)
         before = float(_latest(probe, "theta_hat"))
         plant.kill()
         killed = len(probe.thetas)
-        probe.spin(20.0)
-        stale = [d for d in probe.diagnostics if d["message"].startswith("stale input")]
-        assert stale and stale[-1]["level"] == 1  # WARN
-        assert float(stale[-1]["stale_seconds"]) > 15.0
+        assert probe.wait_for(lambda: stale_for(15.0), 60)  # the plant stays down 15+ s
+        stale = stale_for(15.0)
+        assert stale[-1]["level"] == 1  # WARN
         frozen = float(stale[-1]["theta_hat"])
         assert len(probe.thetas) - killed <= 3  # answers in flight at the kill, then the hold
         assert probe.thetas[-1] == pytest.approx(frozen)  # held at theta_hat, dither stopped
@@ -160,7 +181,8 @@ def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
         assert probe.wait_for(lambda: len(probe.thetas) > held_count, 30)
         resumed = probe.thetas[held_count:]
         assert resumed and abs(resumed[0] - frozen) < 0.05  # no jump when samples return
-        probe.spin(18.0)
+        probe.wait_for(lambda: len(probe.thetas) > held_count + 500 and
+                       abs(float(_latest(probe, "theta_hat")) - 2.0) < 0.05, 60)
         final = float(_latest(probe, "theta_hat"))
         assert abs(final - 2.0) < 0.05, final
         assert _latest(probe, "message") in ("seeking", "converged")
@@ -178,18 +200,16 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
     controller_args = ("-p", f"state_file:={state}", "-p", "checkpoint_interval:=0.5")
     dt = 0.25  # coarser than the params file's 0.1 s: the same run in fewer steps
     processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 4500.0,
-                                       plant_args=("-p", f"dt:={dt}"),
+                                       plant_args=("-p", f"dt:={dt}", "-p",
+                                                   "response_timeout:=1.0"),
                                        controller_args=controller_args)
     recorder, controller, plant = processes
     try:
-        deadline = time.monotonic() + 60
-        while not state.exists() and time.monotonic() < deadline:  # the run is under way
-            time.sleep(0.2)
-        time.sleep(2.0)
-        assert state.exists() and plant.running()
+        assert _wait(lambda: _checkpointed_samples(state) > 1000, 60)  # well under way
+        assert plant.running()
         controller.process.send_signal(signal.SIGKILL)
         controller.wait(10)
-        time.sleep(3.0)  # the plant waits, with a clear log
+        plant.wait_for_output("no theta for step")  # the plant waits, with a clear log
         restarted = NodeProcess("controller", ["--params-file", str(SCHEME2), "-p",
                                                "use_sim_time:=true", *controller_args],
                                 ros_env, tmp_path / "controller_restarted.log")
@@ -236,7 +256,7 @@ def test_a_restarted_controller_answers_again_the_step_its_checkpoint_took(tmp_p
             probe.publish_y(j(0.5))
             assert probe.wait_for(lambda k=k: len(probe.thetas) == k)
         answer = probe.thetas[-1]
-        probe.spin(1.0)  # a checkpoint holding step 30 is written
+        assert _wait(lambda: _checkpointed_samples(state) == 30, 30)  # step 30 is saved
         controller.process.send_signal(signal.SIGKILL)
         controller.wait(10)
         # The killed controller's y reader still counts until its lease ends (or drops out
@@ -358,7 +378,7 @@ def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
                         "0"))
 
 
-def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env):
+def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env, probe):
     out = tmp_path / "lossy.mcap"
     recorder = NodeProcess("recorder", [
         "-p", f"output:={out}", "-p",
@@ -374,7 +394,9 @@ def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env):
                                   "theta:=upstream/theta"], ros_env, tmp_path / "plant.log")
     processes = [recorder, relay, controller, plant]
     try:
-        time.sleep(22.0)
+        # enough samples for the loss statistics, and converged
+        assert probe.wait_for(lambda: len(probe.theta_hats) >= 800 and
+                              abs(probe.theta_hats[-1] - 2.0) < 0.05, 90)
     finally:
         for process in reversed(processes):
             process.stop()

@@ -250,7 +250,7 @@ def test_bad_parameter_at_start_is_one_line_without_traceback(tmp_path, ros_env)
 def test_interrupt_exits_cleanly(tmp_path, ros_env, signum):
     controller = NodeProcess("controller", ["--params-file", str(SCHEME2)], ros_env,
                              tmp_path / "c.log")
-    time.sleep(3.0)
+    controller.wait_for_output("one step per sample")  # up and spinning
     assert controller.running()
     controller.process.send_signal(signum)
     assert controller.wait(10) == 0
