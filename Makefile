@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test bench lint venv clean
+.PHONY: demo test bench lint venv clean mutate
 
 $(STAMP): requirements.txt requirements-dev.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,13 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) benchmarks/run_all.py
+
+# Mutation testing (not part of CI: hours on 2 cores); the report lists every survivor.
+MUTMUT := mutmut==3.8.1
+mutate: $(STAMP)
+	$(PY) -m pip install --quiet $(MUTMUT)
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(VENV)/bin/mutmut run --max-children 2 || true
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) scripts/mutation_report.py --update docs/mutation-report.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

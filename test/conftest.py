@@ -74,7 +74,22 @@ def paper_run(example: int, scheme: str, dt: float = 0.1) -> Trajectory:
     return simulate(example, scheme, dt=dt)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def paper_runs_of_this_session():
+    """Each session computes its own paper runs: mutmut forks every mutant's session from
+    the process that ran the unmutated tests, and an inherited cache would hide the mutant."""
+    paper_run.cache_clear()
+
+
 FAULT_TABLE: list[tuple[str, str, str, str]] = []
+
+
+def pytest_collection_modifyitems(items):
+    """Tests with ROS processes (the ros_env fixture) are marked ``ros``: ``-m "not ros"``
+    runs the offline ones (what ``make mutate`` runs each mutant against)."""
+    for item in items:
+        if "ros_env" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.ros)
 
 
 def pytest_terminal_summary(terminalreporter):

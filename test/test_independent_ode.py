@@ -21,6 +21,8 @@ import pytest
 from conftest import PAPER, paper_run
 from scipy.integrate import solve_ivp
 
+from esc_ros.core import EscConfig, make_controller
+
 W, EPS = 0.1, 0.1
 COEFFICIENTS = {1: (10.0, 0.0, 5 / 6, 8 / 15, -1.0), 2: (-4.0, -3.0, 20.0, -1.0, -1.0)}
 # Section 4's values: (delta, a0, theta_hat0, K', w'_H, w'_L, lambda', gamma, duration)
@@ -92,3 +94,56 @@ def test_tan_matches_its_ode():
     assert ours.theta_hat[-1] == pytest.approx(ode.y[2][-1], abs=5e-3)
     assert np.ptp(ours.theta_hat[ours.last(2000.0)]) == pytest.approx(
         np.ptp(ode.y[2][window]), rel=0.02)
+
+
+def _kalman_bucy_halfway_time(a: float, slope_before: float, slope_after: float,
+                              change_at: float, q: float = 0.01, r: float = 0.01,
+                              p0: float = 1.0) -> float:
+    """The continuous Kalman-Bucy filter of eq. (5), written here from the model:
+        psi' = F psi + w,  y = H psi + v,  F = [[0, 1, 0], [-1, 0, 0], [0, 0, 0]] (w = 1),
+        H = [a, 0, 1],  E[w w'] = q I,  E[v v'] = r  (densities),
+        x' = F x + P H' (y - H x) / r,  P' = F P + P F' + q I - P H' H P / r,
+    fed y = 5 + J' a sin t (theta_hat = 0, the dither alone), J' stepping at ``change_at``;
+    returns the time after the step until |J'_hat| = hypot(x1, x2) first falls below the
+    midpoint of the two slopes."""
+    f = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    h = np.array([[a, 0.0, 1.0]])
+    midpoint = 0.5 * (slope_before + slope_after)
+
+    def rates(t, state):
+        x, p = state[:3].reshape(3, 1), state[3:].reshape(3, 3)
+        slope = slope_before if t < change_at else slope_after
+        y = 5.0 + slope * a * math.sin(t)
+        gain = p @ h.T / r
+        dx = f @ x + gain * (y - (h @ x).item())
+        dp = f @ p + p @ f.T + q * np.eye(3) - p @ h.T @ h @ p / r
+        return np.concatenate([dx.ravel(), dp.ravel()])
+
+    def crossed(t, state):
+        return math.hypot(state[0], state[1]) - midpoint if t > change_at else 1.0
+
+    crossed.terminal, crossed.direction = True, -1
+    solution = solve_ivp(rates, (0.0, change_at + 60.0),
+                         np.concatenate([np.zeros(3), (p0 * np.eye(3)).ravel()]),
+                         max_step=0.01, rtol=1e-8, atol=1e-10, events=crossed)
+    assert solution.t_events[0].size, "the Kalman-Bucy estimate never followed the step"
+    return float(solution.t_events[0][0]) - change_at
+
+
+def test_scheme1_estimator_follows_a_slope_change_as_the_kalman_bucy_filter_does():
+    """The sampled filter's tracking speed against the continuous filter it converges to
+    (kalman.py: Qd and r / dt). A wrong measurement noise (r or r dt instead of r / dt) or
+    process noise changes the halfway time by seconds; the sampling adds at most a step."""
+    reference = _kalman_bucy_halfway_time(0.2, 0.7, 0.3, 200.0)
+    for dt in (0.2, 0.1, 0.02):
+        controller = make_controller(EscConfig(scheme="scheme1", omega=1.0, k=1e-9,
+                                               omega_h=0.5, omega_l=0.5, decay_rate=1e-9,
+                                               a0=0.2))
+        halfway = None
+        for k in range(int(260 / dt)):
+            t = dt * k
+            controller.step(t, 5.0 + (0.7 if t < 200.0 else 0.3) * controller.state.theta)
+            if t >= 200.0 and controller.state.gradient_estimate < 0.5:
+                halfway = t - 200.0
+                break
+        assert halfway == pytest.approx(reference, abs=dt + 0.05), (dt, halfway, reference)
