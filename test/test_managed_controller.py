@@ -217,3 +217,44 @@ def test_the_lifecycle_command_names_what_is_wrong(ros_env, arguments, message):
     result = subprocess.run([sys.executable, "-m", "esc_ros.cli", "lifecycle", *arguments],
                             capture_output=True, text=True, env=ros_env, timeout=60)
     assert result.returncode == 2 and message in result.stderr, result.stderr
+
+
+def test_an_exception_in_a_transition_is_logged_and_goes_to_error_processing(
+        monkeypatch, capfd, ros_env):
+    """rclpy turns an exception in a transition callback into ERROR without a word; the node
+    says what it was, releases what it had, and is unconfigured again (not finalized)."""
+    import rclpy
+
+    from esc_ros.nodes.managed_controller import ManagedControllerNode
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", ros_env["ROS_DOMAIN_ID"])
+    context = rclpy.Context()
+    rclpy.init(context=context, args=[])
+    monkeypatch.setattr(rclpy.lifecycle.LifecycleNode, "__init__", _in_context(context))
+    node = ManagedControllerNode()
+    try:
+        def broken(*_args):
+            raise RuntimeError("the disk is on fire")
+
+        monkeypatch.setattr(node, "_read_parameters", broken)
+        node.trigger_configure()
+        assert node._state_machine.current_state[1] == "unconfigured"
+        assert node.controller is None
+        log = capfd.readouterr().err
+        assert "configure failed: RuntimeError: the disk is on fire" in log
+        assert "error processing (from unconfigured)" in log  # the state it started from
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _in_context(context):
+    """LifecycleNode.__init__ in a test's own rclpy context (the node takes the default)."""
+    import rclpy.lifecycle
+
+    original = rclpy.lifecycle.LifecycleNode.__init__
+
+    def init(self, node_name, **kwargs):
+        original(self, node_name, context=context, **kwargs)
+
+    return init

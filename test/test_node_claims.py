@@ -15,7 +15,7 @@ from esc_ros.launcher.processes import NodeProcess
 J = lambda theta: 1.0 + 4.0 * theta - theta * theta  # noqa: E731  (maximum at 2)
 DIAGNOSTIC_KEYS = {"scheme", "theta_hat", "theta", "amplitude", "samples_received",
                    "samples_rejected", "stale_seconds", "clamped", "clamped_samples",
-                   "converged", "enabled", "phase", "reseeks"}
+                   "converged", "enabled", "active", "phase", "reseeks"}
 
 
 def _drive(probe: Probe, samples: int) -> None:
@@ -78,3 +78,25 @@ def test_a_checkpoint_of_another_controller_stops_the_node_naming_why(tmp_path, 
     assert "made by a controller with omega = 5.0, this one has omega = 2.0" in \
         controller.output()
     assert "Traceback" not in controller.output()
+
+
+def test_a_checkpoint_that_cannot_be_written_is_logged_and_the_controller_runs_on(tmp_path,
+                                                                                 ros_env):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the state file's folder should be")
+    state = blocker / "state.json"
+    controller = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}",
+                                            "-p", "checkpoint_interval:=0.2",
+                                            "-p", "use_sim_time:=true"],
+                             ros_env, tmp_path / "c.log")
+    probe = Probe(ros_env)
+    try:
+        probe.wait_connected()
+        _drive(probe, 20)
+        controller.wait_for_output(f"checkpoint to {state} failed")
+        _drive(probe, 20)  # still answering every sample
+    finally:
+        probe.close()
+        assert controller.stop() == 0
+    log = controller.output()
+    assert "trying again in 0.2 s" in log and "Traceback" not in log

@@ -283,9 +283,10 @@ def _node_name(make_node: Callable) -> str:
     return getattr(make_node, "NAME", getattr(make_node, "__name__", "node"))
 
 
-def log_final(node: Node, text: str) -> None:
+def log_final(node: Node, text: str, error: bool = False) -> None:
     """Log at shutdown: after Ctrl-C the context is gone and /rosout cannot take it."""
     if node.context.ok():
-        node.get_logger().info(text)
+        (node.get_logger().error if error else node.get_logger().info)(text)
     else:
-        print(f"[INFO] [{node.get_name()}]: {text}", file=sys.stderr, flush=True)
+        print(f"[{'ERROR' if error else 'INFO'}] [{node.get_name()}]: {text}",
+              file=sys.stderr, flush=True)

@@ -427,10 +427,23 @@ class ControllerBehaviour:
                                f"{number_text(s.amplitude)}")
 
     def _checkpoint(self, final: bool = False) -> None:
-        if self._state_file is not None and self.controller.status.samples:
+        """Save the state; a failed write (disk full, folder gone) is logged and retried at
+        the next interval: losing a checkpoint must not stop a controller that runs a plant."""
+        if self._state_file is None or not self.controller.status.samples:
+            return
+        try:
             save_checkpoint(self._state_file, self.controller)
+        except OSError as error:
+            text = f"checkpoint to {self._state_file} failed: {error}"
             if final:
-                log_final(self, f"saved {self._state_file}")
+                log_final(self, text, error=True)
+            else:
+                self.get_logger().error(f"{text}; trying again in "
+                                        f"{self._settings['checkpoint_interval']} s",
+                                        throttle_duration_sec=60.0)
+            return
+        if final:
+            log_final(self, f"saved {self._state_file}")
 
     def close(self) -> None:
         if self.controller is not None:
