@@ -107,3 +107,30 @@ def test_a_list_parameter_of_the_wrong_length_stops_the_controller_naming_it(tmp
     errors = [line for line in controller.output().splitlines() if "error" in line]
     assert errors == ["[controller] error: parameter 'omega' has 2 value(s) but 'a0' has 3: "
                       "give one value (every axis) or one per axis"], controller.output()
+
+
+def test_named_axes_are_also_published_one_float64_each(tmp_path, ros_env):
+    controller = NodeProcess("controller", ["--params-file",
+                                            str(shipped_file("quadratic2_scheme2")), "-p",
+                                            "use_sim_time:=false"], ros_env,
+                             tmp_path / "c.log")
+    driver = _PlantDriver(ros_env)
+    arrays, axes = [], {"x1": [], "x2": []}
+    driver.node.create_subscription(Float64MultiArray, "/theta", arrays.append, DATA_QOS)
+    for name, values in axes.items():
+        driver.node.create_subscription(Float64, f"/theta/{name}",
+                                        lambda m, v=values: v.append(m.data), DATA_QOS)
+    y = driver.node.create_publisher(Float64, "/y", DATA_QOS)
+    try:
+        assert driver.wait_for(lambda: y.get_subscription_count() > 0 and
+                               driver.node.count_publishers("/theta/x2") > 0)
+        driver.wait_for(lambda: False, 0.5)
+        for k in range(20):
+            y.publish(Float64(data=1.0 - 0.01 * k))
+            assert driver.wait_for(lambda n=k + 1: len(axes["x2"]) >= n and len(arrays) >= n)
+    finally:
+        driver.close()
+        controller.stop()
+    assert [m.layout.dim[0].label for m in arrays] == ["x1,x2"] * 20
+    for i, name in enumerate(("x1", "x2")):
+        assert axes[name] == [m.data[i] for m in arrays]  # the same theta, one axis each
