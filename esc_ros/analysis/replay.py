@@ -63,7 +63,7 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Differ
             if waiting is not None:  # answered at activation (managed_controller.py)
                 t_ns, y, kind = *waiting, SAMPLE
                 waiting = None
-        elif kind == DEACTIVATE:
+        elif kind in (DEACTIVATE, DEACTIVATE_FIRST):
             if active and controller.status.samples:
                 controller.hold()
                 publish(t_ns)
@@ -98,24 +98,30 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Differ
     return differences
 
 
-SAMPLE, ACTIVATE, DEACTIVATE = 0, 1, 2
+DEACTIVATE_FIRST, SAMPLE, ACTIVATE, DEACTIVATE = -1, 0, 1, 2  # the order at equal times
 
 
 def _inputs(run: Run, y_topic: str) -> list[tuple[int, int, float]]:
     """(t_ns, kind, y): the recorded samples and a managed controller's activations and
     deactivations (leaving active holds theta), in the order it met them: at equal times the
-    sample first, since in lockstep the plant's next sample carries a new time. A transition
+    sample first, except for a deactivation the recording shows came first. A transition
     is placed by its first event (inactive -> activating): the node acts in the callback, so
     the event that ends the transition may already carry the next step's time."""
     samples = run[y_topic]
     inputs = [(t_ns, SAMPLE, y) for t_ns, y in zip(samples.t_ns.tolist(),
                                                    samples.values.tolist(), strict=True)]
+    sample_times = set(samples.t_ns.tolist())
+    thetas = run.series[THETA].t_ns if THETA in run.series else np.array([], dtype=np.int64)
     for t_ns, text in run.events.get(TRANSITION_EVENT, ()):
         start, goal = text.split(" -> ", 1)
         if goal == "activating":
             inputs.append((t_ns, ACTIVATE, 0.0))
         elif start == "active":
-            inputs.append((t_ns, DEACTIVATE, 0.0))
+            # A sample stamped with the same time may have come just before or just after
+            # it; the recording tells which: taken first, it was answered, so two thetas
+            # (its answer and the hold) carry that time, else only the hold does.
+            before = t_ns in sample_times and np.count_nonzero(thetas == t_ns) < 2
+            inputs.append((t_ns, DEACTIVATE_FIRST if before else DEACTIVATE, 0.0))
     inputs.sort(key=lambda entry: entry[:2])
     return inputs
 
