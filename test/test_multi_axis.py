@@ -38,9 +38,18 @@ def _shipped(name: str) -> tuple[dict, dict]:
     return node_params(path, "controller"), node_params(path, "plant")
 
 
-@pytest.mark.parametrize("name", ["quadratic2_scheme2", "quadratic3_scheme1"])
-def test_the_shipped_multi_axis_runs_converge_and_stop_dithering(name):
-    controller, plant, thetas = _closed_loop(*_shipped(name))
+# the shipped files, and each with the other proposed scheme (its own gamma: scheme-1's
+# measure is |J'|, scheme-2's |xi| ~ a |J'| / 2)
+RUNS = [("quadratic2_scheme2", {}), ("quadratic3_scheme1", {}),
+        ("quadratic2_scheme2", {"scheme": "scheme1", "gamma": 10.0}),
+        ("quadratic3_scheme1", {"scheme": "scheme2", "gamma": 200.0})]
+
+
+@pytest.mark.parametrize(("name", "overrides"), RUNS,
+                         ids=["2-D scheme2", "3-D scheme1", "2-D scheme1", "3-D scheme2"])
+def test_the_multi_axis_runs_converge_and_stop_dithering(name, overrides):
+    controller_params, plant_params = _shipped(name)
+    controller, plant, thetas = _closed_loop({**controller_params, **overrides}, plant_params)
     star = plant.optimum(plant.duration)
     state = controller.state
     assert np.linalg.norm(state.theta_hat - star) < 0.01 * np.linalg.norm(star)
@@ -176,3 +185,35 @@ def test_one_axis_is_bit_identical_to_the_recordings_made_before_axes(bag):
     run_ = read_run(f"bags/{bag}.mcap")
     differences = replay(run_, controller_config(run_, None))
     assert all(d.largest == 0.0 for d in differences.values()), differences
+
+
+def test_a_moved_optimum_of_two_axes_is_found_again_after_settling():
+    """Settle / hold / seek again on the whole vector: settled, the drop after the map moves
+    by (0.2, 0.1) starts one new search, which settles at the new optimum."""
+    controller_params, plant_params = _shipped("quadratic2_scheme2")
+    controller_params.update(settle_amplitude=0.002, reseek_drop=0.005)
+    plant_params.update(shift_at=3000.0, shift=[0.2, 0.1], duration=6000.0, dt=0.2)
+    plant = PlantConfig.from_params(plant_params)
+    controller = make_controller(EscConfig.from_params(controller_params))
+    changes = []
+    run(controller, plant.build(), step_times(plant.dt, plant.duration),
+        lambda s: changes.append((s.t_ns / 1e9, s.signals.phase))
+        if not changes or changes[-1][1] != s.signals.phase else None)
+    assert [phase for _, phase in changes] == ["seeking", "settled", "seeking", "settled"]
+    assert 3000.0 < changes[2][0] < 3010.0  # the drop is seen within seconds
+    moved = np.array([0.7, -0.2])  # centre (0.5, -0.3) + shift, by hand
+    np.testing.assert_allclose(plant.optimum(6000.0), moved)
+    assert np.linalg.norm(controller.state.theta_hat - moved) < 0.01 * np.linalg.norm(moved)
+    assert np.all(controller.state.amplitude == 0.0)  # held: no dither while settled
+
+
+def test_a_two_axis_recording_is_plotted_per_axis_and_as_a_path(tmp_path):
+    from esc_ros.analysis.plot import plot_runs
+    from esc_ros.cli import main as cli
+
+    out = tmp_path / "axes.mcap"
+    assert cli(["simulate", "--params", str(shipped_file("quadratic2_scheme2")),
+                "--duration", "200", "--out", str(out)]) == 0
+    shown = plot_runs([read_run(out)], tmp_path / "axes.png")
+    assert shown == ["axis x1", "axis x2", "/y", "/controller/amplitude", "path"]
+    assert (tmp_path / "axes.png").stat().st_size > 10_000
