@@ -100,3 +100,46 @@ def test_a_checkpoint_that_cannot_be_written_is_logged_and_the_controller_runs_o
         assert controller.stop() == 0
     log = controller.output()
     assert "trying again in 0.2 s" in log and "Traceback" not in log
+
+
+def test_the_lockstep_plant_warns_every_response_timeout_while_it_waits(tmp_path, ros_env):
+    """README: the lockstep plant waits for a controller that went away, warning every
+    response_timeout s (and never hangs silently)."""
+    import os
+    import re
+    import time
+
+    import rclpy
+    from std_msgs.msg import Float64
+
+    from esc_ros.nodes.common import DATA_QOS
+
+    plant = NodeProcess("plant", ["-p", "response_timeout:=0.5", "-p", "start_delay:=0.2"],
+                        ros_env, tmp_path / "plant.log")
+    os.environ["ROS_DOMAIN_ID"] = ros_env["ROS_DOMAIN_ID"]
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("silent_controller", context=context)
+    ys = []
+    node.create_subscription(Float64, "/y", lambda m: ys.append(m.data), DATA_QOS)
+    theta = node.create_publisher(Float64, "/theta", DATA_QOS)  # there, but never answering
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    warning = re.compile(r"\[WARN\] \[(\d+\.\d+)\] \[plant\]: no theta for step 0 ")
+    try:
+        deadline = time.monotonic() + 30
+        while len(warning.findall(plant.output())) < 4 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        stamps = [float(t) for t in warning.findall(plant.output())]
+        assert len(stamps) >= 4 and len(ys) == 1, plant.output()
+        assert all(0.45 < b - a < 1.5 for a, b in zip(stamps, stamps[1:], strict=False))
+        theta.publish(Float64(data=0.0))  # answered: step 1 comes, the warnings stop
+        deadline = time.monotonic() + 10
+        while len(ys) < 2 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert len(ys) == 2
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        plant.stop()
