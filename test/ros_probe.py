@@ -1,7 +1,7 @@
-"""A test-side ROS participant in a private rclpy Context (as rclpy's own tests do).
+"""Test-side ROS participants, each in a private rclpy Context (as rclpy's own tests do).
 
-It publishes y and /clock, watches theta and /diagnostics, and calls a node's services and
-parameter service, so fault tests can drive a controller process from outside.
+``Probe`` publishes y and /clock, watches theta and /diagnostics, and calls a node's services
+and parameter service, so fault tests can drive a controller process from outside.
 """
 
 from __future__ import annotations
@@ -33,17 +33,50 @@ def parameter_value(value) -> ParameterValue:
     return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(value))
 
 
-class Probe:
-    def __init__(self, env: dict[str, str], controller: str = "/controller") -> None:
+class Participant:
+    """One rclpy node in a context of its own, on the test's domain, spun by the test."""
+
+    def __init__(self, env: dict[str, str], name: str) -> None:
         self._saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID",
                                                       "ROS_AUTOMATIC_DISCOVERY_RANGE")}
         os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node("fault_probe", context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+
+    def spin(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def wait_for(self, predicate, timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return False
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        for key, value in self._saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+class Probe(Participant):
+    """Plays the plant for a controller: publishes y and /clock, watches theta, theta_hat,
+    the phase and /diagnostics, and calls the controller's services."""
+
+    def __init__(self, env: dict[str, str], controller: str = "/controller") -> None:
+        super().__init__(env, "fault_probe")
         self.thetas: list[float] = []
         self.theta_hats: list[float] = []
         self.diagnostics: list[dict] = []
@@ -65,19 +98,6 @@ class Probe:
             entry["level"], entry["message"] = int.from_bytes(status.level, "little") \
                 if isinstance(status.level, bytes) else int(status.level), status.message
             self.diagnostics.append(entry)
-
-    def spin(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def wait_for(self, predicate, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return False
 
     def wait_connected(self, timeout: float = 30.0) -> None:
         assert self.wait_for(lambda: self.y.get_subscription_count() > 0, timeout)
@@ -130,13 +150,3 @@ class Probe:
     def lifecycle_state(self) -> str:
         return self._call(GetState, f"{self._controller}/get_state",
                           GetState.Request()).current_state.label
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        for key, value in self._saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value

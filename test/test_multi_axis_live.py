@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
-import time
 
 import pytest
-import rclpy
 from conftest import record_lockstep
-from rclpy.executors import SingleThreadedExecutor
+from ros_probe import Participant
 from std_msgs.msg import Float64, Float64MultiArray
 
 from esc_ros.analysis.replay import controller_config, replay
@@ -39,36 +36,18 @@ def test_two_axes_in_lockstep_are_recorded_replayed_and_verified(tmp_path, ros_e
     assert "per axis" in verify.stdout
 
 
-class _PlantDriver:
+class _PlantDriver(Participant):
     """Stands in for a controller: Float64MultiArray theta to the plant, y back."""
 
     def __init__(self, env: dict[str, str]) -> None:
-        os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("plant_driver", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__(env, "plant_driver")
         self.ys: list[float] = []
         self.theta = self.node.create_publisher(Float64MultiArray, "/theta", DATA_QOS)
         self.node.create_subscription(Float64, "/y", lambda m: self.ys.append(m.data),
                                       DATA_QOS)
 
-    def wait_for(self, predicate, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return False
-
     def send(self, values) -> None:
         self.theta.publish(Float64MultiArray(data=[float(v) for v in values]))
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 def test_the_plant_refuses_a_theta_of_the_wrong_length_or_not_finite(tmp_path, ros_env):

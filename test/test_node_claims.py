@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
-from ros_probe import Probe
+from ros_probe import Participant, Probe
+from std_msgs.msg import Float64
 from test_faults import FAST
 
 from esc_ros.core import EscConfig, make_controller
 from esc_ros.core.checkpoint import save_checkpoint
 from esc_ros.launcher.processes import NodeProcess
+from esc_ros.nodes.common import DATA_QOS
 
 J = lambda theta: 1.0 + 4.0 * theta - theta * theta  # noqa: E731  (maximum at 2)
 DIAGNOSTIC_KEYS = {"scheme", "theta_hat", "theta", "amplitude", "samples_received",
@@ -28,13 +31,18 @@ def _drive(probe: Probe, samples: int) -> None:
         assert probe.wait_for(lambda n=count: len(probe.thetas) > n, 10.0)
 
 
-def test_reset_read_only_goal_diagnostics_and_the_checkpoint_at_shutdown(tmp_path, ros_env):
-    state = tmp_path / "state.json"
+def _lockstep_controller(tmp_path, ros_env, state, interval: float):
+    """A controller on sim time with a state file, and the probe that plays its plant."""
     controller = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}",
-                                            "-p", "checkpoint_interval:=1000.0",
+                                            "-p", f"checkpoint_interval:={interval}",
                                             "-p", "use_sim_time:=true"],
                              ros_env, tmp_path / "c.log")
-    probe = Probe(ros_env)
+    return controller, Probe(ros_env)
+
+
+def test_reset_read_only_goal_diagnostics_and_the_checkpoint_at_shutdown(tmp_path, ros_env):
+    state = tmp_path / "state.json"
+    controller, probe = _lockstep_controller(tmp_path, ros_env, state, 1000.0)
     try:
         probe.wait_connected()
         _drive(probe, 200)
@@ -85,11 +93,7 @@ def test_a_checkpoint_that_cannot_be_written_is_logged_and_the_controller_runs_o
     blocker = tmp_path / "not_a_folder"
     blocker.write_text("a file where the state file's folder should be")
     state = blocker / "state.json"
-    controller = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}",
-                                            "-p", "checkpoint_interval:=0.2",
-                                            "-p", "use_sim_time:=true"],
-                             ros_env, tmp_path / "c.log")
-    probe = Probe(ros_env)
+    controller, probe = _lockstep_controller(tmp_path, ros_env, state, 0.2)
     try:
         probe.wait_connected()
         _drive(probe, 20)
@@ -105,41 +109,20 @@ def test_a_checkpoint_that_cannot_be_written_is_logged_and_the_controller_runs_o
 def test_the_lockstep_plant_warns_every_response_timeout_while_it_waits(tmp_path, ros_env):
     """README: the lockstep plant waits for a controller that went away, warning every
     response_timeout s (and never hangs silently)."""
-    import os
-    import re
-    import time
-
-    import rclpy
-    from std_msgs.msg import Float64
-
-    from esc_ros.nodes.common import DATA_QOS
-
     plant = NodeProcess("plant", ["-p", "response_timeout:=0.5", "-p", "start_delay:=0.2"],
                         ros_env, tmp_path / "plant.log")
-    os.environ["ROS_DOMAIN_ID"] = ros_env["ROS_DOMAIN_ID"]
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("silent_controller", context=context)
+    silent = Participant(ros_env, "silent_controller")
     ys = []
-    node.create_subscription(Float64, "/y", lambda m: ys.append(m.data), DATA_QOS)
-    theta = node.create_publisher(Float64, "/theta", DATA_QOS)  # there, but never answering
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
+    silent.node.create_subscription(Float64, "/y", lambda m: ys.append(m.data), DATA_QOS)
+    theta = silent.node.create_publisher(Float64, "/theta", DATA_QOS)  # there, never answering
     warning = re.compile(r"\[WARN\] \[(\d+\.\d+)\] \[plant\]: no theta for step 0 ")
     try:
-        deadline = time.monotonic() + 30
-        while len(warning.findall(plant.output())) < 4 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
+        silent.wait_for(lambda: len(warning.findall(plant.output())) >= 4)
         stamps = [float(t) for t in warning.findall(plant.output())]
         assert len(stamps) >= 4 and len(ys) == 1, plant.output()
         assert all(0.45 < b - a < 1.5 for a, b in zip(stamps, stamps[1:], strict=False))
         theta.publish(Float64(data=0.0))  # answered: step 1 comes, the warnings stop
-        deadline = time.monotonic() + 10
-        while len(ys) < 2 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        assert len(ys) == 2
+        assert silent.wait_for(lambda: len(ys) == 2, 10)
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        silent.close()
         plant.stop()

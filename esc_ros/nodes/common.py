@@ -36,7 +36,6 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from esc_ros.core.axes import number_text  # noqa: F401 (the nodes format values with it)
 from esc_ros.core.parameters import ConfigError, Parameter
 from esc_ros.params import closest_name, command_line_overrides
 from esc_ros.topics import DATA_QOS_SETTINGS, axis_label

@@ -47,6 +47,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from esc_ros.core import ConfigError, EscConfig, SampleRejected, make_controller
+from esc_ros.core.axes import number_text
 from esc_ros.core.base import EscController
 from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from esc_ros.core.parameters import (
@@ -65,7 +66,6 @@ from esc_ros.nodes.common import (
     axis_array_message,
     declare_table,
     log_final,
-    number_text,
     refuse_undeclared_overrides,
     run_node,
     set_data,

@@ -39,7 +39,8 @@ from rclpy.clock import ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from esc_ros.core import ConfigError
-from esc_ros.nodes.common import DATA_QOS, NodeStartupError, number_text, run_node
+from esc_ros.core.axes import number_text
+from esc_ros.nodes.common import DATA_QOS, NodeStartupError, run_node
 from esc_ros.nodes.controller import ControllerBehaviour
 
 SUCCESS, FAILURE, ERROR = (TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE,
