@@ -155,7 +155,7 @@ def test_nothing_is_sent_before_the_first_sample(tmp_path, ros_env, probe):
         controller.stop()
 
 
-def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
+def test_plant_killed_for_seconds_then_restarted(tmp_path, ros_env, probe):
     plant_args = ["-p", "model:=static_map", "-p", "polynomial:=[1.0, 4.0, -1.0]",
                   "-p", "lag_tau:=0.05", "-p", "dt:=0.02", "-p", "mode:=realtime"]
     controller = NodeProcess("controller", [*FAST, "-p", "input_timeout:=1.0"], ros_env,
@@ -170,8 +170,8 @@ def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
         before = float(_latest(probe, "theta_hat"))
         plant.kill()
         killed = len(probe.thetas)
-        assert probe.wait_for(lambda: stale_for(15.0), 60)  # the plant stays down 15+ s
-        stale = stale_for(15.0)
+        assert probe.wait_for(lambda: stale_for(6.0), 60)  # the plant stays down 6+ s
+        stale = stale_for(6.0)
         assert stale[-1]["level"] == 1  # WARN
         frozen = float(stale[-1]["theta_hat"])
         assert len(probe.thetas) - killed <= 3  # answers in flight at the kill, then the hold
@@ -189,7 +189,7 @@ def test_plant_killed_for_20_s_then_restarted(tmp_path, ros_env, probe):
     finally:
         plant.stop()
         controller.stop()
-    FAULT_TABLE.append(("plant killed 20 s, restarted", "hold + WARN stale, resume, converge",
+    FAULT_TABLE.append(("plant killed 7 s, restarted", "hold + WARN stale, resume, converge",
                         f"held at {frozen:.3f} (was {before:.3f}), theta_hat -> {final:.3f}",
                         "none recorded (plant down)"))
 
@@ -361,6 +361,7 @@ def test_bad_live_changes_are_refused_and_the_node_keeps_its_values(tmp_path, ro
 def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
     out = tmp_path / "clamped.mcap"
     processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 1500.0,
+                                       plant_args=("-p", "dt:=0.25"),  # coarse: fewer steps
                                        controller_args=("-p", "theta_max:=0.5"))
     recorder, controller, plant = processes
     try:

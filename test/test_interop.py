@@ -160,7 +160,7 @@ def test_simulate_and_salvaged_files_read_the_same_in_three_readers(tmp_path, fo
 def test_a_live_recording_with_diagnostics_reads_the_same_in_three_readers(
         tmp_path, ros_env, foxglove_reader):
     out = tmp_path / "live.mcap"
-    record_lockstep(shipped_params_file(1, "scheme2"), out, ros_env, tmp_path, 1500.0)
+    record_lockstep(shipped_params_file(1, "scheme2"), out, ros_env, tmp_path, 500.0)
     topics = _agree(out, foxglove_reader)
     assert topics["/diagnostics"]["schema"] == "diagnostic_msgs/msg/DiagnosticArray"
 

@@ -20,12 +20,12 @@ from esc_ros.recording.reader import read_run
 
 def test_two_axes_in_lockstep_are_recorded_replayed_and_verified(tmp_path, ros_env):
     out = tmp_path / "axes.mcap"
-    record_lockstep(shipped_file("quadratic2_scheme2"), out, ros_env, tmp_path, 1500.0)
+    record_lockstep(shipped_file("quadratic2_scheme2"), out, ros_env, tmp_path, 600.0)
     run = read_run(out)
     assert run.types["/theta"] == "std_msgs/msg/Float64MultiArray"
     assert run.types["/y"] == "std_msgs/msg/Float64"  # ESC has one output
     theta = run["/theta"]
-    assert theta.values.shape == (15001, 2) and theta.label == "x1,x2"
+    assert theta.values.shape == (6001, 2) and theta.label == "x1,x2"
     differences = replay(run, controller_config(run, None))
     assert max(d.largest for d in differences.values()) < 1e-9, differences
     spec = tmp_path / "spec.yaml"

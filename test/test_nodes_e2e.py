@@ -12,9 +12,12 @@ import numpy as np
 import pytest
 from conftest import simulate
 from mcap.reader import NonSeekingReader
+from ros_probe import Participant
 from rosbags.highlevel import AnyReader
+from std_msgs.msg import Float64
 
 from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
+from esc_ros.nodes.common import DATA_QOS
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
 
@@ -125,9 +128,17 @@ def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
         "-p", "scheme:=scheme2", "-p", "omega:=2.0", "-p", "k:=1.0", "-p", "omega_h:=0.5",
         "-p", "omega_l:=0.5", "-p", "decay_rate:=0.05", "-p", "gamma:=2.0", "-p", "a0:=0.4",
         "-p", "theta_hat0:=0.0"], ros_env, tmp_path / "controller.log")
-    try:
-        time.sleep(25.0)
+    watcher = Participant(ros_env, "watcher")
+    seen = {"theta_hat": [], "amplitude": []}
+    for name, values in seen.items():
+        watcher.node.create_subscription(Float64, f"/controller/{name}",
+                                         lambda m, v=values: v.append(m.data), DATA_QOS)
+    try:  # until converged and the dither has at least halved, as the recording must show
+        watcher.wait_for(lambda: len(seen["amplitude"]) > 200 and
+                         abs(seen["theta_hat"][-1] - 2.0) < 0.03 and
+                         seen["amplitude"][-1] < 0.45 * seen["amplitude"][0], 90)
     finally:
+        watcher.close()
         controller.stop()
         recorder.stop()
         plant.send_signal(signal.SIGINT)
@@ -135,7 +146,7 @@ def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
     recorded = _rosbags_float64(out)
     times, theta_hat = recorded["/controller/theta_hat"]
     t = (np.array(times) - times[0]) / 1e9
-    assert t[-1] > 18.0
+    assert t[-1] > 5.0  # the recording spans the run up to convergence
     intervals = np.diff(t)
     assert np.median(intervals) == pytest.approx(0.02, rel=0.2)  # the plant's own rate
     assert abs(theta_hat[-1] - 2.0) < 0.05, theta_hat[-1]

@@ -47,6 +47,7 @@ from esc_ros.recording.reader import METADATA_NAME
 from esc_ros.recording.schemas import (
     CLOCK,
     DIAGNOSTIC_ARRAY,
+    FLOAT64,
     STRING,
     TRANSITION_EVENT,
     decode_clock,
@@ -128,7 +129,7 @@ class RecorderNode(Node):
         self._clock_topic = self.resolve_topic_name("/clock")
         self._types: dict[str, str] = {}
         self._recorded: list[tuple[str, object]] = []
-        self._undiscovered: dict[str, str] = {}  # topic: entry name, until a publisher shows
+        self._guessed: dict[str, str] = {}  # topic: entry name, subscribed as Float64 by guess
         for entry in values["topics"]:
             self._subscribe(entry)
         self._config_sources = [
@@ -153,15 +154,16 @@ class RecorderNode(Node):
         )
 
     def _subscribe(self, entry: str) -> None:
-        """Subscribe now when the type is known (given, or one of ours with a fixed type);
-        otherwise once a publisher shows the type (theta is Float64 for one axis and
-        Float64MultiArray for several; a user's plant may publish y as it likes)."""
+        """Subscribe with the given type, else with the one our topics have (a fixed type, or
+        Float64 for the rest), so nothing is missed while the graph forms; ``_discover``
+        replaces a guessed Float64 by what the publisher offers (theta is Float64MultiArray
+        with several axes; a user's plant may publish y as it likes)."""
         name, _, type_name = entry.partition(":")
         topic = self.resolve_topic_name(name)
-        type_name = type_name or KNOWN_TYPES.get(name)
-        if type_name is None:
-            self._undiscovered[topic] = name
-            return
+        if not type_name:
+            type_name = KNOWN_TYPES.get(name, FLOAT64)
+            if name not in KNOWN_TYPES:
+                self._guessed[topic] = name
         try:
             message_class = _message_class(type_name)
         except (ValueError, ImportError, AttributeError):
@@ -176,19 +178,24 @@ class RecorderNode(Node):
         )
 
     def _discover(self) -> None:
-        """Subscribe each waiting topic with the type its first publisher offers."""
-        offered = dict(self.get_topic_names_and_types())
-        for topic, name in list(self._undiscovered.items()):
-            if topic not in offered:
+        """A topic subscribed as Float64 by guess whose publisher offers another type is
+        subscribed again with that type (before any of its messages could match)."""
+        for topic, name in list(self._guessed.items()):
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
                 continue
-            del self._undiscovered[topic]
-            type_name = offered[topic][0]
+            del self._guessed[topic]
+            type_name = publishers[0].topic_type
+            if type_name == FLOAT64:
+                continue
             try:
                 _message_class(type_name)
             except (ValueError, ImportError, AttributeError):
                 self.get_logger().warning(f"{topic}: type {type_name} is not installed here; "
                                           "not recorded")
                 continue
+            index = next(i for i, (t, _) in enumerate(self._recorded) if t == topic)
+            self.destroy_subscription(self._recorded.pop(index)[1])
             self._subscribe(f"{name}:{type_name}")
 
     def spin(self, stop_requested: Callable[[], bool]) -> None:
@@ -259,7 +266,7 @@ class RecorderNode(Node):
         if now < self._next_match_check:
             return
         self._next_match_check = now + MATCH_CHECK_S
-        if self._undiscovered:
+        if self._guessed:
             self._discover()
         for topic, subscription in self._recorded:
             if topic not in self._matched and subscription.get_publisher_count() > 0:
