@@ -11,6 +11,7 @@ import re
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,7 +25,8 @@ from esc_ros.launcher.processes import NodeProcess, lifecycle, start_lockstep_se
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
 
-REFERENCE_BAG = "bags/example1_scheme2.mcap"  # the plain controller, same params, dt 1 s
+# the plain controller, same params, dt 1 s
+REFERENCE_BAG = Path(__file__).resolve().parents[1] / "bags" / "example1_scheme2.mcap"
 
 
 @pytest.fixture

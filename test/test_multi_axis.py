@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +22,8 @@ from esc_ros.params import node_params, shipped_file
 from esc_ros.recording.reader import read_run
 from esc_ros.simulation import run, step_times
 from plant_sim.config import PlantConfig
+
+BAGS = Path(__file__).resolve().parents[1] / "bags"
 
 
 def _closed_loop(controller_params: dict, plant_params: dict, every: int = 10):
@@ -182,7 +185,7 @@ def test_a_vector_checkpoint_round_trip_is_exact(tmp_path):
 
 @pytest.mark.parametrize("bag", ["example1_scheme1", "example1_scheme2", "example1_tan"])
 def test_one_axis_is_bit_identical_to_the_recordings_made_before_axes(bag):
-    run_ = read_run(f"bags/{bag}.mcap")
+    run_ = read_run(BAGS / f"{bag}.mcap")
     differences = replay(run_, controller_config(run_, None))
     assert all(d.largest == 0.0 for d in differences.values()), differences
 
