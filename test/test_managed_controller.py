@@ -49,6 +49,10 @@ def test_unconfigured_takes_any_parameter_and_configure_checks_them(tmp_path, ro
     try:
         assert probe.lifecycle_state() == "unconfigured"
         assert probe.node.count_subscribers("/y") == 0  # nothing but the lifecycle interface
+        for _ in range(10):  # y flows, nothing answers
+            probe.publish_y(1.0)
+            probe.spin(0.02)
+        assert probe.thetas == [] and probe.theta_hats == []
         assert not probe.change_state("configure")
         assert probe.lifecycle_state() == "unconfigured"
         assert "configure failed: parameter 'k'" in controller.output()
