@@ -126,3 +126,80 @@ def test_the_lockstep_plant_warns_every_response_timeout_while_it_waits(tmp_path
     finally:
         silent.close()
         plant.stop()
+
+
+def test_the_relay_delays_both_ways_in_order(tmp_path, ros_env):
+    """README: the relay delays messages both ways (and, at loss 0, drops none)."""
+    import time
+
+    relay = NodeProcess("relay", ["-p", "delay:=0.3"], ros_env, tmp_path / "relay.log")
+    ends = Participant(ros_env, "link_ends")
+    arrivals = {"/y": [], "/upstream/theta": []}
+    for topic, received in arrivals.items():
+        ends.node.create_subscription(
+            Float64, topic, lambda m, r=received: r.append((time.monotonic(), m.data)),
+            DATA_QOS)
+    senders = {"/upstream/y": "/y", "/theta": "/upstream/theta"}
+    publishers = {source: ends.node.create_publisher(Float64, source, DATA_QOS)
+                  for source in senders}
+    sent = {source: [] for source in senders}
+    try:
+        assert ends.wait_for(lambda: all(p.get_subscription_count() for p in
+                                         publishers.values()) and
+                             all(ends.node.count_publishers(t) for t in arrivals))
+        ends.spin(0.3)
+        for k in range(10):
+            for source, publisher in publishers.items():
+                sent[source].append(time.monotonic())
+                publisher.publish(Float64(data=float(k)))
+            ends.spin(0.05)
+        assert ends.wait_for(lambda: all(len(r) == 10 for r in arrivals.values()), 10)
+    finally:
+        ends.close()
+        relay.stop()
+    for source, target in senders.items():
+        times, values = zip(*arrivals[target], strict=True)
+        assert list(values) == [float(k) for k in range(10)]  # in order, none lost
+        delays = [arrived - left for arrived, left in zip(times, sent[source], strict=True)]
+        assert all(0.29 < d < 0.6 for d in delays), (target, delays)
+    assert ("relay counts: upstream/y forwarded 10 dropped 0, theta forwarded 10 dropped 0"
+            in relay.output())
+
+
+def test_replay_publish_at_a_rate_keeps_the_recorded_timing_scaled(tmp_path, ros_env):
+    """README: ``esc_ros replay --publish --rate R`` plays y (and /clock) at the recorded
+    times, R times as fast."""
+    import subprocess
+    import sys
+    import time
+
+    from rosgraph_msgs.msg import Clock
+
+    from esc_ros.cli import main as cli
+    from esc_ros.recording.reader import read_run
+
+    recording = tmp_path / "short.mcap"
+    assert cli(["simulate", "--duration", "4", "--out", str(recording)]) == 0
+    recorded = read_run(recording)["/y"]
+    ends = Participant(ros_env, "replay_listener")
+    ys, clocks = [], []
+    ends.node.create_subscription(Float64, "/y", lambda m: ys.append((time.monotonic(),
+                                                                       m.data)), DATA_QOS)
+    ends.node.create_subscription(
+        Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec),
+        DATA_QOS)
+    ends.node.create_publisher(Float64, "/theta", DATA_QOS)  # a controller is there
+    player = subprocess.Popen([sys.executable, "-m", "esc_ros.cli", "replay", str(recording),
+                               "--publish", "--rate", "4"], env=ros_env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert ends.wait_for(lambda: len(ys) == len(recorded.values), 60)
+        output, _ = player.communicate(timeout=30)
+    finally:
+        player.kill()
+        ends.close()
+    assert player.returncode == 0, output
+    assert [y for _, y in ys] == recorded.values.tolist()
+    assert clocks == recorded.t_ns.tolist()  # the recorded times on /clock
+    span = ys[-1][0] - ys[0][0]
+    assert 0.8 < span < 1.6, span  # 4 s recorded, played 4x as fast
