@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from ros_probe import Participant, Probe
 from std_msgs.msg import Float64
 from test_faults import FAST
@@ -32,10 +34,12 @@ def _drive(probe: Probe, samples: int) -> None:
 
 
 def _lockstep_controller(tmp_path, ros_env, state, interval: float):
-    """A controller on sim time with a state file, and the probe that plays its plant."""
+    """A controller on sim time with a state file, and the probe that plays its plant; its
+    input timeout is long, so slow service calls between samples never make it hold."""
     controller = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}",
                                             "-p", f"checkpoint_interval:={interval}",
-                                            "-p", "use_sim_time:=true"],
+                                            "-p", "use_sim_time:=true",
+                                            "-p", "input_timeout:=120.0"],
                              ros_env, tmp_path / "c.log")
     return controller, Probe(ros_env)
 
@@ -203,3 +207,33 @@ def test_replay_publish_at_a_rate_keeps_the_recorded_timing_scaled(tmp_path, ros
     assert clocks == recorded.t_ns.tolist()  # the recorded times on /clock
     span = ys[-1][0] - ys[0][0]
     assert 0.8 < span < 1.6, span  # 4 s recorded, played 4x as fast
+
+
+def test_diagnostics_come_about_once_a_second_with_the_level_of_the_state(tmp_path, ros_env):
+    """README: /diagnostics about once a second, OK while it runs, WARN while it waits for
+    the first y or is disabled."""
+    import time
+
+    controller = NodeProcess("controller", [*FAST, "-p", "input_timeout:=60.0"], ros_env,
+                             tmp_path / "c.log")
+    probe = Probe(ros_env)
+    arrivals = []
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                   lambda _m: arrivals.append(time.monotonic()), 10)
+    try:
+        assert probe.wait_for(lambda: len(arrivals) >= 4, 30)
+        spacing = np.diff(arrivals)
+        assert np.all((spacing > 0.7) & (spacing < 1.5)), spacing
+        assert (probe.diagnostics[-1]["level"], probe.diagnostics[-1]["message"]) == \
+            (1, "waiting for the first y")  # WARN
+        for _ in range(20):
+            probe.publish_y(J(probe.thetas[-1] if probe.thetas else 0.0))
+            probe.spin(0.02)
+        assert probe.wait_for(lambda: probe.diagnostics[-1]["level"] == 0, 10)  # OK
+        assert probe.diagnostics[-1]["message"] in ("seeking", "converged")
+        assert probe.enable(False).success
+        assert probe.wait_for(lambda: probe.diagnostics[-1]["message"].startswith("disabled"))
+        assert probe.diagnostics[-1]["level"] == 1
+    finally:
+        probe.close()
+        controller.stop()

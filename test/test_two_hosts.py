@@ -7,6 +7,7 @@ discovery is limited to the two peers (LOCALHOST range + ROS_STATIC_PEERS).
 from __future__ import annotations
 
 import subprocess
+import sys
 import uuid
 
 import pytest
@@ -69,4 +70,19 @@ def test_a_set_up_that_fails_part_way_is_an_error_not_a_skip(tmp_path, monkeypat
     with pytest.raises(twohosts.NamespaceSetupError, match="ip link add"):
         with veth_hosts(prefix):
             pass
+    assert prefix not in _namespaces()
+
+
+def test_the_two_hosts_command_runs_records_and_cleans_up(tmp_path):
+    """``esc_ros two-hosts`` as a user types it: exit 0, the recording holds one message per
+    step, and no namespace of its prefix is left."""
+    prefix = f"c{uuid.uuid4().hex[:6]}"
+    _namespaces_or_skip(prefix)
+    out = tmp_path / "cmd.mcap"
+    result = subprocess.run([sys.executable, "-m", "esc_ros.cli", "two-hosts", "--duration",
+                             "200", "--out", str(out), "--prefix", prefix],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "2001 steps" in result.stdout and "(expected 2001 each)" in result.stdout
+    assert read_run(out).counts["/y"] == 2001
     assert prefix not in _namespaces()
