@@ -29,6 +29,10 @@ from esc_ros.recording.reader import read_run
 REFERENCE_BAG = Path(__file__).resolve().parents[1] / "bags" / "example1_scheme2.mcap"
 
 
+# logged once the node is built, just before it spins: a request sent earlier could wait
+READY = "unconfigured; configure, then activate"
+
+
 @pytest.fixture
 def probe(ros_env):
     probe = Probe(ros_env)
@@ -47,6 +51,7 @@ def test_unconfigured_takes_any_parameter_and_configure_checks_them(tmp_path, ro
     controller = NodeProcess("managed_controller", [*FAST, "-p", "k:=0.0"], ros_env,
                              tmp_path / "c.log")
     try:
+        controller.wait_for_output(READY)
         assert probe.lifecycle_state() == "unconfigured"
         assert probe.node.count_subscribers("/y") == 0  # nothing but the lifecycle interface
         for _ in range(10):  # y flows, nothing answers
@@ -84,6 +89,7 @@ def test_deactivate_holds_theta_hat_and_activate_resumes_bumplessly(tmp_path, ro
     arguments = [*FAST, "-p", f"state_file:={state_file}"]
     controller = NodeProcess("managed_controller", arguments, ros_env, tmp_path / "c.log")
     try:
+        controller.wait_for_output(READY)
         assert probe.change_state("configure")
         probe.wait_connected()
         probe.publish_y(objective(0.0))
@@ -128,6 +134,7 @@ def test_deactivate_holds_theta_hat_and_activate_resumes_bumplessly(tmp_path, ro
         controller.stop()
     again = NodeProcess("managed_controller", arguments, ros_env, tmp_path / "again.log")
     try:
+        again.wait_for_output(READY)
         assert probe.change_state("configure")
         again.wait_for_output("restored")
         assert float(_log_value(again.output(), "restored", "theta_hat")) == \

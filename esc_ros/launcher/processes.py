@@ -131,6 +131,7 @@ def start_lockstep_session(
     try:
         if managed:
             recorder.wait_for_output("recording ", timeout=60.0)
+            controller.wait_for_output("unconfigured; configure", timeout=60.0)
             lifecycle(f"{prefix}/controller", ["configure", "activate"], env,
                       wrapper=controller_wrapper)
         recorder.wait_for_output(f"matched {prefix}/theta\n",
