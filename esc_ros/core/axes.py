@@ -102,8 +102,6 @@ class ScalarOps:
     """One axis: Python floats and the math module (the arithmetic of the scalar schemes)."""
 
     sin = staticmethod(math.sin)
-    cos = staticmethod(math.cos)
-    exp = staticmethod(math.exp)
 
     @staticmethod
     def clip(x: float, low: float, high: float) -> float:
@@ -147,8 +145,6 @@ class VectorOps:
     """Several axes: numpy arrays, element by element."""
 
     sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
-    exp = staticmethod(np.exp)
     clip = staticmethod(np.clip)
     where = staticmethod(np.where)
 
