@@ -11,11 +11,11 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["esc_ros", "esc_ros.*", "plant_sim", "plant_sim.*"]),
-    package_data={PACKAGE: ["config/*.yaml"]},
+    package_data={PACKAGE: ["config/*.yaml", "config/*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("esc_ros/config/*.yaml")),
+        (f"share/{PACKAGE}/config", glob("esc_ros/config/*.yaml") + glob("esc_ros/config/*.xml")),
     ],
     python_requires=">=3.10",
     install_requires=["numpy", "scipy", "filterpy", "mcap", "mcap-ros2-support", "pyyaml",

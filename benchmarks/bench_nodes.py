@@ -1,11 +1,13 @@
 """Node benchmark: lockstep steps/s against a raw rclpy ping-pong measured in the same run,
-with and without the recorder, and against the lockstep floor (our topics, no computation;
-see pingpong.py), which shows how much of the gap the topic contract itself costs; the wall
-time of the full 10 000 s Example-1 demo; and the peak memory (VmHWM) of each process for a
-short and a long run, which must not grow with length.
+with and without the recorder, and against the lockstep floors (each message budget of a step
+with no computation; see pingpong.py), which show how much of the gap a topic contract itself
+costs; the wall time of the full 10 000 s Example-1 demo (``esc_ros demo``, verification
+included) and the fixed cost of a session (start to file closed for a run of a few steps);
+and the peak memory (VmHWM) of each process for a short and a long run, which must not grow
+with length.
 
-Prints figures, asserts nothing. Goals: lockstep >= 0.8x ping-pong, >= 0.7x with the
-recorder, full Example-1 with recording under 60 s.
+Prints figures, asserts nothing. Goals: lockstep >= 0.8x ping-pong, >= 0.45x with the
+recorder, the full demo in <= 35 s, the fixed cost <= 3 s.
 """
 
 from __future__ import annotations
@@ -18,7 +20,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from esc_ros.launcher.processes import NodeProcess, local_ros_environment, start_lockstep_session
+from esc_ros.launcher.processes import (
+    NodeProcess,
+    end_lockstep_session,
+    local_ros_environment,
+    start_lockstep_session,
+)
 from esc_ros.params import shipped_params_file
 
 HERE = Path(__file__).resolve().parent
@@ -33,12 +40,15 @@ def peak_rss_mb(pid: int) -> float:
     return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
 
 
-def round_trips(env: dict[str, str], floor: bool = False, count: int = 10000,
+def round_trips(env: dict[str, str], contract: str | None = None, count: int = 10000,
                 repeats: int = 3, recorder_out: Path | None = None) -> float:
-    """Best of ``repeats`` runs of the raw ping-pong, or of the lockstep floor (``floor``),
-    optionally recorded by our recorder: a ceiling, so noise must not lower it."""
+    """Best of ``repeats`` runs of the raw ping-pong, or of the lockstep floor of a message
+    ``contract`` (pingpong.py), optionally recorded by our recorder: a ceiling, so noise must
+    not lower it."""
+    floor = contract is not None
     server_role, client_role = ("floor_controller", "floor_plant") if floor else ("echo", "ping")
-    server = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), server_role], env=env)
+    server = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), server_role,
+                               *([contract] if floor else [])], env=env)
     recorder = None
     if recorder_out is not None:
         recorder = NodeProcess("recorder", ["-p", f"output:={recorder_out}", "-p",
@@ -50,8 +60,8 @@ def round_trips(env: dict[str, str], floor: bool = False, count: int = 10000,
     try:
         for _ in range(repeats):
             out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), client_role,
-                                  str(count), subscribers], env=env, capture_output=True,
-                                 text=True, timeout=300).stdout
+                                  str(count), subscribers, *([contract] if floor else [])],
+                                 env=env, capture_output=True, text=True, timeout=300).stdout
             rates.append(float(out.split()[0]))
     finally:
         server.terminate()
@@ -79,18 +89,24 @@ def recorded_session(env, logs: Path, duration: float) -> tuple[float, float, di
     """(steps/s, wall s from start to file closed, peak MB per process)."""
     started = time.monotonic()
     processes = start_lockstep_session(PARAMS, logs / "run.mcap", env, logs, duration)
-    recorder, controller, plant = processes
+    plant = processes[2]
     peaks = {p.node: 0.0 for p in processes}
     while plant.running():
         for p in processes:
             peaks[p.node] = max(peaks[p.node], peak_rss_mb(p.pid))
-        time.sleep(0.5)
-    controller.stop()
-    recorder.wait(60)
-    wall = time.monotonic() - started
-    for p in processes:
-        p.stop()
-    return _steps_per_s(plant), wall, peaks
+        time.sleep(0.1)
+    end_lockstep_session(processes)
+    return _steps_per_s(plant), time.monotonic() - started, peaks
+
+
+def demo_wall(env, logs: Path) -> float:
+    """Wall seconds of the whole ``esc_ros demo`` command (Example-1, 100 001 steps): start,
+    run, stop, read the recording back and check it."""
+    started = time.monotonic()
+    subprocess.run([sys.executable, "-m", "esc_ros.cli", "demo", "--out",
+                    str(logs / "demo.mcap"), "--overwrite"], env=env, check=True,
+                   capture_output=True, timeout=1800)
+    return time.monotonic() - started
 
 
 REALTIME = re.compile(r"timer jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms; y->theta latency "
@@ -135,22 +151,35 @@ def collect() -> list[tuple[str, str, str, str]]:
         baseline = round_trips(env)
         rows.append(("raw rclpy ping-pong, 2 processes (baseline)",
                      f"{baseline:.0f} round trips/s", "1.00x", ""))
-        floor = round_trips(env, floor=True)
-        rows.append(("lockstep floor: our topics, no computation (see pingpong.py)",
-                     f"{floor:.0f} steps/s", f"{floor / baseline:.2f}x", ""))
+        floors = {}
+        for contract, what in (("topics", "one topic per signal, plant/u (8 messages a step)"),
+                               ("state_u", "controller/state, plant/u (5)"),
+                               ("state", "controller/state (4; the default)")):
+            floors[contract] = round_trips(env, contract)
+            rows.append((f"lockstep floor: {what}", f"{floors[contract]:.0f} steps/s",
+                         f"{floors[contract] / baseline:.2f}x", ""))
+        floor = floors["state"]
         pair = lockstep_pair(env, logs, 2000.0)
         rows.append(("lockstep plant + controller", f"{pair:.0f} steps/s",
                      f"{pair / baseline:.2f}x ({pair / floor:.2f}x floor)", ">= 0.8x"))
-        recorded_floor = round_trips(env, floor=True, recorder_out=logs / "floor.mcap")
-        rows.append(("lockstep floor + our recorder", f"{recorded_floor:.0f} steps/s",
+        recorded_floor = round_trips(env, "state", recorder_out=logs / "floor.mcap")
+        rows.append(("lockstep floor (default) + our recorder", f"{recorded_floor:.0f} steps/s",
                      f"{recorded_floor / baseline:.2f}x", ""))
         short_rate, _, short_peaks = recorded_session(env, logs / "short", 1000.0)
         rows.append(("lockstep + recorder", f"{short_rate:.0f} steps/s",
                      f"{short_rate / baseline:.2f}x ({short_rate / recorded_floor:.2f}x "
-                     "floor + recorder)", ">= 0.7x"))
-        rate, wall, peaks = recorded_session(env, logs / "full", 10000.0)
-        rows.append(("full Example-1 demo, 10 000 s, recorded", f"{wall:.1f} s wall "
-                     f"({rate:.0f} steps/s)", f"{rate / baseline:.2f}x", "< 60 s"))
+                     "floor + recorder)", ">= 0.45x"))
+        fixed = sorted(recorded_session(env, logs / f"fixed{i}", 1.0)[1] for i in range(5))
+        rows.append(("fixed cost: recorded session of 11 steps, start to file closed",
+                     f"median {fixed[2]:.2f} s (min {fixed[0]:.2f}, max {fixed[-1]:.2f})", "",
+                     "<= 3 s"))
+        _rate, _wall, peaks = recorded_session(env, logs / "full", 10000.0)
+        wall = demo_wall(env, logs)
+        steps = 100_001
+        rows.append(("full Example-1 demo (esc_ros demo), 100 001 steps, recorded and checked",
+                     f"{wall:.1f} s wall ({steps / wall:.0f} steps/s overall)",
+                     f"{steps / wall / baseline:.2f}x; at the floor + recorder: "
+                     f"{steps / recorded_floor + fixed[2]:.1f} s", "<= 35 s"))
         for node in ("plant", "controller", "recorder"):
             rows.append((f"peak RSS {node}, 1 000 s vs 10 000 s run",
                          f"{short_peaks[node]:.1f} MB vs {peaks[node]:.1f} MB", "", "flat"))

@@ -3,13 +3,16 @@
 ``pingpong.py echo`` answers every /ping with a /pong; ``pingpong.py ping N`` sends N pings,
 one at a time, and prints round trips per second.
 
-``pingpong.py floor_controller`` and ``pingpong.py floor_plant N [S]`` run the lockstep message
-pattern of our nodes with no computation: the plant publishes ``/clock``, ``y`` and
-``plant/u``; the controller, on sim time, reads its clock on each ``y``, publishes its four
-signals and then ``theta``, and the plant's next step starts on ``theta``. That is the
-fastest any implementation of the nodes' topics can step here, so it separates what the
-topic contract costs from what our code costs. The floor plant starts once ``y`` has ``S``
-subscribers (default 1), so a recorder can be connected first.
+``pingpong.py floor_controller CONTRACT`` and ``pingpong.py floor_plant N S CONTRACT`` run
+the lockstep message pattern of our nodes with no computation: the plant publishes ``/clock``
+and ``y``; the controller, on sim time, reads its clock on each ``y``, publishes its signals
+and then ``theta``, and the plant's next step starts on ``theta``. CONTRACT is the message
+budget of a step: ``state`` (the default nodes: the signals as one ``controller/state``
+array), ``state_u`` (that, and the plant's ``plant/u``: ``publish_input:=true``) or
+``topics`` (one Float64 per signal and ``plant/u``: ``signal_topics:=true``,
+``publish_input:=true``). That is the fastest any implementation of those topics can step
+here, so it separates what the contract costs from what our code costs. The floor plant
+starts once ``y`` has ``S`` subscribers, so a recorder can be connected first.
 
 All use the events executor and the same QoS as the esc_ros nodes, so the comparison is like
 for like.
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import sys
 import time
+from array import array
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -26,11 +30,13 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray
 
-from esc_ros.nodes.common import DATA_QOS, clock_message
+from esc_ros.nodes.common import DATA_QOS, clock_message, state_message, use_fastdds_profile
+from esc_ros.topics import state_entries
 
-FLOOR_SIGNALS = ("theta_hat", "amplitude", "xi", "eta")
+FLOOR_SIGNALS = ("theta_hat", "amplitude", "xi", "eta")  # scheme-2's
+FLOOR_VALUES = (0.5, 0.1, 0.01, 1.0)
 
 
 def _serve(node: Node, executor: EventsExecutor) -> None:
@@ -41,36 +47,46 @@ def _serve(node: Node, executor: EventsExecutor) -> None:
         pass
 
 
-def _answerer(node: Node, topic_in: str, topic_out: str, signal_topics=()) -> None:
-    """Answer every message on ``topic_in`` on ``topic_out``, first publishing the signals."""
+def _answerer(node: Node, topic_in: str, topic_out: str, contract: str | None = None) -> None:
+    """Answer every message on ``topic_in`` on ``topic_out``, first publishing the signals
+    of ``contract`` (none without one)."""
     publisher = node.create_publisher(Float64, topic_out, DATA_QOS)
-    signals = [node.create_publisher(Float64, f"controller/{name}", DATA_QOS)
-               for name in signal_topics]
+    signals = []
+    if contract == "topics":
+        signals = [(node.create_publisher(Float64, f"controller/{name}", DATA_QOS), None)
+                   for name in FLOOR_SIGNALS]
+    elif contract is not None:
+        state = state_message(state_entries(FLOOR_SIGNALS, 1, ()))
+        signals = [(node.create_publisher(Float64MultiArray, "controller/state", DATA_QOS),
+                    state)]
     clock = node.get_clock()
 
     def answer(message: Float64) -> None:
         message.data = clock.now().nanoseconds * 1e-9
-        for signal in signals:
-            signal.publish(message)
+        for signal, state in signals:
+            if state is None:
+                signal.publish(message)
+            else:
+                state.data = array("d", FLOOR_VALUES)  # the controller's per-step copy
+                signal.publish(state)
         publisher.publish(message)
 
     node.create_subscription(Float64, topic_in, answer, DATA_QOS)
 
 
 def _drive(node: Node, executor: EventsExecutor, count: int, topic_out: str, topic_in: str,
-           with_clock: bool, subscribers: int = 1) -> float:
+           contract: str | None, subscribers: int = 1) -> float:
     """Send ``count`` messages one at a time, each on the answer to the last; returns per s."""
     publisher = node.create_publisher(Float64, topic_out, DATA_QOS)
-    extras = []
-    if with_clock:
-        clock_pub = node.create_publisher(Clock, "/clock", DATA_QOS)
-        extras = [node.create_publisher(Float64, "plant/u", DATA_QOS)]
+    clock_pub = node.create_publisher(Clock, "/clock", DATA_QOS) if contract else None
+    extras = ([node.create_publisher(Float64, "plant/u", DATA_QOS)]
+              if contract in ("state_u", "topics") else [])
     state = {"left": count, "step": 0}
     message = Float64(data=1.0)
 
     def send() -> None:
         state["step"] += 1
-        if with_clock:
+        if clock_pub is not None:
             clock_pub.publish(clock_message(state["step"] * 100_000_000))
         publisher.publish(message)
         for extra in extras:
@@ -95,6 +111,7 @@ def _drive(node: Node, executor: EventsExecutor, count: int, topic_out: str, top
 
 def main() -> None:
     role = sys.argv[1]
+    use_fastdds_profile()  # as the nodes: like for like
     rclpy.init()
     floor = role.startswith("floor")
     overrides = [Parameter("use_sim_time", value=True)] if role == "floor_controller" else []
@@ -103,19 +120,17 @@ def main() -> None:
     executor.add_node(node)
     if role in ("echo", "floor_controller"):
         if floor:
-            _answerer(node, "y", "theta", FLOOR_SIGNALS)
+            _answerer(node, "y", "theta", sys.argv[2])
         else:
             _answerer(node, "ping", "pong")
         _serve(node, executor)
         return
     count = int(sys.argv[2])
     if floor:
-        subscribers = int(sys.argv[3]) if len(sys.argv) > 3 else 1
-        rate = _drive(node, executor, count, "y", "theta", with_clock=True,
-                      subscribers=subscribers)
+        rate = _drive(node, executor, count, "y", "theta", sys.argv[4], int(sys.argv[3]))
         print(f"{rate:.0f} steps/s")
     else:
-        rate = _drive(node, executor, count, "ping", "pong", with_clock=False)
+        rate = _drive(node, executor, count, "ping", "pong", None)
         print(f"{rate:.0f} round trips/s")
     rclpy.try_shutdown()
 

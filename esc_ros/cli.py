@@ -65,7 +65,9 @@ def simulate(args: argparse.Namespace) -> int:
         write_run_metadata(
             writer, "simulate", controller=config.to_params(), plant=plant_config.to_params()
         )
-        record = SampleRecorder(writer, controller.signal_names, config.axes, config.axis_names)
+        record = SampleRecorder(writer, controller.signal_names, config.axes, config.axis_names,
+                                signal_topics=args.signal_topics,
+                                publish_input=plant_config.publish_input)
 
         def on_sample(sample: Sample) -> None:
             record(sample)
@@ -215,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="seed of the jitter")
     sim.add_argument("--out", required=True, help="output .mcap file")
     sim.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    sim.add_argument("--signal-topics", action="store_true",
+                     help="one topic per controller signal, as a controller with "
+                          "signal_topics:=true publishes (default: one ~/state per step)")
     sim.set_defaults(handler=simulate)
     live = commands.add_parser(
         "demo", help="plant, controller and recorder as processes in lockstep over DDS")

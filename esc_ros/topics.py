@@ -38,3 +38,37 @@ def axis_label(names: tuple[str, ...] | list[str]) -> str:
     """layout.dim[0].label of a value per axis: the axis names, comma-separated ("axis" when
     the axes have no names), so a reader can tell the entries apart."""
     return ",".join(names) if names else "axis"
+
+
+# The controller's signals of one step as one std_msgs/Float64MultiArray (``~/state``, the
+# default; ``signal_topics: true`` publishes one topic per signal instead). layout.dim[0] has
+# one entry per value, its label naming them in order: each signal of ``signal_names``, a
+# per-axis one once per axis ("theta_hat" with one axis, "theta_hat/x1" or "theta_hat/0" with
+# several, by axis name or index), e.g. "theta_hat,amplitude,xi,eta" for scheme-2 on one axis.
+STATE = "state"
+
+
+def state_entries(signals: tuple[str, ...], axes: int,
+                  axis_names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The entry names of a ``~/state`` message, in order (see STATE)."""
+    suffixes = list(axis_names) or [str(i) for i in range(axes)]
+    return tuple(entry for name in signals
+                 for entry in ([name] if axes == 1 or name not in AXIS_SIGNALS
+                               else [f"{name}/{suffix}" for suffix in suffixes]))
+
+
+def split_state(label: str) -> dict[str, tuple[slice, str]]:
+    """{signal: (slice of a ``~/state`` row, axis label)} from layout.dim[0].label; the axis
+    label (as ``axis_label``) is "" for a signal of one unsuffixed entry. ValueError if the
+    label does not name entries as ``state_entries`` does."""
+    spans: dict[str, tuple[int, int, list[str]]] = {}
+    for index, entry in enumerate(label.split(",") if label else []):
+        name, slash, suffix = entry.partition("/")
+        first, stop, suffixes = spans.get(name, (index, index, []))
+        # a name once, or once per axis in a row, each with its axis
+        if not name or stop != index or (stop > first and not (slash and suffixes)):
+            raise ValueError(f"layout label {label!r} is not a state layout (entry {index}, "
+                             f"{entry!r})")
+        spans[name] = (first, index + 1, suffixes + [suffix] if slash else suffixes)
+    return {name: (slice(first, stop), ",".join(suffixes) if suffixes else "")
+            for name, (first, stop, suffixes) in spans.items()}

@@ -62,6 +62,8 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
               "before step 0", minimum=1, live=False),
     Parameter("progress_interval", default=0.0, description="wall seconds between progress "
               "log lines (0: none)", **_SECONDS),
+    Parameter("publish_input", "bool", False, "also publish the model's input u on ~/u each "
+              "step (one more message per step)", live=False),
     Parameter("start_delay", default=1.0, description="lockstep: wall seconds between finding "
               "the subscribers and step 0, so the other nodes (a recorder and the controller) "
               "discover each other too", **_SECONDS),
@@ -146,7 +148,7 @@ class _PlantConfigMethods:
         return cls(**params)
 
 
-_TYPES = {"str": str, "int": int, "float": float, "floats": tuple[float, ...]}
+_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "floats": tuple[float, ...]}
 # One field per table entry, its default the table's (lists as tuples: frozen and hashable).
 PlantConfig = make_dataclass(
     "PlantConfig",

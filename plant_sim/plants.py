@@ -68,7 +68,8 @@ class Plant(Protocol):
 
 
 def _check_step(theta, dt: float) -> None:
-    if not np.all(np.isfinite(theta)):
+    # math for one input: numpy's per-call cost is most of a lockstep plant step's
+    if not (math.isfinite(theta) if isinstance(theta, float) else np.all(np.isfinite(theta))):
         raise ValueError(f"theta = {theta!r} is not finite")
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ValueError(f"parameter 'dt' = {dt!r} is out of range: must be finite and > 0")

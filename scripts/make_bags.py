@@ -12,7 +12,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from esc_ros.launcher.processes import local_ros_environment, start_lockstep_session
+from esc_ros.launcher.processes import (
+    end_lockstep_session,
+    local_ros_environment,
+    start_lockstep_session,
+)
 from esc_ros.params import node_params, shipped_params_file
 from plant_sim.config import PlantConfig
 
@@ -32,8 +36,7 @@ def record(example: int, scheme: str, env: dict[str, str], logs: Path) -> Path:
     try:
         if plant.wait(1800) != 0:
             raise RuntimeError(plant.output())
-        controller.stop()
-        recorder.wait(60)
+        end_lockstep_session(processes)
     finally:
         for process in processes:
             process.stop()

@@ -120,15 +120,15 @@ def no_process_outlives_its_test():
 def record_lockstep(params_file, out, env, logs, duration: float,
                     timeout: float = 180.0) -> list:
     """A recorded lockstep session to its end: the plant finishes, the controller is stopped,
-    the recorder closes the file on its idle timeout. Returns [recorder, controller, plant]."""
-    from esc_ros.launcher.processes import start_lockstep_session
+    then the recorder, which closes the file. Returns [recorder, controller, plant]."""
+    from esc_ros.launcher.processes import end_lockstep_session, start_lockstep_session
 
     processes = start_lockstep_session(params_file, out, env, logs, duration)
     recorder, controller, plant = processes
     try:
         assert plant.wait(timeout) == 0, plant.output()
-        assert controller.stop() == 0, controller.output()
-        assert recorder.wait(30.0) == 0, recorder.output()
+        assert end_lockstep_session(processes) == (0, 0), (controller.output(),
+                                                           recorder.output())
     finally:
         for process in processes:
             process.stop()

@@ -216,11 +216,22 @@ def test_a_run_with_several_axes_reads_the_same_in_three_readers_and_ours(tmp_pa
                 "100", "--out", str(out)]) == 0
     topics = _agree(out, foxglove_reader)
     assert topics["/theta"]["schema"] == "std_msgs/msg/Float64MultiArray"
-    assert topics["/controller/eta"]["schema"] == "std_msgs/msg/Float64"  # of the one y
+    assert topics["/controller/state"]["schema"] == "std_msgs/msg/Float64MultiArray"
     with AnyReader([out]) as reader:
-        thetas = [reader.deserialize(raw, connection.msgtype)
-                  for connection, _t, raw in reader.messages() if connection.topic == "/theta"]
-    ours = read_run(out)["/theta"]
-    np.testing.assert_array_equal(ours.values, [message.data for message in thetas])
+        messages = {"/theta": [], "/controller/state": []}
+        for connection, _t, raw in reader.messages():
+            if connection.topic in messages:
+                messages[connection.topic].append(reader.deserialize(raw, connection.msgtype))
+    run = read_run(out)
+    thetas, states = messages["/theta"], messages["/controller/state"]
+    np.testing.assert_array_equal(run["/theta"].values, [message.data for message in thetas])
     assert {(m.layout.dim[0].label, m.layout.dim[0].size) for m in thetas} == {("x1,x2", 2)}
-    assert ours.label == "x1,x2"
+    assert run["/theta"].label == "x1,x2"
+    # the README's layout of ~/state for scheme-2 on axes x1, x2; eta (of the one y) once
+    label = "theta_hat/x1,theta_hat/x2,amplitude/x1,amplitude/x2,xi/x1,xi/x2,eta"
+    assert {(m.layout.dim[0].label, m.layout.dim[0].size) for m in states} == {(label, 7)}
+    rows = np.array([message.data for message in states])
+    for topic, columns in (("theta_hat", slice(0, 2)), ("amplitude", slice(2, 4)),
+                           ("xi", slice(4, 6)), ("eta", 6)):
+        np.testing.assert_array_equal(run[f"/controller/{topic}"].values, rows[:, columns])
+    assert run["/controller/theta_hat"].label == "x1,x2" and run["/controller/eta"].label == ""

@@ -16,7 +16,7 @@ from ros_probe import Participant
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Float64
 
-from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
+from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
 from esc_ros.nodes.common import DATA_QOS
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
@@ -41,8 +41,8 @@ def _finish(processes, timeout=120.0):
     recorder, controller, plant = processes
     try:
         assert plant.wait(timeout) == 0, plant.output()
-        assert controller.stop() == 0, controller.output()  # its /diagnostics keep coming
-        assert recorder.wait(30.0) == 0, recorder.output()
+        assert end_lockstep_session(processes) == (0, 0), (controller.output(),
+                                                           recorder.output())
     finally:
         _stop(processes)
     for process in processes:

@@ -15,6 +15,8 @@ from rosbags.highlevel import AnyReader
 
 from esc_ros import topics
 from esc_ros.cli import main
+from esc_ros.params import shipped_file
+from esc_ros.recording.reader import read_run
 from esc_ros.recording.schemas import encode_float64
 
 DURATION = 300.0
@@ -40,24 +42,50 @@ def _read_with_rosbags(path: Path) -> dict[str, tuple[str, list[int], list[float
     return result
 
 
+SIGNALS = ("theta_hat", "amplitude", "xi", "eta", "gradient_estimate")  # scheme-1's
+
+
 def test_rosbags_reads_the_same_values_types_and_counts(scheme1_run):
     recorded = _read_with_rosbags(scheme1_run)
-    expected_topics = {topics.CLOCK, topics.Y, topics.THETA, topics.PLANT_U,
-                       *(f"/controller/{s}" for s in
-                         ("theta_hat", "amplitude", "xi", "eta", "gradient_estimate"))}
-    assert set(recorded) == expected_topics | {topics.PHASE}
+    # the nodes' default form: the signals in one ~/state, no plant u
+    state = "/controller/state"
+    assert set(recorded) == {topics.CLOCK, topics.Y, topics.THETA, state, topics.PHASE}
     # the phase is sent when it changes: without settling, once, at the first sample
     assert recorded.pop(topics.PHASE) == ("std_msgs/msg/String", [0], ["seeking"])
     for topic, (msgtype, stamps, _) in recorded.items():
-        expected_type = "rosgraph_msgs/msg/Clock" if topic == topics.CLOCK else \
-            "std_msgs/msg/Float64"
+        expected_type = {topics.CLOCK: "rosgraph_msgs/msg/Clock",
+                         state: "std_msgs/msg/Float64MultiArray"}.get(topic,
+                                                                     "std_msgs/msg/Float64")
         assert msgtype == expected_type
         assert len(stamps) == STEPS
         assert stamps == [round(k * 0.1 * 1e9) for k in range(STEPS)]  # the run's own time
     reference = simulate(1, "scheme1", duration=DURATION)
     np.testing.assert_array_equal(recorded[topics.THETA][2], reference.theta)
-    np.testing.assert_array_equal(recorded["/controller/theta_hat"][2], reference.theta_hat)
+    rows = np.array(recorded[state][2])
+    assert rows.shape == (STEPS, len(SIGNALS))
+    np.testing.assert_array_equal(rows[:, SIGNALS.index("theta_hat")], reference.theta_hat)
     np.testing.assert_array_equal(recorded[topics.Y][2], reference.y)
+
+
+def test_signal_topics_and_plant_input_on_request_read_back_the_same(scheme1_run, tmp_path):
+    params = tmp_path / "u.yaml"
+    params.write_text(shipped_file("example1_scheme1").read_text().replace(
+        "ros__parameters:\n", "ros__parameters:\n    publish_input: true\n", 1))  # plant
+    out = tmp_path / "topics.mcap"
+    assert main(["simulate", "--params", str(params), "--scheme", "scheme1", "--duration",
+                 str(DURATION), "--out", str(out), "--signal-topics"]) == 0
+    recorded = _read_with_rosbags(out)
+    assert set(recorded) == {topics.CLOCK, topics.Y, topics.THETA, topics.PHASE,
+                             topics.PLANT_U, *(f"/controller/{s}" for s in SIGNALS)}
+    assert all(recorded[f"/controller/{s}"][0] == "std_msgs/msg/Float64" for s in SIGNALS)
+    # u = -x1 - 4 x2 + theta each step: 0 at the start (x0 = 0, no theta yet), then moving
+    u = recorded[topics.PLANT_U][2]
+    assert len(u) == STEPS and u[0] == 0.0 and len(set(u)) > STEPS // 2
+    state_form, topic_form = read_run(scheme1_run), read_run(out)
+    for signal in SIGNALS:
+        ours, theirs = state_form[f"/controller/{signal}"], topic_form[f"/controller/{signal}"]
+        np.testing.assert_array_equal(ours.values, theirs.values)
+        np.testing.assert_array_equal(ours.t_ns, theirs.t_ns)
 
 
 def test_file_is_rosbag2_profile_with_verbatim_schemas_and_config(scheme1_run):

@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from esc_ros.core.config import KalmanConfig
 
@@ -78,6 +77,10 @@ class GradientEstimator:
         self._omegas = omega if isinstance(omega, tuple) else (omega,)
         self._size = 2 * len(self._omegas) + 1
         self._config = config
+        # imported here: filterpy's package imports scipy.stats (0.6-0.8 s), which every
+        # process that only reads our parameter tables (plant, recorder, tools) would pay
+        from filterpy.kalman import KalmanFilter
+
         self._filter = KalmanFilter(dim_x=self._size, dim_z=1)
         self._filter.P = np.eye(self._size) * config.p0
         self._cached_dt = -1.0

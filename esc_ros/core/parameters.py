@@ -281,6 +281,9 @@ CONTROLLER_NODE_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("reset_keeps_theta_hat", "bool", False, "~/reset keeps the current theta_hat"),
     Parameter("converged_amplitude", default=1e-3, description="diagnostics report converged "
               "below this amplitude", **_NON_NEGATIVE),
+    Parameter("signal_topics", "bool", False, "publish each internal signal on a topic of its "
+              "own (~/theta_hat, ...) instead of all of them in one ~/state message per step",
+              live=False),
 )
 
 CONTROLLER = by_name(CONTROLLER_PARAMETERS)

@@ -14,7 +14,12 @@ import time
 from pathlib import Path
 
 from esc_ros.core.axes import number_text, relative_error
-from esc_ros.launcher.processes import NodeProcess, local_ros_environment, start_lockstep_session
+from esc_ros.launcher.processes import (
+    NodeProcess,
+    end_lockstep_session,
+    local_ros_environment,
+    start_lockstep_session,
+)
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.reader import read_run
 from esc_ros.topics import TRANSITION_EVENT
@@ -72,10 +77,8 @@ def run_demo(args: argparse.Namespace) -> int:
         _follow(plant, seen)
         if plant.process.returncode != 0:
             raise RuntimeError(f"plant failed:\n{plant.output()}")
-        wall = time.monotonic() - started
-        controller.stop()
-        if recorder.wait(30.0) is None:
-            recorder.stop()
+        end_lockstep_session(processes)
+        wall = time.monotonic() - started  # start to file closed
     except RuntimeError as error:
         print(f"esc_ros demo: error: {error}", file=sys.stderr)
         return 1

@@ -85,16 +85,26 @@ class NodeProcess:
     def output(self) -> str:
         return self.log_path.read_text()
 
-    def wait_for_output(self, *needles: str, timeout: float = 30.0) -> None:
-        """Wait until the log holds every needle; raises TimeoutError (with the log) if not."""
+    def wait_for_output(self, *needles: str, timeout: float = 30.0,
+                        any_of: tuple[str, ...] = ()) -> None:
+        """Wait until the log holds every needle, and one of ``any_of`` if given; raises
+        TimeoutError (with the log) if not."""
         deadline = time.monotonic() + timeout
-        while not all(needle in self.output() for needle in needles):
+
+        def found(text: str) -> bool:
+            return (all(needle in text for needle in needles)
+                    and (not any_of or any(needle in text for needle in any_of)))
+
+        while not found(self.output()):
             if not self.running():
                 raise RuntimeError(f"{self.node} exited:\n{self.output()}")
             if time.monotonic() > deadline:
                 raise TimeoutError(f"{self.node}: no {needles} after {timeout} s:\n"
                                    f"{self.output()}")
             time.sleep(0.1)
+
+
+SESSION_START_DELAY_S = 0.2
 
 
 def start_lockstep_session(
@@ -134,17 +144,33 @@ def start_lockstep_session(
             controller.wait_for_output("unconfigured; configure", timeout=60.0)
             lifecycle(f"{prefix}/controller", ["configure", "activate"], env,
                       wrapper=controller_wrapper)
-        recorder.wait_for_output(f"matched {prefix}/theta\n",
-                                 f"matched {prefix}/controller/theta_hat\n", timeout=60.0)
+        # theta, and the signals in either form (the controller's signal_topics)
+        recorder.wait_for_output(
+            f"matched {prefix}/theta\n", timeout=60.0,
+            any_of=(f"matched {prefix}/controller/state\n",
+                    f"matched {prefix}/controller/theta_hat\n"))
     except (TimeoutError, RuntimeError):
         controller.stop()
         recorder.stop()
         raise
+    # The recorder has matched the controller already, so the plant's own matches (its
+    # y readers, its theta writer) are all that is left to wait for: a short start delay.
     plant = NodeProcess(
         "plant", [*scope, "--params-file", str(params_file), "-p", f"duration:={duration}",
-                  "-p", "wait_for_subscribers:=2", *plant_args], plant_env,
+                  "-p", "wait_for_subscribers:=2", "-p", f"start_delay:={SESSION_START_DELAY_S}",
+                  *plant_args], plant_env,
         logs / f"plant_{tag}.log", wrapper=plant_wrapper)
     return [recorder, controller, plant]
+
+
+def end_lockstep_session(processes: list[NodeProcess], timeout: float = 60.0) -> tuple[int, int]:
+    """Once the plant has ended: stop the controller, then the recorder; returns their exit
+    statuses. Each node, stopping, waits until its subscribers have acknowledged everything
+    it published (nodes/common.py), so once the plant and the controller are gone the
+    recorder holds every message, and it writes them all before it closes the file: no idle
+    timeout to wait out."""
+    recorder, controller, _plant = processes
+    return controller.stop(timeout), recorder.stop(timeout)
 
 
 def lifecycle(node: str, transitions: list[str], env: dict[str, str],

@@ -19,7 +19,11 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from esc_ros.launcher.processes import local_ros_environment, start_lockstep_session
+from esc_ros.launcher.processes import (
+    end_lockstep_session,
+    local_ros_environment,
+    start_lockstep_session,
+)
 from esc_ros.params import shipped_params_file
 
 PLANT_ADDRESS, CONTROLLER_ADDRESS = "10.213.7.1", "10.213.7.2"
@@ -93,8 +97,7 @@ def run_two_hosts(duration: float, out: Path, prefix: str, logs: Path) -> int:
             if plant.wait(1800) != 0:
                 raise RuntimeError(f"plant failed:\n{plant.output()}")
             wall = time.monotonic() - started
-            controller.stop()
-            recorder.wait(60)
+            end_lockstep_session(processes)
         finally:
             for process in processes:
                 process.stop()

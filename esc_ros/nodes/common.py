@@ -10,15 +10,24 @@ writer's next heartbeat, so a writer that left at once could take a sample a sub
 recorder) missed with it. rclpy's own signal handlers would shut the context down first and
 make that wait impossible, so SIGINT and SIGTERM are handled here: they stop the spin, a
 second one skips the wait.
+
+That wait is short only if the writers' heartbeats are frequent (a reader acknowledges when a
+heartbeat asks), so nodes run with the shipped Fast DDS profile ``config/fastdds.xml``
+(heartbeat every 50 ms instead of 3 s) unless Fast DDS is configured otherwise:
+``FASTRTPS_DEFAULT_PROFILES_FILE`` or ``FASTDDS_DEFAULT_PROFILES_FILE`` set, or a
+``DEFAULT_FASTRTPS_PROFILES.xml`` in the working directory, which Fast DDS would load.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import sys
 import time
 from collections.abc import Callable, Iterable
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,6 +75,15 @@ def axis_array_message(names: tuple[str, ...], axes: int) -> Float64MultiArray:
     message = Float64MultiArray()
     message.layout.dim = [MultiArrayDimension(label=axis_label(names), size=axes,
                                               stride=axes)]
+    return message
+
+
+def state_message(entries: tuple[str, ...]) -> Float64MultiArray:
+    """The ``~/state`` message: layout.dim[0] names the entries (topics.state_entries), data
+    filled in at each publish."""
+    message = Float64MultiArray()
+    message.layout.dim = [MultiArrayDimension(label=",".join(entries), size=len(entries),
+                                              stride=len(entries))]
     return message
 
 
@@ -197,6 +215,19 @@ class StopRequest:
         return self.requested
 
 
+FASTDDS_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def use_fastdds_profile(environ: dict[str, str] | os._Environ = os.environ) -> None:
+    """Point Fast DDS at the shipped profile unless it is configured already; called before
+    rclpy.init, where Fast DDS reads it."""
+    if any(name in environ for name in FASTDDS_PROFILE_VARIABLES) or \
+            Path("DEFAULT_FASTRTPS_PROFILES.xml").exists():
+        return
+    environ[FASTDDS_PROFILE_VARIABLES[0]] = str(resources.files("esc_ros") / "config" /
+                                                 "fastdds.xml")
+
+
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """Init rclpy, spin until a stop signal or until the node sets ``done``; returns the status.
 
@@ -205,6 +236,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     the executor. The events executor is used: it costs a fraction of the single-threaded one
     per callback, which is what bounds a lockstep loop.
     """
+    use_fastdds_profile()
     try:
         rclpy.init(args=sys.argv if args is None else args,
                    signal_handler_options=SignalHandlerOptions.NO)

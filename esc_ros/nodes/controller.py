@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import math
 import time
+from array import array
 from collections.abc import Callable
+from operator import attrgetter
 from pathlib import Path
 
 import numpy as np
@@ -69,10 +71,11 @@ from esc_ros.nodes.common import (
     refuse_undeclared_overrides,
     run_node,
     set_data,
+    state_message,
 )
 from esc_ros.recording import metadata
 from esc_ros.simulation import seconds
-from esc_ros.topics import AXIS_SIGNALS
+from esc_ros.topics import AXIS_SIGNALS, STATE, state_entries
 
 SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
 FIXED_SETTINGS = tuple(name for name, p in SETTINGS.items() if not p.live)
@@ -126,10 +129,21 @@ class ControllerBehaviour:
 
         self._signals_first = bool(self.get_parameter("use_sim_time").value)
         self._theta_pub, self._theta_message = self._output("theta", per_axis=True)
-        self._signal_pubs = [
-            (name, *self._output(f"~/{name}", per_axis=name in AXIS_SIGNALS))
-            for name in self.controller.signal_names
-        ]
+        names = self.controller.signal_names
+        if settings["signal_topics"]:
+            self._signal_pubs = [
+                (name, *self._output(f"~/{name}", per_axis=name in AXIS_SIGNALS))
+                for name in names]
+            self._state_pub = None
+        else:
+            self._signal_pubs = []
+            entries = state_entries(names, self.controller.axes, config.axis_names)
+            self._state_pub = self._output_publisher(f"~/{STATE}", Float64MultiArray)
+            self._state_message = state_message(entries)
+            self._state_fields = attrgetter(*names)
+            layout = self._own(self.destroy_publisher,
+                               self.create_publisher(String, f"~/{STATE}_layout", LATCHED_QOS))
+            layout.publish(String(data=",".join(entries)))
         # one Float64 per axis too, for plants whose drivers take one setpoint each
         self._axis_pubs = [(i, *self._output(f"theta/{name}", per_axis=False))
                            for i, name in enumerate(config.axis_names)]
@@ -304,6 +318,11 @@ class ControllerBehaviour:
         if not self._signals_first:
             self._publish_theta(theta)
         signals = self.controller.signals
+        if self._state_pub is not None:
+            values = self._state_fields(signals)
+            self._state_message.data = array(
+                "d", values if self.controller.axes == 1 else np.hstack(values).tobytes())
+            self._state_pub.publish(self._state_message)
         for field, publisher, message in self._signal_pubs:
             set_data(message, getattr(signals, field))
             publisher.publish(message)

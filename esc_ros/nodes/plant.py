@@ -1,4 +1,4 @@
-"""Plant node: wraps a ``plant_sim`` model; publishes ``y`` and ``~/u``, subscribes ``theta``.
+"""Plant node: wraps a ``plant_sim`` model; publishes ``y``, subscribes ``theta``.
 
 The node holds what both modes share (parameters, the model, the topics, progress and the
 closing lines); how time goes is a class of its own, chosen by ``mode``:
@@ -15,10 +15,16 @@ it resends step k to it. The sequence is the one ``esc_ros simulate`` runs offli
 publishes y; no ``/clock``.
 
 A plant with several inputs (``model: quadratic`` or ``rosenbrock``) takes ``theta`` as a
-std_msgs/Float64MultiArray of one entry per input and publishes ``~/u`` the same way; ``y``
-stays one Float64. A theta of the wrong length or with a NaN or Inf in it (also a scalar one)
-is refused with a counted, throttled warning and changes nothing: the plant keeps the theta it
-had, and in lockstep goes on waiting for a usable one.
+std_msgs/Float64MultiArray of one entry per input; ``y`` stays one Float64.
+
+``publish_input:=true`` also publishes the model's input u on ``~/u`` every step (for the
+example plant, u = -x1 - 4 x2 + theta; for a static map, theta). It is off by default: it is
+the simulator's internal signal, not part of the plant contract a real machine offers, and it
+is one of the five messages of a lockstep step (see benchmarks/REPORT.md).
+
+A theta of the wrong length or with a NaN or Inf in it (also a scalar one) is refused with a
+counted, throttled warning and changes nothing: the plant keeps the theta it had, and in
+lockstep goes on waiting for a usable one.
 """
 
 from __future__ import annotations
@@ -84,7 +90,8 @@ class PlantNode(Node):
         loop_class = LockstepLoop if self.config.mode == "lockstep" else RealtimeLoop
         self.y_pub = self.create_publisher(Float64, "y", DATA_QOS,
                                            event_callbacks=loop_class.y_events(self))
-        self.u_pub = self.create_publisher(theta_type, "~/u", DATA_QOS)
+        self.u_pub = (self.create_publisher(theta_type, "~/u", DATA_QOS)
+                      if self.config.publish_input else None)
         self._u_message = Float64() if self.inputs == 1 else axis_array_message((), self.inputs)
         self.create_publisher(String, "~/config", LATCHED_QOS).publish(
             String(data=metadata.dumps(self.config.to_params())))
@@ -120,6 +127,8 @@ class PlantNode(Node):
         self.publish_u(output.u)
 
     def publish_u(self, u) -> None:
+        if self.u_pub is None:
+            return
         set_data(self._u_message, u)
         self.u_pub.publish(self._u_message)
 

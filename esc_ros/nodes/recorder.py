@@ -48,6 +48,7 @@ from esc_ros.recording.schemas import (
     CLOCK,
     DIAGNOSTIC_ARRAY,
     FLOAT64,
+    FLOAT64_ARRAY,
     STRING,
     TRANSITION_EVENT,
     decode_clock,
@@ -55,12 +56,13 @@ from esc_ros.recording.schemas import (
 from esc_ros.recording.sequence import SequenceGaps
 from esc_ros.recording.writer import BagWriter, qos_profiles_yaml
 
-DEFAULT_TOPICS = [
-    "/clock", "y", "theta", "plant/u", "controller/theta_hat", "controller/amplitude",
-    "controller/xi", "controller/eta", "controller/gradient_estimate", "controller/phase",
-    "controller/transition_event", "/diagnostics",
+DEFAULT_TOPICS = [  # both forms of the controller's signals (its signal_topics setting)
+    "/clock", "y", "theta", "plant/u", "controller/state", "controller/theta_hat",
+    "controller/amplitude", "controller/xi", "controller/eta", "controller/gradient_estimate",
+    "controller/phase", "controller/transition_event", "/diagnostics",
 ]
 KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/phase": STRING,
+               "controller/state": FLOAT64_ARRAY,
                "controller/transition_event": TRANSITION_EVENT}
 EVENT_TOPICS = {"controller/phase"}  # published latched with a history: subscribe the same way
 PARAMETERS = (

@@ -2,8 +2,11 @@
 
 Works on any ``ros2``-profile MCAP: ours (live or ``simulate``) and ``ros2 bag record -s mcap``
 files. Float64 topics become arrays, Float64MultiArray topics (a value per axis) arrays of one
-row per message with the layout's label kept, String topics lists of (time, text) events, lifecycle
-TransitionEvent topics lists of (time, "start -> goal") events; other topics are counted.
+row per message with the layout's label kept; a controller's ``~/state`` (all its signals in
+one message, topics.STATE) also gives each signal as the series its own topic would have,
+so readers need not know which form the controller published; String topics lists of
+(time, text) events, lifecycle TransitionEvent topics lists of (time, "start -> goal")
+events; other topics are counted.
 Our metadata record, when present, is parsed; nothing depends on it being there.
 """
 
@@ -27,6 +30,7 @@ from esc_ros.recording.schemas import (
     decode_float64_array,
     decode_string,
 )
+from esc_ros.topics import STATE, split_state
 
 METADATA_NAME = "esc_ros"
 MAGIC = b"\x89MCAP0\r\n"
@@ -81,6 +85,25 @@ def _diagnose(path: Path, error: Exception) -> str:
     return f"cannot be read as MCAP ({type(error).__name__}: {error})"
 
 
+def _add_state_signals(path: Path, topic: str, series: dict[str, Series]) -> None:
+    """``<node>/state`` -> ``<node>/<signal>`` for each signal its layout names (a recorded
+    topic of that name wins)."""
+    state = series[topic]
+    try:
+        spans = split_state(state.label)
+    except ValueError:
+        return  # someone else's Float64MultiArray called state: kept as it is
+    width = sum(span.stop - span.start for span, _axes in spans.values())
+    if width != state.values.shape[1]:
+        raise RunReadError(f"{path}: {topic} has {state.values.shape[1]} values per message; "
+                           f"its layout names {width}")
+    node = topic[: -len(STATE) - 1]
+    for name, (span, axes) in spans.items():
+        values = state.values[:, span]
+        series.setdefault(f"{node}/{name}",
+                          Series(state.t_ns, values if axes else values[:, 0], axes))
+
+
 def read_run(path: str | Path) -> Run:
     path = Path(path)
     if not path.is_file():
@@ -99,7 +122,9 @@ def read_run(path: str | Path) -> Run:
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
-            for schema, channel, message in reader.iter_messages(log_time_order=True):
+            # file order (log-time order through the whole file costs half the read);
+            # each topic is put in log-time order below, ties in file order as mcap has them
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
                 topic = channel.topic
                 types[topic] = schema.name if schema else ""
                 counts[topic] = counts.get(topic, 0) + 1
@@ -132,8 +157,14 @@ def read_run(path: str | Path) -> Run:
     for topic in times:
         if topic in labels and len({len(row) for row in values[topic]}) > 1:
             raise RunReadError(f"{path}: {topic} has messages with different numbers of axes")
-        series[topic] = Series(np.asarray(times[topic], dtype=np.int64),
-                               np.asarray(values[topic], dtype=float), labels.get(topic, ""))
+        t_ns = np.asarray(times[topic], dtype=np.int64)
+        order = np.argsort(t_ns, kind="stable")
+        series[topic] = Series(t_ns[order], np.asarray(values[topic], dtype=float)[order],
+                               labels.get(topic, ""))
+    for topic_events in events.values():
+        topic_events.sort(key=lambda event: event[0])  # stable: ties stay in file order
+    for topic in [t for t in series if types[t] == FLOAT64_ARRAY and t.endswith(f"/{STATE}")]:
+        _add_state_signals(path, topic, series)
     times = {topic: np.array(sorted(ticks), dtype=np.int64)
              for topic, ticks in clock_times.items()}
     return Run(path, series, counts, types, metadata, events, times)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from esc_ros import __version__, topics
 from esc_ros.recording.metadata import dumps
 from esc_ros.recording.reader import METADATA_NAME
@@ -29,11 +31,14 @@ def write_run_metadata(writer: BagWriter, source: str, **sections: Mapping[str, 
 
 
 class SampleRecorder:
-    """The topics and types the live nodes publish: with several axes theta, ~/u and the
+    """The topics and types the live nodes publish, in their default form unless told: the
+    controller's signals as one ``~/state`` message per step (``signal_topics``: one topic
+    each), the plant's u only with ``publish_input``; with several axes theta, u and the
     per-axis signals as Float64MultiArray labelled with the axis names."""
 
     def __init__(self, writer: BagWriter, signals: tuple[str, ...], axes: int = 1,
-                 axis_names: tuple[str, ...] = ()) -> None:
+                 axis_names: tuple[str, ...] = (), signal_topics: bool = False,
+                 publish_input: bool = False) -> None:
         self._writer = writer
         label = topics.axis_label(axis_names)
 
@@ -42,16 +47,23 @@ class SampleRecorder:
                 return FLOAT64_ARRAY, lambda value: encode_float64_array(value, label)
             return FLOAT64, encode_float64
 
-        self._signal_topics = [(topic, field, encoder(field in topics.AXIS_SIGNALS)[1])
+        self._signal_topics = [(topic, field, encoder(field in topics.AXIS_SIGNALS))
                                for topic, field in
                                topics.controller_signal_topics(signals).items()]
+        if not signal_topics:
+            self._state = topics.controller_topic(topics.STATE)
+            self._state_label = ",".join(topics.state_entries(signals, axes, axis_names))
+            self._fields = signals
+            self._signal_topics = []
+            writer.add_topic(self._state, FLOAT64_ARRAY)
         writer.add_topic(topics.CLOCK, CLOCK)
         writer.add_topic(topics.Y, FLOAT64)
         (array_type, self._encode_axes) = encoder(True)
-        for topic in (topics.THETA, topics.PLANT_U):
+        self._u = publish_input
+        for topic in (topics.THETA, topics.PLANT_U) if publish_input else (topics.THETA,):
             writer.add_topic(topic, array_type)
-        for topic, field, _ in self._signal_topics:
-            writer.add_topic(topic, encoder(field in topics.AXIS_SIGNALS)[0])
+        for topic, _, (message_type, _) in self._signal_topics:
+            writer.add_topic(topic, message_type)
         writer.add_topic(topics.PHASE, STRING)
         self._phase = ""
 
@@ -59,9 +71,13 @@ class SampleRecorder:
         write, t_ns, signals = self._writer.write, sample.t_ns, sample.signals
         write(topics.CLOCK, t_ns, encode_clock(t_ns))
         write(topics.Y, t_ns, encode_float64(sample.plant.y))
-        write(topics.PLANT_U, t_ns, self._encode_axes(sample.plant.u))
+        if self._u:
+            write(topics.PLANT_U, t_ns, self._encode_axes(sample.plant.u))
         write(topics.THETA, t_ns, self._encode_axes(signals.theta))
-        for topic, field, encode in self._signal_topics:
+        if not self._signal_topics:
+            values = np.hstack([getattr(signals, field) for field in self._fields])
+            write(self._state, t_ns, encode_float64_array(values, self._state_label))
+        for topic, field, (_, encode) in self._signal_topics:
             write(topic, t_ns, encode(getattr(signals, field)))
         if signals.phase != self._phase:  # as the controller node: when it changes
             self._phase = signals.phase
