@@ -17,10 +17,10 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from esc_ros.nodes.common import DATA_QOS, EVENT_QOS, clock_message
+from esc_ros.nodes.common import DATA_QOS, EVENT_QOS, LATCHED_QOS, clock_message
 
 
 def parameter_value(value) -> ParameterValue:
@@ -84,13 +84,21 @@ class Probe(Participant):
         self.clock = self.node.create_publisher(Clock, "/clock", DATA_QOS)
         self.node.create_subscription(Float64, "/theta", lambda m: self.thetas.append(m.data),
                                       DATA_QOS)
-        self.node.create_subscription(Float64, f"{controller}/theta_hat",
-                                      lambda m: self.theta_hats.append(m.data), DATA_QOS)
+        # theta_hat from the controller's ~/state, found by its layout's names
+        self.node.create_subscription(Float64MultiArray, f"{controller}/state",
+                                      self._on_state, DATA_QOS)
+        self.state_layouts: list[str] = []
+        self.node.create_subscription(String, f"{controller}/state_layout",
+                                      lambda m: self.state_layouts.append(m.data), LATCHED_QOS)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.phases: list[str] = []
         self.node.create_subscription(String, f"{controller}/phase",
                                       lambda m: self.phases.append(m.data), EVENT_QOS)
         self._controller = controller
+
+    def _on_state(self, message: Float64MultiArray) -> None:
+        entries = message.layout.dim[0].label.split(",")
+        self.theta_hats.append(message.data[entries.index("theta_hat")])
 
     def _on_diagnostics(self, message: DiagnosticArray) -> None:
         for status in message.status:

@@ -383,7 +383,7 @@ def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env, pr
     out = tmp_path / "lossy.mcap"
     recorder = NodeProcess("recorder", [
         "-p", f"output:={out}", "-p",
-        "topics:=['upstream/y', 'y', 'theta', 'upstream/theta', 'controller/theta_hat']"],
+        "topics:=['upstream/y', 'y', 'theta', 'upstream/theta', 'controller/state']"],
         ros_env, tmp_path / "recorder.log")
     relay = NodeProcess("relay", ["-p", "loss:=0.05", "-p", "delay:=0.02", "-p", "seed:=5"],
                         ros_env, tmp_path / "relay.log")

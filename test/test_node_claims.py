@@ -65,8 +65,10 @@ def test_reset_read_only_goal_diagnostics_and_the_checkpoint_at_shutdown(tmp_pat
         entry = probe.diagnostics[-1]
         assert entry["level"] == 0 and entry["phase"] == "seeking"
         assert int(entry["samples_received"]) == 201
+        # ~/state's layout, as the README gives it for scheme-2, latched for late joiners
+        assert probe.state_layouts == ["theta_hat,amplitude,xi,eta"]
         _drive(probe, 50)
-        # theta_hat travels on its own topic: wait until the last step's has come too
+        # theta_hat travels in ~/state, not with theta: wait until the last step's has come
         assert probe.wait_for(lambda: len(probe.theta_hats) == len(probe.thetas), 10.0)
         last = probe.theta_hats[-1]
     finally:

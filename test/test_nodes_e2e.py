@@ -14,7 +14,7 @@ from conftest import simulate
 from mcap.reader import NonSeekingReader
 from ros_probe import Participant
 from rosbags.highlevel import AnyReader
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64MultiArray
 
 from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
 from esc_ros.nodes.common import DATA_QOS
@@ -50,13 +50,25 @@ def _finish(processes, timeout=120.0):
 
 
 def _rosbags_float64(path: Path) -> dict[str, tuple[list[int], list[float]]]:
+    """Float64 topics as rosbags reads them, and the entries of a controller's ~/state as
+    ``<node>/<name>`` by the names in its layout (read here, not by esc_ros' reader)."""
     series: dict[str, tuple[list[int], list[float]]] = {}
+
+    def add(topic: str, timestamp: int, value: float) -> None:
+        entry = series.setdefault(topic, ([], []))
+        entry[0].append(timestamp)
+        entry[1].append(value)
+
     with AnyReader([path]) as reader:
         for connection, timestamp, raw in reader.messages():
             if connection.msgtype == "std_msgs/msg/Float64":
-                entry = series.setdefault(connection.topic, ([], []))
-                entry[0].append(timestamp)
-                entry[1].append(reader.deserialize(raw, connection.msgtype).data)
+                add(connection.topic, timestamp, reader.deserialize(raw, connection.msgtype).data)
+            elif connection.topic.endswith("/state"):
+                message = reader.deserialize(raw, connection.msgtype)
+                node = connection.topic.rsplit("/", 1)[0]
+                for name, value in zip(message.layout.dim[0].label.split(","), message.data,
+                                       strict=True):
+                    add(f"{node}/{name}", timestamp, float(value))
     return series
 
 
@@ -76,6 +88,28 @@ def test_lockstep_run_is_recorded_once_per_step_and_equals_offline(tmp_path, ros
     theta_hat = recorded["/controller/theta_hat"][1]
     assert abs(theta_hat[-1] - offline.theta_hat[-1]) < 1e-9
     np.testing.assert_allclose(recorded["/theta"][1], offline.theta, rtol=0, atol=1e-9)
+    # the default message budget: the signals in one ~/state, no plant u
+    assert set(read_run(out).types) >= {"/controller/state"}
+    assert not {"/plant/u", "/controller/theta_hat"} & set(read_run(out).types)
+
+
+def test_signal_topics_and_plant_input_when_asked_record_the_same_run(tmp_path, ros_env):
+    duration = 100.0
+    out, processes = _lockstep(tmp_path, ros_env, duration,
+                               extra_plant=["-p", "publish_input:=true"],
+                               extra_controller=["-p", "signal_topics:=true"])
+    _finish(processes)
+    steps = int(duration / 0.1) + 1
+    recorded = _rosbags_float64(out)
+    signals = ("theta_hat", "amplitude", "xi", "eta")
+    for topic in ("/plant/u", *(f"/controller/{name}" for name in signals)):
+        assert len(recorded[topic][0]) == steps, topic  # each its own Float64 topic
+    assert "/controller/state" not in read_run(out).types
+    offline = simulate(1, "scheme2", duration=duration)
+    np.testing.assert_allclose(recorded["/controller/theta_hat"][1], offline.theta_hat,
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(recorded["/controller/amplitude"][1], offline.amplitude,
+                               rtol=0, atol=1e-9)
 
 
 FOREIGN_PLANT = textwrap.dedent('''
@@ -121,8 +155,7 @@ def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     out = tmp_path / "foreign.mcap"
     recorder = NodeProcess("recorder", ["-p", f"output:={out}", "-p",
-                                        "topics:=['y', 'theta', 'controller/theta_hat', "
-                                        "'controller/amplitude']"],
+                                        "topics:=['y', 'theta', 'controller/state']"],
                            ros_env, tmp_path / "recorder.log")
     controller = NodeProcess("controller", [
         "-p", "scheme:=scheme2", "-p", "omega:=2.0", "-p", "k:=1.0", "-p", "omega_h:=0.5",
@@ -130,9 +163,13 @@ def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
         "-p", "theta_hat0:=0.0"], ros_env, tmp_path / "controller.log")
     watcher = Participant(ros_env, "watcher")
     seen = {"theta_hat": [], "amplitude": []}
-    for name, values in seen.items():
-        watcher.node.create_subscription(Float64, f"/controller/{name}",
-                                         lambda m, v=values: v.append(m.data), DATA_QOS)
+
+    def on_state(message: Float64MultiArray) -> None:
+        names = message.layout.dim[0].label.split(",")
+        for name, values in seen.items():
+            values.append(message.data[names.index(name)])
+
+    watcher.node.create_subscription(Float64MultiArray, "/controller/state", on_state, DATA_QOS)
     try:  # until converged and the dither has at least halved, as the recording must show
         watcher.wait_for(lambda: len(seen["amplitude"]) > 200 and
                          abs(seen["theta_hat"][-1] - 2.0) < 0.03 and
