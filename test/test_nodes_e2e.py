@@ -16,6 +16,7 @@ from ros_probe import Participant
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Float64MultiArray
 
+from esc_ros.analysis.replay import controller_config, replay
 from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
 from esc_ros.nodes.common import DATA_QOS
 from esc_ros.params import shipped_params_file
@@ -110,6 +111,11 @@ def test_signal_topics_and_plant_input_when_asked_record_the_same_run(tmp_path, 
                                rtol=0, atol=1e-9)
     np.testing.assert_allclose(recorded["/controller/amplitude"][1], offline.amplitude,
                                rtol=0, atol=1e-9)
+    # replay reads this form as it reads ~/state: every signal recomputed to 1e-9
+    run = read_run(out)
+    differences = replay(run, controller_config(run, None))
+    assert {"theta", "theta_hat", "amplitude"} <= set(differences)
+    assert all(d.largest <= 1e-9 for d in differences.values()), differences
 
 
 FOREIGN_PLANT = textwrap.dedent('''

@@ -237,7 +237,9 @@ def test_plot_draws_every_panel_of_a_scheme1_run_and_compares_runs(tmp_path):
     scheme2 = next(b for b in BAGS if b.stem == "example1_scheme2")
     figure = tmp_path / "compare.png"
     shown = plot_runs([read_run(scheme1), read_run(scheme2)], figure)
-    assert shown == [key for key, _ in PANELS]  # the gradient error needs scheme-1 and J
+    # the gradient error needs scheme-1 and J; the plant's u is recorded only when the plant
+    # publishes it (publish_input, test_simulate_cli), which the reference runs do not
+    assert shown == [key for key, _ in PANELS if key != "/plant/u"]
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 50_000
 
 

@@ -82,6 +82,9 @@ def test_signal_topics_and_plant_input_on_request_read_back_the_same(scheme1_run
     u = recorded[topics.PLANT_U][2]
     assert len(u) == STEPS and u[0] == 0.0 and len(set(u)) > STEPS // 2
     state_form, topic_form = read_run(scheme1_run), read_run(out)
+    from esc_ros.analysis.plot import plot_runs
+
+    assert "/plant/u" in plot_runs([topic_form], tmp_path / "u.png")
     for signal in SIGNALS:
         ours, theirs = state_form[f"/controller/{signal}"], topic_form[f"/controller/{signal}"]
         np.testing.assert_array_equal(ours.values, theirs.values)
