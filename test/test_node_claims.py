@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import re
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -242,3 +244,51 @@ def test_diagnostics_come_about_once_a_second_with_the_level_of_the_state(tmp_pa
     finally:
         probe.close()
         controller.stop()
+
+
+UNACKED = "not acknowledged by every subscriber within 3.0 s"
+
+
+def _plant_with_a_frozen_subscriber(tmp_path, ros_env) -> tuple[NodeProcess, NodeProcess]:
+    """A realtime plant publishing y, and a controller subscribed to it, then stopped
+    (SIGSTOP): a reliable reader that can acknowledge nothing any more."""
+    controller = NodeProcess("controller", FAST, ros_env, tmp_path / "c.log")
+    plant = NodeProcess("plant", ["-p", "model:=static_map", "-p", "mode:=realtime",
+                                  "-p", "polynomial:=[1.0, 4.0, -1.0]", "-p", "dt:=0.01"],
+                        ros_env, tmp_path / "p.log")
+    controller.wait_for_output("one step per sample", timeout=60.0)
+    watcher = Participant(ros_env, "watcher")
+    thetas = []
+    watcher.node.create_subscription(Float64, "/theta", lambda m: thetas.append(m.data),
+                                     DATA_QOS)
+    try:  # the controller answers: it is matched with the plant both ways
+        assert watcher.wait_for(lambda: len(thetas) > 20, 60.0)
+    finally:
+        watcher.close()
+    controller.process.send_signal(signal.SIGSTOP)
+    return plant, controller
+
+
+@pytest.mark.parametrize("second_stop", [False, True], ids=["one Ctrl-C", "two Ctrl-C"])
+def test_stopping_waits_for_acknowledgements_and_a_second_ctrl_c_skips_it(tmp_path, ros_env,
+                                                                        second_stop):
+    plant, controller = _plant_with_a_frozen_subscriber(tmp_path, ros_env)
+    try:
+        time.sleep(0.2)  # samples the frozen controller cannot acknowledge
+        plant.process.send_signal(signal.SIGINT)
+        started = time.monotonic()
+        if second_stop:
+            time.sleep(0.5)
+            plant.process.send_signal(signal.SIGINT)
+        status = plant.wait(30.0)
+        waited = time.monotonic() - started
+    finally:
+        controller.process.send_signal(signal.SIGCONT)
+        controller.stop()
+        plant.stop()
+    assert status == 0, plant.output()
+    if second_stop:  # the wait was cut short, so nothing could be reported as unacknowledged
+        assert UNACKED not in plant.output() and waited < 2.5, (waited, plant.output())
+    else:  # the whole flush timeout, then the topics named
+        assert waited >= 2.9, waited
+        assert UNACKED in plant.output() and "/y" in plant.output().split(UNACKED)[1]

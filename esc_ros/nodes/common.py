@@ -66,6 +66,7 @@ EVENT_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 FLUSH_TIMEOUT_S = 3.0
+FLUSH_SLICE_S = 0.05
 COMMAND_LINE = list(sys.argv)  # the arguments the node was started with (set by run_node)
 
 
@@ -295,15 +296,20 @@ def refuse_undeclared_overrides(node: Node) -> None:
 
 
 def flush_publishers(node: Node, timeout: float) -> None:
-    """Wait until every reliable subscriber has acknowledged every sample, ``timeout`` in all."""
+    """Wait until every reliable subscriber has acknowledged every sample, ``timeout`` in all,
+    in slices of FLUSH_SLICE_S: a signal handler runs only between them (a wait is one native
+    call), and a second stop signal must end the wait at once."""
     if not node.context.ok():
         return
     deadline = time.monotonic() + timeout
-    unacked = [
-        publisher.topic_name for publisher in node.publishers
-        if not publisher.wait_for_all_acked(
-            Duration(seconds=max(0.0, deadline - time.monotonic())))
-    ]
+    waiting = list(node.publishers)
+    while waiting:
+        left = deadline - time.monotonic()
+        if left <= 0.0:
+            break
+        wait = Duration(seconds=min(FLUSH_SLICE_S, left))
+        waiting = [publisher for publisher in waiting if not publisher.wait_for_all_acked(wait)]
+    unacked = [publisher.topic_name for publisher in waiting]
     if unacked:
         node.get_logger().warning(
             f"not acknowledged by every subscriber within {timeout} s (a subscriber may have "

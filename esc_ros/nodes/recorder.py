@@ -183,6 +183,11 @@ class RecorderNode(Node):
         """A topic subscribed as Float64 by guess whose publisher offers another type is
         subscribed again with that type (before any of its messages could match)."""
         for topic, name in list(self._guessed.items()):
+            # the graph's count first (of any type, unlike the subscription's matched count):
+            # the info query costs more, and most guesses never get a publisher (the form of
+            # the controller's signals it does not use)
+            if self.count_publishers(topic) == 0:
+                continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
                 continue
