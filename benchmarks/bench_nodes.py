@@ -30,6 +30,7 @@ from esc_ros.params import shipped_params_file
 
 HERE = Path(__file__).resolve().parent
 PARAMS = shipped_params_file(1, "scheme2")
+ROUNDS = 3
 
 
 def peak_rss_mb(pid: int) -> float:
@@ -37,7 +38,8 @@ def peak_rss_mb(pid: int) -> float:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return float("nan")
-    return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
+    match = re.search(r"VmHWM:\s+(\d+) kB", status)  # none once the process is a zombie
+    return int(match.group(1)) / 1024 if match else float("nan")
 
 
 def round_trips(env: dict[str, str], contract: str | None = None, count: int = 10000,
@@ -148,24 +150,34 @@ def collect() -> list[tuple[str, str, str, str]]:
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         logs = Path(folder)
-        baseline = round_trips(env)
+        # The machine's speed drifts within minutes: every figure of a ratio is measured in
+        # each of ROUNDS rounds, one after the other, and the best of each kept (a ceiling).
+        contracts = (("topics", "one topic per signal, plant/u (8 messages a step)"),
+                     ("state_u", "controller/state, plant/u (5)"),
+                     ("state", "controller/state (4; the default)"))
+        best: dict[str, float] = {}
+        for round_number in range(ROUNDS):
+            figures = {"baseline": round_trips(env, repeats=1)}
+            for contract, _ in contracts:
+                figures[contract] = round_trips(env, contract, repeats=1)
+            figures["pair"] = lockstep_pair(env, logs, 2000.0)
+            figures["recorded floor"] = round_trips(
+                env, "state", repeats=1, recorder_out=logs / f"floor{round_number}.mcap")
+            figures["recorded"], _, short_peaks = recorded_session(
+                env, logs / f"short{round_number}", 1000.0)
+            best = {key: max(value, best.get(key, 0.0)) for key, value in figures.items()}
+        baseline = best["baseline"]
         rows.append(("raw rclpy ping-pong, 2 processes (baseline)",
                      f"{baseline:.0f} round trips/s", "1.00x", ""))
-        floors = {}
-        for contract, what in (("topics", "one topic per signal, plant/u (8 messages a step)"),
-                               ("state_u", "controller/state, plant/u (5)"),
-                               ("state", "controller/state (4; the default)")):
-            floors[contract] = round_trips(env, contract)
-            rows.append((f"lockstep floor: {what}", f"{floors[contract]:.0f} steps/s",
-                         f"{floors[contract] / baseline:.2f}x", ""))
-        floor = floors["state"]
-        pair = lockstep_pair(env, logs, 2000.0)
+        for contract, what in contracts:
+            rows.append((f"lockstep floor: {what}", f"{best[contract]:.0f} steps/s",
+                         f"{best[contract] / baseline:.2f}x", ""))
+        floor, pair = best["state"], best["pair"]
         rows.append(("lockstep plant + controller", f"{pair:.0f} steps/s",
                      f"{pair / baseline:.2f}x ({pair / floor:.2f}x floor)", ">= 0.8x"))
-        recorded_floor = round_trips(env, "state", recorder_out=logs / "floor.mcap")
+        recorded_floor, short_rate = best["recorded floor"], best["recorded"]
         rows.append(("lockstep floor (default) + our recorder", f"{recorded_floor:.0f} steps/s",
                      f"{recorded_floor / baseline:.2f}x", ""))
-        short_rate, _, short_peaks = recorded_session(env, logs / "short", 1000.0)
         rows.append(("lockstep + recorder", f"{short_rate:.0f} steps/s",
                      f"{short_rate / baseline:.2f}x ({short_rate / recorded_floor:.2f}x "
                      "floor + recorder)", ">= 0.45x"))

@@ -28,6 +28,7 @@ no_key:
   zstandard: "no rosdep key; a pip dependency of mcap, so it comes with it"
   rosbags: "test only, no rosdep key; pip install -r requirements-dev.txt"
   ruff: "lint only (not a test of the package), no rosdep key"
+  py-spy: "profiling only (benchmarks/profile_lockstep.py), no rosdep key"
   colcon-core: "the build tool itself (on a ROS machine it is already there)"
   colcon-ros: "the build tool itself"
   colcon-python-setup-py: "the build tool itself"
