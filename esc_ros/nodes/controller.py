@@ -1,5 +1,9 @@
 """Controller node: subscribes ``y``, publishes ``theta`` and the scheme's internal signals.
 
+The signals of a step go out as one ``~/state`` message (std_msgs/Float64MultiArray, its
+entries named by its layout: topics.state_entries; the names also latched on
+``~/state_layout``), or with ``signal_topics`` one topic per signal (``~/theta_hat``, ...).
+
 Update policy: one controller step per received sample, at the node clock's time of arrival.
 That is what makes the controller plant-agnostic: it needs no fixed rate, no lockstep and no
 knowledge of who publishes ``y``; irregular sample intervals are integrated exactly by the core.
