@@ -25,7 +25,7 @@ import re
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, MutableMapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -219,7 +219,7 @@ class StopRequest:
 FASTDDS_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
-def use_fastdds_profile(environ: dict[str, str] | os._Environ = os.environ) -> None:
+def use_fastdds_profile(environ: MutableMapping[str, str] = os.environ) -> None:
     """Point Fast DDS at the shipped profile unless it is configured already; called before
     rclpy.init, where Fast DDS reads it."""
     if any(name in environ for name in FASTDDS_PROFILE_VARIABLES) or \
