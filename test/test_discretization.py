@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -44,6 +45,21 @@ def test_amplitude_decay_is_exact_and_never_negative(exponent):
                          rtol=1e-12, atol=1e-14)
     assert decay_amplitude(a0, rate, dt, exponent) == pytest.approx(solution.y[0, -1], rel=1e-8)
     assert decay_amplitude(a0, 1e6, 1e3, exponent) >= 0.0
+
+
+@pytest.mark.parametrize("exponent", [1.0, 2.0, 3.5])
+def test_amplitude_decay_of_several_axes_is_each_axis_own_exact_solution(exponent):
+    """One amplitude and one rate per axis (several parameters); an axis at 0 stays at 0
+    (no warning: the guide's "never silent garbage" includes stray RuntimeWarnings)."""
+    amplitudes, rates, dt = np.array([1.3, 0.2, 0.0]), np.array([0.8, 2.5, 1.0]), 2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        decayed = decay_amplitude(amplitudes, rates, dt, exponent)
+    for a0, rate, value in zip(amplitudes[:2], rates[:2], decayed[:2], strict=True):
+        solution = solve_ivp(lambda t, a, r=rate: -r * np.abs(a) ** exponent, (0, dt), [a0],
+                             rtol=1e-12, atol=1e-14)
+        assert value == pytest.approx(solution.y[0, -1], rel=1e-8)
+    assert decayed[2] == 0.0
 
 
 def test_example_plant_step_matches_matrix_exponential_and_equilibrium():
