@@ -181,7 +181,8 @@ class StaticMapPlant:
         change: PlantChange | None = None,
     ) -> None:
         if not (lag_tau >= 0.0 and np.isfinite(lag_tau)):
-            raise ValueError(f"parameter 'lag_tau' = {lag_tau!r} is out of range: must be >= 0")
+            raise ValueError(f"parameter 'lag_tau' = {lag_tau!r} is out of range: must be "
+                             "finite and >= 0")
         if not np.all(np.isfinite(z0)):
             raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
         self._measure = _Measurement(objective, change, noise_std, seed)

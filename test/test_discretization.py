@@ -15,6 +15,7 @@ from esc_ros.core import EscConfig, SampleRejected, make_controller
 from esc_ros.core.filters import FirstOrderLag, decay_amplitude
 from esc_ros.core.kalman import discrete_process_noise, rotation_transition
 from plant_sim import ExamplePlant, StaticMapPlant, example_objective
+from plant_sim.objectives import PolynomialObjective, QuadraticMap
 
 OMEGA = 0.1
 
@@ -150,3 +151,37 @@ def test_decay_shape_linear_ignores_decay_exponent(scheme):
         controller.step(0.0, 0.0)
         controller.step(1.0, 0.0)  # y = 0: xi = 0, so nothing holds the decay
         assert controller.state.amplitude == pytest.approx(expected, rel=1e-12), shape
+
+
+@pytest.mark.parametrize("name, value", [("lag_tau", -1.0), ("lag_tau", math.inf),
+                                         ("lag_tau", math.nan), ("z0", math.nan)])
+def test_static_map_refuses_a_bad_lag_or_start_naming_it(name, value):
+    with pytest.raises(ValueError, match=f"parameter '{name}' = {value!r}"):
+        StaticMapPlant(example_objective(1), **{name: value})
+
+
+def test_static_map_of_one_input_gives_floats_and_reports_the_theta_it_holds():
+    """What the plant node puts into std_msgs/Float64: y and u as Python floats; u is the
+    input held over the step (for a static map, theta itself)."""
+    plant = StaticMapPlant(PolynomialObjective((1.0, 4.0, -1.0)), lag_tau=2.0, z0=0.5)
+    start = plant.output()
+    assert isinstance(start.y, float) and isinstance(start.u, float) and start.u == 0.5
+    assert start.y == 1.0 + 4.0 * 0.5 - 0.25
+    out = plant.step(1.5, 0.4)
+    z = 1.5 + (0.5 - 1.5) * math.exp(-0.4 / 2.0)  # the lag's exact step, theta held
+    assert isinstance(out.y, float) and out.u == 1.5
+    assert out.y == pytest.approx(1.0 + 4.0 * z - z * z, rel=1e-12)
+
+
+@pytest.mark.parametrize("x0", [(0.0, 0.0, 0.0), (math.nan, 0.0), (0.0,)])
+def test_the_example_plant_refuses_a_start_that_is_not_two_finite_numbers(x0):
+    with pytest.raises(ValueError, match="parameter 'x0' .* must be two finite numbers"):
+        ExamplePlant(example_objective(1), x0=x0)
+
+
+def test_a_static_map_of_several_inputs_holds_floats_whatever_its_start_is_given_as():
+    """z0 from a user's list of integers: u, which the node publishes in a
+    Float64MultiArray, must still be floats."""
+    plant = StaticMapPlant(QuadraticMap((0.5, -0.3), 0.0, ()), z0=np.array([0, 1]))
+    assert plant.output().u.dtype == np.float64
+    np.testing.assert_array_equal(plant.output().u, [0.0, 1.0])
