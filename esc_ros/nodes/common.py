@@ -70,22 +70,22 @@ FLUSH_SLICE_S = 0.05
 COMMAND_LINE = list(sys.argv)  # the arguments the node was started with (set by run_node)
 
 
-def axis_array_message(names: tuple[str, ...], axes: int) -> Float64MultiArray:
-    """A Float64MultiArray for a value per axis: layout.dim[0] sized, labelled with the axis
-    names (topics.axis_label), data filled in at each publish."""
+def _labelled_array_message(label: str, size: int) -> Float64MultiArray:
+    """A Float64MultiArray of one dimension, sized and labelled; data filled in at each
+    publish."""
     message = Float64MultiArray()
-    message.layout.dim = [MultiArrayDimension(label=axis_label(names), size=axes,
-                                              stride=axes)]
+    message.layout.dim = [MultiArrayDimension(label=label, size=size, stride=size)]
     return message
+
+
+def axis_array_message(names: tuple[str, ...], axes: int) -> Float64MultiArray:
+    """A value per axis: layout.dim[0] labelled with the axis names (topics.axis_label)."""
+    return _labelled_array_message(axis_label(names), axes)
 
 
 def state_message(entries: tuple[str, ...]) -> Float64MultiArray:
-    """The ``~/state`` message: layout.dim[0] names the entries (topics.state_entries), data
-    filled in at each publish."""
-    message = Float64MultiArray()
-    message.layout.dim = [MultiArrayDimension(label=",".join(entries), size=len(entries),
-                                              stride=len(entries))]
-    return message
+    """The ``~/state`` message: layout.dim[0] names the entries (topics.state_entries)."""
+    return _labelled_array_message(",".join(entries), len(entries))
 
 
 def set_data(message, value) -> None:

@@ -90,9 +90,11 @@ class PlantNode(Node):
         loop_class = LockstepLoop if self.config.mode == "lockstep" else RealtimeLoop
         self.y_pub = self.create_publisher(Float64, "y", DATA_QOS,
                                            event_callbacks=loop_class.y_events(self))
-        self.u_pub = (self.create_publisher(theta_type, "~/u", DATA_QOS)
-                      if self.config.publish_input else None)
-        self._u_message = Float64() if self.inputs == 1 else axis_array_message((), self.inputs)
+        self.u_pub = None
+        if self.config.publish_input:
+            self.u_pub = self.create_publisher(theta_type, "~/u", DATA_QOS)
+            self._u_message = (Float64() if self.inputs == 1
+                               else axis_array_message((), self.inputs))
         self.create_publisher(String, "~/config", LATCHED_QOS).publish(
             String(data=metadata.dumps(self.config.to_params())))
         self.theta_sub = self.create_subscription(

@@ -47,14 +47,14 @@ class SampleRecorder:
                 return FLOAT64_ARRAY, lambda value: encode_float64_array(value, label)
             return FLOAT64, encode_float64
 
+        self._fields = signals
+        self._state = None if signal_topics else topics.controller_topic(topics.STATE)
         self._signal_topics = [(topic, field, encoder(field in topics.AXIS_SIGNALS))
                                for topic, field in
-                               topics.controller_signal_topics(signals).items()]
-        if not signal_topics:
-            self._state = topics.controller_topic(topics.STATE)
+                               topics.controller_signal_topics(signals).items()
+                               ] if signal_topics else []
+        if self._state is not None:
             self._state_label = ",".join(topics.state_entries(signals, axes, axis_names))
-            self._fields = signals
-            self._signal_topics = []
             writer.add_topic(self._state, FLOAT64_ARRAY)
         writer.add_topic(topics.CLOCK, CLOCK)
         writer.add_topic(topics.Y, FLOAT64)
@@ -74,7 +74,7 @@ class SampleRecorder:
         if self._u:
             write(topics.PLANT_U, t_ns, self._encode_axes(sample.plant.u))
         write(topics.THETA, t_ns, self._encode_axes(signals.theta))
-        if not self._signal_topics:
+        if self._state is not None:
             values = np.hstack([getattr(signals, field) for field in self._fields])
             write(self._state, t_ns, encode_float64_array(values, self._state_label))
         for topic, field, (_, encode) in self._signal_topics:
