@@ -17,7 +17,7 @@ import pytest
 from conftest import FAULT_TABLE, PAPER
 from ros_probe import Probe
 
-from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
+from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
 from plant_sim import example_objective
@@ -215,8 +215,8 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
                                 ros_env, tmp_path / "controller_restarted.log")
         processes.append(restarted)
         assert plant.wait(180) == 0, plant.output()
-        restarted.stop()
-        assert recorder.wait(30) == 0
+        assert restarted.stop() == 0
+        assert recorder.stop(30) == 0
     finally:
         for process in processes:
             process.stop()
@@ -366,8 +366,7 @@ def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
     recorder, controller, plant = processes
     try:
         assert plant.wait(120) == 0
-        controller.stop()
-        assert recorder.wait(30) == 0
+        assert end_lockstep_session(processes) == (0, 0)
     finally:
         for process in processes:
             process.stop()

@@ -21,7 +21,12 @@ from test_faults import FAST
 
 from esc_ros.analysis.replay import controller_config, replay
 from esc_ros.analysis.verify import VerifyOptions, build_report, format_report
-from esc_ros.launcher.processes import NodeProcess, lifecycle, start_lockstep_session
+from esc_ros.launcher.processes import (
+    NodeProcess,
+    end_lockstep_session,
+    lifecycle,
+    start_lockstep_session,
+)
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
 
@@ -166,8 +171,7 @@ def _recorded_session(tmp_path, ros_env, duration: float, between=None, plant_ar
         if between is not None:
             between(plant)
         assert plant.wait(180.0) == 0, plant.output()
-        assert controller.stop() == 0, controller.output()
-        assert recorder.wait(30.0) == 0, recorder.output()
+        assert end_lockstep_session(processes) == (0, 0), recorder.output()
     finally:
         for process in processes:
             process.stop()

@@ -19,9 +19,16 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Rosbag2Writer
 from rosbags.typesys import Stores, get_typestore
 
+from esc_ros.analysis.replay import replay
 from esc_ros.cli import main
+from esc_ros.core import EscConfig, make_controller
 from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
+from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.reader import read_run
+from esc_ros.recording.schemas import FLOAT64, encode_float64
+from esc_ros.recording.schemas import TRANSITION_EVENT as TRANSITION_EVENT_TYPE
+from esc_ros.recording.writer import BagWriter
+from esc_ros.topics import AMPLITUDE, THETA, THETA_HAT, TRANSITION_EVENT
 
 BAGS = sorted((Path(__file__).resolve().parents[1] / "bags").glob("*.mcap"))
 
@@ -91,6 +98,75 @@ def test_replay_fails_on_a_copy_with_one_y_changed(tmp_path):
     result = _cli("replay", str(altered))
     assert result.returncode == 1
     assert "FAILED" in result.stderr
+
+
+def _managed_run_deactivated_after_step(path: Path, k: int, event_tick: int) -> None:
+    """A lockstep run of a managed scheme-2 controller, written as the live recorder stamps
+    it: deactivated just after answering step k, so the hold and y of step k + 1 meet an
+    inactive controller, which answers that y at activation. The first deactivation event
+    carries the time of step ``event_tick`` (k or k + 1): the recorder gives each message the
+    newest /clock published before it, and the plant's tick k + 1 may fall before or after
+    the event. Publish times are one counter, the order the messages were published in."""
+    config = EscConfig.from_params(node_params(shipped_params_file(1, "scheme2"), "controller"))
+    controller = make_controller(config)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    event_type = typestore.types["lifecycle_msgs/msg/TransitionEvent"]
+    state_type = typestore.types["lifecycle_msgs/msg/State"]
+    transition_type = typestore.types["lifecycle_msgs/msg/Transition"]
+    published = iter(range(1, 10**6))
+    with BagWriter(path) as writer:
+        for topic in ("/y", THETA, THETA_HAT, AMPLITUDE):
+            writer.add_topic(topic, FLOAT64)
+        writer.add_topic(TRANSITION_EVENT, TRANSITION_EVENT_TYPE)
+
+        def tick(step: int) -> int:
+            return step * 1_000_000_000
+
+        def outputs(t_ns: int) -> None:
+            signals = controller.signals
+            for topic, value in ((THETA_HAT, signals.theta_hat),
+                                 (AMPLITUDE, signals.amplitude), (THETA, signals.theta)):
+                writer.write(topic, t_ns, encode_float64(value), next(published))
+
+        def event(t_ns: int, start: str, goal: str) -> None:
+            message = event_type(0, transition_type(0, ""), state_type(0, start),
+                                 state_type(0, goal))
+            writer.write(TRANSITION_EVENT, t_ns,
+                         bytes(typestore.serialize_cdr(message, event_type.__msgtype__)),
+                         next(published))
+
+        def sample(step: int) -> float:
+            y = np.sin(0.1 * step)
+            writer.write("/y", tick(step), encode_float64(y), next(published))
+            return y
+
+        for start, goal in (("inactive", "activating"), ("activating", "active")):
+            event(0, start, goal)  # activated before the plant's first step
+        for step in range(1, 40):
+            y = sample(step)
+            if step == k + 1:  # came while inactive: taken at activation
+                event(tick(step), "inactive", "activating")
+            controller.step(step * 1.0, y)
+            outputs(tick(step))
+            if step == k + 1:
+                event(tick(step), "activating", "active")
+            if step == k:
+                event(tick(event_tick), "active", "deactivating")
+                controller.hold()
+                outputs(tick(k + 1))
+                event(tick(k + 1), "deactivating", "inactive")
+
+
+@pytest.mark.parametrize("event_tick", ["k", "k + 1"])
+def test_replay_takes_a_deactivation_in_the_order_the_controller_met_it(tmp_path, event_tick):
+    path = tmp_path / "managed.mcap"
+    k = 20
+    _managed_run_deactivated_after_step(path, k, k if event_tick == "k" else k + 1)
+    run = read_run(path)
+    config = EscConfig.from_params(node_params(shipped_params_file(1, "scheme2"), "controller"))
+    differences = replay(run, config)
+    assert max(d.largest for d in differences.values()) < 1e-9, differences
+    assert differences["theta"].compared == len(run["/y"].values) + 1  # and the hold
 
 
 def test_a_foreign_rosbag2_file_is_verified_without_our_metadata(tmp_path):

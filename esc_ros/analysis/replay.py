@@ -104,26 +104,36 @@ DEACTIVATE_FIRST, SAMPLE, ACTIVATE, DEACTIVATE = -1, 0, 1, 2  # the order at equ
 def _inputs(run: Run, y_topic: str) -> list[tuple[int, int, float]]:
     """(t_ns, kind, y): the recorded samples and a managed controller's activations and
     deactivations (leaving active holds theta), in the order it met them: at equal times the
-    sample first, except for a deactivation the recording shows came first. A transition
-    is placed by its first event (inactive -> activating): the node acts in the callback, so
-    the event that ends the transition may already carry the next step's time."""
+    sample first, except for a deactivation the controller published before answering that
+    sample. A transition is placed by its first event (inactive -> activating): the node acts
+    in the callback, so the event that ends the transition may already carry the next step's
+    time."""
     samples = run[y_topic]
     inputs = [(t_ns, SAMPLE, y) for t_ns, y in zip(samples.t_ns.tolist(),
                                                    samples.values.tolist(), strict=True)]
     sample_times = set(samples.t_ns.tolist())
-    thetas = run.series[THETA].t_ns if THETA in run.series else np.array([], dtype=np.int64)
-    for t_ns, text in run.events.get(TRANSITION_EVENT, ()):
+    events = run.events.get(TRANSITION_EVENT, ())
+    event_published = run.published.get(TRANSITION_EVENT, np.zeros(len(events), np.int64))
+    for (t_ns, text), published_ns in zip(events, event_published.tolist(), strict=True):
         start, goal = text.split(" -> ", 1)
         if goal == "activating":
             inputs.append((t_ns, ACTIVATE, 0.0))
         elif start == "active":
-            # A sample stamped with the same time may have come just before or just after
-            # it; the recording tells which: taken first, it was answered, so two thetas
-            # (its answer and the hold) carry that time, else only the hold does.
-            before = t_ns in sample_times and np.count_nonzero(thetas == t_ns) < 2
+            # The recorder stamps each message with the step it was published in, so a
+            # sample of the same time may have come just before or just after the
+            # deactivation; the controller's publication order tells which: taken first, it
+            # was answered by a theta of that time published before the event.
+            before = t_ns in sample_times and not _answered_before(run, t_ns, published_ns)
             inputs.append((t_ns, DEACTIVATE_FIRST if before else DEACTIVATE, 0.0))
     inputs.sort(key=lambda entry: entry[:2])
     return inputs
+
+
+def _answered_before(run: Run, t_ns: int, published_ns: int) -> bool:
+    if THETA not in run.series:
+        return False
+    at_t = run.series[THETA].t_ns == t_ns
+    return bool(np.any(run.published[THETA][at_t] < published_ns))
 
 
 def _phase_difference(recorded: list[tuple[int, str]],

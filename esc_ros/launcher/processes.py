@@ -105,6 +105,12 @@ class NodeProcess:
 
 
 SESSION_START_DELAY_S = 0.2
+# The session's recorder ends by itself only if no one stops it (end_lockstep_session does),
+# so this is a safety net, not the end of a run. It must outlast a stall of the live nodes:
+# a node killed with SIGKILL while it held its Fast DDS shared-memory port's lock blocks every
+# send to that port until the lock times out, 3-4 s measured (the plant's publish stuck in
+# SharedMemManager::Port::try_push); a 2 s timeout closed a recording mid-run there.
+SESSION_IDLE_TIMEOUT_S = 10.0
 
 
 def start_lockstep_session(
@@ -132,7 +138,7 @@ def start_lockstep_session(
     logs.mkdir(parents=True, exist_ok=True)
     recorder = NodeProcess(
         "recorder", [*scope, "-p", f"output:={out}", "-p", "use_sim_time:=true",
-                     "-p", "idle_timeout:=2.0", *recorder_args], env,
+                     "-p", f"idle_timeout:={SESSION_IDLE_TIMEOUT_S}", *recorder_args], env,
         logs / f"recorder_{tag}.log", wrapper=controller_wrapper)
     controller = NodeProcess(
         "managed_controller" if managed else "controller",

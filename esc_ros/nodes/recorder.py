@@ -255,7 +255,7 @@ class RecorderNode(Node):
         """Write, in publication order, what was published before ``horizon_ns`` (None: all)."""
         pending = self._pending
         while pending and (horizon_ns is None or pending[0][0] <= horizon_ns):
-            _source_ns, not_clock, _arrival, topic, data, received_ns = heapq.heappop(pending)
+            source_ns, not_clock, _arrival, topic, data, received_ns = heapq.heappop(pending)
             if self._clock_from_topic:
                 if not not_clock:
                     self._last_clock_ns = decode_clock(data)
@@ -264,7 +264,9 @@ class RecorderNode(Node):
                 log_ns = received_ns
             if topic not in self.writer.message_counts:
                 self._add_channel(topic)
-            self.writer.write(topic, log_ns, data)
+            # publish_time is the writer's source timestamp, as rosbag2 records it: the
+            # publication order across topics, which replay needs where log times tie
+            self.writer.write(topic, log_ns, data, publish_time_ns=source_ns)
 
     def _report_matches(self) -> None:
         """Subscribe topics whose publishers appeared; log each topic once it has a publisher,

@@ -61,6 +61,10 @@ class Run:
     events: dict[str, list[tuple[int, str]]] = field(default_factory=dict)
     # distinct log times of each rosgraph_msgs/Clock topic (a tick sent again counts once)
     times: dict[str, np.ndarray] = field(default_factory=dict)
+    # publish times of each series' and event topic's messages, in the order they are kept
+    # there: the writers' source timestamps in a live recording of ours or rosbag2's, which
+    # order messages of one node across its topics where log times tie
+    published: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __getitem__(self, topic: str) -> Series:
         try:
@@ -85,7 +89,8 @@ def _diagnose(path: Path, error: Exception) -> str:
     return f"cannot be read as MCAP ({type(error).__name__}: {error})"
 
 
-def _add_state_signals(path: Path, topic: str, series: dict[str, Series]) -> None:
+def _add_state_signals(path: Path, topic: str, series: dict[str, Series],
+                       publish_ns: dict[str, np.ndarray]) -> None:
     """``<node>/state`` -> ``<node>/<signal>`` for each signal its layout names (a recorded
     topic of that name wins)."""
     state = series[topic]
@@ -100,8 +105,9 @@ def _add_state_signals(path: Path, topic: str, series: dict[str, Series]) -> Non
     node = topic[: -len(STATE) - 1]
     for name, (span, axes) in spans.items():
         values = state.values[:, span]
-        series.setdefault(f"{node}/{name}",
-                          Series(state.t_ns, values if axes else values[:, 0], axes))
+        if f"{node}/{name}" not in series:
+            series[f"{node}/{name}"] = Series(state.t_ns, values if axes else values[:, 0], axes)
+            publish_ns[f"{node}/{name}"] = publish_ns[topic]
 
 
 def read_run(path: str | Path) -> Run:
@@ -111,6 +117,7 @@ def read_run(path: str | Path) -> Run:
     if path.stat().st_size == 0:
         raise RunReadError(f"{path}: the file is empty")
     times: dict[str, list[int]] = {}
+    published: dict[str, list[int]] = {}
     values: dict[str, list[float]] = {}
     counts: dict[str, int] = {}
     types: dict[str, str] = {}
@@ -128,6 +135,8 @@ def read_run(path: str | Path) -> Run:
                 topic = channel.topic
                 types[topic] = schema.name if schema else ""
                 counts[topic] = counts.get(topic, 0) + 1
+                if types[topic] in (FLOAT64, FLOAT64_ARRAY, STRING, TRANSITION_EVENT):
+                    published.setdefault(topic, []).append(message.publish_time)
                 if types[topic] == FLOAT64:
                     times.setdefault(topic, []).append(message.log_time)
                     values.setdefault(topic, []).append(decode_float64(message.data))
@@ -153,7 +162,7 @@ def read_run(path: str | Path) -> Run:
                     metadata.update({k: loads(v) for k, v in record.metadata.items()})
     except Exception as error:  # the mcap reader raises many types on a damaged file
         raise RunReadError(f"{path}: {_diagnose(path, error)}") from None
-    series = {}
+    series, publish_ns = {}, {}
     for topic in times:
         if topic in labels and len({len(row) for row in values[topic]}) > 1:
             raise RunReadError(f"{path}: {topic} has messages with different numbers of axes")
@@ -161,10 +170,13 @@ def read_run(path: str | Path) -> Run:
         order = np.argsort(t_ns, kind="stable")
         series[topic] = Series(t_ns[order], np.asarray(values[topic], dtype=float)[order],
                                labels.get(topic, ""))
-    for topic_events in events.values():
-        topic_events.sort(key=lambda event: event[0])  # stable: ties stay in file order
+        publish_ns[topic] = np.asarray(published[topic], dtype=np.int64)[order]
+    for topic, topic_events in events.items():
+        order = sorted(range(len(topic_events)), key=lambda i: topic_events[i][0])  # stable
+        events[topic] = [topic_events[i] for i in order]
+        publish_ns[topic] = np.asarray(published[topic], dtype=np.int64)[order]
     for topic in [t for t in series if types[t] == FLOAT64_ARRAY and t.endswith(f"/{STATE}")]:
-        _add_state_signals(path, topic, series)
+        _add_state_signals(path, topic, series, publish_ns)
     times = {topic: np.array(sorted(ticks), dtype=np.int64)
              for topic, ticks in clock_times.items()}
-    return Run(path, series, counts, types, metadata, events, times)
+    return Run(path, series, counts, types, metadata, events, times, publish_ns)
