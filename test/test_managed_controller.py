@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import PAPER
-from ros_probe import Probe
+from lifecycle_msgs.srv import GetState
+from ros_probe import Participant, Probe
 from test_faults import FAST
 
 from esc_ros.analysis.replay import controller_config, replay
@@ -234,6 +235,26 @@ def test_the_lifecycle_command_names_what_is_wrong(ros_env, arguments, message):
     result = subprocess.run([sys.executable, "-m", "esc_ros.cli", "lifecycle", *arguments],
                             capture_output=True, text=True, env=ros_env, timeout=60)
     assert result.returncode == 2 and message in result.stderr, result.stderr
+
+
+def test_the_lifecycle_command_names_a_change_state_service_that_is_not_there(ros_env):
+    """A node with a get_state service but no change_state (not a lifecycle node, or one
+    whose services are remapped): the command says which service does not answer."""
+    half = Participant(ros_env, "half_managed")
+    half.node.create_service(GetState, "/half_managed/get_state",
+                             lambda _request, response: response)
+    command = subprocess.Popen(
+        [sys.executable, "-m", "esc_ros.cli", "lifecycle", "/half_managed", "activate",
+         "--timeout", "2"], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    try:
+        half.wait_for(lambda: command.poll() is not None, 60.0)
+        _out, err = command.communicate(timeout=10)
+    finally:
+        command.kill()
+        half.close()
+    assert command.returncode == 2, err
+    assert "/half_managed/change_state does not answer" in err, err
 
 
 def test_an_exception_in_a_transition_is_logged_and_goes_to_error_processing(

@@ -17,6 +17,16 @@ import sys
 TIMEOUT_S = 30.0
 
 
+def _client(node, service_type, name: str, timeout: float):
+    """A client of ``name`` once the service is there; TimeoutError naming it if not."""
+    client = node.create_client(service_type, name)
+    if not client.wait_for_service(timeout_sec=timeout):
+        node_name = name.rsplit("/", 1)[0]
+        raise TimeoutError(f"{name} does not answer (is {node_name} a managed node, on this "
+                           "ROS_DOMAIN_ID?)")
+    return client
+
+
 def _call(node, client, request, timeout: float):
     import rclpy
 
@@ -49,21 +59,16 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=[])
     node = rclpy.create_node(f"esc_ros_lifecycle_{os.getpid()}")
     try:
-        get_state = node.create_client(GetState, f"{node_name}/get_state")
-        if not get_state.wait_for_service(timeout_sec=args.timeout):
-            print(f"esc_ros lifecycle: error: {node_name}/get_state does not answer (is "
-                  f"{node_name} a managed node, on this ROS_DOMAIN_ID?)", file=sys.stderr)
-            return 2
+        get_state = _client(node, GetState, f"{node_name}/get_state", args.timeout)
         if not args.transitions:
             state = _call(node, get_state, GetState.Request(), args.timeout).current_state
-            offered = _call(node, node.create_client(
-                GetAvailableTransitions, f"{node_name}/get_available_transitions"),
-                GetAvailableTransitions.Request(), args.timeout).available_transitions
+            offered = _call(node, _client(
+                node, GetAvailableTransitions, f"{node_name}/get_available_transitions",
+                args.timeout), GetAvailableTransitions.Request(), args.timeout)
             print(f"{node_name}: {state.label}; transitions: "
-                  f"{', '.join(t.transition.label for t in offered)}")
+                  f"{', '.join(t.transition.label for t in offered.available_transitions)}")
             return 0
-        change = node.create_client(ChangeState, f"{node_name}/change_state")
-        change.wait_for_service(timeout_sec=args.timeout)
+        change = _client(node, ChangeState, f"{node_name}/change_state", args.timeout)
         for label in args.transitions:
             before = _call(node, get_state, GetState.Request(), args.timeout).current_state
             response = _call(node, change, ChangeState.Request(
