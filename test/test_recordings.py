@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import random
 import shutil
@@ -34,8 +36,16 @@ BAGS = sorted((Path(__file__).resolve().parents[1] / "bags").glob("*.mcap"))
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "esc_ros.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    """The esc_ros command, run in this process: what it calls is then seen by mutation
+    testing, which maps each function to the tests that call it in-process (the entry point
+    itself is run as a command by test_simulate_cli and the live tests)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exit_:  # argparse's usage errors
+            code = exit_.code
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def test_there_are_reference_bags_within_the_size_budget():
