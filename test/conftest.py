@@ -68,17 +68,18 @@ def simulate(
     return Trajectory(*np.array(rows).T)
 
 
-@cache
 def paper_run(example: int, scheme: str, dt: float = 0.1) -> Trajectory:
-    """The paper's run, once per test session."""
+    """The paper's run, once per test session (and per mutant under mutation testing)."""
+    return _paper_run(example, scheme, dt, os.environ.get("MUTANT_UNDER_TEST", ""))
+
+
+@cache
+def _paper_run(example: int, scheme: str, dt: float, _mutant: str) -> Trajectory:
+    """Keyed by the mutant too: mutmut forks each mutant's pytest session from the process
+    that ran the unmutated tests, and the test modules it had imported keep their reference
+    to that process's cache (clearing it at session start does not reach them), so a run
+    cached without the mutant would hide it."""
     return simulate(example, scheme, dt=dt)
-
-
-@pytest.fixture(scope="session", autouse=True)
-def paper_runs_of_this_session():
-    """Each session computes its own paper runs: mutmut forks every mutant's session from
-    the process that ran the unmutated tests, and an inherited cache would hide the mutant."""
-    paper_run.cache_clear()
 
 
 FAULT_TABLE: list[tuple[str, str, str, str]] = []
