@@ -183,6 +183,33 @@ def test_a_vector_checkpoint_round_trip_is_exact(tmp_path):
     np.testing.assert_array_equal(first.step(t, 0.9), second.step(t, 0.9))
 
 
+@pytest.mark.parametrize("name", ["quadratic2_scheme2", "quadratic3_scheme1"])
+def test_a_restored_vector_checkpoint_saves_back_as_the_held_original(tmp_path, name):
+    """Restoring is saving undone, then a hold (the restored controller resumes bumplessly):
+    its own checkpoint is, byte for byte, that of the original after a hold (per-axis values
+    as lists, the other fields as the numbers they were). Saved with one axis clamped, so
+    the anti-windup state is not zero; both take the next sample alike."""
+    controller_params, plant_params = _shipped(name)
+    plant_params["duration"] = 300.0
+    axes = len(controller_params["omega"])
+    controller_params["theta_max"] = [0.1, *[1e9] * (axes - 1)]  # axis 0's optimum is above
+    first, _plant, _ = _closed_loop(controller_params, plant_params)
+    t = first.state.t_last
+    while not first.state.windup[0]:  # the dither's half period above the limit
+        t += 0.1
+        first.step(t, 0.9)
+    assert first.state.windup.tolist() == [1, *[0] * (axes - 1)]
+    save_checkpoint(tmp_path / "saved.json", first)
+    second = make_controller(EscConfig.from_params(controller_params))
+    load_checkpoint(tmp_path / "saved.json", second)
+    first.hold()
+    save_checkpoint(tmp_path / "held.json", first)
+    save_checkpoint(tmp_path / "restored.json", second)
+    assert (tmp_path / "restored.json").read_text() == (tmp_path / "held.json").read_text()
+    t += 0.1
+    np.testing.assert_array_equal(second.step(t, 0.9), first.step(t, 0.9))
+
+
 @pytest.mark.parametrize("bag", ["example1_scheme1", "example1_scheme2", "example1_tan"])
 def test_one_axis_is_bit_identical_to_the_recordings_made_before_axes(bag):
     run_ = read_run(BAGS / f"{bag}.mcap")

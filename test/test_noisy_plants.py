@@ -188,14 +188,68 @@ def test_manual_seek_restarts_the_dither_bumplessly():
     while controller.phase != "settled":
         controller.step(0.1 * k, j(controller.state.theta))
         k += 1
-    theta_hat = controller.state.theta_hat
+    theta_hat, level = controller.state.theta_hat, controller.state.level
     controller.seek()
     assert controller.phase == "seeking" and controller.state.amplitude == 0.3
+    assert controller.status.last_trigger == "manual"  # /diagnostics: "seeking (manual)"
+    # the filters restart at the settled level: y - eta begins as noise, not as J itself
+    assert controller.state.eta == level and controller.state.xi == 0.0
     first = controller.step(0.1 * k, j(theta_hat))
     assert first == theta_hat  # the dither restarts at phase 0
     thetas = [controller.step(0.1 * (k + n), j(theta_hat)) for n in range(1, 400)]
     assert max(thetas) - theta_hat == pytest.approx(0.3, rel=0.02)
     assert np.max(np.abs(np.diff([first, *thetas]))) < 0.3 * 0.1 * 0.1 * 1.01  # a w dt
+
+
+def _settled_controller(**overrides):
+    controller = make_controller(EscConfig.from_params({
+        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE,
+        **overrides}))
+    j = example_objective(1)
+    k = 0
+    while controller.phase != "settled":
+        controller.step(0.1 * k, j(controller.state.theta))
+        k += 1
+    return controller
+
+
+def test_a_seek_while_seeking_keeps_the_high_pass_and_restarts_the_amplitude():
+    controller = make_controller(EscConfig.from_params({
+        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}))
+    j = example_objective(1)
+    for k in range(3000):
+        controller.step(0.1 * k, j(controller.state.theta))
+    eta = controller.state.eta
+    controller.seek()
+    assert controller.state.eta == eta  # no settled level to restart the high-pass at
+    assert controller.state.xi == 0.0  # the demodulated mean starts again with the dither
+    assert controller.state.amplitude == 1.0  # a0, with no reseek_amplitude
+
+
+def test_turning_settling_off_while_settled_starts_a_search_and_on_keeps_the_hold():
+    """A settled controller whose settle_amplitude is set to 0 live would hold forever (no
+    drop or probe test runs without settling): it searches again, from the settled level.
+    A live change that keeps settling on leaves the hold alone."""
+    params = {**node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}
+    controller = _settled_controller()
+    controller.reconfigure(EscConfig.from_params({**params, "reseek_drop": 0.2}))
+    assert controller.phase == "settled" and controller.state.reseeks == 0
+    level = controller.state.level
+    controller.reconfigure(EscConfig.from_params({**params, "settle_amplitude": 0.0,
+                                                  "reseek_drop": 0.0}))
+    assert controller.phase == "seeking" and controller.state.reseeks == 1
+    assert controller.state.amplitude == 1.0 and controller.state.eta == level
+
+
+def test_a_live_change_while_seeking_leaves_the_search_as_it_is():
+    params = node_params(shipped_params_file(1, "scheme2"), "controller")
+    controller = make_controller(EscConfig.from_params(params))
+    j = example_objective(1)
+    for k in range(3000):
+        controller.step(0.1 * k, j(controller.state.theta))
+    before = controller.get_state()
+    controller.reconfigure(EscConfig.from_params({**params, "k_prime": 10.0}))
+    assert controller.get_state() == before and controller.state.reseeks == 0
 
 
 def test_a_hold_while_settled_does_not_count_the_gap_as_a_drop():

@@ -45,6 +45,13 @@ def test_slew_rate_bounds_every_step():
     controller = make_controller(_config(slew_rate=0.01))
     t, theta, *_ = _run(controller, 500.0)
     assert np.max(np.abs(np.diff(theta)) / np.diff(t)) <= 0.01 + 1e-12
+    steps = np.diff(theta)
+    assert steps.min() < 0.0 < steps.max()  # it follows the dither down and up, only slower
+    # a limit no step reaches (theta moves at most ~1/s here) changes nothing
+    unlimited = _run(make_controller(_config()), 500.0)[1]
+    assert np.max(np.abs(np.diff(unlimited)) / 0.1) < 5.0
+    np.testing.assert_array_equal(_run(make_controller(_config(slew_rate=5.0)), 500.0)[1],
+                                  unlimited)
 
 
 def test_hold_stops_the_dither_and_resume_is_bumpless():
@@ -113,6 +120,30 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
     with pytest.raises(CheckpointError, match="incompatible state"):
         load_checkpoint(path, controller)
     assert controller.get_state() == before
+
+
+@pytest.mark.parametrize("part", ["mean", "covariance"])
+def test_a_checkpoint_with_a_kalman_state_that_is_not_finite_is_refused(tmp_path, part):
+    """Either half of the Kalman state alone not finite is enough to refuse the file."""
+    scheme1 = make_controller(_config("scheme1"))
+    j = example_objective(1)
+    for k in range(100):
+        scheme1.step(0.1 * k, j(scheme1.state.theta))
+    path = tmp_path / "state.json"
+    save_checkpoint(path, scheme1)
+    document = json.loads(path.read_text())
+    kalman = document["state"]["kalman"]
+    if part == "mean":
+        kalman["mean"][0] = math.inf
+    else:
+        kalman["covariance"][1][1] = math.nan
+    path.write_text(json.dumps(document))
+    restored = make_controller(_config("scheme1"))
+    before = restored.get_state()
+    with pytest.raises(CheckpointError, match=r"incompatible state \(Kalman filter state is "
+                                              r"not finite\)"):
+        load_checkpoint(path, restored)
+    assert restored.get_state() == before
 
 
 def test_limits_are_validated():
