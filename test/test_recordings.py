@@ -102,6 +102,16 @@ def _copy_with_one_y_changed(source: Path, target: Path, index: int) -> None:
         writer.finish()
 
 
+def test_a_settle_limit_is_checked_in_a_band_whose_label_holds_a_dot():
+    """--band 0.035 % (the paper's tightest) names the metric settle_time.0.035%."""
+    bag = str(BAGS[1])  # example1_scheme2: within 0.035 % from about 3 300 s
+    passing = _cli("verify", bag, "--band", "0.035%", "--settle-by", "9000")
+    assert passing.returncode == 0, passing.stderr
+    assert "ok   settle_time.0.035% = " in passing.stdout
+    failing = _cli("verify", bag, "--band", "0.035%", "--settle-by", "1000")
+    assert failing.returncode == 1 and "FAILED: settle_time.0.035%" in failing.stderr
+
+
 def test_replay_fails_on_a_copy_with_one_y_changed(tmp_path):
     altered = tmp_path / "altered.mcap"
     _copy_with_one_y_changed(BAGS[0], altered, index=500)

@@ -92,11 +92,16 @@ def parse_fraction(text: str | float, name: str) -> float:
 
 
 def lookup(report: dict, path: str) -> Any:
+    """The value at a dotted path; a key may hold dots itself (``settle_time.0.1%``)."""
     node: Any = report
-    for key in path.split("."):
-        if not isinstance(node, dict) or key not in node:
+    rest = path
+    while rest:
+        key = next((key for key in (sorted(node, key=len, reverse=True)
+                                    if isinstance(node, dict) else ())
+                    if rest == key or rest.startswith(f"{key}.")), None)
+        if key is None:
             raise VerifyError(f"unknown metric {path!r}")
-        node = node[key]
+        node, rest = node[key], rest[len(key) + 1:]
     return node
 
 
