@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import PAPER
 
-from esc_ros.core import EscConfig, make_controller
+from esc_ros.core import EscConfig, SampleRejected, make_controller
 from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.simulation import run, step_times
@@ -144,6 +144,65 @@ def test_a_checkpoint_with_a_kalman_state_that_is_not_finite_is_refused(tmp_path
                                               r"not finite\)"):
         load_checkpoint(path, restored)
     assert restored.get_state() == before
+
+
+@pytest.mark.parametrize("scheme", ["scheme1", "scheme2", "tan"])
+@pytest.mark.parametrize("keep_theta_hat", [False, True])
+def test_reset_starts_the_search_again_as_a_new_controller_would(scheme, keep_theta_hat):
+    """``~/reset``: every state a fresh controller has (scheme-1's Kalman estimate too), with
+    time going on from where it was, and theta_hat kept only when asked for."""
+    j = example_objective(1)
+    controller = make_controller(_config(scheme))
+    for k in range(3000):
+        controller.step(0.1 * k, j(controller.state.theta))
+    t_last, theta_hat = controller.state.t_last, controller.state.theta_hat
+    controller.reset(keep_theta_hat=keep_theta_hat)
+    fresh = make_controller(_config(scheme, **({"theta_hat0": theta_hat}
+                                               if keep_theta_hat else {})))
+    assert controller.get_state() == {**fresh.get_state(), "t_last": t_last}
+    with pytest.raises(SampleRejected):  # time still only goes forward
+        controller.step(t_last, 10.0)
+    for k in range(1, 200):  # the same sample intervals (to rounding: other clock values)
+        y = j(fresh.state.theta)
+        assert controller.step(t_last + 0.1 * k, y) == pytest.approx(fresh.step(0.1 * k, y),
+                                                                     abs=1e-12)
+
+
+def test_a_new_scheme1_search_restarts_its_estimate_at_the_settled_level():
+    """psi = (0, 0, J) with P = p0 I, as eq. (5)'s filter starts, J at the settled level; with
+    no level (a new search while seeking) J starts at 0."""
+    j = example_objective(1)
+    controller = make_controller(_config("scheme1", settle_amplitude=0.02, kalman_p0=2.0))
+    k = 0
+    while controller.phase != "settled":
+        controller.step(0.1 * k, j(controller.state.theta))
+        k += 1
+    level = controller.state.level
+    controller.seek()
+    restarted = controller.estimator.get_state()
+    assert restarted["mean"] == [0.0, 0.0, level]
+    assert restarted["covariance"] == (2.0 * np.eye(3)).tolist()
+    assert controller.state.gradient_estimate == 0.0
+    controller.step(0.1 * k, j(controller.state.theta))
+    controller.seek()  # now seeking: no settled level
+    assert controller.estimator.get_state()["mean"] == [0.0, 0.0, 0.0]
+
+
+def test_new_kalman_noise_densities_apply_from_the_next_sample_with_the_estimate_kept():
+    j = example_objective(1)
+    live = make_controller(_config("scheme1"))
+    for k in range(500):
+        live.step(0.1 * k, j(live.state.theta))
+    estimate = live.estimator.get_state()
+    changed = _config("scheme1", kalman_q=[0.1, 0.1, 0.001], kalman_r=0.05)
+    reference = make_controller(changed)  # the new densities from the start, same state
+    reference.set_state(live.get_state())
+    live.reconfigure(changed)
+    assert live.estimator.get_state() == estimate
+    for k in range(500, 600):
+        y = j(live.state.theta)
+        assert live.step(0.1 * k, y) == reference.step(0.1 * k, y)
+        assert live.state.gradient_estimate == reference.state.gradient_estimate
 
 
 def test_limits_are_validated():
