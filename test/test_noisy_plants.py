@@ -293,6 +293,43 @@ def test_probe_statistic_matches_an_independent_least_squares_fit(omegas):
     assert gradient == pytest.approx(np.linalg.norm(beta[1:]) / 0.2, rel=1e-9)
 
 
+def _probe(omegas: tuple[float, ...], y):
+    """A probe of 2 periods of the slowest dither, sampled every 0.05 s, fed y(tau) + noise;
+    (state, [(tau, what the step returned)]), the last sample the first at its end."""
+    config = EscConfig(scheme="scheme2", omega=omegas if len(omegas) > 1 else omegas[0], k=0.1,
+                       decay_rate=0.1, omega_h=1.0, omega_l=0.3, a0=1.0, settle_amplitude=0.1,
+                       probe_interval=10.0, probe_amplitude=0.2, probe_periods=2)
+    supervisor = Supervisor(config)
+    state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0, phase="probing")
+    state.probe_sums = [0.0] * ((2 * len(omegas) + 1) * (2 * len(omegas) + 2) + 1)
+    rng = np.random.default_rng(2)
+    length = 2 * 2 * math.pi / min(omegas)
+    steps = []
+    for tau in np.arange(0.0, length + 0.05, 0.05):
+        steps.append((tau, supervisor._probe_step(state, tau, y(tau) + rng.normal(0.0, 0.05))))
+        if tau >= length:
+            break
+    return state, steps
+
+
+@pytest.mark.parametrize("omegas", [(0.7,), (0.7, 1.1)], ids=["one axis", "two axes"])
+def test_a_probe_dithers_each_axis_then_starts_a_search_only_on_a_gradient(omegas):
+    """While it lasts, each axis gets its own probe dither; at its end a clear harmonic in y
+    starts a search (trigger "probe"), noise alone goes back to settled until the next."""
+    state, steps = _probe(omegas, lambda tau: 3.0 + 0.04 * math.sin(0.7 * tau))
+    *during, (end, result) = steps
+    for tau, offset in during:
+        expected = 0.2 * np.sin(np.array(omegas) * tau)
+        np.testing.assert_allclose(offset, expected if len(omegas) > 1 else expected[0],
+                                   atol=1e-12)
+    assert result is None  # a new search starts
+    assert state.last_trigger == "probe" and state.probe_statistic > 5.0
+    quiet, steps = _probe(omegas, lambda tau: 3.0)
+    assert steps[-1][1] == 0.0 and quiet.phase == "settled" and quiet.last_trigger == ""
+    assert quiet.next_probe_at == pytest.approx(end + 10.0)
+    assert quiet.probe_statistic < 5.0
+
+
 @pytest.mark.parametrize(("overrides", "message"), [
     ({"scheme": "classical", "settle_amplitude": 0.1}, "'settle_amplitude' = 0.1 is out of "
                                                        "range: must be 0 for scheme classical"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -117,9 +118,64 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
     document["state"]["theta_hat"] = math.nan
     path.write_text(json.dumps(document))
     before = controller.get_state()
-    with pytest.raises(CheckpointError, match="incompatible state"):
+    with pytest.raises(CheckpointError, match=r"incompatible state \(theta_hat is not finite\)"):
         load_checkpoint(path, controller)
     assert controller.get_state() == before
+
+
+@pytest.mark.parametrize(("document", "message"), [
+    ([1, 2], "not an esc_ros checkpoint"),
+    ({"format": "rosbag2", "version": 1}, "not an esc_ros checkpoint"),
+    ({"format": "esc_ros-checkpoint", "version": 99}, "version 99, this controller reads "
+                                                      "version 1"),
+])
+def test_a_foreign_or_newer_file_is_refused_naming_what_it_is(tmp_path, document, message):
+    path = tmp_path / "state.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(CheckpointError, match=f"^state_file {path}: {message}"):
+        load_checkpoint(path, make_controller(_config()))
+
+
+def test_a_parameter_the_saving_version_did_not_have_counts_as_its_default(tmp_path):
+    """An older checkpoint lacks newer read-only parameters (or the whole config): they were
+    at their defaults there, so a controller at the defaults restores it, others refuse
+    (scheme has no default: a file without a config is no controller's)."""
+    controller = make_controller(_config())
+    path = tmp_path / "state.json"
+    save_checkpoint(path, controller)
+    document = json.loads(path.read_text())
+    del document["config"]["decay_coupling"]  # read-only, default "norm"
+    path.write_text(json.dumps(document))
+    load_checkpoint(path, make_controller(_config()))
+    with pytest.raises(CheckpointError, match="made by a controller with decay_coupling = "
+                                              "'norm', this one has decay_coupling = 'per_axis'"):
+        load_checkpoint(path, make_controller(_config(decay_coupling="per_axis")))
+    del document["config"]
+    path.write_text(json.dumps(document))
+    with pytest.raises(CheckpointError, match="made by a controller with scheme = None, "
+                                              "this one has scheme = 'scheme1'"):
+        load_checkpoint(path, make_controller(_config("scheme1")))
+
+
+def test_a_checkpoint_is_written_beside_its_file_and_a_failed_write_leaves_the_old(
+        tmp_path, monkeypatch):
+    """The temporary file is a hidden one in the same folder (a rename across file systems
+    is not atomic); a write that fails removes it and leaves the previous checkpoint."""
+    controller = make_controller(_config())
+    path = tmp_path / "state.json"
+    save_checkpoint(path, controller)
+    previous = path.read_text()
+    renames = []
+    monkeypatch.setattr("os.replace", lambda source, target: renames.append(
+        (Path(source), Path(target))) or (_ for _ in ()).throw(OSError("disk full")))
+    controller.step(0.0, 1.0)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, controller)
+    (source, target), = renames
+    assert target == path and source.parent == tmp_path
+    assert source.name.startswith(".state.json.")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["state.json"]
+    assert path.read_text() == previous
 
 
 @pytest.mark.parametrize("part", ["mean", "covariance"])
@@ -203,6 +259,19 @@ def test_new_kalman_noise_densities_apply_from_the_next_sample_with_the_estimate
         y = j(live.state.theta)
         assert live.step(0.1 * k, y) == reference.step(0.1 * k, y)
         assert live.state.gradient_estimate == reference.state.gradient_estimate
+
+
+def test_a_hold_sends_theta_hat_within_the_limits_and_so_nothing_is_clamped():
+    """Held, theta = theta_hat (within the limits): no dither pushes into a limit, so the
+    anti-windup memory of the last clamped sample is cleared with it."""
+    controller = make_controller(_config(theta_max=0.5))
+    j = example_objective(1)
+    k = 0
+    while controller.state.windup != 1:  # until a sample is clamped at theta_max
+        controller.step(0.1 * k, j(controller.state.theta))
+        k += 1
+    assert controller.hold() == min(controller.state.theta_hat, 0.5)
+    assert controller.get_state()["windup"] == 0
 
 
 def test_limits_are_validated():
