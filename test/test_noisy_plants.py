@@ -213,6 +213,16 @@ def _settled_controller(**overrides):
     return controller
 
 
+def test_a_manual_seek_without_settling_restarts_the_search_at_a0():
+    controller = make_controller(EscConfig.from_params(
+        node_params(shipped_params_file(1, "scheme2"), "controller")))
+    j = example_objective(1)
+    for k in range(3000):
+        controller.step(0.1 * k, j(controller.state.theta))
+    controller.seek()
+    assert controller.state.amplitude == 1.0 and controller.status.last_trigger == "manual"
+
+
 def test_a_seek_while_seeking_keeps_the_high_pass_and_restarts_the_amplitude():
     controller = make_controller(EscConfig.from_params({
         **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}))
@@ -268,8 +278,10 @@ def test_a_hold_while_settled_does_not_count_the_gap_as_a_drop():
 
 
 @pytest.mark.parametrize("omegas", [(0.7,), (0.7, 1.1)], ids=["one axis", "two axes"])
-def test_probe_statistic_matches_an_independent_least_squares_fit(omegas):
-    """The Wald statistic from the running sums equals the one from numpy's lstsq."""
+@pytest.mark.parametrize("harmonic", [0.04, 0.0], ids=["a gradient", "noise alone"])
+def test_probe_statistic_matches_an_independent_least_squares_fit(omegas, harmonic):
+    """The Wald statistic from the running sums equals the one from numpy's lstsq, with a
+    gradient in y and with noise alone."""
     omega = omegas if len(omegas) > 1 else omegas[0]
     config = EscConfig(scheme="scheme2", omega=omega, k=0.1, decay_rate=0.1, omega_h=1.0,
                        omega_l=0.3, a0=1.0, settle_amplitude=0.1, probe_interval=10.0,
@@ -277,7 +289,7 @@ def test_probe_statistic_matches_an_independent_least_squares_fit(omegas):
     supervisor = Supervisor(config)
     rng = np.random.default_rng(2)
     t = np.sort(rng.uniform(0.0, 17.0, 300))
-    y = 3.0 + 0.04 * np.sin(0.7 * t - 0.4) + rng.normal(0.0, 0.05, t.size)
+    y = 3.0 + harmonic * np.sin(0.7 * t - 0.4) + rng.normal(0.0, 0.05, t.size)
     design = np.column_stack([np.ones_like(t)] + [f(w * t) for w in omegas
                                                    for f in (np.sin, np.cos)])
     state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0)
@@ -291,6 +303,37 @@ def test_probe_statistic_matches_an_independent_least_squares_fit(omegas):
     expected = math.sqrt(beta[1:] @ np.linalg.solve(covariance, beta[1:]))
     assert statistic == pytest.approx(expected, rel=1e-9)
     assert gradient == pytest.approx(np.linalg.norm(beta[1:]) / 0.2, rel=1e-9)
+    if harmonic:
+        assert expected > 5.0
+    elif len(omegas) == 1:
+        assert expected < 1.0  # the range where a wrong floor under the statistic shows
+
+
+def test_a_probe_too_short_or_degenerate_for_a_fit_says_nothing_was_found():
+    """Fewer samples than the fit needs, or all at one phase (a singular fit): statistic and
+    gradient 0, so no search starts on them. An exact fit: an infinite statistic if there is
+    a harmonic at all. One axis: m = 3 regressors (1, sin, cos)."""
+    config = EscConfig(scheme="scheme2", omega=0.7, k=0.1, decay_rate=0.1, omega_h=1.0,
+                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, probe_interval=10.0,
+                       probe_amplitude=0.2, probe_periods=2)
+    supervisor = Supervisor(config)
+    rng = np.random.default_rng(4)
+
+    def result(taus):
+        state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0)
+        state.probe_sums = [0.0] * 13
+        for tau in taus:
+            supervisor._probe_step(state, float(tau), 3.0 + rng.normal(0.0, 0.05))
+        return supervisor._probe_result(state.probe_sums)
+
+    assert result([0.1, 0.9, 2.0]) == (0.0, 0.0)  # n = m: no residual left to judge by
+    statistic, gradient = result([0.1, 0.9, 2.0, 3.1])  # n = m + 1: one degree of freedom
+    assert statistic > 0.0 and gradient > 0.0
+    assert result([0.0] * 8) == (0.0, 0.0)  # one phase only: sin and cos not told apart
+    # sums of an exact fit y = 3 + 1 sin (gram diag(10, 5, 5)), and of y = 3 exactly
+    gram = np.diag([10.0, 5.0, 5.0]).ravel().tolist()
+    assert supervisor._probe_result([*gram, 30.0, 5.0, 0.0, 95.0]) == (math.inf, 5.0)
+    assert supervisor._probe_result([*gram, 30.0, 0.0, 0.0, 90.0]) == (0.0, 0.0)
 
 
 def _probe(omegas: tuple[float, ...], y):
