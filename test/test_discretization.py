@@ -13,7 +13,12 @@ from scipy.linalg import expm
 
 from esc_ros.core import EscConfig, SampleRejected, make_controller
 from esc_ros.core.filters import FirstOrderLag, decay_amplitude
-from esc_ros.core.kalman import discrete_process_noise, rotation_transition
+from esc_ros.core.kalman import (
+    axes_process_noise,
+    axes_transition,
+    discrete_process_noise,
+    rotation_transition,
+)
 from plant_sim import ExamplePlant, StaticMapPlant, example_objective
 from plant_sim.objectives import PolynomialObjective, QuadraticMap
 
@@ -27,6 +32,18 @@ def test_kalman_transition_and_process_noise_match_van_loan(dt):
     phi, qd = van_loan_discretization(f, np.diag(np.sqrt(q)), dt)
     np.testing.assert_allclose(rotation_transition(OMEGA, dt), phi, atol=1e-12)
     np.testing.assert_allclose(discrete_process_noise(q, OMEGA, dt), qd, atol=1e-12)
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.1, 0.73])
+def test_the_several_axes_kalman_model_matches_van_loan(dt):
+    """Pairs rotating at w_1, w_2, J held: the 5-state Phi and Qd of the extended model."""
+    omegas, q = (0.7, 1.3), (0.01, 0.03, 0.02)
+    f = np.zeros((5, 5))
+    for i, w in enumerate(omegas):
+        f[2 * i, 2 * i + 1], f[2 * i + 1, 2 * i] = w, -w
+    phi, qd = van_loan_discretization(f, np.diag(np.sqrt([q[0], q[1], q[0], q[1], q[2]])), dt)
+    np.testing.assert_allclose(axes_transition(omegas, dt), phi, atol=1e-12)
+    np.testing.assert_allclose(axes_process_noise(q, omegas, dt), qd, atol=1e-12)
 
 
 def test_first_order_lag_and_its_integral_are_exact():

@@ -232,6 +232,8 @@ def test_a_seek_while_seeking_keeps_the_high_pass_and_restarts_the_amplitude():
     eta = controller.state.eta
     controller.seek()
     assert controller.state.eta == eta  # no settled level to restart the high-pass at
+    controller.seek()
+    assert controller.state.reseeks == 2  # /diagnostics' count of new searches
     assert controller.state.xi == 0.0  # the demodulated mean starts again with the dither
     assert controller.state.amplitude == 1.0  # a0, with no reseek_amplitude
 
@@ -371,6 +373,34 @@ def test_a_probe_dithers_each_axis_then_starts_a_search_only_on_a_gradient(omega
     assert steps[-1][1] == 0.0 and quiet.phase == "settled" and quiet.last_trigger == ""
     assert quiet.next_probe_at == pytest.approx(end + 10.0)
     assert quiet.probe_statistic < 5.0
+
+
+def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread():
+    """reseek_sigmas: the drop must exceed that many standard deviations of the level
+    estimate, a first-order lag (time constant level_window) of the output noise: measured
+    here on 200 000 samples of white noise through that lag, independent of the formula."""
+    config = EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1, omega_h=1.0,
+                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, reseek_drop=0.01,
+                       reseek_sigmas=4.0, level_window=20.0)
+    supervisor = Supervisor(config)
+    state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0, noise_std=0.5)
+    dt = 0.1
+    rng = np.random.default_rng(5)
+    noise = rng.normal(0.0, 0.5, 200_000)
+    alpha = 1.0 - math.exp(-dt / 20.0)
+    level, levels = 0.0, np.empty(noise.size)
+    for i, value in enumerate(noise):
+        level += alpha * (value - level)
+        levels[i] = level
+    spread = float(np.std(levels[10_000:]))
+    assert supervisor._drop_threshold(state, dt) == pytest.approx(4.0 * spread, rel=0.03)
+    state.noise_std = 0.001  # quieter than the fixed drop: the fixed drop holds
+    assert supervisor._drop_threshold(state, dt) == 0.01
+    fixed_only = Supervisor(EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1,
+                                      omega_h=1.0, omega_l=0.3, a0=1.0, settle_amplitude=0.1,
+                                      reseek_drop=0.01, level_window=20.0))
+    state.noise_std = 0.5
+    assert fixed_only._drop_threshold(state, dt) == 0.01
 
 
 @pytest.mark.parametrize(("overrides", "message"), [

@@ -229,6 +229,8 @@ def test_a_new_scheme1_search_restarts_its_estimate_at_the_settled_level():
     no level (a new search while seeking) J starts at 0."""
     j = example_objective(1)
     controller = make_controller(_config("scheme1", settle_amplitude=0.02, kalman_p0=2.0))
+    assert controller.estimator.get_state() == {"mean": [0.0, 0.0, 0.0],
+                                                "covariance": (2.0 * np.eye(3)).tolist()}
     k = 0
     while controller.phase != "settled":
         controller.step(0.1 * k, j(controller.state.theta))
