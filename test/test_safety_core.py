@@ -212,7 +212,10 @@ def test_reset_starts_the_search_again_as_a_new_controller_would(scheme, keep_th
     for k in range(3000):
         controller.step(0.1 * k, j(controller.state.theta))
     t_last, theta_hat = controller.state.t_last, controller.state.theta_hat
-    controller.reset(keep_theta_hat=keep_theta_hat)
+    if keep_theta_hat:
+        controller.reset(keep_theta_hat=True)
+    else:
+        controller.reset()  # ~/reset's default: theta_hat goes back too
     fresh = make_controller(_config(scheme, **({"theta_hat0": theta_hat}
                                                if keep_theta_hat else {})))
     assert controller.get_state() == {**fresh.get_state(), "t_last": t_last}
@@ -237,6 +240,7 @@ def test_a_new_scheme1_search_restarts_its_estimate_at_the_settled_level():
         k += 1
     level = controller.state.level
     controller.seek()
+    assert controller.state.eta == level  # the high-pass restarts there too, as in scheme-2
     restarted = controller.estimator.get_state()
     assert restarted["mean"] == [0.0, 0.0, level]
     assert restarted["covariance"] == (2.0 * np.eye(3)).tolist()
@@ -246,11 +250,14 @@ def test_a_new_scheme1_search_restarts_its_estimate_at_the_settled_level():
     assert controller.estimator.get_state()["mean"] == [0.0, 0.0, 0.0]
 
 
-def test_new_kalman_noise_densities_apply_from_the_next_sample_with_the_estimate_kept():
+@pytest.mark.parametrize("dt", [0.1, 1.0])
+def test_new_kalman_noise_densities_apply_from_the_next_sample_with_the_estimate_kept(dt):
+    """Whatever the sample interval was (1 s included, as in the reference bags), the next
+    one is discretized with the new densities."""
     j = example_objective(1)
     live = make_controller(_config("scheme1"))
     for k in range(500):
-        live.step(0.1 * k, j(live.state.theta))
+        live.step(dt * k, j(live.state.theta))
     estimate = live.estimator.get_state()
     changed = _config("scheme1", kalman_q=[0.1, 0.1, 0.001], kalman_r=0.05)
     reference = make_controller(changed)  # the new densities from the start, same state
@@ -259,7 +266,7 @@ def test_new_kalman_noise_densities_apply_from_the_next_sample_with_the_estimate
     assert live.estimator.get_state() == estimate
     for k in range(500, 600):
         y = j(live.state.theta)
-        assert live.step(0.1 * k, y) == reference.step(0.1 * k, y)
+        assert live.step(dt * k, y) == reference.step(dt * k, y)
         assert live.state.gradient_estimate == reference.state.gradient_estimate
 
 
