@@ -21,6 +21,7 @@ the one from 950 s never within 0.1 %.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ from esc_ros.analysis.verify import (
     build_report,
     format_report,
     lookup,
+    parse_fraction,
 )
 from esc_ros.recording.reader import Run, Series
 
@@ -192,3 +194,100 @@ def test_a_metric_is_found_by_its_path_even_when_a_key_holds_a_dot(report, path,
 def test_an_unknown_metric_is_named(report, path):
     with pytest.raises(VerifyError, match=f"unknown metric '{path}'"):
         lookup(report, path)
+
+
+def _run_ending_at(values: list[float]) -> Run:
+    t = np.arange(float(len(values)))
+    return Run(path=Path("short.mcap"),
+               series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64),
+                                                       np.asarray(values, dtype=float))},
+               counts={}, types={"/controller/theta_hat": "std_msgs/msg/Float64"})
+
+
+@pytest.mark.parametrize(("end", "reached"), [(21.0, True), (22.0, False), (19.0, True)])
+def test_without_a_known_map_the_global_maximum_is_within_5_percent(end, reached):
+    report = build_report(_run_ending_at([0.0] * 9 + [end]), VerifyOptions(theta_star=20.0))
+    assert report["global_max_reached"] is reached
+
+
+@pytest.mark.parametrize(("example", "star", "end", "reached"), [
+    (1, 0.87577, 0.8757, True), (1, 0.87577, -0.47577, False),
+    (2, -3.59205, -3.592, True), (2, -3.59205, 2.76658, False)])
+def test_the_papers_rounded_theta_star_names_its_maximum(example, star, end, reached):
+    """--example N --theta-star as Section 4 prints it (five digits): the run reached the
+    global maximum when it ends nearest the maximum that theta* is nearest to."""
+    report = build_report(_run_ending_at([0.0] * 9 + [end]),
+                          VerifyOptions(example=example, theta_star=star))
+    assert report["global_max_reached"] is reached
+
+
+@pytest.mark.parametrize(("text", "value"), [("1%", 0.01), ("0.035%", 0.00035), ("0.5", 0.5),
+                                             (0.02, 0.02), ("0", 0.0), ("0%", 0.0)])
+def test_a_fraction_is_a_percentage_or_a_plain_number(text, value):
+    assert parse_fraction(text, "band") == pytest.approx(value, rel=1e-12)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("abc", "band = 'abc': expected a number or a percentage"),
+    ("1 %x", "band = '1 %x': expected a number or a percentage"),
+    ("-1%", "band = '-1%': must be finite and >= 0"),
+    ("inf", "band = 'inf': must be finite and >= 0"), (math.nan, "band = nan: must be finite")])
+def test_a_bad_fraction_is_named_with_what_it_must_be(text, message):
+    with pytest.raises(VerifyError, match=f"^{re.escape(message)}"):
+        parse_fraction(text, "band")
+
+
+def test_a_limit_holds_at_its_bound():
+    report = {"a": 1.0}
+    assert Check("a", max=1.0).evaluate(report)["ok"]
+    assert Check("a", min=1.0).evaluate(report)["ok"]
+    assert not Check("a", max=0.999).evaluate(report)["ok"]
+    assert not Check("a", min=1.001).evaluate(report)["ok"]
+
+
+def test_a_missing_topic_is_named_with_what_the_file_has():
+    with pytest.raises(VerifyError, match=r"^topic /controller/theta_hat is missing \(recorded: "
+                                          r"/a, /b\)$"):
+        build_report(Run(path=Path("x.mcap"), series={}, counts={},
+                         types={"/b": "x", "/a": "y"}), VerifyOptions(theta_star=1.0))
+    with pytest.raises(VerifyError, match=r"\(recorded: nothing\)$"):
+        build_report(Run(path=Path("x.mcap"), series={}, counts={}, types={}),
+                     VerifyOptions(theta_star=1.0))
+
+
+def test_the_time_axis_report_counts_gaps_and_steps_back_but_not_repeats():
+    """Six gaps (the first five listed), one repeated time (not a step back), one back."""
+    t = [0.0, 1.0, 2.0, 2.0, 3.0]
+    for _gap in range(6):
+        t += [t[-1] + 5.0, t[-1] + 6.0, t[-1] + 7.0]
+    t += [t[-1] - 0.5, t[-1] + 1.0]
+    run = Run(path=Path("gaps.mcap"),
+              series={"/controller/theta_hat": Series((np.asarray(t) * 1e9).astype(np.int64),
+                                                      np.full(len(t), 0.8))},
+              counts={}, types={"/controller/theta_hat": "std_msgs/msg/Float64"})
+    gaps = build_report(run, VerifyOptions(theta_star=STAR))["gaps"]
+    assert gaps["count"] == 6 and gaps["largest"] == 5.0
+    assert [gap["t"] for gap in gaps["first"]] == [3.0, 10.0, 17.0, 24.0, 31.0]
+    assert gaps["time_goes_backwards"] == 1
+    regular = build_report(_run_ending_at([0.8] * 10), VerifyOptions(theta_star=STAR))["gaps"]
+    assert regular == {"count": 0, "largest": 0.0, "first": [], "time_goes_backwards": 0}
+
+
+def test_each_new_search_is_measured_up_to_the_next_and_a_repeated_phase_is_none():
+    """Three new searches (each only until the next one starts), a 'seeking' sent twice in a
+    row (a restarted node's latched phase) that is no new search, and one that starts after
+    the last sample: nothing to measure it by."""
+    t = np.arange(0.0, 400.0)
+    theta_hat = np.select([t < 110, t < 150, t < 210, t < 230, t < 310, t < 340],
+                          [0.8, 0.9, 0.8, 0.9, 0.8, 0.9], 0.8)
+    run = Run(path=Path("searches.mcap"),
+              series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64), theta_hat)},
+              counts={}, types={"/controller/theta_hat": "std_msgs/msg/Float64"},
+              events={"/controller/phase": [(int(s * 1e9), p) for s, p in (
+                  (0, "seeking"), (0, "seeking"), (50, "settled"), (100, "seeking"),
+                  (180, "settled"), (200, "seeking"), (280, "settled"), (300, "seeking"),
+                  (380, "settled"), (500, "seeking"))]})
+    phases = build_report(run, VerifyOptions(theta_star=STAR, bands=(0.01,)))["phases"]
+    assert phases["reseeks"] == 4
+    assert [(s["t"], s["recovery"]["1%"]) for s in phases["searches"]] == [
+        (100.0, 50.0), (200.0, 30.0), (300.0, 40.0), (500.0, None)]

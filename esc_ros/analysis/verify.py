@@ -233,13 +233,17 @@ def _plain(value):
     return value.tolist() if isinstance(value, np.ndarray) and value.ndim else float(value)
 
 
-def _reached_global(settled: float, theta_star: float, objective, moved: float = 0.0) -> bool:
-    """Nearer theta* than any other maximum of J (when J is known), else within 5 %."""
+def _reached_global(settled: float, theta_star: float, objective, moved: float) -> bool:
+    """Nearest to the same maximum of J as theta* is (when J is known: a theta* given to a
+    few digits, as the paper gives it, still names its maximum), else within 5 % of it."""
     if objective is None:
         return abs(settled - theta_star) <= 0.05 * abs(theta_star)
     maxima = [x + moved for x, kind in objective.stationary_points() if kind == "maximum"]
-    nearest = min(maxima, key=lambda x: abs(x - settled))
-    return abs(nearest - theta_star) < 1e-6 * max(1.0, abs(theta_star))
+
+    def nearest(x: float) -> float:
+        return min(maxima, key=lambda maximum: abs(maximum - x))
+
+    return nearest(settled) == nearest(theta_star)
 
 
 def _phases(events, t: np.ndarray, values: np.ndarray, target, bands) -> dict | None:
