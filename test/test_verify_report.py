@@ -291,3 +291,52 @@ def test_each_new_search_is_measured_up_to_the_next_and_a_repeated_phase_is_none
     assert phases["reseeks"] == 4
     assert [(s["t"], s["recovery"]["1%"]) for s in phases["searches"]] == [
         (100.0, 50.0), (200.0, 30.0), (300.0, 40.0), (500.0, None)]
+
+
+def _two_axis_run_with_a_moved_optimum() -> Run:
+    """theta* = centre (0.5, -0.25) of the metadata's quadratic map, moved by (0.25, 0.5) at
+    100 s; theta_hat follows it 20 s late, then sits 1 % off on each axis (and in norm)."""
+    t = np.arange(0.0, 200.0)
+    theta_hat = np.empty((t.size, 2))
+    theta_hat[t < 120], theta_hat[(t >= 120) & (t < 150)] = [0.5, -0.25], [0.75, 0.25]
+    theta_hat[t >= 150], theta_hat[-1] = [0.7575, 0.25], [0.7575, 0.2525]
+    amplitude = np.full((t.size, 2), 0.001)
+    amplitude[-1] = [0.003, 0.004]
+    stamps = (t * 1e9).astype(np.int64)
+    plant = {"model": "quadratic", "centre": [0.5, -0.25], "peak": 1.0,
+             "hessian": [-2.0, 0.0, 0.0, -1.0], "shift_at": 100.0, "shift": [0.25, 0.5]}
+    return Run(path=Path("moved.mcap"),
+               series={"/controller/theta_hat": Series(stamps, theta_hat, "x1,x2"),
+                       "/controller/amplitude": Series(stamps, amplitude, "x1,x2")},
+               counts={}, types={}, metadata={"plant": plant,
+                                              "controller": {"omega": [0.5, 1.0]}})
+
+
+def test_a_two_axis_run_is_measured_against_the_moved_optimum_of_its_metadata():
+    report = build_report(_two_axis_run_with_a_moved_optimum(),
+                          VerifyOptions(bands=(0.05, 0.005)))
+    assert report["axes"] == 2 and report["theta_star"] == [0.75, 0.25]
+    assert report["theta_star_from"] == ("the run's metadata (moved by the plant's changes; "
+                                         "this is theta* at the end)")
+    final = report["final"]
+    assert final["theta_hat"] == [0.7575, 0.2525] and final["amplitude"] == 0.004
+    assert final["error"] == pytest.approx(0.01, rel=1e-9)
+    assert final["axis_errors"] == pytest.approx([0.01, 0.01], rel=1e-9)
+    # the mean over the slowest dither's period (2 pi / 0.5 s): the last sample is not held
+    assert final["theta_hat_mean"] == pytest.approx([0.7575, 0.25], rel=1e-12)
+    assert report["settle_time"] == {"5%": 120.0, "0.5%": None}
+    assert report["global_max_reached"] is True
+    assert format_report(report).splitlines()[2] == (
+        "  final (t = 199.0 s): theta_hat = [0.757500, 0.252500], error 1.0000 % (per axis "
+        "1.0000 %, 1.0000 %), period mean [0.757500, 0.250000], amplitude 4.000e-03")
+
+
+def test_theta_star_must_be_known_and_have_an_entry_per_axis():
+    run = _two_axis_run_with_a_moved_optimum()
+    with pytest.raises(VerifyError, match=r"^theta\* 1 has not the 2 entries of "
+                                          r"/controller/theta_hat$"):
+        build_report(run, VerifyOptions(theta_star=1.0))
+    run.metadata = {}
+    with pytest.raises(VerifyError, match=r"^no theta\*: give --theta-star or --example \(the "
+                                          r"file has no esc_ros metadata naming its plant\)$"):
+        build_report(run, VerifyOptions())

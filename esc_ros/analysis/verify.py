@@ -130,8 +130,9 @@ def _optimum_shift(run: Run, options: VerifyOptions):
     if plant is None or not plant.change().active:
         return None
     change = plant.change()
-    if plant.inputs > 1:
-        return lambda times: np.array([change.optimum_shift(t) for t in np.atleast_1d(times)]
+    if plant.inputs > 1:  # before a shift the plant's shift is the number 0: one per axis
+        return lambda times: np.array([np.broadcast_to(change.optimum_shift(t), plant.inputs)
+                                       for t in np.atleast_1d(times)]
                                       ).reshape(*np.shape(times), plant.inputs)
     return np.vectorize(change.optimum_shift, otypes=[float])
 

@@ -85,9 +85,9 @@ def propose_frequencies(n: int, base: float) -> list[float]:
 
 def number_text(value, spec: str = ".6g") -> str:
     """A float, or a value per axis as [a, b, ...], for logs, diagnostics and summaries."""
-    if isinstance(value, (np.ndarray, list, tuple)):
+    if isinstance(value, (np.ndarray, list, tuple)) and np.ndim(value):
         return "[" + ", ".join(format(float(v), spec) for v in value) + "]"
-    return format(value, spec)
+    return format(float(value), spec)  # a number, or numpy's 0-d array of one
 
 
 def relative_error(value, target) -> float:
