@@ -264,6 +264,38 @@ def test_a_live_change_while_seeking_leaves_the_search_as_it_is():
     assert controller.get_state() == before and controller.state.reseeks == 0
 
 
+def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_rescheduled():
+    """Settled: the first sample after a hold sends theta_hat exactly and the next ones are
+    watched again (a drop then starts a search from the settled level). A probe cut by a
+    hold ends: settled again, the next probe a full interval later. Every held sample is
+    counted. While probing, theta is theta_hat plus the probe's dither."""
+    controller = _settled_controller(**PROBE)
+    j = example_objective(1)
+    s = controller.state
+    t = s.t_last
+    while controller.phase != "probing":
+        t += 0.1
+        controller.step(t, j(s.theta))
+    for _ in range(20):
+        t += 0.1
+        theta = controller.step(t, j(s.theta))
+        tau = t - s.probe_start
+        assert theta == pytest.approx(s.theta_hat + 0.05 * math.sin(0.1 * tau), abs=1e-12)
+    samples = s.samples
+    controller.hold()
+    t += 50.0
+    assert controller.step(t, j(s.theta_hat)) == s.theta_hat  # no bump after the gap
+    assert controller.phase == "settled" and s.next_probe_at == pytest.approx(t + 1000.0)
+    assert s.samples == samples + 1
+    steps = 0
+    while controller.phase == "settled" and steps < 5000:  # y 1 lower: >> reseek_drop 0.05
+        steps += 1
+        controller.step(t + 0.1 * steps, j(s.theta_hat) - 1.0)
+    assert controller.phase == "seeking" and s.reseeks == 1
+    assert s.eta == s.level  # the search starts its high-pass at the settled level
+    assert s.samples == samples + 1 + steps
+
+
 def test_a_hold_while_settled_does_not_count_the_gap_as_a_drop():
     controller = make_controller(EscConfig.from_params({
         **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}))
@@ -381,13 +413,13 @@ def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread()
     here on 200 000 samples of white noise through that lag, independent of the formula."""
     config = EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1, omega_h=1.0,
                        omega_l=0.3, a0=1.0, settle_amplitude=0.1, reseek_drop=0.01,
-                       reseek_sigmas=4.0, level_window=20.0)
+                       reseek_sigmas=4.0, level_window=0.5)
     supervisor = Supervisor(config)
     state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0, noise_std=0.5)
     dt = 0.1
     rng = np.random.default_rng(5)
     noise = rng.normal(0.0, 0.5, 200_000)
-    alpha = 1.0 - math.exp(-dt / 20.0)
+    alpha = 1.0 - math.exp(-dt / 0.5)
     level, levels = 0.0, np.empty(noise.size)
     for i, value in enumerate(noise):
         level += alpha * (value - level)
@@ -398,7 +430,7 @@ def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread()
     assert supervisor._drop_threshold(state, dt) == 0.01
     fixed_only = Supervisor(EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1,
                                       omega_h=1.0, omega_l=0.3, a0=1.0, settle_amplitude=0.1,
-                                      reseek_drop=0.01, level_window=20.0))
+                                      reseek_drop=0.01, level_window=0.5))
     state.noise_std = 0.5
     assert fixed_only._drop_threshold(state, dt) == 0.01
 

@@ -340,3 +340,8 @@ def test_theta_star_must_be_known_and_have_an_entry_per_axis():
     with pytest.raises(VerifyError, match=r"^no theta\*: give --theta-star or --example \(the "
                                           r"file has no esc_ros metadata naming its plant\)$"):
         build_report(run, VerifyOptions())
+
+
+def test_of_two_keys_that_could_both_be_meant_the_longer_is():
+    assert lookup({"a": {"b": 1}, "a.b": 2}, "a.b") == 2
+    assert lookup({"a": {"b": 1}, "a.b": 2}, "a") == {"b": 1}
