@@ -345,3 +345,16 @@ def test_theta_star_must_be_known_and_have_an_entry_per_axis():
 def test_of_two_keys_that_could_both_be_meant_the_longer_is():
     assert lookup({"a": {"b": 1}, "a.b": 2}, "a.b") == 2
     assert lookup({"a": {"b": 1}, "a.b": 2}, "a") == {"b": 1}
+
+
+def test_the_report_says_no_a_shutdown_and_missing_counts_without_uncounted_topics():
+    run = _run_ending_at([0.0] * 10)
+    run.events = {"/controller/transition_event": [
+        (0, "unconfigured -> configuring"), (0, "configuring -> inactive"),
+        (1_000_000_000, "inactive -> shuttingdown"), (1_000_000_000, "shuttingdown -> finalized")]}
+    run.metadata = {"recorder": {"missing": {"/y": 0}}}
+    lines = format_report(build_report(run, VerifyOptions(theta_star=STAR)))
+    assert "  global maximum reached: NO" in lines.splitlines()
+    assert ("  lifecycle: inactive at 0.0 s (configuring), finalized at 1.0 s (shuttingdown)"
+            in lines.splitlines())
+    assert "  missing by publication sequence number: /y 0" in lines.splitlines()
