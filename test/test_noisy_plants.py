@@ -179,15 +179,29 @@ def test_checkpoint_resumes_in_the_same_phase(tmp_path):
     assert json.dumps(restored.get_state()) == json.dumps(controller.get_state())  # NaN too
 
 
-def test_manual_seek_restarts_the_dither_bumplessly():
+def _example1_run(until, **overrides):
+    """Example-1's scheme-2 controller (with ``overrides``) on J itself, a sample every 0.1 s
+    (the k-th at 0.1 k), until ``until(controller)``."""
     controller = make_controller(EscConfig.from_params({
-        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE,
-        "reseek_amplitude": 0.3}))
+        **node_params(shipped_params_file(1, "scheme2"), "controller"), **overrides}))
     j = example_objective(1)
-    k = 0
-    while controller.phase != "settled":
-        controller.step(0.1 * k, j(controller.state.theta))
-        k += 1
+    while not until(controller):
+        controller.step(0.1 * controller.state.samples, j(controller.state.theta))
+    return controller
+
+
+def _settled(controller) -> bool:
+    return controller.phase == "settled"
+
+
+def _samples(n: int):
+    return lambda controller: controller.state.samples == n
+
+
+def test_manual_seek_restarts_the_dither_bumplessly():
+    controller = _example1_run(_settled, **SETTLE, reseek_amplitude=0.3)
+    j = example_objective(1)
+    k = controller.state.samples
     theta_hat, level = controller.state.theta_hat, controller.state.level
     controller.seek()
     assert controller.phase == "seeking" and controller.state.amplitude == 0.3
@@ -201,34 +215,14 @@ def test_manual_seek_restarts_the_dither_bumplessly():
     assert np.max(np.abs(np.diff([first, *thetas]))) < 0.3 * 0.1 * 0.1 * 1.01  # a w dt
 
 
-def _settled_controller(**overrides):
-    controller = make_controller(EscConfig.from_params({
-        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE,
-        **overrides}))
-    j = example_objective(1)
-    k = 0
-    while controller.phase != "settled":
-        controller.step(0.1 * k, j(controller.state.theta))
-        k += 1
-    return controller
-
-
 def test_a_manual_seek_without_settling_restarts_the_search_at_a0():
-    controller = make_controller(EscConfig.from_params(
-        node_params(shipped_params_file(1, "scheme2"), "controller")))
-    j = example_objective(1)
-    for k in range(3000):
-        controller.step(0.1 * k, j(controller.state.theta))
+    controller = _example1_run(_samples(3000))
     controller.seek()
     assert controller.state.amplitude == 1.0 and controller.status.last_trigger == "manual"
 
 
 def test_a_seek_while_seeking_keeps_the_high_pass_and_restarts_the_amplitude():
-    controller = make_controller(EscConfig.from_params({
-        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}))
-    j = example_objective(1)
-    for k in range(3000):
-        controller.step(0.1 * k, j(controller.state.theta))
+    controller = _example1_run(_samples(3000), **SETTLE)
     eta = controller.state.eta
     controller.seek()
     assert controller.state.eta == eta  # no settled level to restart the high-pass at
@@ -243,7 +237,7 @@ def test_turning_settling_off_while_settled_starts_a_search_and_on_keeps_the_hol
     drop or probe test runs without settling): it searches again, from the settled level.
     A live change that keeps settling on leaves the hold alone."""
     params = {**node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}
-    controller = _settled_controller()
+    controller = _example1_run(_settled, **SETTLE)
     controller.reconfigure(EscConfig.from_params({**params, "reseek_drop": 0.2}))
     assert controller.phase == "settled" and controller.state.reseeks == 0
     level = controller.state.level
@@ -255,10 +249,7 @@ def test_turning_settling_off_while_settled_starts_a_search_and_on_keeps_the_hol
 
 def test_a_live_change_while_seeking_leaves_the_search_as_it_is():
     params = node_params(shipped_params_file(1, "scheme2"), "controller")
-    controller = make_controller(EscConfig.from_params(params))
-    j = example_objective(1)
-    for k in range(3000):
-        controller.step(0.1 * k, j(controller.state.theta))
+    controller = _example1_run(_samples(3000))
     before = controller.get_state()
     controller.reconfigure(EscConfig.from_params({**params, "k_prime": 10.0}))
     assert controller.get_state() == before and controller.state.reseeks == 0
@@ -269,7 +260,7 @@ def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_resc
     watched again (a drop then starts a search from the settled level). A probe cut by a
     hold ends: settled again, the next probe a full interval later. Every held sample is
     counted. While probing, theta is theta_hat plus the probe's dither."""
-    controller = _settled_controller(**PROBE)
+    controller = _example1_run(_settled, **SETTLE, **PROBE)
     j = example_objective(1)
     s = controller.state
     t = s.t_last
@@ -297,17 +288,12 @@ def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_resc
 
 
 def test_a_hold_while_settled_does_not_count_the_gap_as_a_drop():
-    controller = make_controller(EscConfig.from_params({
-        **node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE}))
+    controller = _example1_run(lambda c: _settled(c) and  # and past the 3-window baseline
+                               c.state.t_last >= c.state.settled_at + 4 * PERIOD, **SETTLE)
     j = example_objective(1)
-    k = 0
-    while controller.phase != "settled" or \
-            controller.state.t_last < controller.state.settled_at + 4 * PERIOD:  # baseline 3
-        controller.step(0.1 * k, j(controller.state.theta))
-        k += 1
     controller.hold()
     # one sample after the gap is far below the level: a drop test would fire on it
-    controller.step(0.1 * k + 100.0, j(controller.state.theta) - 1.0)
+    controller.step(0.1 * controller.state.samples + 100.0, j(controller.state.theta) - 1.0)
     assert controller.phase == "settled" and controller.state.reseeks == 0
 
 
