@@ -112,9 +112,8 @@ def _inputs(run: Run, y_topic: str) -> list[tuple[int, int, float]]:
     inputs = [(t_ns, SAMPLE, y) for t_ns, y in zip(samples.t_ns.tolist(),
                                                    samples.values.tolist(), strict=True)]
     sample_times = set(samples.t_ns.tolist())
-    events = run.events.get(TRANSITION_EVENT, ())
-    event_published = run.published.get(TRANSITION_EVENT, np.zeros(len(events), np.int64))
-    for (t_ns, text), published_ns in zip(events, event_published.tolist(), strict=True):
+    for (t_ns, text), published_ns in zip(run.events.get(TRANSITION_EVENT, ()),
+                                          run.published.get(TRANSITION_EVENT, ()), strict=True):
         start, goal = text.split(" -> ", 1)
         if goal == "activating":
             inputs.append((t_ns, ACTIVATE, 0.0))

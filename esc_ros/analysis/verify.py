@@ -96,9 +96,8 @@ def lookup(report: dict, path: str) -> Any:
     node: Any = report
     rest = path
     while rest:
-        key = next((key for key in (sorted(node, key=len, reverse=True)
-                                    if isinstance(node, dict) else ())
-                    if rest == key or rest.startswith(f"{key}.")), None)
+        keys = sorted(node, key=len, reverse=True) if isinstance(node, dict) else []
+        key = next((key for key in keys if rest == key or rest.startswith(f"{key}.")), None)
         if key is None:
             raise VerifyError(f"unknown metric {path!r}")
         node, rest = node[key], rest[len(key) + 1:]
