@@ -281,10 +281,31 @@ def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_resc
     steps = 0
     while controller.phase == "settled" and steps < 5000:  # y 1 lower: >> reseek_drop 0.05
         steps += 1
-        controller.step(t + 0.1 * steps, j(s.theta_hat) - 1.0)
+        theta = controller.step(t + 0.1 * steps, j(s.theta_hat) - 1.0)
     assert controller.phase == "seeking" and s.reseeks == 1
+    assert theta == s.theta_hat  # the sample that found the drop: the new dither's phase 0
     assert s.eta == s.level  # the search starts its high-pass at the settled level
     assert s.samples == samples + 1 + steps
+
+
+def test_a_probe_is_slew_limited_like_the_search():
+    """slew_rate bounds theta while probing too: a probe dither of 0.05 at 0.1 rad/s moves
+    theta up to 0.0005 per 0.1 s sample, a slew rate of 0.002/s lets it move 0.0002."""
+    params = {**node_params(shipped_params_file(1, "scheme2"), "controller"), **SETTLE, **PROBE}
+    controller = _example1_run(_settled, **SETTLE, **PROBE)
+    controller.reconfigure(EscConfig.from_params({**params, "slew_rate": 0.002}))
+    j = example_objective(1)
+    s = controller.state
+    t, thetas = s.t_last, [s.theta]
+    while controller.phase != "seeking" and len(thetas) < 20000:
+        t += 0.1
+        thetas.append(controller.step(t, j(s.theta)))
+        if s.phase == "probing" and t - s.probe_start > PERIOD:
+            break
+    assert s.phase == "probing"
+    steps = np.abs(np.diff(thetas))
+    assert steps.max() == pytest.approx(0.0002, rel=1e-9)  # reached: the limit binds
+    assert steps.max() <= 0.0002 * (1 + 1e-9)
 
 
 def test_a_hold_while_settled_does_not_count_the_gap_as_a_drop():

@@ -20,12 +20,14 @@ the one from 950 s never within 0.1 %.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PAPER
 
 from esc_ros.analysis.verify import (
     Check,
@@ -37,6 +39,7 @@ from esc_ros.analysis.verify import (
     parse_fraction,
 )
 from esc_ros.recording.reader import Run, Series
+from plant_sim import example_objective
 
 STAR, OMEGA = 0.8, 0.1
 PERIOD = 2 * math.pi / OMEGA
@@ -358,3 +361,58 @@ def test_the_report_says_no_a_shutdown_and_missing_counts_without_uncounted_topi
     assert ("  lifecycle: inactive at 0.0 s (configuring), finalized at 1.0 s (shuttingdown)"
             in lines.splitlines())
     assert "  missing by publication sequence number: /y 0" in lines.splitlines()
+
+
+def test_a_drifting_optimum_is_theta_star_at_the_end_and_each_sample_meets_its_own():
+    """Example-1's map drifting 0.001/s from 100 s (the metadata's plant): theta_hat is 0 up to
+    200 s, then exactly on the moving theta*. theta* at the end (399 s) is 0.299 past the
+    paper's; the settle time is 200 s, where a fixed theta* (the end's) would give 341 s."""
+    t = np.arange(0.0, 400.0)
+    star0 = example_objective(1).global_maximizer()
+    assert star0 == pytest.approx(PAPER[1]["theta_star"], abs=1e-5)
+    theta_hat = np.where(t < 200.0, 0.0, star0 + 0.001 * (t - 100.0))
+    run = Run(path=Path("drift.mcap"),
+              series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64), theta_hat)},
+              counts={}, types={}, metadata={"plant": {
+                  "model": "static_map", "example": 1, "drift_rate": 0.001,
+                  "drift_start": 100.0}})
+    report = build_report(run, VerifyOptions(bands=(0.05, 0.001)))
+    assert report["theta_star"] - star0 == pytest.approx(0.299, rel=1e-9)
+    assert report["final"]["error"] == pytest.approx(0.0, abs=1e-12)
+    assert report["settle_time"] == {"5%": 200.0, "0.1%": 200.0}
+    assert report["global_max_reached"] is True
+    # --json: a moved theta* is a numpy number, and every value must still be plain JSON
+    assert json.loads(json.dumps(report))["global_max_reached"] is True
+
+
+def _two_axis_run_at(theta_star, values, last) -> dict:
+    """theta_hat at ``values`` for 100 s (a sample a second) and ``last`` at the end, against
+    ``theta_star``, with a dither period of 10 s: the period mean holds no part of the last
+    sample (it is not held for any time), so it is ``values``."""
+    t = np.arange(0.0, 101.0)
+    theta_hat = np.tile(np.asarray(values, dtype=float), (t.size, 1))
+    theta_hat[-1] = last
+    run = Run(path=Path("two.mcap"),
+              series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64), theta_hat,
+                                                      "x1,x2")},
+              counts={}, types={})
+    return build_report(run, VerifyOptions(theta_star=theta_star, omega=2 * math.pi / 10.0))
+
+
+def test_a_zero_entry_of_theta_star_has_an_absolute_error_and_the_mean_decides_the_maximum():
+    report = _two_axis_run_at([0.0, 1.0], [0.0, 1.0], [0.03, 1.2])
+    final = report["final"]
+    assert final["axis_errors"] == pytest.approx([0.03, 0.2], rel=1e-12)
+    assert final["error"] == pytest.approx(math.hypot(0.03, 0.2), rel=1e-12)
+    assert final["theta_hat_mean"] == [0.0, 1.0] and final["mean_error"] == 0.0
+    # 20 % off at the last sample, on theta* over the dither's period: the maximum is reached
+    assert report["global_max_reached"] is True
+    # and the other way round: a last sample on theta* does not make up for a mean 10 % off
+    assert _two_axis_run_at([0.0, 1.0], [0.1, 1.0], [0.0, 1.0])["global_max_reached"] is False
+
+
+def test_a_two_axis_run_far_from_theta_star_did_not_reach_the_maximum():
+    report = _two_axis_run_at([0.0, 1.0], [0.5, 0.5], [0.5, 0.5])
+    assert report["final"]["error"] == pytest.approx(math.sqrt(0.5), rel=1e-12)
+    assert report["global_max_reached"] is False
+    assert "  global maximum reached: NO" in format_report(report).splitlines()

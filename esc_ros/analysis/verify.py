@@ -243,7 +243,7 @@ def _reached_global(settled: float, theta_star: float, objective, moved: float) 
     def nearest(x: float) -> float:
         return min(maxima, key=lambda maximum: abs(maximum - x))
 
-    return nearest(settled) == nearest(theta_star)
+    return bool(nearest(settled) == nearest(theta_star))  # numpy's bool is no JSON
 
 
 def _phases(events, t: np.ndarray, values: np.ndarray, target, bands) -> dict | None:
