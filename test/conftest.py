@@ -68,6 +68,19 @@ def simulate(
     return Trajectory(*np.array(rows).T)
 
 
+def close_the_loop(controller, objective, until, dt: float = 0.1):
+    """Step ``controller`` on y = objective(theta) (no plant dynamics), the k-th sample at
+    dt k with k its sample count, until ``until(controller)``; returns the controller."""
+    while not until(controller):
+        controller.step(dt * controller.state.samples, objective(controller.state.theta))
+    return controller
+
+
+def after_samples(n: int):
+    """``until`` for close_the_loop: n samples taken."""
+    return lambda controller: controller.state.samples >= n
+
+
 def paper_run(example: int, scheme: str, dt: float = 0.1) -> Trajectory:
     """The paper's run, once per test session (and per mutant under mutation testing)."""
     return _paper_run(example, scheme, dt, os.environ.get("MUTANT_UNDER_TEST", ""))

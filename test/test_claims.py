@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import PAPER
+from conftest import PAPER, after_samples, close_the_loop
 
 from esc_ros.analysis.verify import VerifyOptions, build_report
 from esc_ros.core import EscConfig, make_controller
@@ -71,8 +71,7 @@ def test_scheme1_hold_and_resume_keep_the_kalman_estimate_on_the_dither_phase():
     controller = make_controller(EscConfig(scheme="scheme1", omega=1.0, k=1e-9, omega_h=0.5,
                                            omega_l=0.5, decay_rate=1e-9, a0=0.2))
     y = lambda theta: 5.0 + 0.7 * theta  # noqa: E731
-    for k in range(3000):
-        controller.step(0.05 * k, y(controller.state.theta))
+    close_the_loop(controller, y, after_samples(3000), dt=0.05)
     assert controller.state.gradient_estimate == pytest.approx(0.7, abs=1e-6)
     controller.hold()
     resumed = 0.05 * 2999 + 7.3
@@ -108,8 +107,7 @@ def test_a_checkpoint_restores_every_state_the_next_steps_depend_on(tmp_path, sc
     """Mutation: restore drops eta, xi or the Kalman mean and covariance. The restored and
     the original controller, given the same samples, must send the same theta to the bit."""
     original = make_controller(_config(scheme))
-    for k in range(10000):
-        original.step(0.1 * k, J(original.state.theta))
+    close_the_loop(original, J, after_samples(10000))
     path = tmp_path / "state.json"
     save_checkpoint(path, original)
     restored = make_controller(_config(scheme))

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import PAPER, simulate
+from conftest import PAPER, after_samples, close_the_loop, simulate
 
 from esc_ros.core import ConfigError, EscConfig, EscState, make_controller
 from esc_ros.core.checkpoint import load_checkpoint, save_checkpoint
@@ -184,18 +184,11 @@ def _example1_run(until, **overrides):
     (the k-th at 0.1 k), until ``until(controller)``."""
     controller = make_controller(EscConfig.from_params({
         **node_params(shipped_params_file(1, "scheme2"), "controller"), **overrides}))
-    j = example_objective(1)
-    while not until(controller):
-        controller.step(0.1 * controller.state.samples, j(controller.state.theta))
-    return controller
+    return close_the_loop(controller, example_objective(1), until)
 
 
 def _settled(controller) -> bool:
     return controller.phase == "settled"
-
-
-def _samples(n: int):
-    return lambda controller: controller.state.samples == n
 
 
 def test_manual_seek_restarts_the_dither_bumplessly():
@@ -216,13 +209,13 @@ def test_manual_seek_restarts_the_dither_bumplessly():
 
 
 def test_a_manual_seek_without_settling_restarts_the_search_at_a0():
-    controller = _example1_run(_samples(3000))
+    controller = _example1_run(after_samples(3000))
     controller.seek()
     assert controller.state.amplitude == 1.0 and controller.status.last_trigger == "manual"
 
 
 def test_a_seek_while_seeking_keeps_the_high_pass_and_restarts_the_amplitude():
-    controller = _example1_run(_samples(3000), **SETTLE)
+    controller = _example1_run(after_samples(3000), **SETTLE)
     eta = controller.state.eta
     controller.seek()
     assert controller.state.eta == eta  # no settled level to restart the high-pass at
@@ -249,7 +242,7 @@ def test_turning_settling_off_while_settled_starts_a_search_and_on_keeps_the_hol
 
 def test_a_live_change_while_seeking_leaves_the_search_as_it_is():
     params = node_params(shipped_params_file(1, "scheme2"), "controller")
-    controller = _example1_run(_samples(3000))
+    controller = _example1_run(after_samples(3000))
     before = controller.get_state()
     controller.reconfigure(EscConfig.from_params({**params, "k_prime": 10.0}))
     assert controller.get_state() == before and controller.state.reseeks == 0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PAPER
+from conftest import PAPER, after_samples, close_the_loop
 
 from esc_ros.core import EscConfig, SampleRejected, make_controller
 from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -58,8 +58,7 @@ def test_slew_rate_bounds_every_step():
 def test_hold_stops_the_dither_and_resume_is_bumpless():
     controller = make_controller(_config())
     j = example_objective(1)
-    for k in range(3000):
-        controller.step(0.1 * k, j(controller.state.theta))
+    close_the_loop(controller, j, after_samples(3000))
     frozen = controller.get_state()
     held = controller.hold()
     assert held == frozen["theta_hat"]
@@ -73,8 +72,7 @@ def test_hold_stops_the_dither_and_resume_is_bumpless():
 def test_live_gain_change_does_not_move_theta():
     controller = make_controller(_config())
     j = example_objective(1)
-    for k in range(1000):
-        controller.step(0.1 * k, j(controller.state.theta))
+    close_the_loop(controller, j, after_samples(1000))
     before = controller.state.theta
     controller.reconfigure(_config(k_prime=30.0, lambda_prime=2.0))
     assert controller.state.theta == before
@@ -183,8 +181,7 @@ def test_a_checkpoint_with_a_kalman_state_that_is_not_finite_is_refused(tmp_path
     """Either half of the Kalman state alone not finite is enough to refuse the file."""
     scheme1 = make_controller(_config("scheme1"))
     j = example_objective(1)
-    for k in range(100):
-        scheme1.step(0.1 * k, j(scheme1.state.theta))
+    close_the_loop(scheme1, j, after_samples(100))
     path = tmp_path / "state.json"
     save_checkpoint(path, scheme1)
     document = json.loads(path.read_text())
@@ -209,8 +206,7 @@ def test_reset_starts_the_search_again_as_a_new_controller_would(scheme, keep_th
     time going on from where it was, and theta_hat kept only when asked for."""
     j = example_objective(1)
     controller = make_controller(_config(scheme))
-    for k in range(3000):
-        controller.step(0.1 * k, j(controller.state.theta))
+    close_the_loop(controller, j, after_samples(3000))
     t_last, theta_hat = controller.state.t_last, controller.state.theta_hat
     if keep_theta_hat:
         controller.reset(keep_theta_hat=True)
@@ -234,10 +230,7 @@ def test_a_new_scheme1_search_restarts_its_estimate_at_the_settled_level():
     controller = make_controller(_config("scheme1", settle_amplitude=0.02, kalman_p0=2.0))
     assert controller.estimator.get_state() == {"mean": [0.0, 0.0, 0.0],
                                                 "covariance": (2.0 * np.eye(3)).tolist()}
-    k = 0
-    while controller.phase != "settled":
-        controller.step(0.1 * k, j(controller.state.theta))
-        k += 1
+    close_the_loop(controller, j, lambda c: c.phase == "settled")
     level = controller.state.level
     controller.seek()
     assert controller.state.eta == level  # the high-pass restarts there too, as in scheme-2
@@ -245,7 +238,7 @@ def test_a_new_scheme1_search_restarts_its_estimate_at_the_settled_level():
     assert restarted["mean"] == [0.0, 0.0, level]
     assert restarted["covariance"] == (2.0 * np.eye(3)).tolist()
     assert controller.state.gradient_estimate == 0.0
-    controller.step(0.1 * k, j(controller.state.theta))
+    close_the_loop(controller, j, after_samples(controller.state.samples + 1))
     controller.seek()  # now seeking: no settled level
     assert controller.estimator.get_state()["mean"] == [0.0, 0.0, 0.0]
 
@@ -256,8 +249,7 @@ def test_new_kalman_noise_densities_apply_from_the_next_sample_with_the_estimate
     one is discretized with the new densities."""
     j = example_objective(1)
     live = make_controller(_config("scheme1"))
-    for k in range(500):
-        live.step(dt * k, j(live.state.theta))
+    close_the_loop(live, j, after_samples(500), dt)
     estimate = live.estimator.get_state()
     changed = _config("scheme1", kalman_q=[0.1, 0.1, 0.001], kalman_r=0.05)
     reference = make_controller(changed)  # the new densities from the start, same state
@@ -275,10 +267,7 @@ def test_a_hold_sends_theta_hat_within_the_limits_and_so_nothing_is_clamped():
     anti-windup memory of the last clamped sample is cleared with it."""
     controller = make_controller(_config(theta_max=0.5))
     j = example_objective(1)
-    k = 0
-    while controller.state.windup != 1:  # until a sample is clamped at theta_max
-        controller.step(0.1 * k, j(controller.state.theta))
-        k += 1
+    close_the_loop(controller, j, lambda c: c.state.windup == 1)  # clamped at theta_max
     assert controller.hold() == min(controller.state.theta_hat, 0.5)
     assert controller.get_state()["windup"] == 0
 
