@@ -128,9 +128,6 @@ class QuadraticMap:
         d = np.asarray(theta, dtype=float) - self.centre
         return float(self.peak + 0.5 * d @ self._h @ d)
 
-    def gradient(self, theta) -> np.ndarray:
-        return self._h @ (np.asarray(theta, dtype=float) - self.centre)
-
     def global_maximizer(self) -> np.ndarray:
         """The optimum (a maximum for a negative definite H, else the minimum)."""
         return np.array(self.centre, dtype=float)
@@ -162,14 +159,6 @@ class CurvedValleyMap:
         u = np.asarray(theta, dtype=float) - self.centre + 1.0
         return float(self.peak - np.sum((1.0 - u[:-1]) ** 2
                                         + self.valley * (u[1:] - u[:-1] ** 2) ** 2))
-
-    def gradient(self, theta) -> np.ndarray:
-        u = np.asarray(theta, dtype=float) - self.centre + 1.0
-        inner = u[1:] - u[:-1] ** 2
-        grad = np.zeros_like(u)
-        grad[:-1] += 2.0 * (1.0 - u[:-1]) + 4.0 * self.valley * inner * u[:-1]
-        grad[1:] -= 2.0 * self.valley * inner
-        return grad
 
     def global_maximizer(self) -> np.ndarray:
         return np.array(self.centre, dtype=float)
