@@ -86,6 +86,16 @@ def test_unknown_parameter_is_refused_not_ignored():
         EscConfig.from_params({**PAPER_EX1_SCHEME2, "gamma_2": 8.0})
 
 
+def test_every_unknown_parameter_is_named_with_a_hint_only_for_a_near_miss():
+    with pytest.raises(ConfigError) as error:
+        EscConfig.from_params({**PAPER_EX1_SCHEME2, "zzzz": 1.0, "omgea": 0.1})
+    message = str(error.value)
+    listed, known = message.split("; known: ")
+    assert listed == "unknown controller parameter(s) omgea, zzzz (did you mean 'omega'?)"
+    names = known.split(", ")
+    assert names == sorted(names) and {"omega", "a0", "slew_rate"} <= set(names)
+
+
 def test_every_shipped_configuration_loads_and_matches_section4():
     expected_a0 = {(1, "tan"): 1.0, (2, "tan"): 3.5}
     expected_start = {1: -1.0, 2: 4.0}

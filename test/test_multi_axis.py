@@ -16,7 +16,7 @@ import pytest
 
 from esc_ros.analysis.replay import controller_config, replay
 from esc_ros.core import ConfigError, EscConfig, make_controller
-from esc_ros.core.axes import check_frequencies, propose_frequencies
+from esc_ros.core.axes import check_frequencies, number_text, propose_frequencies
 from esc_ros.core.checkpoint import load_checkpoint, save_checkpoint
 from esc_ros.params import node_params, shipped_file
 from esc_ros.recording.reader import read_run
@@ -129,6 +129,32 @@ def test_the_proposed_frequencies_pass_the_check(n):
         combinations = [2 * x for x in others] + [a + b for a in others for b in others] + \
             [abs(a - b) for a in others for b in others if a != b]
         assert min(abs(w - c) for c in combinations) > 0.1 * min(omegas)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+def test_the_proposed_frequencies_span_base_to_1_8_base_evenly(n):
+    """As the README says: n frequencies in [base, 1.8 base], evenly spaced (base alone for
+    one axis)."""
+    omegas = propose_frequencies(n, 0.5)
+    expected = [0.5] if n == 1 else [0.5 + 0.4 * i / (n - 1) for i in range(n)]
+    assert omegas == pytest.approx(expected, rel=1e-15)
+    assert all(type(w) is float for w in omegas)
+
+
+def test_numbers_in_logs_and_summaries_have_six_significant_digits():
+    assert number_text(0.875771234) == "0.875771"
+    assert number_text(1.5e-7) == "1.5e-07" and number_text(np.float64(2.0)) == "2"
+    assert number_text(np.array(3.25)) == "3.25"  # numpy's 0-d array: a number
+    assert number_text([1.0, -2.5e-9]) == "[1, -2.5e-09]"
+    assert number_text(np.array([0.1, 0.2]), ".3f") == "[0.100, 0.200]"
+
+
+@pytest.mark.parametrize(("n", "base"), [(0, 0.5), (-1, 0.5), (2, 0.0), (2, -1.0),
+                                         (1, math.inf), (1, math.nan)])
+def test_proposing_frequencies_needs_an_axis_and_a_positive_base(n, base):
+    with pytest.raises(ValueError, match=re.escape(
+            f"need n >= 1 axes and a base frequency > 0 (got n = {n}, base = {base!r})")):
+        propose_frequencies(n, base)
 
 
 @pytest.mark.parametrize(("overrides", "message"), [
