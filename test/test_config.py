@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -34,6 +35,21 @@ def test_tan_gains_are_w_delta_and_w_delta_eps():
 def test_raw_gains_round_trip():
     config = EscConfig.from_params(PAPER_EX1_SCHEME2)
     assert EscConfig.from_params(config.to_params()) == config
+
+
+def test_list_parameters_go_out_as_lists_as_a_params_file_holds_them():
+    """to_params() is what checkpoints and the recorded metadata hold: the list parameters
+    as lists (JSON and YAML have no tuples), each round-tripping to the same config."""
+    config = EscConfig.from_params({
+        "scheme": "scheme1", "omega": [0.5, 0.7], "k": [0.2, 0.1], "omega_h": 0.2,
+        "omega_l": 0.1, "decay_rate": 0.05, "axis_names": ["x", "y"],
+        "kalman_q": [0.1, 0.2, 0.3], "a0": 0.5})
+    params = config.to_params()
+    assert params["omega"] == [0.5, 0.7] and params["k"] == [0.2, 0.1]
+    assert params["axis_names"] == ["x", "y"]
+    assert params["kalman_q"] == [0.1, 0.2, 0.3]
+    assert params["a0"] == 0.5  # one value for every axis stays one value
+    assert EscConfig.from_params(json.loads(json.dumps(params))) == config
 
 
 @pytest.mark.parametrize(

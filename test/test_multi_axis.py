@@ -104,6 +104,32 @@ def test_norm_coupling_keeps_an_axis_dithering_while_another_still_moves():
     assert amplitudes["norm"][0] == amplitudes["norm"][1]  # one measure for both
 
 
+@pytest.mark.parametrize(("omegas", "omega_l", "message"), [
+    # each exactly at its limit (tolerance 0.1 x 1.25 = 0.125, all binary fractions): refused
+    ((1.25, 1.375), None, "parameter 'omega': omega[1] = 1.25, omega[2] = 1.375 are not "
+     "distinct (they must differ by more than 0.125 rad/s)"),
+    ((1.25, 2.625), None, "parameter 'omega': omega[2] = 2.625, omega[1] = 1.25: omega[2] is "
+     "twice omega[1] (within 0.125 rad/s), so the second harmonic of axis 1 reads as a "
+     "gradient of axis 2"),
+    ((3.125, 1.25, 1.75), None, "parameter 'omega': omega[1] = 3.125, omega[2] = 1.25, "
+     "omega[3] = 1.75: omega[1] = omega[2] + omega[3] (within 0.125 rad/s), so their product "
+     "in y reads as a gradient of axis 1"),
+    ((1.25, 1.75, 3.125), None, "parameter 'omega': omega[1] = 1.25, omega[2] = 1.75, "
+     "omega[3] = 3.125: omega[1] = omega[3] - omega[2] (within 0.125 rad/s), so their "
+     "product in y reads as a gradient of axis 1"),
+    ((1.0, 1.5), 0.5, "parameter 'omega_l' = 0.5 must be below the smallest difference of "
+     "the dither frequencies, 0.5 rad/s (omega[1] = 1, omega[2] = 1.5), or the low-pass lets "
+     "one axis's dither into the other's gradient"),
+    ((1.0, 1.7, 1.2), 0.2, "parameter 'omega_l' = 0.2 must be below the smallest difference "
+     "of the dither frequencies, 0.2 rad/s (omega[1] = 1, omega[3] = 1.2), or the low-pass "
+     "lets one axis's dither into the other's gradient"),
+])
+def test_a_refused_frequency_set_says_which_axes_and_why_at_the_limit_too(omegas, omega_l,
+                                                                           message):
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        check_frequencies(omegas, omega_l)
+
+
 @pytest.mark.parametrize(("omegas", "omega_l", "named"), [
     ((1.0, 1.05), 0.01, "omega[1] = 1, omega[2] = 1.05 are not distinct"),
     ((1.0, 2.0), 0.01, "omega[2] is twice omega[1]"),
