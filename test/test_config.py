@@ -48,7 +48,7 @@ def test_list_parameters_go_out_as_lists_as_a_params_file_holds_them():
     assert params["omega"] == [0.5, 0.7] and params["k"] == [0.2, 0.1]
     assert params["axis_names"] == ["x", "y"]
     assert params["kalman_q"] == [0.1, 0.2, 0.3]
-    assert params["a0"] == 0.5  # one value for every axis stays one value
+    assert params["a0"] == [0.5, 0.5]  # one value given: each axis its own from then on
     assert EscConfig.from_params(json.loads(json.dumps(params))) == config
 
 
