@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import warnings
 
 import numpy as np
@@ -178,7 +179,9 @@ def test_decay_shape_linear_ignores_decay_exponent(scheme):
 @pytest.mark.parametrize("name, value", [("lag_tau", -1.0), ("lag_tau", math.inf),
                                          ("lag_tau", math.nan), ("z0", math.nan)])
 def test_static_map_refuses_a_bad_lag_or_start_naming_it(name, value):
-    with pytest.raises(ValueError, match=f"parameter '{name}' = {value!r}"):
+    allowed = "is out of range: must be finite and >= 0" if name == "lag_tau" else \
+        "is not finite"
+    with pytest.raises(ValueError, match=re.escape(f"parameter '{name}' = {value!r} {allowed}")):
         StaticMapPlant(example_objective(1), **{name: value})
 
 

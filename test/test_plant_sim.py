@@ -188,6 +188,11 @@ def test_measurement_noise_is_numpys_seeded_normal_draws_added_to_j():
     assert built.output().y == pytest.approx(j(0.0) + draws[0], abs=1e-12)
     other = PlantConfig(model="example", noise_std=0.3, seed=12).build()
     assert other.output().y != built.output().y
+    # a static map from its configuration, moved: the same draws on J(z - shift) + offset
+    moved = PlantConfig(model="static_map", noise_std=0.3, seed=11, shift_at=0.0, shift=0.5,
+                        shift_offset=2.0).build()
+    assert moved.output().y == pytest.approx(j(-0.5) + 2.0 + draws[0], abs=1e-12)
+    assert moved.step(0.25, 0.1).y == pytest.approx(j(0.25 - 0.5) + 2.0 + draws[1], abs=1e-12)
 
 
 def test_a_static_map_without_a_start_starts_at_zero():
