@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 
@@ -83,6 +84,59 @@ def test_bad_values_name_the_parameter_value_and_range(name, value, allowed):
         EscConfig.from_params(params)
     message = str(error.value)
     assert f"'{name}'" in message and repr(value) in message and allowed in message
+
+
+RAW = dict(scheme="scheme2", omega=0.1, k=0.03, omega_h=0.03, omega_l=0.01, decay_rate=0.001)
+TAN_NORMALIZED = {**{k: v for k, v in PAPER_EX1_SCHEME2.items()
+                     if k not in ("k_prime", "lambda_prime")}, "scheme": "tan"}
+
+
+@pytest.mark.parametrize(("params", "message"), [
+    ({}, "parameter 'scheme' is missing: must be one of scheme1, scheme2, tan, classical"),
+    ({**RAW, "scheme": None},
+     "parameter 'scheme' is missing: must be one of scheme1, scheme2, tan, classical"),
+    ({"scheme": "scheme2"}, "parameter 'omega' is missing: must be > 0"),
+    ({**RAW, "omega": []}, "parameter 'omega' = [] is out of range: must be one number or a "
+     "non-empty list of numbers"),
+    ({**RAW, "omega": [0.1, "x"]}, "parameter 'omega' = 'x' has the wrong type: must be a "
+     "number"),
+    ({**PAPER_EX1_SCHEME2, "omega": [0.1, 0.2]}, "parameters delta, epsilon, k_prime, "
+     "lambda_prime, omega_h_prime, omega_l_prime: normalized gains need one dither frequency "
+     "w; with several axes give the raw gains (k, omega_h, omega_l, decay_rate)"),
+    ({k: v for k, v in PAPER_EX1_SCHEME2.items() if k != "delta"},
+     "parameter 'delta' is missing: normalized gains need delta > 0"),
+    ({k: v for k, v in PAPER_EX1_SCHEME2.items() if k != "epsilon"},
+     "parameter 'epsilon' is missing: the decay rate needs eps > 0"),
+    ({**TAN_NORMALIZED, "k_prime": 1.0}, "parameter 'k_prime' is not used by scheme tan: Tan "
+     "et al. 2009 uses the gains w delta and w delta eps (the paper's Remark on the "
+     "differences)"),
+    ({**TAN_NORMALIZED, "lambda_prime": 1.0}, "parameter 'lambda_prime' is not used by scheme "
+     "tan: Tan et al. 2009 uses the gains w delta and w delta eps (the paper's Remark on the "
+     "differences)"),
+    ({**PAPER_EX1_SCHEME2, "k": 0.03}, "parameters 'k' and 'k_prime' both given: give the raw "
+     "gain or the normalized one, not both"),
+    ({"scheme": "scheme2", "omega": 0.1}, "parameter 'k' is missing for scheme scheme2: give "
+     "k > 0, or k_prime > 0 with delta (and epsilon for the decay rate)"),
+])
+def test_each_refusal_says_which_parameter_and_what_it_must_be(params, message):
+    """Word for word: what an operator reads when a params file is wrong."""
+    with pytest.raises(ConfigError, match=f"^{re.escape(message)}$"):
+        EscConfig.from_params(params)
+
+
+def test_normalized_gains_take_a_list_of_one_frequency_as_that_frequency():
+    """omega: [0.1] is one axis (a params file's list of one), so the normalized gains of
+    Section 3 apply to it as to omega: 0.1."""
+    assert EscConfig.from_params({**PAPER_EX1_SCHEME2, "omega": [0.1]}) == \
+        EscConfig.from_params(PAPER_EX1_SCHEME2)
+    tan = EscConfig.from_params(TAN_NORMALIZED)  # k = w delta, decay = w delta eps
+    assert (tan.k, tan.decay_rate) == pytest.approx((0.1 * 0.02, 0.1 * 0.02 * 0.1), rel=1e-15)
+
+
+def test_the_kalman_settings_must_be_a_kalman_config():
+    with pytest.raises(ConfigError, match=r"^parameter 'kalman' = \{\}: must be a KalmanConfig$"):
+        EscConfig(scheme="scheme2", omega=0.1, k=0.1, omega_h=0.1, omega_l=0.01,
+                  decay_rate=0.1, kalman={})
 
 
 def test_raw_negative_gain_is_refused():
