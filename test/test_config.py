@@ -117,6 +117,20 @@ TAN_NORMALIZED = {**{k: v for k, v in PAPER_EX1_SCHEME2.items()
      "gain or the normalized one, not both"),
     ({"scheme": "scheme2", "omega": 0.1}, "parameter 'k' is missing for scheme scheme2: give "
      "k > 0, or k_prime > 0 with delta (and epsilon for the decay rate)"),
+    ({**RAW, "k": 0.0}, "parameter 'k' = 0.0 is out of range: must be > 0"),  # scheme2 needs k
+    ({**RAW, "theta_min": 1.0, "theta_max": 1.0},
+     "parameter 'theta_max' = 1.0 is out of range: must be > theta_min = 1.0"),
+    ({**RAW, "omega": [0.5, 0.7], "a0": [1, 1, 1]}, "parameter 'omega' has 2 value(s) but 'a0' "
+     "has 3: give one value (every axis) or one per axis"),
+    ({**RAW, "scheme": "classical", "decay_rate": None, "settle_amplitude": 0.1},
+     "parameter 'settle_amplitude' = 0.1 is out of range: must be 0 for scheme classical (its "
+     "amplitude is constant, it never settles)"),
+    ({**RAW, "settle_amplitude": 1.0},
+     "parameter 'settle_amplitude' = 1.0 is out of range: must be < a0 = 1.0 (0: never "
+     "settle)"),
+    ({**RAW, "settle_amplitude": 0.1, "reseek_amplitude": 0.1},
+     "parameter 'reseek_amplitude' = 0.1 is out of range: must be > settle_amplitude = 0.1 (0: "
+     "a0)"),
 ])
 def test_each_refusal_says_which_parameter_and_what_it_must_be(params, message):
     """Word for word: what an operator reads when a params file is wrong."""
@@ -131,6 +145,18 @@ def test_normalized_gains_take_a_list_of_one_frequency_as_that_frequency():
         EscConfig.from_params(PAPER_EX1_SCHEME2)
     tan = EscConfig.from_params(TAN_NORMALIZED)  # k = w delta, decay = w delta eps
     assert (tan.k, tan.decay_rate) == pytest.approx((0.1 * 0.02, 0.1 * 0.02 * 0.1), rel=1e-15)
+
+
+def test_list_values_are_held_as_tuples_and_numbers_as_floats():
+    """A config is frozen and compared whole (live changes, checkpoints): lists from a params
+    file become tuples; one Kalman density stands for all three."""
+    config = EscConfig.from_params({**RAW, "omega": [0.5, 0.7], "scheme": "scheme1",
+                                    "kalman_q": [0.2], "kalman_r": 1, "kalman_p0": 2})
+    assert config.omega == (0.5, 0.7) and config.k == (0.03, 0.03)
+    assert config.kalman.q == (0.2, 0.2, 0.2)
+    assert (config.kalman.r, config.kalman.p0) == (1.0, 2.0)
+    assert type(config.kalman.r) is float and type(config.kalman.p0) is float
+    hash(config)
 
 
 def test_the_kalman_settings_must_be_a_kalman_config():

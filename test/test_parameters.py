@@ -98,6 +98,11 @@ def test_a_gain_required_by_the_scheme_is_held_to_a_tighter_bound_for_that_use()
                                                     "must be >= -0.5")):
         GAIN.check(-1.0, -0.5)
     assert GAIN.check(-0.5, -0.5) == -0.5 and GAIN.check(1e-12, 0.0, exclusive=True) == 1e-12
+    assert GAIN.check_axes(0.0, 0.0) == 0.0  # inclusive unless told
+    for parameter, value in ((GAIN, 0.0), (COUNT, 1), (DENSITIES, [0.0])):
+        bound = 0.0 if parameter is not COUNT else 1.0
+        with pytest.raises(ConfigError, match=re.escape(f"must be > {bound:g}")):
+            parameter.check_axes(value, bound, exclusive=True)
 
 
 def test_a_per_axis_parameter_takes_one_value_or_one_per_axis():

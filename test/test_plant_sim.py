@@ -193,6 +193,7 @@ def test_measurement_noise_is_numpys_seeded_normal_draws_added_to_j():
                         shift_offset=2.0).build()
     assert moved.output().y == pytest.approx(j(-0.5) + 2.0 + draws[0], abs=1e-12)
     assert moved.step(0.25, 0.1).y == pytest.approx(j(0.25 - 0.5) + 2.0 + draws[1], abs=1e-12)
+    assert type(moved.output().y) is float  # what std_msgs/Float64 takes
 
 
 def test_a_static_map_without_a_start_starts_at_zero():
@@ -215,3 +216,45 @@ def test_the_configured_plant_is_the_model_it_names_with_its_start_and_changes()
     assert moved.step(0.0, 0.1).y == pytest.approx(j(-0.5) + 2.0, abs=1e-15)
     quadratic = PlantConfig(model="quadratic", centre=[1.0, 2.0], x0=[1]).build()
     assert quadratic.output().u.tolist() == [1.0, 1.0] and quadratic.output().u.dtype == float
+
+
+def test_the_configured_map_is_the_model_it_names():
+    quadratic = PlantConfig(model="quadratic", centre=[0.0, 0.0], hessian=[-2.0, 0.0, 0.0, -1.0],
+                            peak=1.0).objective()
+    assert quadratic((1.0, 1.0)) == pytest.approx(1.0 - 1.5, rel=1e-15)  # 1/2 (-2 - 1)
+    valley = PlantConfig(model="rosenbrock", centre=[0.5, 0.25, -0.5], peak=3.0, valley=7.0,
+                         x0=[0.0]).objective()
+    theta = (0.5, -0.2, 1.0)
+    assert valley(theta) == pytest.approx(
+        _valley_by_hand(theta, (0.5, 0.25, -0.5), 3.0, 7.0), rel=1e-14)
+    polynomial = PlantConfig(model="static_map", polynomial=[1.0, 2.0]).objective()
+    assert polynomial.name == "polynomial" and polynomial(3.0) == 7.0
+    assert PlantConfig(model="static_map").objective() is example_objective(1)
+    config = PlantConfig.from_params({"model": "quadratic", "centre": [1, 2], "x0": [0.5]})
+    assert config.centre == (1.0, 2.0) and config.x0 == (0.5,)
+    hash(config)
+
+
+@pytest.mark.parametrize(("params", "message"), [
+    ({"model": "quadratic", "centre": [0.0, 0.0], "shift": [1.0, 2.0, 3.0]},
+     "parameter 'shift' has 3 values: the plant has 2 input(s); give one value or one per "
+     "input"),
+    ({"model": "quadratic", "centre": [0.0, 0.0], "x0": [1.0, 2.0, 3.0]},
+     "parameter 'x0' has 3 values: quadratic with 2 inputs needs 1 or 2"),
+    ({"model": "static_map", "example": 3},
+     "parameter 'example' = 3 is out of range: must be an integer >= 1 and <= 2"),
+])
+def test_a_plant_configuration_is_refused_naming_the_parameter(params, message):
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        PlantConfig.from_params(params)
+
+
+def test_only_the_papers_two_examples_have_objectives():
+    with pytest.raises(ValueError, match=re.escape(
+            "parameter 'example' = 3 is out of range: must be one of [1, 2]")):
+        example_objective(3)
+
+
+def test_an_unknown_plant_parameter_is_named_as_the_plants():
+    with pytest.raises(ValueError, match=r"^unknown plant parameter\(s\) zzz; known: centre, "):
+        PlantConfig.from_params({"zzz": 1})
