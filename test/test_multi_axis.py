@@ -167,6 +167,15 @@ def test_the_proposed_frequencies_span_base_to_1_8_base_evenly(n):
     assert all(type(w) is float for w in omegas)
 
 
+def test_the_low_pass_spacing_rule_binds_only_schemes_that_have_the_low_pass():
+    """Tan et al. has no low-pass filter: its omega_l (unused, as a shared params file may
+    carry it) cannot collide with the dither spacing; scheme-2's can."""
+    params = dict(omega=[1.0, 1.2], k=0.1, decay_rate=0.01, omega_l=0.5)
+    assert EscConfig.from_params({"scheme": "tan", **params}).axes == 2
+    with pytest.raises(ConfigError, match="'omega_l' = 0.5 must be below the smallest"):
+        EscConfig.from_params({"scheme": "scheme2", "omega_h": 0.1, **params})
+
+
 def test_numbers_in_logs_and_summaries_have_six_significant_digits():
     assert number_text(0.875771234) == "0.875771"
     assert number_text(1.5e-7) == "1.5e-07" and number_text(np.float64(2.0)) == "2"

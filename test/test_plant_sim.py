@@ -135,6 +135,8 @@ def test_a_quadratic_maps_optimum_is_its_centre_as_floats():
      "optimum"),
     ({"centre": (0.0, 0.0), "hessian": (-1.0, 0.0, 0.0, 0.0)},  # semi-definite: a ridge
      "parameter 'hessian' is not definite (eigenvalues [-1.0, 0.0]): J has no optimum"),
+    ({"centre": (0.0, 0.0), "hessian": (1.0, 0.0, 0.0, 0.0)},  # a valley floor
+     "parameter 'hessian' is not definite (eigenvalues [0.0, 1.0]): J has no optimum"),
 ])
 def test_a_quadratic_map_is_validated_naming_the_parameter(arguments, message):
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
