@@ -272,6 +272,40 @@ def test_a_hold_sends_theta_hat_within_the_limits_and_so_nothing_is_clamped():
     assert controller.get_state()["windup"] == 0
 
 
+@pytest.mark.parametrize("xi", [1.0, -1.0], ids=["into the limit", "away from it"])
+def test_anti_windup_stops_only_the_increments_into_a_clamped_limit(xi):
+    """The last theta was clamped at theta_max (windup +1): an increment of theta_hat towards
+    the limit is dropped, one away from it (xi < 0: the gradient says go down) is not, and
+    the amplitude does not decay while clamped."""
+    controller = make_controller(_config(theta_max=0.5))
+    close_the_loop(controller, example_objective(1), after_samples(10))
+    s = controller.state
+    s.windup, s.xi = 1, xi
+    theta_hat, amplitude = s.theta_hat, s.amplitude
+    controller.step(s.t_last + 0.1, 10.0)
+    if xi > 0:
+        assert s.theta_hat == theta_hat
+    else:
+        assert s.theta_hat < theta_hat
+    assert s.amplitude == amplitude
+
+
+def test_anti_windup_of_several_axes_acts_on_the_clamped_axis_alone():
+    """Axis 1 clamped from above, axis 2 free, both integrating upwards: axis 1's theta_hat
+    and amplitude are held, axis 2's move on (its amplitude decays)."""
+    config = EscConfig(scheme="scheme2", omega=(0.5, 0.7), k=0.1, omega_h=0.05, omega_l=0.05,
+                       decay_rate=0.01, a0=0.2, theta_max=(0.1, math.inf))
+    controller = make_controller(config)
+    for k in range(10):
+        controller.step(0.1 * k, 1.0)
+    s = controller.state
+    s.windup, s.xi = np.array([1, 0]), np.array([1.0, 1.0])
+    theta_hat, amplitude = s.theta_hat.copy(), s.amplitude.copy()
+    controller.step(s.t_last + 0.1, 1.0)
+    assert s.theta_hat[0] == theta_hat[0] and s.theta_hat[1] > theta_hat[1]
+    assert s.amplitude[0] == amplitude[0] and s.amplitude[1] < amplitude[1]
+
+
 def test_limits_are_validated():
     from esc_ros.core import ConfigError
 
