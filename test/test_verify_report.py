@@ -385,6 +385,37 @@ def test_a_drifting_optimum_is_theta_star_at_the_end_and_each_sample_meets_its_o
     assert json.loads(json.dumps(report))["global_max_reached"] is True
 
 
+def _example1_run_with_a_shift(shift: float, end: float) -> Run:
+    """Example-1's map moved by ``shift`` from the start (the metadata's plant); theta_hat
+    ends at ``end``."""
+    t = np.arange(0.0, 10.0)
+    return Run(path=Path("shifted.mcap"),
+               series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64),
+                                                       np.where(t < 9.0, 0.0, end))},
+               counts={}, types={}, metadata={"plant": {
+                   "model": "static_map", "example": 1, "shift_at": 0.0, "shift": shift}})
+
+
+def test_the_global_maximum_is_judged_among_the_moved_maxima():
+    """Moved by 0.7, Example-1's maxima are at 0.87577 + 0.7 (global) and -0.47577 + 0.7 =
+    0.224 (local): a run ending at 0.25 sits on the local one (0.25 is no nearer any maximum
+    moved the other way, and the moved theta* is the global one either way)."""
+    star0 = example_objective(1).global_maximizer()
+    at_local = build_report(_example1_run_with_a_shift(0.7, 0.25), options := VerifyOptions())
+    assert at_local["theta_star"] == pytest.approx(star0 + 0.7, rel=1e-12)
+    assert at_local["global_max_reached"] is False
+    at_global = build_report(_example1_run_with_a_shift(0.7, star0 + 0.7), options)
+    assert at_global["global_max_reached"] is True
+
+
+def test_a_given_theta_star_is_taken_as_it_is_whatever_the_plant_did():
+    """--theta-star is the operator's statement of the optimum: the metadata's move does not
+    shift it (nor the targets of the settle times)."""
+    report = build_report(_example1_run_with_a_shift(0.7, 1.0), VerifyOptions(theta_star=1.0))
+    assert report["theta_star"] == 1.0 and report["theta_star_from"] == "--theta-star"
+    assert report["final"]["error"] == 0.0
+
+
 def _two_axis_run_at(theta_star, values, last) -> dict:
     """theta_hat at ``values`` for 100 s (a sample a second) and ``last`` at the end, against
     ``theta_star``, with a dither period of 10 s: the period mean holds no part of the last
@@ -409,6 +440,17 @@ def test_a_zero_entry_of_theta_star_has_an_absolute_error_and_the_mean_decides_t
     assert report["global_max_reached"] is True
     # and the other way round: a last sample on theta* does not make up for a mean 10 % off
     assert _two_axis_run_at([0.0, 1.0], [0.1, 1.0], [0.0, 1.0])["global_max_reached"] is False
+
+
+def test_a_two_axis_run_exactly_5_percent_off_has_reached_the_maximum():
+    """The bound holds at equality, as for one axis: |(0.05, 0)| / |(0, 1)| is 0.05 exactly
+    (no dither frequency known: the last sample is the settled value)."""
+    t = np.arange(0.0, 10.0)
+    run = Run(path=Path("two.mcap"), series={"/controller/theta_hat": Series(
+        (t * 1e9).astype(np.int64), np.tile([0.05, 1.0], (t.size, 1)), "x1,x2")},
+        counts={}, types={})
+    report = build_report(run, VerifyOptions(theta_star=[0.0, 1.0]))
+    assert report["final"]["error"] == 0.05 and report["global_max_reached"] is True
 
 
 def test_a_two_axis_run_far_from_theta_star_did_not_reach_the_maximum():
