@@ -68,12 +68,15 @@ def simulate(
     return Trajectory(*np.array(rows).T)
 
 
-def close_the_loop(controller, objective, until, dt: float = 0.1):
+def close_the_loop(controller, objective, until, dt: float = 0.1, most: int = 500_000):
     """Step ``controller`` on y = objective(theta) (no plant dynamics), the k-th sample at
-    dt k with k its sample count, until ``until(controller)``; returns the controller."""
-    while not until(controller):
+    dt k with k its sample count, until ``until(controller)``; returns the controller. A
+    condition not met within ``most`` samples fails the test rather than hanging it."""
+    for _ in range(most):
+        if until(controller):
+            return controller
         controller.step(dt * controller.state.samples, objective(controller.state.theta))
-    return controller
+    raise AssertionError(f"the condition was not met within {most} samples")
 
 
 def after_samples(n: int):

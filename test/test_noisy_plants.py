@@ -160,10 +160,8 @@ def test_checkpoint_resumes_in_the_same_phase(tmp_path):
     j = example_objective(1)
     rng = np.random.default_rng(1)
     controller = make_controller(config)
-    k = 0
-    while controller.phase != "settled" or controller.state.level_samples:
-        controller.step(0.1 * k, j(controller.state.theta) + rng.normal(0.0, 0.05))
-        k += 1
+    close_the_loop(controller, lambda theta: j(theta) + rng.normal(0.0, 0.05),
+                   lambda c: c.phase == "settled" and not c.state.level_samples)
     path = tmp_path / "state.json"
     save_checkpoint(path, controller)
     restored = make_controller(config)
@@ -172,10 +170,9 @@ def test_checkpoint_resumes_in_the_same_phase(tmp_path):
     for name in ("level", "best_level", "noise_std", "settled_at", "next_probe_at"):
         assert getattr(restored.state, name) == getattr(controller.state, name), name
     controller.hold()  # what a restore does: the next sample is taken as after a gap
-    for _ in range(20000):
+    for k in range(controller.state.samples, controller.state.samples + 20000):
         y = j(controller.state.theta) + rng.normal(0.0, 0.05)
         assert restored.step(0.1 * k, y) == controller.step(0.1 * k, y)
-        k += 1
     assert json.dumps(restored.get_state()) == json.dumps(controller.get_state())  # NaN too
 
 
@@ -256,10 +253,8 @@ def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_resc
     controller = _example1_run(_settled, **SETTLE, **PROBE)
     j = example_objective(1)
     s = controller.state
+    close_the_loop(controller, j, lambda c: c.phase == "probing")
     t = s.t_last
-    while controller.phase != "probing":
-        t += 0.1
-        controller.step(t, j(s.theta))
     for _ in range(20):
         t += 0.1
         theta = controller.step(t, j(s.theta))
