@@ -402,6 +402,74 @@ def test_a_probe_dithers_each_axis_then_starts_a_search_only_on_a_gradient(omega
     assert quiet.probe_statistic < 5.0
 
 
+def _settled_at_100(**overrides):
+    """A supervisor with a 10 s level window (baseline 3 windows = 30 s) and a state that
+    settled at t = 100 s with y = 10."""
+    config = EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1, omega_h=1.0,
+                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, reseek_drop=0.05,
+                       level_window=10.0, **overrides)
+    supervisor = Supervisor(config)
+    state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0)
+    supervisor.settle(state, 100.0, 10.0)
+    return supervisor, state
+
+
+def test_the_settled_level_is_the_baseline_mean_then_a_lag_and_a_drop_ends_the_hold():
+    """Baseline: every sample with t - 100 < 30 s is averaged (the settling one included);
+    its mean and sample standard deviation (numpy's, ddof 1) are the level and noise from
+    then on. After it, the level is a first-order lag, x += (1 - e^(-dt/10)) (y - x), and a
+    level 0.3 below its best starts a search once 0.3 (1 - e^(-k/10)) > 0.05: at the second
+    sample (k > 10 ln(6/5) = 1.82), with the trigger "drop"."""
+    supervisor, state = _settled_at_100()
+    baseline = [10.0] + [10.0 + 0.1 * (-1) ** k for k in range(1, 30)]  # t = 100 ... 129
+    for k in range(1, 30):
+        assert supervisor.hold_step(state, 100.0 + k, 1.0, baseline[k]) == 0.0
+    assert state.level_samples == 30
+    assert state.level == pytest.approx(np.mean(baseline), rel=1e-14)
+    mean = np.mean(baseline)
+    assert supervisor.hold_step(state, 130.0, 1.0, mean + 1.0) == 0.0  # the baseline is over
+    assert state.level_samples == 0
+    assert state.noise_std == pytest.approx(np.std(baseline, ddof=1), rel=1e-12)
+    assert state.level == pytest.approx(mean - math.expm1(-0.1) * 1.0, rel=1e-14)
+    best = state.best_level = state.level
+    assert supervisor.hold_step(state, 131.0, 1.0, best - 0.3) == 0.0
+    assert supervisor.hold_step(state, 132.0, 1.0, best - 0.3) is None
+    assert state.last_trigger == "drop"
+
+
+def test_a_probe_starts_at_its_time_with_empty_sums():
+    """next probe at settled_at + max(probe_interval, the 30 s baseline) = 150 s."""
+    supervisor, state = _settled_at_100(probe_interval=50.0, probe_amplitude=0.1)
+    for t in range(101, 150):
+        supervisor.hold_step(state, float(t), 1.0, 10.0)
+    assert state.phase == "settled"
+    supervisor.hold_step(state, 150.0, 1.0, 10.0)
+    assert state.phase == "probing" and state.probe_start == 150.0
+    assert state.probe_sums == [0.0] * (3 * 4 + 1)
+
+
+def test_the_noise_relative_drop_bound_applies_to_held_samples():
+    """reseek_sigmas 4 with the baseline's noise 0.5: after a 10 s window and 1 s samples
+    (alpha = 1 - e^(-0.1)) the bound is 4 x 0.5 sqrt(alpha / (2 - alpha)) = 0.458, above
+    reseek_drop: a level 0.3 down holds, one 1.0 down does not (1.0 x alpha = 0.095 at the
+    first sample is below, so it takes several)."""
+    supervisor, state = _settled_at_100(reseek_sigmas=4.0)
+    for k in range(1, 30):
+        supervisor.hold_step(state, 100.0 + k, 1.0, 10.0 + 0.5 * (-1) ** k)
+    supervisor.hold_step(state, 130.0, 1.0, state.level)
+    alpha = -math.expm1(-0.1)
+    bound = 4.0 * state.noise_std * math.sqrt(alpha / (2.0 - alpha))
+    assert bound > 0.3
+    best = state.best_level
+    for k in range(1, 200):
+        assert supervisor.hold_step(state, 130.0 + k, 1.0, best - 0.3) == 0.0
+    taken = next(k for k in range(1, 200)
+                 if supervisor.hold_step(state, 330.0 + k, 1.0, best - 1.0) is None)
+    level_after = best - 0.3 + (-0.7) * (1 - math.exp(-taken / 10.0))  # lag from best - 0.3
+    assert best - level_after > bound  # and one sample earlier it was not
+    assert best - (best - 0.3 - 0.7 * (1 - math.exp(-(taken - 1) / 10.0))) <= bound
+
+
 def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread():
     """reseek_sigmas: the drop must exceed that many standard deviations of the level
     estimate, a first-order lag (time constant level_window) of the output noise: measured
