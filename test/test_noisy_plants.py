@@ -421,6 +421,7 @@ def test_the_settled_level_is_the_baseline_mean_then_a_lag_and_a_drop_ends_the_h
     level 0.3 below its best starts a search once 0.3 (1 - e^(-k/10)) > 0.05: at the second
     sample (k > 10 ln(6/5) = 1.82), with the trigger "drop"."""
     supervisor, state = _settled_at_100()
+    assert state.amplitude == 0.0  # the dither stops
     baseline = [10.0] + [10.0 + 0.1 * (-1) ** k for k in range(1, 30)]  # t = 100 ... 129
     for k in range(1, 30):
         assert supervisor.hold_step(state, 100.0 + k, 1.0, baseline[k]) == 0.0
@@ -435,6 +436,33 @@ def test_the_settled_level_is_the_baseline_mean_then_a_lag_and_a_drop_ends_the_h
     assert supervisor.hold_step(state, 131.0, 1.0, best - 0.3) == 0.0
     assert supervisor.hold_step(state, 132.0, 1.0, best - 0.3) is None
     assert state.last_trigger == "drop"
+
+
+@pytest.mark.parametrize(("later", "noise"), [([], 0.0), ([(101.0, 10.6)], 0.6 / math.sqrt(2))])
+def test_a_baseline_of_one_or_two_samples_has_the_noise_they_show(later, noise):
+    """Samples 30 s apart (a slow plant): the settling sample alone has no spread; with one
+    more, the sample standard deviation of two values a, b is |a - b| / sqrt(2)."""
+    supervisor, state = _settled_at_100()
+    for t, y in later:
+        supervisor.hold_step(state, t, t - 100.0, y)
+    supervisor.hold_step(state, 130.0, 29.0, 10.0)
+    assert state.noise_std == pytest.approx(noise, rel=1e-12)
+
+
+def test_several_axes_settle_with_every_amplitude_at_zero():
+    config = EscConfig(scheme="scheme2", omega=(0.5, 0.7), k=0.1, decay_rate=0.1,
+                       omega_h=1.0, omega_l=0.1, a0=1.0, settle_amplitude=0.1)
+    state = EscState(theta_hat=np.zeros(2), amplitude=np.full(2, 0.05), eta=0.0,
+                     xi=np.zeros(2), theta=np.zeros(2))
+    Supervisor(config).settle(state, 100.0, 10.0)
+    assert isinstance(state.amplitude, np.ndarray) and state.amplitude.tolist() == [0.0, 0.0]
+
+
+@pytest.mark.parametrize(("interval", "first_probe"), [(50.0, 150.0), (10.0, 130.0)])
+def test_the_first_probe_waits_for_the_baseline(interval, first_probe):
+    """next probe at settled_at + max(probe_interval, the 30 s baseline)."""
+    supervisor, state = _settled_at_100(probe_interval=interval, probe_amplitude=0.1)
+    assert state.next_probe_at == first_probe
 
 
 def test_a_probe_starts_at_its_time_with_empty_sums():
