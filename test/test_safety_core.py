@@ -316,3 +316,31 @@ def test_limits_are_validated():
         _config(slew_rate=0.0)
     with pytest.raises(ConfigError, match="'theta_min' = nan"):
         _config(theta_min=math.nan)
+
+
+def test_a_rejected_sample_says_what_was_wrong_with_it():
+    controller = make_controller(_config())
+    with pytest.raises(SampleRejected, match=r"^sample \(t=0\.0, y=nan\) is not finite$"):
+        controller.step(0.0, math.nan)
+    controller.step(1.0, 10.0)
+    with pytest.raises(SampleRejected, match=r"^sample time t=1\.0 does not advance past the "
+                                             r"previous 1\.0$"):
+        controller.step(1.0, 10.0)
+
+
+def test_a_fresh_controller_is_unclamped_with_a_value_per_axis():
+    """Before any sample: nothing clamped (diagnostics say so), and with two axes every
+    per-axis signal, the gradient estimate included, is an array of two."""
+    one = make_controller(_config(theta_max=0.5))
+    assert one.state.windup == 0 and not one.clamped
+    two = make_controller(EscConfig(scheme="scheme2", omega=(0.5, 0.7), k=0.1, omega_h=0.05,
+                                    omega_l=0.05, decay_rate=0.01, theta_max=(1.0, 1.0)))
+    assert two.state.windup.tolist() == [0, 0] and not two.clamped
+    assert np.isnan(two.signals.gradient_estimate).tolist() == [True, True]
+
+
+def test_a_scheme_class_refuses_another_schemes_config():
+    from esc_ros.core.scheme2 import Scheme2
+
+    with pytest.raises(ValueError, match="^Scheme2 needs scheme 'scheme2'$"):
+        Scheme2(_config("scheme1"))
