@@ -80,10 +80,9 @@ def test_amplitude_decay_of_several_axes_is_each_axis_own_exact_solution(exponen
         assert value == pytest.approx(solution.y[0, -1], rel=1e-8)
     assert decayed[2] == 0.0
     # one axis: the same exact solution, and 0 stays 0 (for p > 1, 0 ** (1 - p) is no number)
-    for a0, rate in zip(amplitudes, rates, strict=True):
-        assert decay_amplitude(float(a0), float(rate), dt, exponent) == (
-            pytest.approx(float(decay_amplitude(np.array([a0]), np.array([rate]), dt,
-                                                exponent)[0]), rel=1e-15))
+    for a0, rate, value in zip(amplitudes, rates, decayed, strict=True):
+        assert decay_amplitude(float(a0), float(rate), dt, exponent) == pytest.approx(
+            float(value), rel=1e-15)
 
 
 def test_example_plant_step_matches_matrix_exponential_and_equilibrium():

@@ -32,6 +32,17 @@ SETTLE = {"settle_amplitude": 0.02, "reseek_drop": 0.05}
 PROBE = {"probe_interval": 1000.0, "probe_amplitude": 0.05}
 
 
+PROBE_FIT = {"probe_interval": 10.0, "probe_amplitude": 0.2, "probe_periods": 2}
+
+
+def _supervised(omega, **overrides) -> EscConfig:
+    """A settling scheme-2 configuration for the supervisor's own tests (its gains matter
+    only through omega, the dither whose period sets the windows)."""
+    return EscConfig(**{"scheme": "scheme2", "omega": omega, "k": 0.1, "decay_rate": 0.1,
+                        "omega_h": 1.0, "omega_l": 0.3, "a0": 1.0, "settle_amplitude": 0.1,
+                        **overrides})
+
+
 def _error(run, target=THETA_STAR) -> np.ndarray:
     return np.abs(run.theta_hat - target) / abs(target)
 
@@ -312,9 +323,7 @@ def test_probe_statistic_matches_an_independent_least_squares_fit(omegas, harmon
     """The Wald statistic from the running sums equals the one from numpy's lstsq, with a
     gradient in y and with noise alone."""
     omega = omegas if len(omegas) > 1 else omegas[0]
-    config = EscConfig(scheme="scheme2", omega=omega, k=0.1, decay_rate=0.1, omega_h=1.0,
-                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, probe_interval=10.0,
-                       probe_amplitude=0.2, probe_periods=2)
+    config = _supervised(omega, **PROBE_FIT)
     supervisor = Supervisor(config)
     rng = np.random.default_rng(2)
     t = np.sort(rng.uniform(0.0, 17.0, 300))
@@ -342,9 +351,7 @@ def test_a_probe_too_short_or_degenerate_for_a_fit_says_nothing_was_found():
     """Fewer samples than the fit needs, or all at one phase (a singular fit): statistic and
     gradient 0, so no search starts on them. An exact fit: an infinite statistic if there is
     a harmonic at all. One axis: m = 3 regressors (1, sin, cos)."""
-    config = EscConfig(scheme="scheme2", omega=0.7, k=0.1, decay_rate=0.1, omega_h=1.0,
-                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, probe_interval=10.0,
-                       probe_amplitude=0.2, probe_periods=2)
+    config = _supervised(0.7, **PROBE_FIT)
     supervisor = Supervisor(config)
     rng = np.random.default_rng(4)
 
@@ -368,9 +375,7 @@ def test_a_probe_too_short_or_degenerate_for_a_fit_says_nothing_was_found():
 def _probe(omegas: tuple[float, ...], y):
     """A probe of 2 periods of the slowest dither, sampled every 0.05 s, fed y(tau) + noise;
     (state, [(tau, what the step returned)]), the last sample the first at its end."""
-    config = EscConfig(scheme="scheme2", omega=omegas if len(omegas) > 1 else omegas[0], k=0.1,
-                       decay_rate=0.1, omega_h=1.0, omega_l=0.3, a0=1.0, settle_amplitude=0.1,
-                       probe_interval=10.0, probe_amplitude=0.2, probe_periods=2)
+    config = _supervised(omegas if len(omegas) > 1 else omegas[0], **PROBE_FIT)
     supervisor = Supervisor(config)
     state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0, phase="probing")
     state.probe_sums = [0.0] * ((2 * len(omegas) + 1) * (2 * len(omegas) + 2) + 1)
@@ -405,9 +410,7 @@ def test_a_probe_dithers_each_axis_then_starts_a_search_only_on_a_gradient(omega
 def _settled_at_100(**overrides):
     """A supervisor with a 10 s level window (baseline 3 windows = 30 s) and a state that
     settled at t = 100 s with y = 10."""
-    config = EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1, omega_h=1.0,
-                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, reseek_drop=0.05,
-                       level_window=10.0, **overrides)
+    config = _supervised(0.1, reseek_drop=0.05, level_window=10.0, **overrides)
     supervisor = Supervisor(config)
     state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0)
     supervisor.settle(state, 100.0, 10.0)
@@ -450,8 +453,7 @@ def test_a_baseline_of_one_or_two_samples_has_the_noise_they_show(later, noise):
 
 
 def test_several_axes_settle_with_every_amplitude_at_zero():
-    config = EscConfig(scheme="scheme2", omega=(0.5, 0.7), k=0.1, decay_rate=0.1,
-                       omega_h=1.0, omega_l=0.1, a0=1.0, settle_amplitude=0.1)
+    config = _supervised((0.5, 0.7), omega_l=0.1)  # below the dither spacing 0.2
     state = EscState(theta_hat=np.zeros(2), amplitude=np.full(2, 0.05), eta=0.0,
                      xi=np.zeros(2), theta=np.zeros(2))
     Supervisor(config).settle(state, 100.0, 10.0)
@@ -502,9 +504,7 @@ def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread()
     """reseek_sigmas: the drop must exceed that many standard deviations of the level
     estimate, a first-order lag (time constant level_window) of the output noise: measured
     here on 200 000 samples of white noise through that lag, independent of the formula."""
-    config = EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1, omega_h=1.0,
-                       omega_l=0.3, a0=1.0, settle_amplitude=0.1, reseek_drop=0.01,
-                       reseek_sigmas=4.0, level_window=0.5)
+    config = _supervised(0.1, reseek_drop=0.01, reseek_sigmas=4.0, level_window=0.5)
     supervisor = Supervisor(config)
     state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0, noise_std=0.5)
     dt = 0.1
@@ -519,9 +519,7 @@ def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread()
     assert supervisor._drop_threshold(state, dt) == pytest.approx(4.0 * spread, rel=0.03)
     state.noise_std = 0.001  # quieter than the fixed drop: the fixed drop holds
     assert supervisor._drop_threshold(state, dt) == 0.01
-    fixed_only = Supervisor(EscConfig(scheme="scheme2", omega=0.1, k=0.1, decay_rate=0.1,
-                                      omega_h=1.0, omega_l=0.3, a0=1.0, settle_amplitude=0.1,
-                                      reseek_drop=0.01, level_window=0.5))
+    fixed_only = Supervisor(_supervised(0.1, reseek_drop=0.01, level_window=0.5))
     state.noise_std = 0.5
     assert fixed_only._drop_threshold(state, dt) == 0.01
 

@@ -96,16 +96,16 @@ def test_the_curved_valley_of_three_inputs_is_its_formula(theta):
     ({"centre": (1.0,)}, "parameter 'centre': the curved valley needs at least 2 inputs"),
     ({"centre": ()}, "parameter 'centre' = []: need finite numbers"),
     ({"centre": (0.0, 0.0), "valley": 0.0}, "parameter 'valley' = 0.0: must be > 0"),
-    ({"centre": (0.0, 0.0), "valley": 0.5}, None),
     ({"centre": (0.0, 0.0), "valley": math.inf}, "parameter 'valley' = inf: must be > 0"),
     ({"centre": (0.0, 0.0), "valley": math.nan}, "parameter 'valley' = nan: must be > 0"),
 ])
 def test_the_curved_valley_is_validated_naming_the_parameter(arguments, message):
-    if message is None:
-        assert CurvedValleyMap(**arguments).valley == 0.5  # a shallow valley is still one
-        return
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
         CurvedValleyMap(**arguments)
+
+
+def test_a_shallow_curved_valley_is_still_one():
+    assert CurvedValleyMap(centre=(0.0, 0.0), valley=0.5).valley == 0.5  # any valley > 0
 
 
 def test_a_quadratic_maps_optimum_is_its_centre_as_floats():

@@ -290,12 +290,15 @@ def test_anti_windup_stops_only_the_increments_into_a_clamped_limit(xi):
     assert s.amplitude == amplitude
 
 
+def _two_axes(**limits) -> EscConfig:
+    return EscConfig(scheme="scheme2", omega=(0.5, 0.7), k=0.1, omega_h=0.05, omega_l=0.05,
+                     decay_rate=0.01, a0=0.2, **limits)
+
+
 def test_anti_windup_of_several_axes_acts_on_the_clamped_axis_alone():
     """Axis 1 clamped from above, axis 2 free, both integrating upwards: axis 1's theta_hat
     and amplitude are held, axis 2's move on (its amplitude decays)."""
-    config = EscConfig(scheme="scheme2", omega=(0.5, 0.7), k=0.1, omega_h=0.05, omega_l=0.05,
-                       decay_rate=0.01, a0=0.2, theta_max=(0.1, math.inf))
-    controller = make_controller(config)
+    controller = make_controller(_two_axes(theta_max=(0.1, math.inf)))
     for k in range(10):
         controller.step(0.1 * k, 1.0)
     s = controller.state
@@ -333,8 +336,7 @@ def test_a_fresh_controller_is_unclamped_with_a_value_per_axis():
     per-axis signal, the gradient estimate included, is an array of two."""
     one = make_controller(_config(theta_max=0.5))
     assert one.state.windup == 0 and not one.clamped
-    two = make_controller(EscConfig(scheme="scheme2", omega=(0.5, 0.7), k=0.1, omega_h=0.05,
-                                    omega_l=0.05, decay_rate=0.01, theta_max=(1.0, 1.0)))
+    two = make_controller(_two_axes(theta_max=(1.0, 1.0)))
     assert two.state.windup.tolist() == [0, 0] and not two.clamped
     assert np.isnan(two.signals.gradient_estimate).tolist() == [True, True]
 

@@ -199,12 +199,18 @@ def test_an_unknown_metric_is_named(report, path):
         lookup(report, path)
 
 
+def _theta_hat_run(t, values, label: str = "", **fields) -> Run:
+    """A file holding only /controller/theta_hat (``values`` at times ``t`` in s; a label
+    for a value per axis), with any other Run fields (metadata, events) given."""
+    values = np.asarray(values, dtype=float)
+    series = Series((np.asarray(t) * 1e9).astype(np.int64), values, label)
+    kind = "std_msgs/msg/Float64MultiArray" if values.ndim == 2 else "std_msgs/msg/Float64"
+    return Run(path=Path("designed.mcap"), series={"/controller/theta_hat": series},
+               counts={}, types={"/controller/theta_hat": kind}, **fields)
+
+
 def _run_ending_at(values: list[float]) -> Run:
-    t = np.arange(float(len(values)))
-    return Run(path=Path("short.mcap"),
-               series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64),
-                                                       np.asarray(values, dtype=float))},
-               counts={}, types={"/controller/theta_hat": "std_msgs/msg/Float64"})
+    return _theta_hat_run(np.arange(float(len(values))), values)
 
 
 @pytest.mark.parametrize(("end", "reached"), [(21.0, True), (22.0, False), (19.0, True)])
@@ -264,11 +270,8 @@ def test_the_time_axis_report_counts_gaps_and_steps_back_but_not_repeats():
     for _gap in range(6):
         t += [t[-1] + 5.0, t[-1] + 6.0, t[-1] + 7.0]
     t += [t[-1] - 0.5, t[-1] + 1.0]
-    run = Run(path=Path("gaps.mcap"),
-              series={"/controller/theta_hat": Series((np.asarray(t) * 1e9).astype(np.int64),
-                                                      np.full(len(t), 0.8))},
-              counts={}, types={"/controller/theta_hat": "std_msgs/msg/Float64"})
-    gaps = build_report(run, VerifyOptions(theta_star=STAR))["gaps"]
+    gaps = build_report(_theta_hat_run(t, np.full(len(t), 0.8)),
+                        VerifyOptions(theta_star=STAR))["gaps"]
     assert gaps["count"] == 6 and gaps["largest"] == 5.0
     assert [gap["t"] for gap in gaps["first"]] == [3.0, 10.0, 17.0, 24.0, 31.0]
     assert gaps["time_goes_backwards"] == 1
@@ -283,13 +286,11 @@ def test_each_new_search_is_measured_up_to_the_next_and_a_repeated_phase_is_none
     t = np.arange(0.0, 400.0)
     theta_hat = np.select([t < 110, t < 150, t < 210, t < 230, t < 310, t < 340],
                           [0.8, 0.9, 0.8, 0.9, 0.8, 0.9], 0.8)
-    run = Run(path=Path("searches.mcap"),
-              series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64), theta_hat)},
-              counts={}, types={"/controller/theta_hat": "std_msgs/msg/Float64"},
-              events={"/controller/phase": [(int(s * 1e9), p) for s, p in (
-                  (0, "seeking"), (0, "seeking"), (50, "settled"), (100, "seeking"),
-                  (180, "settled"), (200, "seeking"), (280, "settled"), (300, "seeking"),
-                  (380, "settled"), (500, "seeking"))]})
+    run = _theta_hat_run(t, theta_hat, events={"/controller/phase": [
+        (int(s * 1e9), p) for s, p in (
+            (0, "seeking"), (0, "seeking"), (50, "settled"), (100, "seeking"),
+            (180, "settled"), (200, "seeking"), (280, "settled"), (300, "seeking"),
+            (380, "settled"), (500, "seeking"))]})
     phases = build_report(run, VerifyOptions(theta_star=STAR, bands=(0.01,)))["phases"]
     assert phases["reseeks"] == 4
     assert [(s["t"], s["recovery"]["1%"]) for s in phases["searches"]] == [
@@ -371,11 +372,8 @@ def test_a_drifting_optimum_is_theta_star_at_the_end_and_each_sample_meets_its_o
     star0 = example_objective(1).global_maximizer()
     assert star0 == pytest.approx(PAPER[1]["theta_star"], abs=1e-5)
     theta_hat = np.where(t < 200.0, 0.0, star0 + 0.001 * (t - 100.0))
-    run = Run(path=Path("drift.mcap"),
-              series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64), theta_hat)},
-              counts={}, types={}, metadata={"plant": {
-                  "model": "static_map", "example": 1, "drift_rate": 0.001,
-                  "drift_start": 100.0}})
+    run = _theta_hat_run(t, theta_hat, metadata={"plant": {
+        "model": "static_map", "example": 1, "drift_rate": 0.001, "drift_start": 100.0}})
     report = build_report(run, VerifyOptions(bands=(0.05, 0.001)))
     assert report["theta_star"] - star0 == pytest.approx(0.299, rel=1e-9)
     assert report["final"]["error"] == pytest.approx(0.0, abs=1e-12)
@@ -389,11 +387,8 @@ def _example1_run_with_a_shift(shift: float, end: float) -> Run:
     """Example-1's map moved by ``shift`` from the start (the metadata's plant); theta_hat
     ends at ``end``."""
     t = np.arange(0.0, 10.0)
-    return Run(path=Path("shifted.mcap"),
-               series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64),
-                                                       np.where(t < 9.0, 0.0, end))},
-               counts={}, types={}, metadata={"plant": {
-                   "model": "static_map", "example": 1, "shift_at": 0.0, "shift": shift}})
+    return _theta_hat_run(t, np.where(t < 9.0, 0.0, end), metadata={"plant": {
+        "model": "static_map", "example": 1, "shift_at": 0.0, "shift": shift}})
 
 
 def test_the_global_maximum_is_judged_among_the_moved_maxima():
@@ -401,10 +396,10 @@ def test_the_global_maximum_is_judged_among_the_moved_maxima():
     0.224 (local): a run ending at 0.25 sits on the local one (0.25 is no nearer any maximum
     moved the other way, and the moved theta* is the global one either way)."""
     star0 = example_objective(1).global_maximizer()
-    at_local = build_report(_example1_run_with_a_shift(0.7, 0.25), options := VerifyOptions())
+    at_local = build_report(_example1_run_with_a_shift(0.7, 0.25), VerifyOptions())
     assert at_local["theta_star"] == pytest.approx(star0 + 0.7, rel=1e-12)
     assert at_local["global_max_reached"] is False
-    at_global = build_report(_example1_run_with_a_shift(0.7, star0 + 0.7), options)
+    at_global = build_report(_example1_run_with_a_shift(0.7, star0 + 0.7), VerifyOptions())
     assert at_global["global_max_reached"] is True
 
 
@@ -423,11 +418,8 @@ def _two_axis_run_at(theta_star, values, last) -> dict:
     t = np.arange(0.0, 101.0)
     theta_hat = np.tile(np.asarray(values, dtype=float), (t.size, 1))
     theta_hat[-1] = last
-    run = Run(path=Path("two.mcap"),
-              series={"/controller/theta_hat": Series((t * 1e9).astype(np.int64), theta_hat,
-                                                      "x1,x2")},
-              counts={}, types={})
-    return build_report(run, VerifyOptions(theta_star=theta_star, omega=2 * math.pi / 10.0))
+    return build_report(_theta_hat_run(t, theta_hat, "x1,x2"),
+                        VerifyOptions(theta_star=theta_star, omega=2 * math.pi / 10.0))
 
 
 def test_a_zero_entry_of_theta_star_has_an_absolute_error_and_the_mean_decides_the_maximum():
@@ -446,10 +438,8 @@ def test_a_two_axis_run_exactly_5_percent_off_has_reached_the_maximum():
     """The bound holds at equality, as for one axis: |(0.05, 0)| / |(0, 1)| is 0.05 exactly
     (no dither frequency known: the last sample is the settled value)."""
     t = np.arange(0.0, 10.0)
-    run = Run(path=Path("two.mcap"), series={"/controller/theta_hat": Series(
-        (t * 1e9).astype(np.int64), np.tile([0.05, 1.0], (t.size, 1)), "x1,x2")},
-        counts={}, types={})
-    report = build_report(run, VerifyOptions(theta_star=[0.0, 1.0]))
+    report = build_report(_theta_hat_run(t, np.tile([0.05, 1.0], (t.size, 1)), "x1,x2"),
+                          VerifyOptions(theta_star=[0.0, 1.0]))
     assert report["final"]["error"] == 0.05 and report["global_max_reached"] is True
 
 
