@@ -61,8 +61,11 @@ def test_theta_min_bounds_theta_and_theta_hat_from_below():
     assert below.sum() > 100 and np.all(np.diff(trace["theta_hat"])[below] >= 0.0)
 
 
-def test_scheme1_hold_and_resume_keep_the_kalman_estimate_on_the_dither_phase():
-    """Mutations: the estimate's rotation to the restarted dither removed or its sign flipped.
+@pytest.mark.parametrize("t_first", [0.0, 1000.3])
+def test_scheme1_hold_and_resume_keep_the_kalman_estimate_on_the_dither_phase(t_first):
+    """Mutations: the estimate's rotation to the restarted dither removed, its sign flipped,
+    or its phase taken from t_last + t_origin (the same as t_last - t_origin only when the
+    first sample is at t = 0; a plant's clock rarely starts there).
 
     On a linear map y = 5 + 0.7 theta with a constant dither the eq. (5) model is exact:
     psi = (0.7 sin wt, 0.7 cos wt, J). After a hold of 7.3 s (not a whole number of periods)
@@ -71,10 +74,11 @@ def test_scheme1_hold_and_resume_keep_the_kalman_estimate_on_the_dither_phase():
     controller = make_controller(EscConfig(scheme="scheme1", omega=1.0, k=1e-9, omega_h=0.5,
                                            omega_l=0.5, decay_rate=1e-9, a0=0.2))
     y = lambda theta: 5.0 + 0.7 * theta  # noqa: E731
-    close_the_loop(controller, y, after_samples(3000), dt=0.05)
+    for k in range(3000):
+        controller.step(t_first + 0.05 * k, y(controller.state.theta))
     assert controller.state.gradient_estimate == pytest.approx(0.7, abs=1e-6)
     controller.hold()
-    resumed = 0.05 * 2999 + 7.3
+    resumed = t_first + 0.05 * 2999 + 7.3
     for k in range(1, 400):
         controller.step(resumed + 0.05 * k, y(controller.state.theta))
         assert controller.state.gradient_estimate == pytest.approx(0.7, abs=1e-6)

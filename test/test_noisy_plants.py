@@ -216,10 +216,16 @@ def test_manual_seek_restarts_the_dither_bumplessly():
     assert np.max(np.abs(np.diff([first, *thetas]))) < 0.3 * 0.1 * 0.1 * 1.01  # a w dt
 
 
-def test_a_manual_seek_without_settling_restarts_the_search_at_a0():
-    controller = _example1_run(after_samples(3000))
+@pytest.mark.parametrize(("reseek_amplitude", "restarted_at"), [(0.0, 1.0), (0.4, 0.4)])
+def test_a_manual_seek_without_settling_restarts_at_reseek_amplitude_or_a0(reseek_amplitude,
+                                                                            restarted_at):
+    """``~/seek`` works with settling off too, and reseek_amplitude (0: a0 = 1) still says
+    how wide the new search is."""
+    controller = _example1_run(after_samples(3000), reseek_amplitude=reseek_amplitude)
+    assert controller.state.amplitude < 0.96  # decayed: a restart to a0 is visible
     controller.seek()
-    assert controller.state.amplitude == 1.0 and controller.status.last_trigger == "manual"
+    assert controller.state.amplitude == restarted_at
+    assert controller.status.last_trigger == "manual"
 
 
 def test_a_seek_while_seeking_keeps_the_high_pass_and_restarts_the_amplitude():

@@ -250,7 +250,8 @@ class EscController(ABC):
     def _start_search(self, level: float | None) -> None:
         s = self.state
         s.phase = SEEKING
-        s.amplitude = self._supervisor.reseek_amplitude if self._supervisor else self.config.a0
+        # reseek_amplitude also serves a manual ~/seek when settling is off
+        s.amplitude = self.config.reseek_amplitude or self.config.a0
         if self.axes > 1:
             s.amplitude = np.broadcast_to(np.asarray(s.amplitude, dtype=float),
                                           (self.axes,)).copy()

@@ -53,7 +53,6 @@ class Supervisor:
         self.level_window = config.level_window or period
         self.reseek_drop = config.reseek_drop
         self.reseek_sigmas = config.reseek_sigmas
-        self.reseek_amplitude = config.reseek_amplitude or config.a0
         self.probe_interval = config.probe_interval
         self.probe_amplitude = config.probe_amplitude
         self.probe_length = config.probe_periods * period
