@@ -13,6 +13,8 @@ import os
 import tempfile
 import time
 
+import numpy as np
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on this machine
 
 from esc_ros.cli import main as esc_ros_main  # noqa: E402
@@ -77,6 +79,32 @@ def scalar_scheme2_us_per_step() -> float:
     return elapsed / STEPS * 1e6
 
 
+def numpy_floor_us_per_step(n: int, steps: int = 20_000) -> float:
+    """Scheme-2 with n axes hand-unrolled on numpy arrays, no objects: the fewest numpy calls
+    the equations need (about a dozen a step), so what any numpy form of the vector path
+    costs at least. axes_us_per_step's settings and y."""
+    omega = np.array(propose_frequencies(n, 1.0))
+    k, wh, wl, lam, gamma = 1.0, 0.2, 0.5 * (omega[1] - omega[0]), 0.002, 10.0
+    ys = [1.0 - 0.5 * math.sin(0.01 * i) ** 2 for i in range(steps)]
+    eta = 0.0
+    xi, theta_hat, a = np.zeros(n), np.zeros(n), np.full(n, 0.1)
+    gh, gl = -math.expm1(-wh * DT), -math.expm1(-wl * DT)
+    il = gl / wl
+    started = time.perf_counter()
+    for i in range(1, steps):
+        y = ys[i]
+        sine = np.sin(omega * (i * DT))
+        eta += gh * (y - eta)
+        u = (y - eta) * sine
+        theta_hat += k * il * xi + k * (DT - il) * u
+        xi += gl * (u - xi)
+        a *= math.exp(-lam * math.exp(-gamma * math.sqrt(xi @ xi)) * DT)
+        theta = theta_hat + a * sine
+    elapsed = time.perf_counter() - started
+    assert np.all(np.isfinite(theta))
+    return elapsed / steps * 1e6
+
+
 def simulate_wall_time(scheme: str) -> float:
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
@@ -97,13 +125,18 @@ def collect() -> list[tuple[str, str, str, str]]:
             figure += f" ({us * 1e5 / 1e6:.2f} s per 100 000 steps)"
             goal = "< 4 s per 100 000 steps"
         rows.append((f"core step(), {scheme}", figure, f"{us / baseline:.2f}x", goal))
+    one_axis = {}
     for scheme in ("scheme2", "classical", "tan", "scheme1"):
-        one = axes_us_per_step(scheme, 1)
+        one = one_axis[scheme] = axes_us_per_step(scheme, 1)
         for n in (1, 2, 4, 8):
             us = one if n == 1 else axes_us_per_step(scheme, n)
             rows.append((f"core step(), {scheme}, {n} axes", f"{us:.2f} us/step",
                          f"{us / one:.2f}x of 1 axis",
                          "n = 8 within 3x of n = 1" if n == 8 and scheme != "scheme1" else ""))
+    floor = numpy_floor_us_per_step(8)
+    rows.append(("numpy floor: scheme-2 hand-unrolled on arrays, 8 axes, no objects",
+                 f"{floor:.2f} us/step", f"{floor / one_axis['scheme2']:.2f}x of scheme2's 1 axis",
+                 ""))
     for scheme in ("scheme2", "scheme1"):
         wall = simulate_wall_time(scheme)
         rows.append((f"esc_ros simulate, 10 000 s Example-1 {scheme}, recorded",
