@@ -31,6 +31,7 @@ setup(
             "controller = esc_ros.nodes.controller:main",
             "managed_controller = esc_ros.nodes.managed_controller:main",
             "recorder = esc_ros.nodes.recorder:main",
+            "pair = esc_ros.nodes.pair:main",
         ],
     },
 )

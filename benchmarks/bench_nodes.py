@@ -6,6 +6,9 @@ included) and the fixed cost of a session (start to file closed for a run of a f
 and the peak memory (VmHWM) of each process for a short and a long run, which must not grow
 with length.
 
+Each lockstep figure is measured twice: the plant and the controller as two processes, and as
+one (``esc_ros pair``, the demo's default), each against its own floor.
+
 Prints figures, asserts nothing. Goals: lockstep >= 0.8x ping-pong, >= 0.45x with the
 recorder, the full demo in <= 35 s, the fixed cost <= 3 s.
 """
@@ -43,14 +46,18 @@ def peak_rss_mb(pid: int) -> float:
 
 
 def round_trips(env: dict[str, str], contract: str | None = None, count: int = 10000,
-                repeats: int = 3, recorder_out: Path | None = None) -> float:
+                repeats: int = 3, recorder_out: Path | None = None,
+                paired: bool = False) -> float:
     """Best of ``repeats`` runs of the raw ping-pong, or of the lockstep floor of a message
-    ``contract`` (pingpong.py), optionally recorded by our recorder: a ceiling, so noise must
-    not lower it."""
+    ``contract`` (pingpong.py; ``paired``: both floor nodes in one process), optionally
+    recorded by our recorder: a ceiling, so noise must not lower it."""
     floor = contract is not None
     server_role, client_role = ("floor_controller", "floor_plant") if floor else ("echo", "ping")
-    server = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), server_role,
-                               *([contract] if floor else [])], env=env)
+    if paired:
+        server_role, client_role = None, "floor_pair"
+    server = None if server_role is None else subprocess.Popen(
+        [sys.executable, str(HERE / "pingpong.py"), server_role, *([contract] if floor else [])],
+        env=env)
     recorder = None
     if recorder_out is not None:
         recorder = NodeProcess("recorder", ["-p", f"output:={recorder_out}", "-p",
@@ -66,8 +73,9 @@ def round_trips(env: dict[str, str], contract: str | None = None, count: int = 1
                                  env=env, capture_output=True, text=True, timeout=300).stdout
             rates.append(float(out.split()[0]))
     finally:
-        server.terminate()
-        server.wait()
+        if server is not None:
+            server.terminate()
+            server.wait()
         if recorder is not None:
             recorder.stop()
     return max(rates)
@@ -77,7 +85,14 @@ def _steps_per_s(plant: NodeProcess) -> float:
     return float(re.search(r"(\d+) steps/s\n", plant.output()).group(1))
 
 
-def lockstep_pair(env, logs: Path, duration: float) -> float:
+def lockstep_pair(env, logs: Path, duration: float, paired: bool = False) -> float:
+    """Steps/s of the plant and the controller unrecorded: two processes, or one (paired)."""
+    if paired:
+        plant = NodeProcess("pair", ["--params-file", str(PARAMS), "-p",
+                                     "controller:use_sim_time:=true", "-p",
+                                     f"plant:duration:={duration}"], env, logs / "pair.log")
+        plant.wait(600)
+        return _steps_per_s(plant)
     controller = NodeProcess("controller", ["--params-file", str(PARAMS), "-p",
                                             "use_sim_time:=true"], env, logs / "c.log")
     plant = NodeProcess("plant", ["--params-file", str(PARAMS), "-p", f"duration:={duration}"],
@@ -87,10 +102,12 @@ def lockstep_pair(env, logs: Path, duration: float) -> float:
     return _steps_per_s(plant)
 
 
-def recorded_session(env, logs: Path, duration: float) -> tuple[float, float, dict[str, float]]:
+def recorded_session(env, logs: Path, duration: float,
+                     paired: bool = False) -> tuple[float, float, dict[str, float]]:
     """(steps/s, wall s from start to file closed, peak MB per process)."""
     started = time.monotonic()
-    processes = start_lockstep_session(PARAMS, logs / "run.mcap", env, logs, duration)
+    processes = start_lockstep_session(PARAMS, logs / "run.mcap", env, logs, duration,
+                                       paired=paired)
     plant = processes[2]
     peaks = {p.node: 0.0 for p in processes}
     while plant.running():
@@ -101,12 +118,12 @@ def recorded_session(env, logs: Path, duration: float) -> tuple[float, float, di
     return _steps_per_s(plant), time.monotonic() - started, peaks
 
 
-def demo_wall(env, logs: Path) -> float:
+def demo_wall(env, logs: Path, *options: str) -> float:
     """Wall seconds of the whole ``esc_ros demo`` command (Example-1, 100 001 steps): start,
     run, stop, read the recording back and check it."""
     started = time.monotonic()
     subprocess.run([sys.executable, "-m", "esc_ros.cli", "demo", "--out",
-                    str(logs / "demo.mcap"), "--overwrite"], env=env, check=True,
+                    str(logs / "demo.mcap"), "--overwrite", *options], env=env, check=True,
                    capture_output=True, timeout=1800)
     return time.monotonic() - started
 
@@ -165,6 +182,13 @@ def collect() -> list[tuple[str, str, str, str]]:
                 env, "state", repeats=1, recorder_out=logs / f"floor{round_number}.mcap")
             figures["recorded"], _, short_peaks = recorded_session(
                 env, logs / f"short{round_number}", 1000.0)
+            figures["one-process floor"] = round_trips(env, "state", repeats=1, paired=True)
+            figures["one process"] = lockstep_pair(env, logs, 2000.0, paired=True)
+            figures["recorded one-process floor"] = round_trips(
+                env, "state", repeats=1, paired=True,
+                recorder_out=logs / f"pairfloor{round_number}.mcap")
+            figures["recorded one process"], _, short_peaks_paired = recorded_session(
+                env, logs / f"pairshort{round_number}", 1000.0, paired=True)
             best = {key: max(value, best.get(key, 0.0)) for key, value in figures.items()}
         baseline = best["baseline"]
         rows.append(("raw rclpy ping-pong, 2 processes (baseline)",
@@ -181,20 +205,47 @@ def collect() -> list[tuple[str, str, str, str]]:
         rows.append(("lockstep + recorder", f"{short_rate:.0f} steps/s",
                      f"{short_rate / baseline:.2f}x ({short_rate / recorded_floor:.2f}x "
                      "floor + recorder)", ">= 0.45x"))
-        fixed = sorted(recorded_session(env, logs / f"fixed{i}", 1.0)[1] for i in range(5))
-        rows.append(("fixed cost: recorded session of 11 steps, start to file closed",
-                     f"median {fixed[2]:.2f} s (min {fixed[0]:.2f}, max {fixed[-1]:.2f})", "",
-                     "<= 3 s"))
+        one_floor, one = best["one-process floor"], best["one process"]
+        rows.append(("lockstep floor (default), both nodes in one process",
+                     f"{one_floor:.0f} steps/s", f"{one_floor / baseline:.2f}x", ""))
+        rows.append(("lockstep esc_ros pair (plant + controller, one process)",
+                     f"{one:.0f} steps/s", f"{one / baseline:.2f}x ({one / one_floor:.2f}x "
+                     "its floor)", ">= 0.8x"))
+        one_recorded_floor = best["recorded one-process floor"]
+        one_recorded = best["recorded one process"]
+        rows.append(("lockstep floor (default), one process, + our recorder",
+                     f"{one_recorded_floor:.0f} steps/s",
+                     f"{one_recorded_floor / baseline:.2f}x", ""))
+        rows.append(("lockstep esc_ros pair + recorder", f"{one_recorded:.0f} steps/s",
+                     f"{one_recorded / baseline:.2f}x ({one_recorded / one_recorded_floor:.2f}x "
+                     "its floor + recorder)", ">= 0.45x"))
+        fixed = {}
+        for paired, what in ((False, "two processes"), (True, "esc_ros pair, the demo's")):
+            fixed[paired] = sorted(recorded_session(env, logs / f"fixed{paired}{i}", 1.0,
+                                                    paired=paired)[1] for i in range(5))
+            low, median, high = fixed[paired][0], fixed[paired][2], fixed[paired][-1]
+            rows.append((f"fixed cost: recorded session of 11 steps, {what}, start to file "
+                         "closed", f"median {median:.2f} s (min {low:.2f}, max {high:.2f})",
+                         "", "<= 3 s" if paired else ""))
         _rate, _wall, peaks = recorded_session(env, logs / "full", 10000.0)
-        wall = demo_wall(env, logs)
+        _rate, _wall, peaks_paired = recorded_session(env, logs / "pairfull", 10000.0,
+                                                      paired=True)
         steps = 100_001
-        rows.append(("full Example-1 demo (esc_ros demo), 100 001 steps, recorded and checked",
-                     f"{wall:.1f} s wall ({steps / wall:.0f} steps/s overall)",
-                     f"{steps / wall / baseline:.2f}x; at the floor + recorder: "
-                     f"{steps / recorded_floor + fixed[2]:.1f} s", "<= 35 s"))
+        for options, what, rate, fixed_s in (
+                ((), "esc_ros demo: the pair + recorder", one_recorded_floor, fixed[True][2]),
+                (("--processes",), "esc_ros demo --processes", recorded_floor, fixed[False][2])):
+            wall = demo_wall(env, logs, *options)
+            rows.append((f"full Example-1 demo ({what}), 100 001 steps, recorded and checked",
+                         f"{wall:.1f} s wall ({steps / wall:.0f} steps/s overall)",
+                         f"{steps / wall / baseline:.2f}x; at the floor + recorder: "
+                         f"{steps / rate + fixed_s:.1f} s", "<= 35 s" if not options else ""))
         for node in ("plant", "controller", "recorder"):
             rows.append((f"peak RSS {node}, 1 000 s vs 10 000 s run",
                          f"{short_peaks[node]:.1f} MB vs {peaks[node]:.1f} MB", "", "flat"))
+        for node in ("pair", "recorder"):
+            rows.append((f"peak RSS {node} (esc_ros pair session), 1 000 s vs 10 000 s run",
+                         f"{short_peaks_paired[node]:.1f} MB vs {peaks_paired[node]:.1f} MB",
+                         "", "flat"))
         rows += _realtime_rows("one host", [(rate, realtime(env, logs, rate))
                                             for rate in (100, 1000)])
         rows += _veth_rows(logs)

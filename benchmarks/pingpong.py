@@ -13,6 +13,8 @@ array), ``state_u`` (that, and the plant's ``plant/u``: ``publish_input:=true``)
 ``publish_input:=true``). That is the fastest any implementation of those topics can step
 here, so it separates what the contract costs from what our code costs. The floor plant
 starts once ``y`` has ``S`` subscribers, so a recorder can be connected first.
+``pingpong.py floor_pair N S CONTRACT`` runs both floor nodes in one process and executor, as
+``esc_ros pair`` runs the plant and the controller.
 
 All use the events executor and the same QoS as the esc_ros nodes, so the comparison is like
 for like.
@@ -118,6 +120,11 @@ def main() -> None:
     node = Node(f"pingpong_{role}", parameter_overrides=overrides)
     executor = EventsExecutor()
     executor.add_node(node)
+    if role == "floor_pair":  # node drives; the controller shares its process and executor
+        controller = Node("pingpong_floor_controller",
+                          parameter_overrides=[Parameter("use_sim_time", value=True)])
+        executor.add_node(controller)
+        _answerer(controller, "y", "theta", sys.argv[4])
     if role in ("echo", "floor_controller"):
         if floor:
             _answerer(node, "y", "theta", sys.argv[2])

@@ -222,13 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
                           "signal_topics:=true publishes (default: one ~/state per step)")
     sim.set_defaults(handler=simulate)
     live = commands.add_parser(
-        "demo", help="plant, controller and recorder as processes in lockstep over DDS")
+        "demo", help="plant, controller and recorder in lockstep over DDS, recorded, checked")
     _add_run_options(live)
     live.add_argument("--out", default="out/demo.mcap", help="output .mcap file")
     live.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     live.add_argument("--managed", action="store_true",
                       help="run the managed (lifecycle) controller, configured and activated "
-                      "by service calls")
+                      "by service calls (a process of its own)")
+    live.add_argument("--processes", action="store_true",
+                      help="the controller and the plant as two processes (default: one "
+                      "process with both nodes, esc_ros pair, about twice as fast)")
     live.set_defaults(handler=demo)
     check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
     check.add_argument("run", help="the .mcap file")
@@ -269,14 +272,16 @@ def build_parser() -> argparse.ArgumentParser:
     fix.add_argument("-o", "--output", required=True, help="the recovered, indexed file")
     fix.set_defaults(handler=salvage)
     for node in NODES:
-        commands.add_parser(node, help=f"run the {node} node (ROS arguments after --ros-args)")
+        what = "the plant and controller nodes in one process" if node == "pair" else \
+            f"the {node} node"
+        commands.add_parser(node, help=f"run {what} (ROS arguments after --ros-args)")
     commands.add_parser("two-hosts", help="plant and controller in two network namespaces")
     commands.add_parser("lifecycle", help="get or change a managed node's state (as ros2 "
                         "lifecycle get/set)")
     return parser
 
 
-NODES = ("plant", "controller", "managed_controller", "recorder", "player", "relay")
+NODES = ("plant", "controller", "managed_controller", "recorder", "player", "relay", "pair")
 
 
 def run_node_command(node: str, ros_argv: list[str]) -> int:

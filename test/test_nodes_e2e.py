@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 import signal
+import subprocess
+import sys
 import textwrap
 import time
 from pathlib import Path
@@ -26,11 +28,11 @@ SCHEME2 = shipped_params_file(1, "scheme2")
 
 
 def _lockstep(tmp_path, env, duration, params=SCHEME2, namespace="", out_name="run.mcap",
-              extra_plant=(), extra_controller=()):
+              extra_plant=(), extra_controller=(), paired=False):
     out = tmp_path / out_name
     return out, start_lockstep_session(params, out, env, tmp_path, duration, namespace,
                                        tuple(extra_plant),
-                                       controller_args=tuple(extra_controller))
+                                       controller_args=tuple(extra_controller), paired=paired)
 
 
 def _stop(processes):
@@ -92,6 +94,56 @@ def test_lockstep_run_is_recorded_once_per_step_and_equals_offline(tmp_path, ros
     # the default message budget: the signals in one ~/state, no plant u
     assert set(read_run(out).types) >= {"/controller/state"}
     assert not {"/plant/u", "/controller/theta_hat"} & set(read_run(out).types)
+
+
+def test_the_pair_in_one_process_records_the_same_messages_as_two_processes(tmp_path,
+                                                                            ros_env):
+    """``esc_ros pair`` (the demo's default) is a deployment choice, not another run: every
+    recorded message, its log time and its order are those of separate processes."""
+    recordings = {}
+    for paired in (False, True):
+        out, processes = _lockstep(tmp_path, ros_env, 200.0, out_name=f"{paired}.mcap",
+                                   paired=paired)
+        if paired:
+            assert processes[1] is processes[2] and processes[1].node == "pair"
+        _finish(processes)
+        assert read_run(out).metadata["recorder"] == {"missing": {}, "uncounted": []}
+        with open(out, "rb") as stream:
+            recordings[paired] = [
+                (channel.topic, message.log_time, message.data)
+                for _schema, channel, message in NonSeekingReader(stream).iter_messages()
+                if channel.topic not in ("/diagnostics", "/rosout")]  # wall-clock timed
+    assert len(recordings[True]) > 4 * 2001  # /clock, y, state, theta each step
+    assert recordings[True] == recordings[False]
+
+
+@pytest.mark.parametrize(("options", "shape"), [((), "controller and plant in one process"),
+                                              (("--processes",), "as two processes")])
+def test_the_demo_runs_records_and_checks_the_example(tmp_path, ros_env, options, shape):
+    """``make demo``'s command, shortened: its summary is read from the recording, and its
+    final theta_hat is the offline core's on the same plant."""
+    result = subprocess.run(
+        [sys.executable, "-m", "esc_ros.cli", "demo", "--duration", "200", "--out",
+         str(tmp_path / "demo.mcap"), *options], env=ros_env, capture_output=True, text=True,
+        timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert shape in result.stdout
+    assert "recorded /y 2001, /theta 2001, /clock ticks 2001 (expected 2001 each)" in \
+        result.stdout
+    offline = simulate(1, "scheme2", duration=200.0)
+    assert f"final theta_hat = {offline.theta_hat[-1]:.6f}, theta* = 0.87577" in result.stdout
+    assert (tmp_path / "demo.mcap").stat().st_size > 0
+
+
+def test_the_pair_refuses_a_parameter_not_addressed_to_one_node(tmp_path, ros_env):
+    pair = NodeProcess("pair", ["--params-file", str(SCHEME2), "-p", "duration:=10.0"],
+                       ros_env, tmp_path / "pair.log")
+    assert pair.wait(30) == 2
+    assert ("[controller] error: parameter 'duration' (-p duration:=10.0) is not a parameter "
+            "of the controller node; this process runs the controller and plant nodes and "
+            "every one gets a -p without a node name: give -p controller:duration:=10.0 or "
+            "-p plant:duration:=10.0") in pair.output()
+    assert "Traceback" not in pair.output()
 
 
 def test_signal_topics_and_plant_input_when_asked_record_the_same_run(tmp_path, ros_env):

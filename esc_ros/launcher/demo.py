@@ -1,7 +1,11 @@
-"""``esc_ros demo``: the paper's example as three processes over DDS, recorded and checked.
+"""``esc_ros demo``: the paper's example over DDS in lockstep, recorded and checked.
 
-Starts the recorder, the controller (both on ``/clock``) and the lockstep plant, runs the
-example to its end, stops the processes cleanly and prints a summary from the recording.
+Starts the recorder and then the controller (both on ``/clock``) and the lockstep plant, runs
+the example to its end, stops the processes cleanly and prints a summary from the recording.
+The controller and the plant share one process (``esc_ros pair``) unless ``--processes`` (or
+``--managed``) asks for one each, as a deployment against a real plant has them: the pair
+steps about twice as fast with the recorder listening (benchmarks/REPORT.md), and the
+recording is the same message for message.
 """
 
 from __future__ import annotations
@@ -53,16 +57,17 @@ def run_demo(args: argparse.Namespace) -> int:
     env = local_ros_environment()
     logs = Path(tempfile.mkdtemp(prefix="esc_ros_demo_"))
     what = params_file.name if args.params else f"Example-{args.example} {args.scheme}"
-    print(f"demo: {what}"
-          f"{' (managed controller)' if args.managed else ''}, "
-          f"{plant_config.duration:.0f} s simulated, lockstep over DDS (domain "
-          f"{env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
+    paired = not (args.processes or args.managed)
+    shape = ("managed controller and plant" if args.managed else "controller and plant") + \
+        (" in one process" if paired else " as two processes")
+    print(f"demo: {what}, {shape}, {plant_config.duration:.0f} s simulated, lockstep over DDS "
+          f"(domain {env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
     started = time.monotonic()
     try:
         processes = start_lockstep_session(params_file, out, env, logs, plant_config.duration,
                                            plant_args=("-p", "progress_interval:=5.0"),
                                            recorder_args=("-p", "overwrite:=true"),
-                                           managed=args.managed)
+                                           managed=args.managed, paired=paired)
     except (TimeoutError, RuntimeError) as error:
         print(f"esc_ros demo: error: the nodes did not connect: {error}", file=sys.stderr)
         return 1
@@ -71,7 +76,7 @@ def run_demo(args: argparse.Namespace) -> int:
         seen = 0
         while plant.wait(0.5) is None:
             seen = _follow(plant, seen)
-            for other in (recorder, controller):
+            for other in {recorder, controller} - {plant}:
                 if not other.running():
                     raise RuntimeError(f"{other.node} exited early:\n{other.output()}")
         _follow(plant, seen)

@@ -117,9 +117,12 @@ def start_lockstep_session(
     params_file: Path, out: Path, env: dict[str, str], logs: Path, duration: float,
     namespace: str = "", plant_args: tuple[str, ...] = (), recorder_args: tuple[str, ...] = (),
     controller_args: tuple[str, ...] = (), plant_host: tuple[dict, list[str]] | None = None,
-    controller_wrapper: list[str] | None = None, managed: bool = False,
+    controller_wrapper: list[str] | None = None, managed: bool = False, paired: bool = False,
 ) -> list[NodeProcess]:
     """Recorder, controller and lockstep plant; returns them as [recorder, controller, plant].
+
+    ``paired`` runs the controller and the plant as one process (``esc_ros pair``), returned
+    in both places: it ends when the plant has, and stopping it stops both.
 
     ``managed`` starts the managed controller and configures and activates it (plain service
     calls, ``esc_ros lifecycle``) once the recorder is listening, so its transitions are
@@ -140,6 +143,19 @@ def start_lockstep_session(
         "recorder", [*scope, "-p", f"output:={out}", "-p", "use_sim_time:=true",
                      "-p", f"idle_timeout:={SESSION_IDLE_TIMEOUT_S}", *recorder_args], env,
         logs / f"recorder_{tag}.log", wrapper=controller_wrapper)
+    plant_settings = ("-p", f"duration:={duration}", "-p", "wait_for_subscribers:=2", "-p",
+                      f"start_delay:={SESSION_START_DELAY_S}", *plant_args)
+    if paired:
+        if managed or plant_host is not None:
+            raise ValueError("a paired session has one process: no managed controller and "
+                             "no plant on another host")
+        # The plant waits for the recorder's y reader, then the start delay, as below: the
+        # recorder learns the pair's publishers in the same discovery exchange.
+        pair = NodeProcess(
+            "pair", [*scope, "--params-file", str(params_file),
+                     *addressed("controller", ("-p", "use_sim_time:=true", *controller_args)),
+                     *addressed("plant", plant_settings)], env, logs / f"pair_{tag}.log")
+        return [recorder, pair, pair]
     controller = NodeProcess(
         "managed_controller" if managed else "controller",
         [*scope, "--params-file", str(params_file), "-p", "use_sim_time:=true",
@@ -161,12 +177,22 @@ def start_lockstep_session(
         raise
     # The recorder has matched the controller already, so the plant's own matches (its
     # y readers, its theta writer) are all that is left to wait for: a short start delay.
-    plant = NodeProcess(
-        "plant", [*scope, "--params-file", str(params_file), "-p", f"duration:={duration}",
-                  "-p", "wait_for_subscribers:=2", "-p", f"start_delay:={SESSION_START_DELAY_S}",
-                  *plant_args], plant_env,
-        logs / f"plant_{tag}.log", wrapper=plant_wrapper)
+    plant = NodeProcess("plant", [*scope, "--params-file", str(params_file), *plant_settings],
+                        plant_env, logs / f"plant_{tag}.log", wrapper=plant_wrapper)
     return [recorder, controller, plant]
+
+
+def addressed(node: str, ros_args: tuple[str, ...]) -> list[str]:
+    """``ros_args`` with each ``-p name:=value`` given to ``node`` only (``-p node:name:=``),
+    as a process of several nodes needs them."""
+    result, arguments = [], iter(ros_args)
+    for argument in arguments:
+        result.append(argument)
+        if argument in ("-p", "--param"):
+            assignment = next(arguments)
+            name = assignment.split(":=", 1)[0]
+            result.append(assignment if ":" in name else f"{node}:{assignment}")
+    return result
 
 
 def end_lockstep_session(processes: list[NodeProcess], timeout: float = 60.0) -> tuple[int, int]:
@@ -175,7 +201,7 @@ def end_lockstep_session(processes: list[NodeProcess], timeout: float = 60.0) ->
     it published (nodes/common.py), so once the plant and the controller are gone the
     recorder holds every message, and it writes them all before it closes the file: no idle
     timeout to wait out."""
-    recorder, controller, _plant = processes
+    recorder, controller, _plant = processes  # a pair is the controller and the plant
     return controller.stop(timeout), recorder.stop(timeout)
 
 

@@ -68,6 +68,7 @@ EVENT_QOS = QoSProfile(
 FLUSH_TIMEOUT_S = 3.0
 FLUSH_SLICE_S = 0.05
 COMMAND_LINE = list(sys.argv)  # the arguments the node was started with (set by run_node)
+COMPOSED_WITH: tuple[str, ...] = ()  # the nodes sharing the process, when there are several
 
 
 def _labelled_array_message(label: str, size: int) -> Float64MultiArray:
@@ -237,39 +238,51 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     the executor. The events executor is used: it costs a fraction of the single-threaded one
     per callback, which is what bounds a lockstep loop.
     """
+    return run_nodes((make_node,), args)
+
+
+def run_nodes(make_nodes: tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:
+    """``run_node`` for several nodes in one process and one executor (manual composition,
+    as ros2/demos' ``manual_composition``), built in the given order; it ends when any of them
+    sets ``done``, and the status is the first non-zero ``exit_status``. Every node gets the
+    process's ROS arguments: ``-p node:name:=value`` addresses one of them."""
+    names = [_node_name(make_node) for make_node in make_nodes]
     use_fastdds_profile()
     try:
         rclpy.init(args=sys.argv if args is None else args,
                    signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # noqa: BLE001 (rcl's own error type is not public API)
         # a ROS argument rcl cannot take, a params file it cannot parse: say it in one line
-        print(f"[{_node_name(make_node)}] error: {' '.join(str(error).split())}",
-              file=sys.stderr)
+        print(f"[{names[0]}] error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
     stop_requested = StopRequest()
-    node = None
+    nodes: list[Node] = []
     status = 0
-    global COMMAND_LINE
+    global COMMAND_LINE, COMPOSED_WITH
     COMMAND_LINE = list(sys.argv if args is None else args)
+    COMPOSED_WITH = tuple(names) if len(names) > 1 else ()
     try:
-        node = make_node()
-        own_spin = getattr(node, "spin", None)
+        for make_node in make_nodes:
+            nodes.append(make_node())
+        own_spin = getattr(nodes[0], "spin", None) if len(nodes) == 1 else None
         if own_spin is not None:
             own_spin(stop_requested)
         else:
             executor = EventsExecutor()
-            executor.add_node(node)
-            while not stop_requested() and rclpy.ok(context=node.context) \
-                    and not getattr(node, "done", False):
+            for node in nodes:
+                executor.add_node(node)
+            while not stop_requested() and rclpy.ok(context=nodes[0].context) \
+                    and not any(getattr(node, "done", False) for node in nodes):
                 executor.spin_once(timeout_sec=0.1)
-        status = getattr(node, "exit_status", 0)
+        status = next((s for s in (getattr(node, "exit_status", 0) for node in nodes) if s), 0)
     except NodeStartupError as error:
-        print(f"[{_node_name(make_node)}] error: {error}", file=sys.stderr)
+        # the node being built, or the last one (an error of a node's own spin)
+        print(f"[{names[min(len(nodes), len(names) - 1)]}] error: {error}", file=sys.stderr)
         status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             try:
                 close = getattr(node, "close", None)
                 if close is not None:
@@ -292,7 +305,16 @@ def refuse_undeclared_overrides(node: Node) -> None:
         if not node.has_parameter(name):
             raise NodeStartupError(
                 f"parameter '{name}' ({source}) is not a parameter of the {node.get_name()} "
-                f"node{closest_name(name, known)}")
+                f"node{closest_name(name, known)}{_composed_hint(name, source)}")
+
+
+def _composed_hint(name: str, source: str) -> str:
+    """With several nodes in the process, an unaddressed ``-p`` reaches all of them."""
+    if not COMPOSED_WITH or not source.startswith(f"-p {name}:="):
+        return ""
+    others = " or ".join(f"-p {other}:{source[3:]}" for other in COMPOSED_WITH)
+    return (f"; this process runs the {' and '.join(COMPOSED_WITH)} nodes and every one gets "
+            f"a -p without a node name: give {others}")
 
 
 def flush_publishers(node: Node, timeout: float) -> None:
