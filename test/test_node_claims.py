@@ -62,11 +62,13 @@ def test_reset_read_only_goal_diagnostics_and_the_checkpoint_at_shutdown(tmp_pat
         result = probe.set_parameter("goal", "minimize")
         assert not result.successful and "read-only" in result.reason
         assert probe.get_parameter("goal") == "maximize"
+        # diagnostics come once a second: wait for one sent after the last sample
         assert probe.wait_for(lambda: probe.diagnostics and
-                              DIAGNOSTIC_KEYS <= set(probe.diagnostics[-1]), 10.0)
+                              DIAGNOSTIC_KEYS <= set(probe.diagnostics[-1]) and
+                              int(probe.diagnostics[-1]["samples_received"]) == 201, 10.0), \
+            probe.diagnostics[-1:]
         entry = probe.diagnostics[-1]
         assert entry["level"] == 0 and entry["phase"] == "seeking"
-        assert int(entry["samples_received"]) == 201
         # ~/state's layout, as the README gives it for scheme-2, latched for late joiners
         assert probe.state_layouts == ["theta_hat,amplitude,xi,eta"]
         _drive(probe, 50)
