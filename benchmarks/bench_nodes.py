@@ -151,6 +151,37 @@ def realtime(env, logs: Path, rate_hz: float, seconds: float = 10.0,
     return tuple(float(v) for v in match.groups()) if match else (float("nan"),) * 4
 
 
+def paced_floor(env, rate_hz: float, seconds: float = 10.0) -> tuple[float, float, float, float]:
+    """The realtime figures of pingpong.py's paced ping against its echo: an rclpy timer and
+    one message each way with no computation, the floor of the realtime plant's."""
+    server = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), "echo"], env=env)
+    try:
+        out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), "paced",
+                              str(round(rate_hz * seconds)), str(1.0 / rate_hz)], env=env,
+                             capture_output=True, text=True, timeout=seconds + 120).stdout
+    finally:
+        server.terminate()
+        server.wait()
+    match = REALTIME.search(out)
+    return tuple(float(v) for v in match.groups()) if match else (float("nan"),) * 4
+
+
+def sleep_floor(rate_hz: float, seconds: float = 10.0) -> tuple[float, float]:
+    """(p50, p99) ms of |interval - period| of a bare Python loop sleeping to deadlines: what
+    the machine's scheduler gives any timer, with no ROS at all."""
+    period = 1.0 / rate_hz
+    deadline = last = time.monotonic()
+    misses = []
+    for _ in range(round(rate_hz * seconds)):
+        deadline += period
+        time.sleep(max(0.0, deadline - time.monotonic()))
+        now = time.monotonic()
+        misses.append(abs(now - last - period))
+        last = now
+    misses.sort()
+    return tuple(1e3 * misses[min(len(misses) - 1, int(q * len(misses)))] for q in (0.5, 0.99))
+
+
 def _realtime_rows(label: str, figures) -> list[tuple[str, str, str, str]]:
     rows = []
     for rate, (j50, j99, l50, l99) in figures:
@@ -248,6 +279,14 @@ def collect() -> list[tuple[str, str, str, str]]:
                          "", "flat"))
         rows += _realtime_rows("one host", [(rate, realtime(env, logs, rate))
                                             for rate in (100, 1000)])
+        for rate in (100, 1000):
+            j50, j99, l50, l99 = paced_floor(env, rate)
+            rows.append((f"realtime floor {rate} Hz: rclpy timer + ping-pong, no computation",
+                         f"jitter p50 {j50:.3f} / p99 {j99:.3f} ms, round trip p50 {l50:.3f} / "
+                         f"p99 {l99:.3f} ms", "", ""))
+            s50, s99 = sleep_floor(rate)
+            rows.append((f"realtime floor {rate} Hz: Python time.sleep to deadlines, no ROS",
+                         f"jitter p50 {s50:.3f} / p99 {s99:.3f} ms", "", ""))
         rows += _veth_rows(logs)
     return rows
 

@@ -16,6 +16,10 @@ starts once ``y`` has ``S`` subscribers, so a recorder can be connected first.
 ``pingpong.py floor_pair N S CONTRACT`` runs both floor nodes in one process and executor, as
 ``esc_ros pair`` runs the plant and the controller.
 
+``pingpong.py paced N PERIOD`` is the floor of the realtime plant: a wall-clock timer every
+PERIOD s sends a ping to ``echo`` and times the pong, N times; it prints the timer jitter and
+the round trip as the realtime plant prints its own.
+
 All use the events executor and the same QoS as the esc_ros nodes, so the comparison is like
 for like.
 """
@@ -27,6 +31,8 @@ import time
 from array import array
 
 import rclpy
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -111,6 +117,43 @@ def _drive(node: Node, executor: EventsExecutor, count: int, topic_out: str, top
     return count / (time.perf_counter() - started)
 
 
+def _paced(node: Node, executor: EventsExecutor, count: int, period: float) -> str:
+    """The realtime plant's pattern with nothing else: a timer, a ping, the pong timed."""
+    publisher = node.create_publisher(Float64, "ping", DATA_QOS)
+    intervals, round_trips, state = [], [], {"last": None, "sent": None}
+    message = Float64(data=1.0)
+
+    def tick() -> None:
+        now = time.monotonic()
+        if state["last"] is not None:
+            intervals.append(abs(now - state["last"] - period))
+        state["last"] = now
+        publisher.publish(message)
+        state["sent"] = time.monotonic()
+
+    def on_pong(_message: Float64) -> None:
+        if state["sent"] is not None:
+            round_trips.append(time.monotonic() - state["sent"])
+            state["sent"] = None
+
+    subscription = node.create_subscription(Float64, "pong", on_pong, DATA_QOS)
+    while subscription.get_publisher_count() == 0 or publisher.get_subscription_count() == 0:
+        executor.spin_once(timeout_sec=0.05)
+    time.sleep(0.5)
+    wall = RosClock(clock_type=ClockType.STEADY_TIME)
+    node.create_timer(period, tick, clock=wall)
+    while len(intervals) < count:
+        executor.spin_once(timeout_sec=1.0)
+
+    def percentiles(values: list[float]) -> str:
+        ordered = sorted(values)
+        pick = lambda q: 1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))]  # noqa: E731
+        return f"p50 {pick(0.5):.3f} ms, p99 {pick(0.99):.3f} ms"
+
+    return (f"timer jitter {percentiles(intervals)}; y->theta latency "
+            f"{percentiles(round_trips)}")
+
+
 def main() -> None:
     role = sys.argv[1]
     use_fastdds_profile()  # as the nodes: like for like
@@ -133,7 +176,9 @@ def main() -> None:
         _serve(node, executor)
         return
     count = int(sys.argv[2])
-    if floor:
+    if role == "paced":
+        print(_paced(node, executor, count, float(sys.argv[3])))
+    elif floor:
         rate = _drive(node, executor, count, "y", "theta", sys.argv[4], int(sys.argv[3]))
         print(f"{rate:.0f} steps/s")
     else:
