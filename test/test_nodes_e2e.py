@@ -352,12 +352,19 @@ def test_bad_parameter_at_start_is_one_line_without_traceback(tmp_path, ros_env)
     assert "'dt'" in plant.output() and "Traceback" not in plant.output()
 
 
+@pytest.mark.parametrize("node", ["controller", "pair"])
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_interrupt_exits_cleanly(tmp_path, ros_env, signum):
-    controller = NodeProcess("controller", ["--params-file", str(SCHEME2)], ros_env,
+def test_interrupt_exits_cleanly(tmp_path, ros_env, signum, node):
+    """The pair is stopped mid-run: both nodes close (the plant says where it stopped)."""
+    progress = ["-p", "plant:progress_interval:=0.5"] if node == "pair" else []
+    controller = NodeProcess(node, ["--params-file", str(SCHEME2), *progress], ros_env,
                              tmp_path / "c.log")
     controller.wait_for_output("one step per sample")  # up and spinning
+    if node == "pair":
+        controller.wait_for_output("progress: t = ")  # stepping
     assert controller.running()
     controller.process.send_signal(signum)
     assert controller.wait(10) == 0
     assert "Traceback" not in controller.output()
+    if node == "pair":
+        assert re.search(r"\[plant\]: stopped at step \d+", controller.output())
