@@ -38,10 +38,13 @@ def test_any_finite_samples_keep_the_state_finite_and_theta_within_its_limits(
         scheme != "classical" else {}
     controller = _controller(scheme, *bounds, **extra)
     t = 0.0
-    for dt, y in data:
+    for taken, (dt, y) in enumerate(data, 1):
         t += dt
         theta = controller.step(t, y)
         assert bounds[0] <= theta <= bounds[1]
+        # the status counts every sample taken, seeking or held (nodes and replay ask it
+        # whether any was)
+        assert controller.status.samples == taken and controller.status.t_last == t
         state = controller.state
         for value in (state.theta_hat, state.amplitude, state.eta, state.xi, state.theta):
             assert math.isfinite(value)
