@@ -63,7 +63,8 @@ def round_trips(env: dict[str, str], contract: str | None = None, count: int = 1
         recorder = NodeProcess("recorder", ["-p", f"output:={recorder_out}", "-p",
                                             "use_sim_time:=true"], env,
                                recorder_out.with_suffix(".log"))
-        recorder.wait_for_output("matched /theta\n", timeout=60.0)
+        if not paired:  # else theta is the client's, which waits for the recorder on y
+            recorder.wait_for_output("matched /theta\n", timeout=60.0)
     subscribers = "2" if recorder is not None else "1"
     rates = []
     try:
