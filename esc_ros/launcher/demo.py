@@ -22,6 +22,7 @@ from esc_ros.launcher.processes import (
     NodeProcess,
     end_lockstep_session,
     local_ros_environment,
+    lockstep_counts,
     start_lockstep_session,
 )
 from esc_ros.params import node_params, shipped_params_file
@@ -100,10 +101,7 @@ def summarize(out: Path, plant_config: PlantConfig, wall: float, logs: Path) -> 
     amplitude = run["/controller/amplitude"].values[-1]
     theta_star = plant_config.optimum(run["/controller/theta_hat"].t[-1])
     error = relative_error(theta_hat, theta_star)
-    # y and theta once per step; /clock once per step too, except a tick the plant sent again
-    # while it waited for a late theta (same time: not a step, not a loss)
-    counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta")}
-    counts["/clock ticks"] = len(run.times.get("/clock", ()))
+    counts = lockstep_counts(run)
     print(f"final theta_hat = {number_text(theta_hat, '.6f')}, theta* = "
           f"{number_text(theta_star, '.5f')}, error {100 * error:.4f} %, amplitude = "
           f"{number_text(amplitude, '.3e')}")

@@ -182,6 +182,15 @@ def start_lockstep_session(
     return [recorder, controller, plant]
 
 
+def lockstep_counts(run) -> dict[str, int]:
+    """What a recorded lockstep session must hold once per step: y, theta and the /clock
+    ticks. A tick the plant sent again while it waited for a late theta has the same time:
+    not a step, and not a loss, so /clock counts distinct times (``Run.times``)."""
+    counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta")}
+    counts["/clock ticks"] = len(run.times.get("/clock", ()))
+    return counts
+
+
 def addressed(node: str, ros_args: tuple[str, ...]) -> list[str]:
     """``ros_args`` with each ``-p name:=value`` given to ``node`` only (``-p node:name:=``),
     as a process of several nodes needs them."""

@@ -22,6 +22,7 @@ from pathlib import Path
 from esc_ros.launcher.processes import (
     end_lockstep_session,
     local_ros_environment,
+    lockstep_counts,
     start_lockstep_session,
 )
 from esc_ros.params import shipped_params_file
@@ -105,7 +106,7 @@ def run_two_hosts(duration: float, out: Path, prefix: str, logs: Path) -> int:
 
     run = read_run(out)
     theta_hat = run["/controller/theta_hat"].values[-1]
-    counts = {topic: run.counts.get(topic, 0) for topic in ("/y", "/theta", "/clock")}
+    counts = lockstep_counts(run)
     print(f"two hosts over veth: {steps} steps in {wall:.1f} s ({steps / wall:.0f} steps/s); "
           f"theta_hat(T) = {theta_hat:.6f}; recorded {counts} (expected {steps} each)")
     return 0 if all(n == steps for n in counts.values()) else 1
