@@ -59,15 +59,15 @@ def round_trips(env: dict[str, str], contract: str | None = None, count: int = 1
         [sys.executable, str(HERE / "pingpong.py"), server_role, *([contract] if floor else [])],
         env=env)
     recorder = None
-    if recorder_out is not None:
-        recorder = NodeProcess("recorder", ["-p", f"output:={recorder_out}", "-p",
-                                            "use_sim_time:=true"], env,
-                               recorder_out.with_suffix(".log"))
-        if not paired:  # else theta is the client's, which waits for the recorder on y
-            recorder.wait_for_output("matched /theta\n", timeout=60.0)
-    subscribers = "2" if recorder is not None else "1"
+    subscribers = "2" if recorder_out is not None else "1"
     rates = []
-    try:
+    try:  # a failure stops what was started
+        if recorder_out is not None:
+            recorder = NodeProcess("recorder", ["-p", f"output:={recorder_out}", "-p",
+                                                "use_sim_time:=true"], env,
+                                   recorder_out.with_suffix(".log"))
+            if not paired:  # else theta is the client's, which waits for the recorder on y
+                recorder.wait_for_output("matched /theta\n", timeout=60.0)
         for _ in range(repeats):
             out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), client_role,
                                   str(count), subscribers, *([contract] if floor else [])],
