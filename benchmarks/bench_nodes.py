@@ -29,6 +29,7 @@ from esc_ros.launcher.processes import (
     local_ros_environment,
     start_lockstep_session,
 )
+from esc_ros.nodes.plant import percentiles_ms
 from esc_ros.params import shipped_params_file
 
 HERE = Path(__file__).resolve().parent
@@ -179,8 +180,7 @@ def sleep_floor(rate_hz: float, seconds: float = 10.0) -> tuple[float, float]:
         now = time.monotonic()
         misses.append(abs(now - last - period))
         last = now
-    misses.sort()
-    return tuple(1e3 * misses[min(len(misses) - 1, int(q * len(misses)))] for q in (0.5, 0.99))
+    return percentiles_ms(misses)
 
 
 def _realtime_rows(label: str, figures) -> list[tuple[str, str, str, str]]:

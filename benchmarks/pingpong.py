@@ -41,6 +41,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, Float64MultiArray
 
 from esc_ros.nodes.common import DATA_QOS, clock_message, state_message, use_fastdds_profile
+from esc_ros.nodes.plant import percentiles_text
 from esc_ros.topics import state_entries
 
 FLOOR_SIGNALS = ("theta_hat", "amplitude", "xi", "eta")  # scheme-2's
@@ -144,14 +145,8 @@ def _paced(node: Node, executor: EventsExecutor, count: int, period: float) -> s
     node.create_timer(period, tick, clock=wall)
     while len(intervals) < count:
         executor.spin_once(timeout_sec=1.0)
-
-    def percentiles(values: list[float]) -> str:
-        ordered = sorted(values)
-        pick = lambda q: 1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))]  # noqa: E731
-        return f"p50 {pick(0.5):.3f} ms, p99 {pick(0.99):.3f} ms"
-
-    return (f"timer jitter {percentiles(intervals)}; y->theta latency "
-            f"{percentiles(round_trips)}")
+    return (f"timer jitter {percentiles_text(intervals)}; y->theta latency "
+            f"{percentiles_text(round_trips)}")
 
 
 def main() -> None:

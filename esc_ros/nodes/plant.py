@@ -281,6 +281,21 @@ class LockstepLoop:
         return f", {self.retries} resend(s)"
 
 
+def percentiles_ms(values) -> tuple[float, float]:
+    """(p50, p99) in ms of durations in seconds: the k-th smallest, k = int(q n)."""
+    ordered = sorted(values)
+    return tuple(1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+                 for q in (0.5, 0.99))
+
+
+def percentiles_text(values) -> str:
+    """The realtime statistics' form of ``percentiles_ms`` (the benchmarks parse it)."""
+    if not values:
+        return "no samples"
+    p50, p99 = percentiles_ms(values)
+    return f"p50 {p50:.3f} ms, p99 {p99:.3f} ms"
+
+
 class RealtimeLoop:
     """The real process: a wall-clock timer every dt with the latest theta received."""
 
@@ -326,15 +341,9 @@ class RealtimeLoop:
 
     def _statistics(self) -> str:
         """Timer jitter (|interval - dt|) and y -> theta latency, p50/p99 in ms."""
-        def percentiles(values) -> str:
-            if not values:
-                return "no samples"
-            ordered = sorted(values)
-            pick = lambda q: 1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))]  # noqa: E731
-            return f"p50 {pick(0.5):.3f} ms, p99 {pick(0.99):.3f} ms"
         jitter = [abs(interval - self.node.config.dt) for interval in list(self._intervals)[1:]]
-        return (f"realtime statistics: timer jitter {percentiles(jitter)}; "
-                f"y->theta latency {percentiles(self._latencies)} "
+        return (f"realtime statistics: timer jitter {percentiles_text(jitter)}; "
+                f"y->theta latency {percentiles_text(self._latencies)} "
                 f"({len(self._latencies)} answered of {self.node.step} samples)")
 
     def summary(self) -> str:
