@@ -114,6 +114,7 @@ def verify(args: argparse.Namespace) -> int:
         build_report,
         format_report,
         parse_fraction,
+        parse_theta_star_at,
     )
     from esc_ros.recording.reader import read_run
 
@@ -148,6 +149,7 @@ def verify(args: argparse.Namespace) -> int:
         if getattr(args, f"{name}_topic")}})
     options = VerifyOptions(
         theta_star=option("theta_star", float), example=option("example", int),
+        theta_star_at=option("theta_star_at", parse_theta_star_at) or (),
         omega=option("omega", float), window=option("window", float) or 1000.0,
         bands=tuple(sorted(set(BANDS) | {band}, reverse=True)), topics=topics, checks=checks,
     )
@@ -161,7 +163,8 @@ def verify(args: argparse.Namespace) -> int:
 
 
 def replay(args: argparse.Namespace) -> int:
-    from esc_ros.analysis.replay import controller_config, replay
+    from esc_ros.analysis.metrics import start_time_text
+    from esc_ros.analysis.replay import APPROXIMATE, controller_config, replay
     from esc_ros.recording.reader import read_run
 
     if args.publish:
@@ -170,13 +173,28 @@ def replay(args: argparse.Namespace) -> int:
             "--ros-args", "-p", f"input:={args.run}", "-p", f"mode:={mode}",
             "-p", f"rate:={args.rate}", "-p", f"topic:={args.y_topic}", *args.ros_args])
     run = read_run(args.run)
-    differences = replay(run, controller_config(run, args.params), args.y_topic)
-    worst = max((d.largest for d in differences.values()), default=0.0)
-    for d in differences.values():
+    result = replay(run, controller_config(run, args.params), args.y_topic,
+                    follow_config=args.params is None)
+    origin = run.from_first_sample(args.y_topic).origin_ns / 1e9
+    print(f"replayed from {result.basis}")
+    if origin:
+        print(f"wall-clock run: times from the first y, at {start_time_text(origin)}")
+    for d in result.differences.values():
         print(f"{d.signal:12s} largest |recorded - recomputed| = {d.largest:.3e} "
-              f"at t = {d.at_t:.3f} s ({d.compared} samples)")
-    if worst > args.tolerance:
-        print(f"esc_ros replay: FAILED: difference {worst:.3e} > {args.tolerance:g}",
+              f"at t = {d.at_t - origin:.3f} s ({d.compared} samples)")
+    if result.mode == APPROXIMATE:
+        verdict = (f"median |recorded - recomputed| theta_hat {result.approximate_median:.3e}, "
+                   f"tolerance {result.approximate_bound:.3e} (1 % of the range theta_hat "
+                   "covered)")
+        if not result.matches(args.tolerance):
+            print(f"esc_ros replay: FAILED (approximate replay): {verdict}", file=sys.stderr)
+            return 1
+        print(f"replay matches approximately: {verdict}; an exact replay needs the "
+              "controller's record (controller/sample, event, config), which this recording "
+              "does not have")
+        return 0
+    if not result.matches(args.tolerance):
+        print(f"esc_ros replay: FAILED: difference {result.largest:.3e} > {args.tolerance:g}",
               file=sys.stderr)
         return 1
     print(f"replay matches to {args.tolerance:g}")
@@ -238,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     star = check.add_mutually_exclusive_group()
     star.add_argument("--theta-star", type=float, help="the optimum theta*")
     star.add_argument("--example", type=int, choices=(1, 2), help="theta* of Section 4's")
+    star.add_argument("--theta-star-at", help="a piecewise-known optimum: T1:X1,T2:X2 (theta* "
+                      "X1 from T1 s, X2 from T2 s; a vector X as numbers separated by spaces)")
     check.add_argument("--omega", type=float, help="dither frequency (default: metadata)")
     check.add_argument("--window", type=float, help="seconds for peak-to-peak (1000)")
     check.add_argument("--band", help="band of --settle-by, e.g. 1%% (default 1%%)")
@@ -254,7 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     check.set_defaults(handler=verify)
     again = commands.add_parser("replay", help="re-run the recorded controller on recorded y")
     again.add_argument("run", help="the .mcap file")
-    again.add_argument("--params", type=Path, help="params file instead of the metadata")
+    again.add_argument("--params", type=Path, help="params file instead of the configurations "
+                       "the controller published (its live changes are then not followed)")
     again.add_argument("--tolerance", type=float, default=1e-9)
     again.add_argument("--y-topic", default="/y")
     again.add_argument("--publish", action="store_true", help="play y onto the ROS graph")

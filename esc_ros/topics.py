@@ -12,6 +12,38 @@ PHASE = "/controller/phase"  # std_msgs/String: seeking, settled or probing, whe
 TRANSITION_EVENT = "/controller/transition_event"
 THETA_HAT = "/controller/theta_hat"
 AMPLITUDE = "/controller/amplitude"
+# What replay needs to recompute every step of a live controller exactly, whatever the clock
+# and the link (nodes/controller.py, analysis/replay.py):
+# std_msgs/Float64MultiArray "t,y": each sample the controller took, t as the core stepped it
+# (the controller's clock at arrival, which no recorder can know: its own receive time is
+# later by the transport latency) and y as it arrived (a relay may drop or delay it).
+SAMPLE = "/controller/sample"
+SAMPLE_ENTRIES = ("t", "y")
+# std_msgs/String: what changed the state besides a sample (EVENT_KINDS), "kind" or
+# "kind: detail".
+EVENT = "/controller/event"
+# std_msgs/String (latched): the configuration as JSON, at start and after each live change.
+CONFIG = "/controller/config"
+STARTED = "started"  # a new controller in its initial state (at start or configure)
+RESTORED = "restored"  # started from a state file; the detail is the restored state as JSON
+HOLD = "hold"  # theta held at theta_hat (input timeout, disabled, deactivated): published
+SEEK = "seek"  # ~/seek
+RESET = "reset"  # ~/reset; detail "keeping theta_hat" with reset_keeps_theta_hat
+RESENT = "resent"  # the restored theta sent again for the step the state file holds
+EVENT_KINDS = (STARTED, RESTORED, HOLD, SEEK, RESET, RESENT)
+KEEPING_THETA_HAT = "keeping theta_hat"
+
+
+def event_text(kind: str, detail: str = "") -> str:
+    return f"{kind}: {detail}" if detail else kind
+
+
+def parse_event(text: str) -> tuple[str, str]:
+    """(kind, detail) of an ``EVENT`` message; ValueError for a kind not in EVENT_KINDS."""
+    kind, _, detail = text.partition(": ")
+    if kind not in EVENT_KINDS:
+        raise ValueError(f"{EVENT}: unknown event {text[:40]!r}")
+    return kind, detail
 
 # The QoS of every data topic (nodes/common.DATA_QOS is built from it, and the writer puts it
 # in an offline file's channel metadata): deep reliable history, so a recorder that falls

@@ -221,7 +221,7 @@ def test_deactivated_mid_run_it_holds_then_resumes_and_converges(tmp_path, ros_e
                             capture_output=True, text=True, env=ros_env)
     assert verify.returncode == 0 and "active at" in verify.stdout, verify.stdout
     # the hold and the answer at activation are replayed from the recorded transitions
-    differences = replay(run, controller_config(run, None))
+    differences = replay(run, controller_config(run, None)).differences
     assert max(d.largest for d in differences.values()) < 1e-9, differences
     # one theta per y: one y came while inactive and was never taken, one theta is the hold
     assert differences["theta"].compared == len(run["/y"].values)

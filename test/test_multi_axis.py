@@ -274,7 +274,7 @@ def test_a_restored_vector_checkpoint_saves_back_as_the_held_original(tmp_path, 
 @pytest.mark.parametrize("bag", ["example1_scheme1", "example1_scheme2", "example1_tan"])
 def test_one_axis_is_bit_identical_to_the_recordings_made_before_axes(bag):
     run_ = read_run(BAGS / f"{bag}.mcap")
-    differences = replay(run_, controller_config(run_, None))
+    differences = replay(run_, controller_config(run_, None)).differences
     assert all(d.largest == 0.0 for d in differences.values()), differences
 
 

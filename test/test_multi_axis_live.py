@@ -26,7 +26,7 @@ def test_two_axes_in_lockstep_are_recorded_replayed_and_verified(tmp_path, ros_e
     assert run.types["/y"] == "std_msgs/msg/Float64"  # ESC has one output
     theta = run["/theta"]
     assert theta.values.shape == (6001, 2) and theta.label == "x1,x2"
-    differences = replay(run, controller_config(run, None))
+    differences = replay(run, controller_config(run, None)).differences
     assert max(d.largest for d in differences.values()) < 1e-9, differences
     spec = tmp_path / "spec.yaml"
     spec.write_text("max_error: 1%\nrequire_global: true\n")

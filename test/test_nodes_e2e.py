@@ -165,7 +165,7 @@ def test_signal_topics_and_plant_input_when_asked_record_the_same_run(tmp_path, 
                                rtol=0, atol=1e-9)
     # replay reads this form as it reads ~/state: every signal recomputed to 1e-9
     run = read_run(out)
-    differences = replay(run, controller_config(run, None))
+    differences = replay(run, controller_config(run, None)).differences
     assert {"theta", "theta_hat", "amplitude"} <= set(differences)
     assert all(d.largest <= 1e-9 for d in differences.values()), differences
 

@@ -33,7 +33,7 @@ def test_a_moved_optimum_is_found_again_live_and_replays_exactly(tmp_path, ros_e
     assert search["recovery"]["1%"] is not None and search["t"] + search["recovery"]["1%"] < 14000
     assert report["final"]["error"] < 0.01
     assert "phase: settled -> seeking (drop)" in controller.output()
-    differences = replay(run, controller_config(run, None))
+    differences = replay(run, controller_config(run, None)).differences
     assert max(d.largest for d in differences.values()) < 1e-9, differences
     assert differences["phase changes"].compared == 3
     verify = subprocess.run([sys.executable, "-m", "esc_ros.cli", "verify", str(out)],

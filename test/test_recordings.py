@@ -184,7 +184,7 @@ def test_replay_takes_a_deactivation_in_the_order_the_controller_met_it(tmp_path
     _managed_run_deactivated_after_step(path, k, k if event_tick == "k" else k + 1)
     run = read_run(path)
     config = EscConfig.from_params(node_params(shipped_params_file(1, "scheme2"), "controller"))
-    differences = replay(run, config)
+    differences = replay(run, config).differences
     assert max(d.largest for d in differences.values()) < 1e-9, differences
     assert differences["theta"].compared == len(run["/y"].values) + 1  # and the hold
 
@@ -333,9 +333,11 @@ def test_plot_draws_every_panel_of_a_scheme1_run_and_compares_runs(tmp_path):
     scheme2 = next(b for b in BAGS if b.stem == "example1_scheme2")
     figure = tmp_path / "compare.png"
     shown = plot_runs([read_run(scheme1), read_run(scheme2)], figure)
-    # the gradient error needs scheme-1 and J; the plant's u is recorded only when the plant
-    # publishes it (publish_input, test_simulate_cli), which the reference runs do not
-    assert shown == [key for key, _ in PANELS if key != "/plant/u"]
+    # the gradient error needs scheme-1 and J (known here, so not the bare estimate), |xi|
+    # is scheme-2's measure; the plant's u is recorded only when the plant publishes it
+    # (publish_input, test_simulate_cli), which the reference runs do not
+    assert shown == [key for key, _ in PANELS
+                     if key not in ("/plant/u", "gradient_estimate")]
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 50_000
 
 

@@ -6,9 +6,16 @@ Euclidean norms over the axes and a swing is the largest of the axes'.
 
 from __future__ import annotations
 
+import datetime
 import math
 
 import numpy as np
+
+
+def start_time_text(epoch_s: float) -> str:
+    """A wall-clock run's start, as verify, replay and plot print it once."""
+    moment = datetime.datetime.fromtimestamp(epoch_s, tz=datetime.timezone.utc)
+    return f"{moment:%Y-%m-%d %H:%M:%S.%f} UTC (epoch {epoch_s:.6f} s)"
 
 
 def settle_time(t: np.ndarray, values: np.ndarray, target: float, band: float) -> float | None:

@@ -1,8 +1,11 @@
 """``esc_ros plot``: the paper's figure panels (Figs. 3-8) from one or more recorded runs.
 
-Panels: the output y, the amplitude a, theta_hat, theta, the error of scheme-1's gradient
-magnitude estimate (where the objective, hence the true |J'(theta_hat)|, is known) and the
-control input u. theta* and the local extrema of J are drawn as dashed lines. When the run
+Panels: the output y, the amplitude a, theta_hat, theta, then the gradient measure that drives
+the amplitude's decay: for scheme-1 the error of its gradient magnitude estimate (where the
+objective, hence the true |J'(theta_hat)|, is known; else the estimate itself), for the other
+schemes |xi|; and the control input u when the plant recorded it. Only panels some run can
+fill are drawn. theta* and the local extrema of J are drawn as dashed lines. A wall-clock
+recording is drawn from its first y (t = 0), its start named in the title. When the run
 has phase changes (settle / hold / seek again), the seeking periods of the first run are
 shaded in every panel, and a moving theta* is drawn as it moves.
 
@@ -21,18 +24,22 @@ matplotlib.use("Agg")  # files only: no display on a robot or a CI machine
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from esc_ros.analysis.metrics import start_time_text  # noqa: E402
 from esc_ros.recording.reader import Run  # noqa: E402
 from esc_ros.topics import PHASE  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
 
-PANELS = [
+PANELS = [  # in drawing order; only those some run fills are drawn
     ("/y", "output y"),
     ("/controller/amplitude", "amplitude a"),
     ("/controller/theta_hat", "estimate theta_hat"),
     ("/theta", "reference theta"),
-    ("gradient_error", "|J'(theta_hat)| - estimate"),
+    ("gradient_error", "|J'(theta_hat)| - estimate (scheme-1)"),
+    ("gradient_estimate", "|J'| estimate (scheme-1)"),
+    ("xi_magnitude", "|xi| (scheme-2's gradient measure)"),
     ("/plant/u", "control input u"),
 ]
+GRADIENT_ESTIMATE = "/controller/gradient_estimate"
 
 
 def _plant(run: Run) -> PlantConfig | None:
@@ -73,58 +80,84 @@ def _label(run: Run) -> str:
     return f"{scheme} ({run.path.name})" if scheme else run.path.name
 
 
-def _gradient_error(run: Run, objective):
-    if objective is None or "/controller/gradient_estimate" not in run.series:
-        return None
-    estimate = run.series["/controller/gradient_estimate"]
-    theta_hat = run.series["/controller/theta_hat"]
-    n = min(len(estimate.values), len(theta_hat.values))
-    true = np.abs([objective.derivative(x) for x in theta_hat.values[:n]])
-    return estimate.t[:n], true - estimate.values[:n]
+def _is_scheme1(run: Run) -> bool:
+    scheme = run.metadata.get("controller", {}).get("scheme")
+    if scheme is not None:
+        return scheme == "scheme1"
+    estimate = run.series.get(GRADIENT_ESTIMATE)  # NaN throughout for the other schemes
+    return estimate is not None and bool(np.isfinite(estimate.values).any())
+
+
+def _panel_series(run: Run, key: str, objective):
+    """(t, values) of a panel for one run, or None when the run cannot fill it."""
+    if key in ("gradient_error", "gradient_estimate"):
+        if not _is_scheme1(run) or GRADIENT_ESTIMATE not in run.series or \
+                (objective is None) == (key == "gradient_error"):
+            return None
+        estimate = run.series[GRADIENT_ESTIMATE]
+        if key == "gradient_estimate":
+            return estimate.t, estimate.values
+        theta_hat = run.series["/controller/theta_hat"]
+        n = min(len(estimate.values), len(theta_hat.values))
+        true = np.abs([objective.derivative(x) for x in theta_hat.values[:n]])
+        return estimate.t[:n], true - estimate.values[:n]
+    if key == "xi_magnitude":
+        xi = run.series.get("/controller/xi")
+        return None if xi is None or _is_scheme1(run) else (xi.t, np.abs(xi.values))
+    series = run.series.get(key)
+    return None if series is None else (series.t, series.values)
 
 
 def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[str]:
     """Write the figure; returns the panels that had data."""
+    runs = [run.from_first_sample() for run in runs]
     vector = [run for run in runs if run["/controller/theta_hat"].values.ndim == 2]
     if vector:
         if len(runs) > 1:
             raise ValueError("a run with several axes is plotted on its own: give one file")
         return _plot_axes(vector[0], output, max_points)
-    shown = []
-    fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    objectives = [_objective(run) for run in runs]
+    filled = [(key, title, [_panel_series(run, key, objective)
+                            for run, objective in zip(runs, objectives, strict=True)])
+              for key, title in PANELS]
+    filled = [panel for panel in filled if any(series is not None for series in panel[2])]
+    rows = (len(filled) + 1) // 2
+    fig, axes = plt.subplots(rows, 2, figsize=(13, 3.4 * rows), sharex=True, squeeze=False)
     shaded = seeking_periods(runs[0]) if runs else []
-    for ax, (key, title) in zip(axes.ravel(), PANELS, strict=True):
+    for ax, (key, title, per_run) in zip(axes.ravel(), filled, strict=False):
         for index, (start, end) in enumerate(shaded):
             ax.axvspan(start, end, color="orange", alpha=0.12, linewidth=0,
                        label="seeking" if index == 0 else None)
-        has_data = False
-        for run in runs:
-            objective = _objective(run)
-            if key == "gradient_error":
-                series = _gradient_error(run, objective)
-            elif key in run.series:
-                series = (run.series[key].t, run.series[key].values)
-            else:
-                series = None
+        for run, objective, series in zip(runs, objectives, per_run, strict=True):
             if series is None:
                 continue
             t, values = series
             step = max(1, len(t) // max_points)
             ax.plot(t[::step], values[::step], linewidth=0.8, label=_label(run))
-            has_data = True
             if key in ("/controller/theta_hat", "/theta") and objective is not None:
                 _mark_extrema(ax, objective, _plant(run), t)
-        ax.set_title(title if has_data else f"{title}: not recorded")
+        ax.set_title(title)
         ax.grid(True, alpha=0.3)
-        if has_data:
-            shown.append(key)
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]")
+    for ax in axes.ravel()[len(filled):]:
+        ax.set_visible(False)
+    in_last_row = len(filled) - 2 * (rows - 1)
+    for column in range(min(2, len(filled))):  # each column's lowest panel: the time axis
+        ax = axes[rows - 1 if column < in_last_row else rows - 2, column]
+        ax.xaxis.set_tick_params(labelbottom=True)
+        ax.set_xlabel("t [s] from the first y" if runs and runs[0].origin_ns else "t [s]")
     axes[0, 0].legend(loc="best", fontsize=8)
+    _title_start(fig, runs)
     fig.tight_layout()
     fig.savefig(output, dpi=110)
     plt.close(fig)
-    return shown
+    return [key for key, _, _ in filled]
+
+
+def _title_start(fig, runs: list[Run]) -> None:
+    starts = [f"{run.path.name} started {start_time_text(run.origin_ns / 1e9)}"
+              for run in runs if run.origin_ns]
+    if starts:
+        fig.suptitle("; ".join(starts), fontsize=9)
 
 
 def _mark_extrema(ax, objective, plant: PlantConfig | None, t: np.ndarray) -> None:
@@ -177,7 +210,7 @@ def _plot_axes(run: Run, output: Path, max_points: int) -> list[str]:
             values = series.values if series.values.ndim == 1 else series.values.max(axis=1)
             ax.plot(series.t[::step], values[::step], linewidth=0.8, label=label)
             shown.append(key)
-    ax.set_xlabel("t [s]")
+    ax.set_xlabel("t [s] from the first y" if run.origin_ns else "t [s]")
     ax.set_yscale("symlog", linthresh=1e-3)
     ax.legend(loc="best", fontsize=8)
     ax.grid(True, alpha=0.3)
@@ -198,6 +231,7 @@ def _plot_axes(run: Run, output: Path, max_points: int) -> list[str]:
         ax.set_title("path over the contours of J")
         ax.legend(loc="best", fontsize=8)
         shown.append("path")
+    _title_start(fig, [run])
     fig.tight_layout()
     fig.savefig(output, dpi=110)
     plt.close(fig)

@@ -1,40 +1,101 @@
-"""``esc_ros replay``: re-run the recorded controller offline on the recorded y samples.
+"""``esc_ros replay``: re-run the recorded controller offline and compare every output.
 
-The controller configuration comes from the run's metadata record (or a params file), the
-samples from the ``/y`` topic: each y at its log time, which is the time the controller took
-it at in a lockstep run. A managed controller's recorded transitions are replayed too: leaving
-active holds theta at theta_hat, samples while inactive are not taken, and the newest of them
-is taken at activation. A recording of ours must replay to within 1e-9; a different result
-means the code, the configuration or the recording changed.
+Three kinds of recording, each replayed on what it holds:
+
+* **exact, from the controller's record** (every live recording since the controller publishes
+  ``~/sample``, ``~/event`` and ``~/config``, topics.SAMPLE): each sample the controller took,
+  at the time it stepped it, and everything else that changed its state (start, restore from
+  a state file with the restored state, hold, seek, reset, a resent answer, a live
+  configuration change), taken in the controller's publication order. Exact on any clock and
+  any link: wall-clock plants, jitter, a lossy relay, a kill and a restart from the state file.
+* **exact, from the log times** (``esc_ros simulate`` files and older lockstep recordings):
+  each ``/y`` at its log time, the ``/clock`` time the controller took it at; a managed
+  controller's recorded transitions are replayed too.
+* **approximate** (a wall-clock recording without the controller's record: an older version,
+  or ``ros2 bag record`` of a controller that did not publish it): ``/y`` at the recorder's
+  receive times, later than the controller's by the transport latency, so the recomputation
+  can only agree approximately. It is checked against ``APPROXIMATE_TOLERANCE`` and says so.
+
+A recording of ours must replay exactly to within 1e-9; a different result means the code,
+the configuration or the recording changed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from esc_ros.core import EscConfig, make_controller
+from esc_ros.core.base import EscController
 from esc_ros.params import node_params
+from esc_ros.recording import metadata
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.simulation import seconds
-from esc_ros.topics import AMPLITUDE, PHASE, THETA, THETA_HAT, TRANSITION_EVENT
+from esc_ros.topics import (
+    AMPLITUDE,
+    CLOCK,
+    CONFIG,
+    EVENT,
+    HOLD,
+    KEEPING_THETA_HAT,
+    PHASE,
+    RESENT,
+    RESET,
+    RESTORED,
+    SAMPLE,
+    SEEK,
+    STARTED,
+    THETA,
+    THETA_HAT,
+    TRANSITION_EVENT,
+    parse_event,
+)
 
 SIGNALS = {"theta": THETA, "theta_hat": THETA_HAT, "amplitude": AMPLITUDE}
+# approximate replay: the median |recorded - recomputed| theta_hat over the run, as a fraction
+# of the range theta_hat covered (a median, since a phase change one sample apart makes a few
+# samples differ by a whole dither amplitude; theta_hat itself only moves a little)
+APPROXIMATE_TOLERANCE = 0.01
+EXACT, EXACT_LOG_TIMES, APPROXIMATE = "exact", "exact (log times)", "approximate"
 
 
 @dataclass
 class Difference:
     signal: str
     largest: float
-    at_t: float
+    at_t: float  # s, the sample time of the step (absolute: as the controller stepped it)
     compared: int
 
 
+@dataclass
+class Replay:
+    mode: str  # EXACT, EXACT_LOG_TIMES or APPROXIMATE
+    basis: str  # what the recomputation was driven by, in words
+    differences: dict[str, Difference] = field(default_factory=dict)
+    # APPROXIMATE only: the median |difference| of theta_hat and its bound (both in theta units)
+    approximate_median: float | None = None
+    approximate_bound: float | None = None
+
+    @property
+    def largest(self) -> float:
+        return max((d.largest for d in self.differences.values()), default=0.0)
+
+    def matches(self, tolerance: float) -> bool:
+        if self.mode == APPROXIMATE:
+            return self.approximate_median <= self.approximate_bound
+        return self.largest <= tolerance
+
+
 def controller_config(run: Run, params_file: Path | None) -> EscConfig:
+    """The configuration the controller started with: ``params_file``, else the first one it
+    published (``~/config``), else the run's metadata."""
     if params_file is not None:
         return EscConfig.from_params(node_params(params_file, "controller"))
+    if run.events.get(CONFIG):
+        return EscConfig.from_params(metadata.loads(run.events[CONFIG][0][1]))
     params = run.metadata.get("controller")
     if not isinstance(params, dict):
         raise RunReadError(f"{run.path}: no controller configuration in the file's metadata; "
@@ -42,63 +103,215 @@ def controller_config(run: Run, params_file: Path | None) -> EscConfig:
     return EscConfig.from_params(params)
 
 
-def replay(run: Run, config: EscConfig, y_topic: str = "/y") -> dict[str, Difference]:
-    """Largest |recorded - recomputed| per signal, message by message."""
-    controller = make_controller(config)
-    recomputed: dict[str, list[float]] = {name: [] for name in SIGNALS}
-    times: list[float] = []
-    phase_changes, phase = [], controller.phase
+def replay(run: Run, config: EscConfig, y_topic: str = "/y",
+           follow_config: bool = True) -> Replay:
+    """Recompute the controller's outputs and compare them message by message.
+    ``follow_config``: apply the configuration changes the controller published (off when the
+    caller gives a configuration of its own)."""
+    if SAMPLE in run.series:
+        return _compare(run, _Recomputed.from_record(run, config, follow_config), EXACT,
+                        f"the controller's record ({SAMPLE}, {EVENT}, {CONFIG})")
+    recomputed = _Recomputed.from_log_times(run, config, y_topic)
+    if len(run.times.get(CLOCK, ())):
+        return _compare(run, recomputed, EXACT_LOG_TIMES,
+                        f"{y_topic} at its log times (the /clock times the controller took it)")
+    result = _compare(run, recomputed, APPROXIMATE,
+                      f"{y_topic} at the recorder's receive times: this recording has no "
+                      f"{SAMPLE} (an older controller, or another recorder's default topics), "
+                      "so the controller's own sample times are unknown")
+    _check_approximately(run, recomputed, result)
+    return result
 
-    def publish(t_ns: int) -> None:  # what the node publishes after a step or a hold
-        signals = controller.signals
+
+class _Recomputed:
+    """What the controller published, recomputed: each signal per publication, the sample
+    time of each publication, and the phase changes (phase, sample time or None at start)."""
+
+    def __init__(self, config: EscConfig) -> None:
+        self.controller: EscController = make_controller(config)
+        self.signals: dict[str, list] = {name: [] for name in SIGNALS}
+        self.times: list[float] = []
+        self.phases: list[tuple[str, float | None]] = []
+        self._phase = ""
+        self._t: float | None = None
+
+    def started(self, controller: EscController) -> None:
+        """A node publishes its phase at start (nodes/controller.py ``_start``)."""
+        self.controller = controller
+        self._phase = controller.phase
+        self.phases.append((self._phase, self._t))
+
+    def publish(self, t: float | None = None) -> None:
+        """A step's outputs, or a hold's (t None: at the last sample's time)."""
+        if t is not None:
+            self._t = t
+        signals = self.controller.signals
         for name in SIGNALS:
-            recomputed[name].append(getattr(signals, name))
-        times.append(seconds(t_ns))
+            self.signals[name].append(getattr(signals, name))
+        self.times.append(self._t if self._t is not None else math.nan)
+        if signals.phase != self._phase:
+            self._phase = signals.phase
+            self.phases.append((self._phase, self._t))
 
-    active = TRANSITION_EVENT not in run.events  # a managed one starts inactive
-    waiting = None
-    for t_ns, kind, y in _inputs(run, y_topic):
-        if kind == ACTIVATE:
-            active = True
-            if waiting is not None:  # answered at activation (managed_controller.py)
-                t_ns, y, kind = *waiting, SAMPLE
-                waiting = None
-        elif kind in (DEACTIVATE, DEACTIVATE_FIRST):
-            if active and controller.status.samples:
-                controller.hold()
-                publish(t_ns)
-            active = False
-        if kind != SAMPLE:
-            continue
-        if not active:
-            waiting = (t_ns, y)
-            continue
-        controller.step(seconds(t_ns), y)
-        publish(t_ns)
-        if controller.phase != phase:
-            phase = controller.phase
-            phase_changes.append((t_ns, phase))
-    differences = {}
+    @classmethod
+    def from_record(cls, run: Run, config: EscConfig, follow_config: bool) -> _Recomputed:
+        result = cls(config)
+        for _, kind, payload in _controller_record(run):
+            if kind == SAMPLE:
+                t, y = payload
+                result.controller.step(t, y)
+                result.publish(t)
+            elif kind == CONFIG:
+                if follow_config:
+                    config = EscConfig.from_params(metadata.loads(payload))
+                    _reconfigure(result.controller, config)
+            else:
+                result._event(*parse_event(payload), config)
+        return result
+
+    def _event(self, kind: str, detail: str, config: EscConfig) -> None:
+        if kind in (STARTED, RESTORED):
+            controller = make_controller(config)
+            if kind == RESTORED:
+                controller.set_state(metadata.loads(detail))
+            self.started(controller)
+        elif kind == HOLD:
+            self.controller.hold()
+            self.publish()
+        elif kind == SEEK:
+            self.controller.seek()
+        elif kind == RESET:
+            self.controller.reset(detail == KEEPING_THETA_HAT)
+        elif kind == RESENT:
+            self.publish()
+
+    @classmethod
+    def from_log_times(cls, run: Run, config: EscConfig, y_topic: str) -> _Recomputed:
+        """The older form: /y at its log times, a managed controller's transitions from its
+        transition events. Leaving active holds theta at theta_hat, samples while inactive are
+        not taken, and the newest of them is taken at activation."""
+        result = cls(config)
+        result.started(result.controller)
+        controller = result.controller
+        active = TRANSITION_EVENT not in run.events  # a managed one starts inactive
+        waiting = None
+        for t_ns, kind, y in _inputs(run, y_topic):
+            if kind == ACTIVATE:
+                active = True
+                if waiting is not None:  # answered at activation (managed_controller.py)
+                    t_ns, y, kind = *waiting, INPUT_SAMPLE
+                    waiting = None
+            elif kind in (DEACTIVATE, DEACTIVATE_FIRST):
+                if active and controller.status.samples:
+                    controller.hold()
+                    result.publish(seconds(t_ns))
+                active = False
+            if kind != INPUT_SAMPLE:
+                continue
+            if not active:
+                waiting = (t_ns, y)
+                continue
+            controller.step(seconds(t_ns), y)
+            result.publish(seconds(t_ns))
+        return result
+
+
+def _reconfigure(controller: EscController, config: EscConfig) -> None:
+    """A live change; a configuration a running controller refuses comes from a new start
+    (its STARTED or RESTORED event follows and builds the controller from it)."""
+    try:
+        controller.reconfigure(config)
+    except ValueError:
+        pass
+
+
+def _controller_record(run: Run) -> list[tuple[int, str, object]]:
+    """(publish time, kind, payload) of the controller's samples, events and configurations
+    in the order it published them (its writers' source timestamps: one clock, one node)."""
+    entries = []
+    samples = run.series[SAMPLE]
+    for published_ns, (t, y) in zip(run.published[SAMPLE].tolist(), samples.values.tolist(),
+                                    strict=True):
+        entries.append((published_ns, SAMPLE, (t, y)))
+    for topic in (CONFIG, EVENT):
+        for (_, text), published_ns in zip(run.events.get(topic, ()),
+                                           run.published.get(topic, ()), strict=True):
+            entries.append((published_ns, topic, text))
+    entries.sort(key=lambda entry: entry[0])  # stable: equal times keep the topic order
+    return entries
+
+
+def _compare(run: Run, recomputed: _Recomputed, mode: str, basis: str) -> Replay:
+    result = Replay(mode, basis)
+    differences = result.differences
     if PHASE in run.events:
-        differences["phase changes"] = _phase_difference(run.events[PHASE][1:], phase_changes)
+        differences["phase changes"] = _phase_difference(
+            _recorded_phases(run, mode), recomputed.phases, mode)
+    times = recomputed.times
     for name, topic in SIGNALS.items():
         if topic not in run.series:
             continue
-        recorded = run.series[topic].values
-        n = min(len(recorded), len(recomputed[name]))
-        if len(recorded) != len(recomputed[name]):
+        recorded, mine = run.series[topic].values, recomputed.signals[name]
+        n = min(len(recorded), len(mine))
+        if len(recorded) != len(mine):
             differences[f"{name} count"] = Difference(
-                f"{name} count", float(abs(len(recorded) - len(recomputed[name]))), 0.0, n)
-        error = np.abs(recorded[:n] - np.asarray(recomputed[name][:n]))
+                f"{name} count", float(abs(len(recorded) - len(mine))), 0.0, n)
+        error = np.abs(recorded[:n] - np.asarray(mine[:n]))
         if error.ndim == 2:  # several axes: the worst axis of each sample
             error = error.max(axis=1)
         worst = int(np.nanargmax(error)) if n else 0
         differences[name] = Difference(name, float(error[worst]) if n else 0.0,
                                        times[worst] if n else 0.0, n)
-    return differences
+    return result
 
 
-DEACTIVATE_FIRST, SAMPLE, ACTIVATE, DEACTIVATE = -1, 0, 1, 2  # the order at equal times
+def _recorded_phases(run: Run, mode: str) -> list[tuple[str, float | None]]:
+    """(phase, time) of each recorded phase message. From the controller's record the time
+    is that of the sample it took last before publishing it (None: none yet), which is what
+    the recomputation gives; else the message's log time."""
+    events = run.events[PHASE]
+    if mode != EXACT:
+        return [(phase, t_ns / 1e9) for t_ns, phase in events]
+    sample_published = run.published[SAMPLE]
+    sample_t = run.series[SAMPLE].values[:, 0]
+    phases = []
+    for (_, phase), published_ns in zip(events, run.published[PHASE].tolist(), strict=True):
+        before = int(np.searchsorted(sample_published, published_ns, side="right"))
+        phases.append((phase, float(sample_t[before - 1]) if before else None))
+    return phases
+
+
+def _phase_difference(recorded: list[tuple[str, float | None]],
+                      recomputed: list[tuple[str, float | None]], mode: str) -> Difference:
+    """Largest difference in seconds between the recorded and recomputed change times; inf
+    when the sequences of phases differ. The log-time forms record the phase at start once
+    (with no time to compare)."""
+    if mode != EXACT:
+        recorded, recomputed = recorded[1:], recomputed[1:]
+    if [p for p, _ in recorded] != [p for p, _ in recomputed]:
+        return Difference("phase changes", math.inf, 0.0, len(recorded))
+    gaps = [(0.0 if a == b else abs((a or 0.0) - (b or 0.0)) if None not in (a, b) else
+             math.inf, a or 0.0) for (_, a), (_, b) in zip(recorded, recomputed, strict=True)]
+    largest, at_t = max(gaps, default=(0.0, 0.0))
+    return Difference("phase changes", largest, at_t, len(recorded))
+
+
+def _check_approximately(run: Run, recomputed: _Recomputed, result: Replay) -> None:
+    recorded = run.series[THETA_HAT].values if THETA_HAT in run.series else np.array([])
+    mine = np.asarray(recomputed.signals["theta_hat"])
+    n = min(len(recorded), len(mine))
+    if n == 0:
+        raise RunReadError(f"{run.path}: nothing to compare ({THETA_HAT} not recorded)")
+    error = np.abs(recorded[:n] - mine[:n])
+    spread = np.ptp(recorded[:n], axis=0)
+    if error.ndim == 2:  # each axis by its own range
+        error = (error / np.where(spread > 0, spread, 1.0)).max(axis=1)
+        spread = 1.0
+    result.approximate_median = float(np.median(error))
+    result.approximate_bound = APPROXIMATE_TOLERANCE * float(np.max(spread))
+
+
+DEACTIVATE_FIRST, INPUT_SAMPLE, ACTIVATE, DEACTIVATE = -1, 0, 1, 2  # the order at equal times
 
 
 def _inputs(run: Run, y_topic: str) -> list[tuple[int, int, float]]:
@@ -109,8 +322,8 @@ def _inputs(run: Run, y_topic: str) -> list[tuple[int, int, float]]:
     in the callback, so the event that ends the transition may already carry the next step's
     time."""
     samples = run[y_topic]
-    inputs = [(t_ns, SAMPLE, y) for t_ns, y in zip(samples.t_ns.tolist(),
-                                                   samples.values.tolist(), strict=True)]
+    inputs = [(t_ns, INPUT_SAMPLE, y) for t_ns, y in zip(samples.t_ns.tolist(),
+                                                         samples.values.tolist(), strict=True)]
     sample_times = set(samples.t_ns.tolist())
     for (t_ns, text), published_ns in zip(run.events.get(TRANSITION_EVENT, ()),
                                           run.published.get(TRANSITION_EVENT, ()), strict=True):
@@ -133,15 +346,3 @@ def _answered_before(run: Run, t_ns: int, published_ns: int) -> bool:
         return False
     at_t = run.series[THETA].t_ns == t_ns
     return bool(np.any(run.published[THETA][at_t] < published_ns))
-
-
-def _phase_difference(recorded: list[tuple[int, str]],
-                      recomputed: list[tuple[int, str]]) -> Difference:
-    """Largest difference in seconds between the recorded and recomputed change times (the
-    first recorded message is the phase at start); inf when the sequences of phases differ."""
-    if [p for _, p in recorded] != [p for _, p in recomputed]:
-        return Difference("phase changes", float("inf"), 0.0, len(recorded))
-    gaps = [(abs(a - b) / 1e9, a / 1e9) for (a, _), (b, _) in zip(recorded, recomputed,
-                                                                 strict=True)]
-    largest, at_t = max(gaps, default=(0.0, 0.0))
-    return Difference("phase changes", largest, at_t, len(recorded))

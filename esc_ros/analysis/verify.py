@@ -4,7 +4,10 @@ Works on any rosbag2-style MCAP with our topics (names configurable). theta* com
 ``--theta-star``, ``--example``, or the run's metadata record when the file has one; the
 dither frequency for the one-period moving mean from ``--omega`` or the metadata. When the
 metadata's plant moves its optimum (``shift_at``/``shift``, ``drift_rate``), every error is
-measured against theta*(t) at the time of the sample. The controller's phase changes
+measured against theta*(t) at the time of the sample; ``--theta-star-at T1:X1,T2:X2`` gives a
+piecewise-known optimum instead (X1 from T1 on, X2 from T2 on: a cloud, a load change). On a
+wall-clock recording every time is counted from the first y, and the report gives the
+absolute start once. The controller's phase changes
 (``/controller/phase``) are listed, with the time each new search took to bring theta_hat back
 into each band.
 """
@@ -18,7 +21,13 @@ from typing import Any
 import numpy as np
 
 from esc_ros import topics
-from esc_ros.analysis.metrics import moving_mean, peak_to_peak, settle_time, time_gaps
+from esc_ros.analysis.metrics import (
+    moving_mean,
+    peak_to_peak,
+    settle_time,
+    start_time_text,
+    time_gaps,
+)
 from esc_ros.core.axes import number_text, relative_error
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.recording.sequence import describe_missing
@@ -67,6 +76,8 @@ class Check:
 @dataclass
 class VerifyOptions:
     theta_star: float | None = None
+    # piecewise theta*: (from t, theta*) in increasing t (parse_theta_star_at)
+    theta_star_at: tuple[tuple[float, float | tuple[float, ...]], ...] = ()
     example: int | None = None
     omega: float | None = None
     window: float = 1000.0
@@ -89,6 +100,48 @@ def parse_fraction(text: str | float, name: str) -> float:
     if not math.isfinite(value) or value < 0:
         raise VerifyError(f"{name} = {text!r}: must be finite and >= 0")
     return value
+
+
+def parse_theta_star_at(value: str | list) -> tuple[tuple[float, Any], ...]:
+    """``"T1:X1,T2:X2"`` (a vector X as numbers separated by spaces) or a list of [T, X]
+    pairs (a spec file) -> ((T1, X1), (T2, X2)); times must increase."""
+    name = "theta_star_at"
+    if isinstance(value, str):
+        pairs = [entry.split(":", 1) for entry in value.split(",") if entry.strip()]
+        if any(len(pair) != 2 for pair in pairs):
+            raise VerifyError(f"{name} = {value!r}: expected T1:X1,T2:X2 (times in s, from "
+                              "the first sample on a wall-clock run)")
+        pairs = [(t, x.split()) for t, x in pairs]
+    elif isinstance(value, list) and all(isinstance(p, list) and len(p) == 2 for p in value):
+        pairs = value
+    else:
+        raise VerifyError(f"{name} = {value!r}: expected T1:X1,T2:X2 or a list of [T, X]")
+    try:
+        pieces = tuple(
+            (float(t), float(x[0]) if isinstance(x, list) and len(x) == 1 else
+             tuple(float(v) for v in x) if isinstance(x, list) else float(x))
+            for t, x in pairs)
+    except (TypeError, ValueError):
+        raise VerifyError(f"{name} = {value!r}: every T and X must be a number") from None
+    times = [t for t, _ in pieces]
+    if not pieces or any(not math.isfinite(t) for t in times) or \
+            any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        raise VerifyError(f"{name} = {value!r}: give at least one T:X, times finite and "
+                          "increasing")
+    return pieces
+
+
+def _piecewise_star(pieces, axes: int):
+    """t (s, array) -> theta*(t) of the pieces (the first piece's also before its time)."""
+    starts = np.array([t for t, _ in pieces])
+    values = np.array([np.broadcast_to(np.asarray(x, dtype=float), (axes,)) if axes > 1
+                       else float(x) for _, x in pieces])
+
+    def star(times):
+        index = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, None)
+        return values[index]
+
+    return star
 
 
 def lookup(report: dict, path: str) -> Any:
@@ -154,12 +207,16 @@ def _series(run: Run, topic: str, required: bool):
 
 def build_report(run: Run, options: VerifyOptions) -> dict:
     names = options.topics
+    run = run.from_first_sample(names.y)
     theta_hat = _series(run, names.theta_hat, required=True)
     theta, y, amplitude = (_series(run, name, False)
                            for name in (names.theta, names.y, names.amplitude))
     objective, objective_source = _objective(run, options)
     if options.theta_star is not None:
         theta_star, star_source = options.theta_star, "--theta-star"
+    elif options.theta_star_at:
+        theta_star, star_source = options.theta_star_at[0][1], "--theta-star-at"
+        objective = None  # the given optima stand for the plant's, whatever the metadata says
     elif objective is not None:
         theta_star, star_source = objective.global_maximizer(), objective_source
     else:
@@ -175,7 +232,10 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
                           f"{names.theta_hat}")
     mean_t, mean = moving_mean(t, values, 2 * math.pi / slowest) if slowest else ([], [])
     final_mean = _plain(mean[-1]) if len(mean) else None
-    shift = _optimum_shift(run, options)
+    shift = _optimum_shift(run, options) if not options.theta_star_at else None
+    if options.theta_star_at:
+        piecewise = _piecewise_star(options.theta_star_at, axes)
+        shift = lambda times: piecewise(times) - initial_star  # noqa: E731 (as the plant's)
     initial_star = theta_star
     if shift is not None:
         theta_star = initial_star + shift(t[-1])
@@ -186,10 +246,14 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
     settled = final_mean if final_mean is not None else _plain(values[-1])
     report = {
         "file": str(run.path),
+        # epoch seconds of t = 0 on a wall-clock run (Run.from_first_sample), else None
+        "start": run.origin_ns / 1e9 if run.origin_ns else None,
         "axes": axes,
         "theta_star": _plain(theta_star),
-        "theta_star_from": star_source + (" (moved by the plant's changes; this is theta* at "
-                                          "the end)" if shift is not None else ""),
+        "theta_star_from": star_source + (
+            " (this is theta* at the end)" if options.theta_star_at else
+            " (moved by the plant's changes; this is theta* at the end)" if shift is not None
+            else ""),
         "final": {
             "t": float(t[-1]),
             "theta_hat": _plain(values[-1]),
@@ -304,6 +368,8 @@ def format_report(report: dict) -> str:
     final = report["final"]
     lines = [
         f"{report['file']}",
+        *([f"  wall-clock run: times from the first y, at {start_time_text(report['start'])}"]
+          if report["start"] else []),
         f"  theta* = {number_text(report['theta_star'])} (from {report['theta_star_from']})",
         f"  final (t = {final['t']:.1f} s): theta_hat = {number_text(final['theta_hat'], '.6f')}"
         f", error {100 * final['error']:.4f} %"
@@ -375,4 +441,4 @@ def _value(value: Any) -> str:
 
 
 __all__ = ["Check", "RunReadError", "Topics", "VerifyError", "VerifyOptions", "build_report",
-           "format_report", "parse_fraction"]
+           "format_report", "parse_fraction", "parse_theta_star_at"]

@@ -31,6 +31,11 @@ Running on a real plant:
   A sample at exactly the restored last sample time is the plant sending again the step
   whose answer the kill lost: it is answered with the restored theta, not integrated again.
 * /diagnostics (diagnostic_msgs/DiagnosticArray) about once a second.
+
+For replay (analysis/replay.py), which must recompute every step exactly from a recording of
+any run, lockstep or on a real plant's wall clock: ``~/sample`` gives each sample taken (its
+time as stepped and y), ``~/event`` what else changed the state (start or restore, hold, seek,
+reset, a resent answer) and ``~/config`` each configuration; all are recorded by default.
 """
 
 from __future__ import annotations
@@ -79,7 +84,20 @@ from esc_ros.nodes.common import (
 )
 from esc_ros.recording import metadata
 from esc_ros.simulation import seconds
-from esc_ros.topics import AXIS_SIGNALS, STATE, state_entries
+from esc_ros.topics import (
+    AXIS_SIGNALS,
+    HOLD,
+    KEEPING_THETA_HAT,
+    RESENT,
+    RESET,
+    RESTORED,
+    SAMPLE_ENTRIES,
+    SEEK,
+    STARTED,
+    STATE,
+    event_text,
+    state_entries,
+)
 
 SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
 FIXED_SETTINGS = tuple(name for name, p in SETTINGS.items() if not p.live)
@@ -127,7 +145,7 @@ class ControllerBehaviour:
         self._waiting: tuple[int, float] | None = None  # the newest sample while not active
         self._entities: list[tuple[Callable, object]] = []
         self._state_file = Path(settings["state_file"]) if settings["state_file"] else None
-        self._restore()
+        restored = self._restore()
         t_last = self.controller.status.t_last  # a restored run: time must go on from there
         self._gate = SampleGate(None if t_last is None else round(t_last * 1e9))
 
@@ -158,6 +176,14 @@ class ControllerBehaviour:
         self._config_pub = self._own(self.destroy_publisher,
                                      self.create_publisher(String, "~/config", LATCHED_QOS))
         self._publish_config()
+        self._sample_pub = self._output_publisher("~/sample", Float64MultiArray)
+        self._sample_message = state_message(SAMPLE_ENTRIES)
+        self._event_pub = self._own(self.destroy_publisher,
+                                    self.create_publisher(String, "~/event", EVENT_QOS))
+        if restored:  # the state replay must continue from (the file may not be at hand)
+            self._publish_event(RESTORED, metadata.dumps(self.controller.get_state()))
+        else:
+            self._publish_event(STARTED)
         self._diagnostics_pub = self._own(
             self.destroy_publisher, self.create_publisher(DiagnosticArray, "/diagnostics", 10))
         for kind, name, callback in ((Trigger, "~/reset", self._on_reset),
@@ -263,6 +289,7 @@ class ControllerBehaviour:
             # A plant that never got the answer to the step the checkpoint holds sends that
             # step again, and its clock will not move on until it is answered.
             self._last_valid, self._taken_any = time.monotonic(), True
+            self._publish_event(RESENT)
             self._publish(self.controller.status.theta)
         elif decision is not Decision.TAKE:
             if decision is Decision.HOLD_REPLACING:
@@ -305,14 +332,25 @@ class ControllerBehaviour:
         if self.held:
             self.held = False
             self.get_logger().info("samples are back; resuming")
+        t = seconds(t_ns)
         try:
-            theta = self.controller.step(seconds(t_ns), y)
+            theta = self.controller.step(t, y)
         except SampleRejected as error:
             self._reject(str(error))
             return
         self._gate.taken(t_ns)
         self.clamped_samples += self.controller.clamped
+        self._sample_message.data = array("d", (t, y))
+        self._sample_pub.publish(self._sample_message)
         self._publish(theta)
+
+    def _publish_event(self, kind: str, detail: str = "") -> None:
+        self._event_pub.publish(String(data=event_text(kind, detail)))
+
+    def _hold(self, reason: str) -> None:
+        """theta = theta_hat, dither stopped, state frozen until the next sample."""
+        self._publish_event(HOLD, reason)
+        self._publish(self.controller.hold())
 
     def _publish(self, theta: float) -> None:
         # On sim time the signals go first, so all of step k is published before the plant's
@@ -360,11 +398,13 @@ class ControllerBehaviour:
             self.get_logger().warning(
                 f"no valid y for {self._settings['input_timeout']} s: holding theta at "
                 f"theta_hat = {number_text(self.controller.status.theta_hat)}")
-            self._publish(self.controller.hold())
+            self._hold("input timeout")
 
     # services -------------------------------------------------------------------------------
     def _on_reset(self, _request, response):
-        self.controller.reset(self._settings["reset_keeps_theta_hat"])
+        keep = self._settings["reset_keeps_theta_hat"]
+        self.controller.reset(keep)
+        self._publish_event(RESET, KEEPING_THETA_HAT if keep else "")
         response.success = True
         status = self.controller.status
         response.message = f"reset; theta_hat = {number_text(status.theta_hat)}"
@@ -373,6 +413,7 @@ class ControllerBehaviour:
 
     def _on_seek(self, _request, response):
         self.controller.seek()
+        self._publish_event(SEEK)
         response.success = True
         status = self.controller.status
         response.message = (f"seeking from theta_hat = {number_text(status.theta_hat)} "
@@ -386,7 +427,7 @@ class ControllerBehaviour:
             response.message = "enabled; resuming from theta_hat"
         elif not request.data and self.enabled:
             self.enabled = False
-            self._publish(self.controller.hold())
+            self._hold("disabled")
             held = self.controller.status.theta
             response.message = f"disabled; theta held at {number_text(held)}"
         else:
@@ -433,9 +474,10 @@ class ControllerBehaviour:
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)
 
-    def _restore(self) -> None:
+    def _restore(self) -> bool:
+        """Whether the state came from ``state_file``."""
         if self._state_file is None or not self._state_file.exists():
-            return
+            return False
         try:
             load_checkpoint(self._state_file, self.controller)
         except CheckpointError as error:
@@ -443,11 +485,12 @@ class ControllerBehaviour:
                 raise NodeStartupError(f"{error} (set start_fresh_on_bad_state:=true to start "
                                        "from the initial state instead)") from None
             self.get_logger().warning(f"{error}; starting from the initial state")
-            return
+            return False
         s = self.controller.status
         self.get_logger().info(f"restored {self._state_file}: theta_hat = "
                                f"{number_text(s.theta_hat)}, amplitude = "
                                f"{number_text(s.amplitude)}")
+        return True
 
     def _checkpoint(self, final: bool = False) -> None:
         """Save the state; a failed write (disk full, folder gone) is logged and retried at

@@ -136,7 +136,7 @@ class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
     def _hold_for_inactive(self) -> None:
         """Publish theta = theta_hat once (while the publishers are still enabled), stop."""
         if self.controller.status.samples:
-            self._publish(self.controller.hold())
+            self._hold("inactive")
         self.active = False
         s = self.controller.status
         self.get_logger().info(f"inactive: theta held at theta_hat = {number_text(s.theta_hat)}")

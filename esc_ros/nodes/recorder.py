@@ -60,11 +60,16 @@ DEFAULT_TOPICS = [  # both forms of the controller's signals (its signal_topics 
     "/clock", "y", "theta", "plant/u", "controller/state", "controller/theta_hat",
     "controller/amplitude", "controller/xi", "controller/eta", "controller/gradient_estimate",
     "controller/phase", "controller/transition_event", "/diagnostics",
+    # what replay needs on any clock (topics.SAMPLE, EVENT, CONFIG)
+    "controller/sample", "controller/event", "controller/config",
 ]
 KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/phase": STRING,
-               "controller/state": FLOAT64_ARRAY,
+               "controller/state": FLOAT64_ARRAY, "controller/sample": FLOAT64_ARRAY,
+               "controller/event": STRING, "controller/config": STRING,
                "controller/transition_event": TRANSITION_EVENT}
-EVENT_TOPICS = {"controller/phase"}  # published latched with a history: subscribe the same way
+# published latched (with a history): subscribed the same way, so a recorder that starts
+# after the controller still gets its phase, its start event and its configuration
+EVENT_TOPICS = {"controller/phase", "controller/event", "controller/config"}
 PARAMETERS = (
     Parameter("output", "str", None, "path of the .mcap file to write (required)"),
     Parameter("topics", "strs", None, "topics to record (a list); 'name' for our known topics "

@@ -12,13 +12,14 @@ Our metadata record, when present, is parsed; nothing depends on it being there.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from esc_ros import topics
 from esc_ros.recording.metadata import loads
 from esc_ros.recording.schemas import (
     CLOCK,
@@ -65,6 +66,42 @@ class Run:
     # there: the writers' source timestamps in a live recording of ours or rosbag2's, which
     # order messages of one node across its topics where log times tie
     published: dict[str, np.ndarray] = field(default_factory=dict)
+    # ns subtracted from every log time (from_first_sample); 0: the times are as recorded
+    origin_ns: int = 0
+
+    @property
+    def wall_clock(self) -> bool:
+        """Recorded on the wall clock (no /clock ticks): times are epoch times."""
+        return not len(self.times.get(topics.CLOCK, ()))
+
+    def from_first_sample(self, y_topic: str = topics.Y) -> Run:
+        """A wall-clock run with its times counted from the first y (t = 0 there), and the
+        controller's phase at start dated from the first sample it took; a sim-time run as
+        it is (its times are already the plant's)."""
+        if not self.wall_clock or self.origin_ns:
+            return self
+        # the first y recorded, or the first the controller took if it came before (the
+        # recorder may have matched the plant later than the controller did)
+        y, taken = self.series.get(y_topic), self.series.get(topics.SAMPLE)
+        firsts = [int(y.t_ns[0])] if y is not None and len(y.t_ns) else []
+        if taken is not None and len(taken.t_ns):
+            firsts.append(round(float(taken.values[0, 0]) * 1e9))
+        if not firsts:
+            return self
+        origin = min(firsts)
+        first_taken = self._first_taken_ns()
+        series = {topic: replace(s, t_ns=s.t_ns - origin) for topic, s in self.series.items()}
+        events = {topic: [((max(t_ns, first_taken) if topic == topics.PHASE else t_ns) - origin,
+                           text) for t_ns, text in entries]
+                  for topic, entries in self.events.items()}
+        return replace(self, series=series, events=events, origin_ns=origin)
+
+    def _first_taken_ns(self) -> int:
+        """Log time of the controller's first output (its answer to the first sample)."""
+        for topic in (topics.SAMPLE, topics.THETA_HAT, topics.THETA):
+            if topic in self.series and len(self.series[topic].t_ns):
+                return int(self.series[topic].t_ns[0])
+        return 0
 
     def __getitem__(self, topic: str) -> Series:
         try:

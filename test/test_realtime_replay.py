@@ -1,0 +1,134 @@
+"""Real-plant (wall-clock) recordings: replayed exactly, verified and plotted from t = 0.
+
+The realtime plant at 50 Hz stands in for a user's plant: the controller steps on its own
+clock at each y's arrival, which no recorder can know, so only the controller's record
+(``~/sample``, ``~/event``, ``~/config``) makes the replay exact. Each run settles, sees the
+optimum move (2.0 -> 2.8 at 15 s) and seeks again.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from esc_ros.analysis.plot import plot_runs
+from esc_ros.analysis.replay import EXACT, controller_config, replay
+from esc_ros.analysis.verify import VerifyOptions, build_report, parse_theta_star_at
+from esc_ros.launcher.processes import NodeProcess
+from esc_ros.recording.reader import read_run
+from esc_ros.topics import SAMPLE
+
+PARAMS = Path(__file__).parent / "data" / "realtime_reseek.yaml"
+OPTIMA = "0:2.0,15:2.8"
+
+
+def _record_realtime(tmp_path: Path, env: dict, relay: bool = False,
+                     controller_args: tuple[str, ...] = (), during=None) -> Path:
+    """Recorder, controller (and a lossy relay), then the plant until its 30 s are over;
+    ``during(controller, logs)`` may act on the run while it goes on and return the
+    controller process that runs at the end."""
+    out = tmp_path / "realtime.mcap"
+    recorder = NodeProcess("recorder", ["-p", f"output:={out}"], env, tmp_path / "rec.log")
+    processes = [recorder]
+    if relay:
+        processes.append(NodeProcess("relay", ["-p", "loss:=0.05", "-p", "delay:=0.02", "-p",
+                                               "seed:=5"], env, tmp_path / "relay.log"))
+    controller = NodeProcess("controller", ["--params-file", str(PARAMS), *controller_args],
+                             env, tmp_path / "controller.log")
+    processes.append(controller)
+    links = ["-r", "y:=upstream/y", "-r", "theta:=upstream/theta"] if relay else []
+    try:
+        recorder.wait_for_output(f"matched {SAMPLE}\n", "matched /controller/event\n",
+                                 timeout=60.0)
+        plant = NodeProcess("plant", ["--params-file", str(PARAMS), *links], env,
+                            tmp_path / "plant.log")
+        processes.append(plant)
+        if during is not None:
+            controller = during(controller, tmp_path)
+            processes.append(controller)
+        assert plant.wait(120) == 0, plant.output()
+        assert controller.stop() == 0, controller.output()
+        assert recorder.stop(30) == 0, recorder.output()
+    finally:
+        for process in reversed(processes):
+            process.stop()
+    return out
+
+
+def _replays_exactly(out: Path, env: dict) -> None:
+    run = read_run(out)
+    result = replay(run, controller_config(run, None))
+    assert result.mode == EXACT
+    assert result.largest < 1e-9, result.differences
+    # every theta the controller sent was recorded and recomputed, and the phase changes too
+    assert result.differences["theta"].compared == run.counts["/theta"]
+    # (a restarted controller publishes its phase again at start)
+    phases = [p for _, p in run.events["/controller/phase"]]
+    changes = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert changes[:3] == ["seeking", "settled", "seeking"]
+    assert result.differences["phase changes"].compared == len(phases)
+    command = subprocess.run([sys.executable, "-m", "esc_ros.cli", "replay", str(out)],
+                             capture_output=True, text=True, env=env)
+    assert command.returncode == 0, command.stdout + command.stderr
+    assert "replay matches to 1e-09" in command.stdout
+    assert "wall-clock run: times from the first y, at 20" in command.stdout
+
+
+def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(tmp_path,
+                                                                             ros_env):
+    out = _record_realtime(tmp_path, ros_env)
+    _replays_exactly(out, ros_env)
+    run = read_run(out)
+    report = build_report(run, VerifyOptions(theta_star_at=parse_theta_star_at(OPTIMA)))
+    assert report["start"] == pytest.approx(run["/y"].t_ns[0] / 1e9)
+    # times from the first y: the run's 30 s, not epoch seconds
+    assert 29.0 < report["final"]["t"] < 31.0
+    changes = report["phases"]["changes"]
+    assert changes[0] == {"t": pytest.approx(0.0, abs=0.1), "phase": "seeking"}
+    assert report["phases"]["reseeks"] == 1
+    # after the move at 15 s of plant time; the plant's first samples were sent before the
+    # controller and the recorder were connected (the time origin is the first y received)
+    moved_at = 15.0 - (30.0 / 0.02 - run.counts["/y"]) * 0.02
+    assert moved_at < report["phases"]["searches"][0]["t"] < moved_at + 2.0
+    assert report["theta_star"] == 2.8
+    verify = subprocess.run([sys.executable, "-m", "esc_ros.cli", "verify", str(out),
+                             "--theta-star-at", OPTIMA], capture_output=True, text=True,
+                            env=ros_env)
+    assert "new searches: 1" in verify.stdout, verify.stdout + verify.stderr
+    assert "phases: seeking at 0.0 s, settled at" in verify.stdout
+    figure = tmp_path / "realtime.png"
+    shown = plot_runs([run], figure)
+    # scheme-2 on a plant that does not publish u: every panel drawn has data, none empty
+    assert shown == ["/y", "/controller/amplitude", "/controller/theta_hat", "/theta",
+                     "xi_magnitude"]
+
+
+def test_a_realtime_run_through_a_lossy_slow_link_replays_exactly(tmp_path, ros_env):
+    out = _record_realtime(tmp_path, ros_env, relay=True)
+    run = read_run(out)
+    # samples were lost on the way: the controller took fewer than the plant sent
+    assert len(run[SAMPLE].values) < 0.98 * 30.0 / 0.02
+    _replays_exactly(out, ros_env)
+
+
+def test_a_controller_killed_and_restarted_from_its_state_file_replays_exactly(tmp_path,
+                                                                             ros_env):
+    state = tmp_path / "state.json"
+    args = ("-p", f"state_file:={state}", "-p", "checkpoint_interval:=0.5")
+
+    def kill_and_restart(controller: NodeProcess, logs: Path) -> NodeProcess:
+        controller.wait_for_output("phase: seeking -> settled", timeout=60.0)
+        controller.process.send_signal(signal.SIGKILL)
+        controller.wait(10)
+        return NodeProcess("controller", ["--params-file", str(PARAMS), *args],
+                           dict(ros_env), logs / "controller_restarted.log")
+
+    out = _record_realtime(tmp_path, ros_env, controller_args=args, during=kill_and_restart)
+    run = read_run(out)
+    events = [text.split(":")[0] for _, text in run.events["/controller/event"]]
+    assert events[:2] == ["started", "restored"], events
+    _replays_exactly(out, ros_env)
