@@ -14,7 +14,7 @@ from typing import Any
 import yaml
 
 from esc_ros.core import SCHEMES
-from esc_ros.core.parameters import closest_name
+from esc_ros.core.parameters import CONTROLLER_NODE_PARAMETERS, by_name, closest_name
 
 __all__ = ["closest_name", "command_line_overrides", "load_params_file", "node_params",
            "shipped_params_file"]
@@ -63,6 +63,9 @@ def node_params(path: str | Path, node: str) -> dict[str, Any]:
         raise ValueError(f"params file {path}: no section for node '{node}'")
     params = sections[node]
     params.pop("use_sim_time", None)  # a ROS clock setting, not a controller/plant parameter
+    if node == "controller":  # how the node runs (input_timeout, state_file, ...), not the law
+        for name in by_name(CONTROLLER_NODE_PARAMETERS):
+            params.pop(name, None)
     return params
 
 

@@ -68,6 +68,34 @@ def simulate(
     return Trajectory(*np.array(rows).T)
 
 
+def copy_recording(source, target, edit) -> None:
+    """Rewrite the MCAP file ``source`` to ``target`` with the mcap library, every message's
+    data through ``edit(topic, data)``: the new bytes, or None to leave the message out."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(source, "rb") as stream_in, open(target, "wb") as stream_out:
+        reader = make_reader(stream_in)
+        writer = Writer(stream_out)
+        writer.start(reader.get_header().profile, "test")
+        summary = reader.get_summary()
+        schema_ids = {sid: writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+                      for sid, s in summary.schemas.items()}
+        channel_ids = {cid: writer.register_channel(
+            topic=c.topic, message_encoding=c.message_encoding, metadata=c.metadata,
+            schema_id=schema_ids[c.schema_id]) for cid, c in summary.channels.items()}
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            data = edit(channel.topic, message.data)
+            if data is not None:
+                writer.add_message(channel_id=channel_ids[channel.id],
+                                   log_time=message.log_time, data=data,
+                                   publish_time=message.publish_time,
+                                   sequence=message.sequence)
+        writer.finish()
+
+
 def close_the_loop(controller, objective, until, dt: float = 0.1, most: int = 500_000):
     """Step ``controller`` on y = objective(theta) (no plant dynamics), the k-th sample at
     dt k with k its sample count, until ``until(controller)``; returns the controller. A

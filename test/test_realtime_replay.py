@@ -14,13 +14,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import copy_recording
 
 from esc_ros.analysis.plot import plot_runs
-from esc_ros.analysis.replay import EXACT, controller_config, replay
+from esc_ros.analysis.replay import APPROXIMATE, EXACT, controller_config, replay
 from esc_ros.analysis.verify import VerifyOptions, build_report, parse_theta_star_at
 from esc_ros.launcher.processes import NodeProcess
 from esc_ros.recording.reader import read_run
-from esc_ros.topics import SAMPLE
+from esc_ros.topics import CONFIG, EVENT, SAMPLE
 
 PARAMS = Path(__file__).parent / "data" / "realtime_reseek.yaml"
 OPTIMA = "0:2.0,15:2.8"
@@ -105,6 +106,25 @@ def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(t
     # scheme-2 on a plant that does not publish u: every panel drawn has data, none empty
     assert shown == ["/y", "/controller/amplitude", "/controller/theta_hat", "/theta",
                      "xi_magnitude"]
+    _older_recordings_replay_approximately_and_say_so(out, tmp_path, ros_env)
+
+
+def _older_recordings_replay_approximately_and_say_so(out: Path, tmp_path: Path, env) -> None:
+    """The same recording as an older controller (or ``ros2 bag record`` of a few topics)
+    leaves it: no controller record. The recorder's receive times stand in for the
+    controller's sample times, so the recomputation differs: never a false FAILED."""
+    older = tmp_path / "older.mcap"
+    copy_recording(out, older, lambda topic, data: None if topic in (SAMPLE, EVENT, CONFIG)
+                   else data)
+    result = replay(read_run(older), controller_config(read_run(older), None))
+    assert result.mode == APPROXIMATE
+    assert result.largest > 1e-9  # really not exact: the log times are not the sample times
+    assert result.matches(1e-9)
+    command = subprocess.run([sys.executable, "-m", "esc_ros.cli", "replay", str(older)],
+                             capture_output=True, text=True, env=env)
+    assert command.returncode == 0, command.stdout + command.stderr
+    assert "replay matches approximately" in command.stdout
+    assert "does not have" in command.stdout
 
 
 def test_a_realtime_run_through_a_lossy_slow_link_replays_exactly(tmp_path, ros_env):

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import copy_recording
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import Writer
 from rosbags.highlevel import AnyReader
@@ -75,31 +76,18 @@ def test_every_bag_replays_to_1e_9(bag):
 
 
 def _copy_with_one_y_changed(source: Path, target: Path, index: int) -> None:
-    """Rewrite ``source`` with the mcap library, adding 0.01 to the index-th /y sample."""
-    with open(source, "rb") as stream_in, open(target, "wb") as stream_out:
-        reader = make_reader(stream_in)
-        writer = Writer(stream_out)
-        writer.start(reader.get_header().profile, "test")
-        summary = reader.get_summary()
-        schema_ids = {sid: writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-                      for sid, s in summary.schemas.items()}
-        channel_ids = {cid: writer.register_channel(
-            topic=c.topic, message_encoding=c.message_encoding, metadata=c.metadata,
-            schema_id=schema_ids[c.schema_id]) for cid, c in summary.channels.items()}
-        for record in reader.iter_metadata():
-            writer.add_metadata(record.name, record.metadata)
-        seen = 0
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            data = message.data
-            if channel.topic == "/y":
-                if seen == index:
-                    value = np.frombuffer(data[4:12], "<f8")[0] + 0.01
-                    data = data[:4] + np.float64(value).tobytes()
-                seen += 1
-            writer.add_message(channel_id=channel_ids[channel.id], log_time=message.log_time,
-                               data=data, publish_time=message.publish_time,
-                               sequence=message.sequence)
-        writer.finish()
+    """``source`` rewritten with 0.01 added to the index-th /y sample."""
+    seen = [0]
+
+    def edit(topic: str, data: bytes) -> bytes:
+        if topic == "/y":
+            if seen[0] == index:
+                value = np.frombuffer(data[4:12], "<f8")[0] + 0.01
+                data = data[:4] + np.float64(value).tobytes()
+            seen[0] += 1
+        return data
+
+    copy_recording(source, target, edit)
 
 
 def test_a_settle_limit_is_checked_in_a_band_whose_label_holds_a_dot():

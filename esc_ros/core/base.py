@@ -197,6 +197,8 @@ class EscController(ABC):
         if s.t_origin is None or s.resuming:
             if s.resuming:
                 self._restart_dither(self._omega * (s.t_last - s.t_origin))
+            else:
+                self._first_sample(self._sign * y)
             s.t_origin, s.resuming = t, False
             sine = self._ops.sin(self._omega * 0.0)
         else:
@@ -223,7 +225,12 @@ class EscController(ABC):
         else:
             offset = self._supervisor.hold_step(s, t, dt, self._sign * y)
             if offset is None:
-                self._start_search(s.level)
+                # After a drop the level filter still lags far above the new output: started
+                # there, the high-pass would pass y - eta ~ -drop, demodulated from phase 0
+                # into a theta_hat run toward -theta, the wrong way half the time. The sample
+                # that showed the drop is the best level estimate there is (one noise sigma).
+                drop = s.last_trigger == "drop"
+                self._start_search(self._sign * y if drop else s.level)
                 offset = 0.0
         s.t_last = t
         s.samples += 1
@@ -295,6 +302,9 @@ class EscController(ABC):
         if s.t_origin is not None:
             s.resuming = True
         return s.theta
+
+    def _first_sample(self, y_signed: float) -> None:  # noqa: B027 (a hook)
+        """The run's first sample (goal-signed y), from which time counts."""
 
     def _restart_dither(self, phase: float) -> None:  # noqa: B027 (a hook; most need nothing)
         """The dither restarts at phase 0 after a hold; schemes with phase state follow."""

@@ -82,6 +82,7 @@ class EscConfig:
     a0: float | tuple[float, ...] = _default("a0")
     theta_hat0: float | tuple[float, ...] = _default("theta_hat0")
     eta0: float = _default("eta0")
+    eta0_first_y: bool = _default("eta0_first_y")
     xi0: float | tuple[float, ...] = _default("xi0")
     goal: str = _default("goal")
     decay_shape: str = _default("decay_shape")

@@ -57,6 +57,10 @@ class FilteredEsc(EscController):
         measure = self._gradient_measure(dt, y)
         s.amplitude = self._unless_clamped(self._decayed(dt, measure))
 
+    def _first_sample(self, y_signed: float) -> None:
+        if self.config.eta0_first_y:  # eta(t0) = y(t0): y - eta starts at 0
+            self.state.eta = y_signed
+
     def _restart_filters(self, level: float | None) -> None:
         if level is not None:
             self.state.eta = level  # y - eta starts at the settled level's noise

@@ -195,6 +195,9 @@ CONTROLLER_PARAMETERS: tuple[Parameter, ...] = (
               per_axis=True, **_ANY),
     Parameter("eta0", description="initial high-pass filter state eta(t0) (0 as in the "
               "paper's figures)", schemes=FILTERED, **_ANY),
+    Parameter("eta0_first_y", "bool", False, "take the first y as eta(t0) instead of eta0: "
+              "on a plant whose y is far from 0 the high-pass then starts without a transient "
+              "of size y (recommended on a real plant)", schemes=FILTERED, live=False),
     Parameter("xi0", description="initial low-pass filter state xi(t0)", schemes=FILTERED,
               per_axis=True, **_ANY),
     Parameter("gamma", default=0.0, description="gamma_i of eqs. (12)/(13): how strongly the "

@@ -1,0 +1,164 @@
+"""Replay from the controller's record, offline: every kind of event the node publishes.
+
+A wall-clock run written as the controller node publishes it (nodes/controller.py): jittered
+sample times the recorder never sees (its log times come later, by a random latency), a live
+gain change, a manual seek, a hold, a reset and a restart from a state file. The run itself is
+stepped here on the core, as the node steps it; replay must reproduce every output from the
+record alone, and must notice when a part of the record is missing.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import pytest
+
+from esc_ros.analysis.replay import EXACT, controller_config, replay
+from esc_ros.core import EscConfig, make_controller
+from esc_ros.params import node_params
+from esc_ros.recording import metadata
+from esc_ros.recording.reader import read_run
+from esc_ros.recording.schemas import (
+    FLOAT64,
+    FLOAT64_ARRAY,
+    STRING,
+    encode_float64_array,
+    encode_string,
+)
+from esc_ros.recording.schemas import encode_float64 as f64
+from esc_ros.recording.writer import BagWriter
+from esc_ros.topics import (
+    AMPLITUDE,
+    CONFIG,
+    EVENT,
+    PHASE,
+    SAMPLE,
+    THETA,
+    THETA_HAT,
+    Y,
+)
+
+PARAMS = Path(__file__).parent / "data" / "realtime_reseek.yaml"
+EPOCH = 1_797_500_000.0  # a wall-clock start, s
+
+
+class _NodeStandIn:
+    """Writes what the controller node publishes, in its order, with publish times from one
+    clock and log times later by a random latency (a recorder's receive times)."""
+
+    def __init__(self, writer: BagWriter, config: EscConfig, seed: int = 1) -> None:
+        self.writer, self.random = writer, random.Random(seed)
+        self.now_ns = self.last_log_ns = round(EPOCH * 1e9)
+        for topic, kind in ((Y, FLOAT64), (THETA, FLOAT64), (THETA_HAT, FLOAT64),
+                            (AMPLITUDE, FLOAT64), (SAMPLE, FLOAT64_ARRAY), (EVENT, STRING),
+                            (CONFIG, STRING), (PHASE, STRING)):
+            writer.add_topic(topic, kind)
+        self.start(make_controller(config), "started")
+
+    def start(self, controller, event: str) -> None:
+        """As the node's start: its phase, its configuration, then the start event."""
+        self.controller, self.phase = controller, ""
+        self._phase()
+        self.config(controller.config)
+        self.event(event)
+
+    def _write(self, topic: str, data: bytes) -> None:
+        self.now_ns += 1000
+        # received later by a random latency, each topic in the order it was sent
+        latency = self.random.randrange(100_000, 900_000)
+        self.last_log_ns = max(self.now_ns + latency, self.last_log_ns + 1)
+        self.writer.write(topic, self.last_log_ns, data, publish_time_ns=self.now_ns)
+
+    def config(self, config: EscConfig) -> None:
+        self._write(CONFIG, encode_string(metadata.dumps(config.to_params())))
+
+    def event(self, text: str) -> None:
+        self._write(EVENT, encode_string(text))
+
+    def _phase(self) -> None:
+        if self.controller.phase != self.phase:
+            self.phase = self.controller.phase
+            self._write(PHASE, encode_string(self.phase))
+
+    def outputs(self) -> None:
+        signals = self.controller.signals
+        self._write(THETA_HAT, f64(signals.theta_hat))
+        self._write(AMPLITUDE, f64(signals.amplitude))
+        self._phase()
+        self._write(THETA, f64(signals.theta))
+
+    def sample(self, t: float, y: float) -> None:
+        self.now_ns = max(self.now_ns, round(t * 1e9))  # the node's clock at arrival
+        self._write(Y, f64(y))
+        self.controller.step(t, y)
+        self._write(SAMPLE, encode_float64_array([t, y], "t,y"))
+        self.outputs()
+
+
+def _record(path: Path, leave_out: str = "") -> None:
+    """A 30 s run at a jittered 50 Hz on J = 1 + 4 theta - theta^2 with every event; the
+    ``leave_out`` one ("seek", or "config": the live gain change) is not written, as if the
+    recording had lost it."""
+    base = node_params(PARAMS, "controller")
+    config = EscConfig.from_params(base)
+    with BagWriter(path) as writer:
+        node = _NodeStandIn(writer, config)
+        jitter = random.Random(2)
+        t, saved = EPOCH, {}
+        for k in range(1500):
+            t += 0.02 * (1 + 0.3 * (jitter.random() - 0.5))
+            node.sample(t, 1.0 + 4.0 * node.controller.state.theta -
+                        node.controller.state.theta ** 2)
+            if k == 300:  # a live gain change
+                config = EscConfig.from_params({**base, "k": 3.0})
+                node.controller.reconfigure(config)
+                if leave_out != "config":
+                    node.config(config)
+            elif k == 500:
+                node.controller.seek()
+                if leave_out != "seek":
+                    node.event("seek")
+            elif k == 700:  # disabled: held at theta_hat
+                node.controller.hold()
+                node.event("hold: disabled")
+                node.outputs()
+            elif k == 900:
+                node.controller.reset(keep_theta_hat=True)
+                node.event("reset: keeping theta_hat")
+            elif k == 1100:  # killed, restarted from a state file saved 40 samples before
+                restored = make_controller(config)
+                restored.set_state(saved)
+                restored.hold()  # as load_checkpoint resumes
+                node.start(restored, "restored: " + metadata.dumps(restored.get_state()))
+                node.event("resent")
+                node.outputs()
+            if k == 1060:
+                saved = node.controller.get_state()
+
+
+def test_every_event_of_a_wall_clock_run_replays_exactly(tmp_path):
+    path = tmp_path / "record.mcap"
+    _record(path)
+    run = read_run(path)
+    result = replay(run, controller_config(run, None))
+    assert result.mode == EXACT
+    assert result.largest == 0.0, result.differences  # the same arithmetic, step for step
+    assert result.differences["theta"].compared == run.counts[THETA] == 1500 + 2
+
+
+def test_the_log_times_alone_do_not_replay_a_wall_clock_run(tmp_path):
+    """What replay did before the record: /y at the recorder's receive times."""
+    path = tmp_path / "record.mcap"
+    _record(path)
+    run = read_run(path)
+    del run.series[SAMPLE]
+    assert replay(run, controller_config(run, None)).largest > 1e-6
+
+
+@pytest.mark.parametrize("missing", ["seek", "config"])
+def test_a_record_that_lost_a_part_does_not_replay(tmp_path, missing):
+    path = tmp_path / "record.mcap"
+    _record(path, leave_out=missing)
+    run = read_run(path)
+    assert replay(run, controller_config(run, None)).largest > 1e-3
