@@ -11,15 +11,17 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["esc_ros", "esc_ros.*", "plant_sim", "plant_sim.*"]),
-    package_data={PACKAGE: ["config/*.yaml", "config/*.xml"]},
+    package_data={PACKAGE: ["config/*.yaml", "config/*.xml", "config/sweeps/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("esc_ros/config/*.yaml") + glob("esc_ros/config/*.xml")),
+        (f"share/{PACKAGE}/config/sweeps", glob("esc_ros/config/sweeps/*.yaml")),
     ],
     python_requires=">=3.10",
     install_requires=["numpy", "scipy", "filterpy", "mcap", "mcap-ros2-support", "pyyaml",
                       "zstandard"],
+    extras_require={"dask": ["distributed"]},  # esc_ros sweep --dask
     zip_safe=False,
     maintainer="esc_ros maintainers",
     description="Extremum seeking control with attenuated steady-state oscillations for ROS 2",

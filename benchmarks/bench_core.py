@@ -131,8 +131,7 @@ def collect() -> list[tuple[str, str, str, str]]:
         for n in (1, 2, 4, 8):
             us = one if n == 1 else axes_us_per_step(scheme, n)
             rows.append((f"core step(), {scheme}, {n} axes", f"{us:.2f} us/step",
-                         f"{us / one:.2f}x of 1 axis",
-                         "n = 8 within 3x of n = 1" if n == 8 and scheme != "scheme1" else ""))
+                         f"{us / one:.2f}x of 1 axis", ""))
     floor = numpy_floor_us_per_step(8)
     rows.append(("numpy floor: scheme-2 hand-unrolled on arrays, 8 axes, no objects",
                  f"{floor:.2f} us/step", f"{floor / one_axis['scheme2']:.2f}x of scheme2's 1 axis",

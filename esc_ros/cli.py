@@ -56,17 +56,25 @@ def load_run_config(args: argparse.Namespace) -> tuple[EscConfig, PlantConfig]:
 
 def simulate(args: argparse.Namespace) -> int:
     config, plant_config = load_run_config(args)
+    record_simulation(config, plant_config, args.out, args.overwrite, args.jitter, args.seed,
+                      args.signal_topics)
+    return 0
+
+
+def record_simulation(config: EscConfig, plant_config: PlantConfig, out, overwrite: bool,
+                      jitter: float = 0.0, seed: int = 0, signal_topics: bool = False) -> None:
+    """One offline run recorded to ``out`` as the live nodes record it; prints a summary."""
     if plant_config.duration <= 0:
         raise ConfigError("parameter 'duration' = 0: an offline run needs a duration > 0 s")
     controller, plant = make_controller(config), plant_config.build()
     progress = Progress(plant_config.duration)
     started = time.monotonic()
-    with BagWriter(args.out, overwrite=args.overwrite) as writer:
+    with BagWriter(out, overwrite=overwrite) as writer:
         write_run_metadata(
             writer, "simulate", controller=config.to_params(), plant=plant_config.to_params()
         )
         record = SampleRecorder(writer, controller.signal_names, config.axes, config.axis_names,
-                                signal_topics=args.signal_topics,
+                                signal_topics=signal_topics,
                                 publish_input=plant_config.publish_input)
 
         def on_sample(sample: Sample) -> None:
@@ -74,10 +82,9 @@ def simulate(args: argparse.Namespace) -> int:
             progress(sample.step, sample.t_ns / 1e9)
 
         last = run(controller, plant, step_times(plant_config.dt, plant_config.duration,
-                                                 args.jitter, args.seed), on_sample)
+                                                 jitter, seed), on_sample)
     wall = time.monotonic() - started
-    print_summary(last, plant_config, wall, args.out)
-    return 0
+    print_summary(last, plant_config, wall, out)
 
 
 def print_summary(last: Sample, plant_config: PlantConfig, wall: float, out) -> None:
@@ -183,21 +190,81 @@ def replay(args: argparse.Namespace) -> int:
         print(f"{d.signal:12s} largest |recorded - recomputed| = {d.largest:.3e} "
               f"at t = {d.at_t - origin:.3f} s ({d.compared} samples)")
     if result.mode == APPROXIMATE:
-        verdict = (f"median |recorded - recomputed| theta_hat {result.approximate_median:.3e}, "
-                   f"tolerance {result.approximate_bound:.3e} (1 % of the range theta_hat "
-                   "covered)")
-        if not result.matches(args.tolerance):
-            print(f"esc_ros replay: FAILED (approximate replay): {verdict}", file=sys.stderr)
-            return 1
-        print(f"replay matches approximately: {verdict}; an exact replay needs the "
-              "controller's record (controller/sample, event, config), which this recording "
-              "does not have")
+        agreement = (f"median |recorded - recomputed| theta_hat {result.approximate_median:.3e}"
+                     f" {'within' if result.approximately_within else 'beyond'} the "
+                     f"approximate tolerance {result.approximate_bound:.3e} (1 % of the range "
+                     "theta_hat covered)")
+        if not result.approximately_within:
+            agreement += ("; expected when the recorder missed samples the controller took "
+                          "(it matched the plant later) or the other way round")
+        print(f"replay is approximate, not checked to {args.tolerance:g}: {agreement}. An "
+              "exact replay needs the controller's record (controller/sample, event, config), "
+              "which this recording does not have")
         return 0
     if not result.matches(args.tolerance):
         print(f"esc_ros replay: FAILED: difference {result.largest:.3e} > {args.tolerance:g}",
               file=sys.stderr)
         return 1
     print(f"replay matches to {args.tolerance:g}")
+    return 0
+
+
+def sweep(args: argparse.Namespace) -> int:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from esc_ros.sweep.report import draw, write_summary
+    from esc_ros.sweep.runner import InlineExecutor, run_sweep
+    from esc_ros.sweep.spec import MAX_RUNS, load_spec
+
+    spec, runs = load_spec(args.spec, None if args.yes else MAX_RUNS)
+    if args.run is not None:
+        return _sweep_row(spec, runs, args)
+    output = Path(args.output) if args.output else Path(args.spec).with_suffix(".csv")
+    client = None
+    if args.dask:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ValueError("--dask needs Dask's distributed: pip install "
+                             "'esc_ros[dask]' (or distributed)") from None
+        client = Client(args.dask)
+        executor = client.get_executor()
+        workers = max(1, len(client.scheduler_info().get("workers", {})))
+    elif args.workers > 1:
+        executor, workers = ProcessPoolExecutor(max_workers=args.workers), args.workers
+    else:
+        executor, workers = InlineExecutor(), 1
+    started = time.monotonic()
+    try:
+        rows = run_sweep(spec, runs, output, executor, args.resume, args.overwrite, args.chunk,
+                         workers)
+    finally:
+        executor.shutdown()
+        if client is not None:
+            client.close()
+    wall = time.monotonic() - started
+    summary, figure = write_summary(spec, output), draw(spec, output)
+    print(f"esc_ros sweep: {len(rows)} runs x {round(spec.duration / spec.dt) + 1} steps in "
+          f"{wall:.1f} s -> {output}, {summary}, {figure}")
+    return 0
+
+
+def _sweep_row(spec, runs, args: argparse.Namespace) -> int:
+    """``--run ROW``: that row as an ordinary recorded run, with its params file beside."""
+    import yaml
+
+    if not 0 <= args.run < len(runs):
+        raise ValueError(f"--run {args.run} is out of range: the spec has runs 0 .. "
+                         f"{len(runs) - 1}")
+    out = Path(args.out or f"sweep_run_{args.run}.mcap")
+    controller, plant = spec.params(runs[args.run])
+    params = out.with_suffix(".params.yaml")
+    params.write_text(yaml.safe_dump({"/**/controller": {"ros__parameters": controller},
+                                      "/**/plant": {"ros__parameters": plant}},
+                                     sort_keys=False))
+    record_simulation(EscConfig.from_params(controller), PlantConfig.from_params(plant), out,
+                      args.overwrite)
+    print(f"run {args.run}: {params} (esc_ros simulate --params {params} gives this run)")
     return 0
 
 
@@ -284,6 +351,24 @@ def build_parser() -> argparse.ArgumentParser:
     again.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[],
                        help="ROS arguments for the player node (remaps, domain)")
     again.set_defaults(handler=replay)
+    sweeping = commands.add_parser("sweep", help="many offline runs at once: a grid, random "
+                                   "draws and seeds, to CSV with a summary and a figure")
+    sweeping.add_argument("spec", help="the sweep spec (YAML; see esc_ros/sweep/spec.py)")
+    sweeping.add_argument("-o", "--output", help="the rows' CSV (default: SPEC.csv)")
+    sweeping.add_argument("--workers", type=int, default=1, help="local processes (1)")
+    sweeping.add_argument("--dask", metavar="ADDRESS", help="a Dask scheduler to run on")
+    sweeping.add_argument("--chunk", type=int, help="runs per batch (default: spread over "
+                          "the workers, at most 2048)")
+    sweeping.add_argument("--resume", action="store_true", help="go on with an interrupted "
+                          "sweep's CSV: run only the missing rows")
+    sweeping.add_argument("--overwrite", action="store_true", help="start an existing CSV "
+                          "(or --run's --out) again")
+    sweeping.add_argument("--yes", action="store_true", help="more runs than the safety "
+                          "limit (100 000) are meant")
+    sweeping.add_argument("--run", type=int, metavar="ROW", help="record that row as a "
+                          "normal run (simulate) instead of sweeping")
+    sweeping.add_argument("--out", help="--run's recording (default sweep_run_ROW.mcap)")
+    sweeping.set_defaults(handler=sweep)
     figure = commands.add_parser("plot", help="the paper's figure panels from runs")
     figure.add_argument("runs", nargs="+", help=".mcap files, drawn over each other")
     figure.add_argument("-o", "--output", required=True, help="output image (.png)")

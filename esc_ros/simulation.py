@@ -79,3 +79,22 @@ def run(
     if sample is None:
         raise ValueError("no sample times: duration must be >= 0")
     return sample
+
+
+def run_batch(controller, plant, times_ns: Iterator[int],
+              on_step: Callable[[int, float, np.ndarray], None] | None = None) -> int:
+    """``run`` for a batch (core/batch.py and plant_sim/batch.py): every loop at the same
+    times, the same protocol step for step; ``on_step(k, t, y)`` after each controller step.
+    Returns the number of steps."""
+    y = plant.output()
+    previous_ns = None
+    steps = 0
+    for k, t_ns in enumerate(times_ns):
+        if previous_ns is not None:
+            y = plant.step(controller.theta[:, 0], seconds(t_ns - previous_ns))
+        controller.step(seconds(t_ns), y)
+        if on_step is not None:
+            on_step(k, seconds(t_ns), y)
+        previous_ns = t_ns
+        steps = k + 1
+    return steps

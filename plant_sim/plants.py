@@ -106,6 +106,17 @@ class _MeasurementNoise:
         return float(self._rng.normal(0.0, self._std)) if self._std > 0.0 else 0.0
 
 
+def example_transition(dt: float) -> tuple[tuple[float, ...], tuple[float, float]]:
+    """(Phi as p11, p12, p21, p22; Gamma as g1, g2) of the exact step of length dt (module
+    docstring), as plain floats: a 2x2 step in Python costs less than numpy's call overhead."""
+    a, b = ExamplePlant.A, ExamplePlant.B
+    nilpotent = a + 2.0 * np.eye(2)
+    decay = np.exp(-2.0 * dt)
+    phi = decay * (np.eye(2) + nilpotent * dt)
+    gamma = (1.0 - decay) / 2.0 * b + (1.0 - decay * (1.0 + 2.0 * dt)) / 4.0 * (nilpotent @ b)
+    return tuple(map(float, phi.ravel())), (float(gamma[0]), float(gamma[1]))
+
+
 class ExamplePlant:
     """The Section 4 plant with objective J; state x = (x1, x2)."""
 
@@ -135,15 +146,7 @@ class ExamplePlant:
 
     def _transition(self, dt: float) -> None:
         if dt != self._dt_cached:
-            nilpotent = self.A + 2.0 * np.eye(2)
-            decay = np.exp(-2.0 * dt)
-            phi = decay * (np.eye(2) + nilpotent * dt)
-            gamma = (1.0 - decay) / 2.0 * self.B + (
-                1.0 - decay * (1.0 + 2.0 * dt)
-            ) / 4.0 * (nilpotent @ self.B)
-            # plain floats: a 2x2 step in Python costs less than numpy's call overhead
-            self._phi = tuple(map(float, phi.ravel()))
-            self._gamma = (float(gamma[0]), float(gamma[1]))
+            self._phi, self._gamma = example_transition(dt)
             self._dt_cached = dt
 
     def output(self) -> PlantOutput:

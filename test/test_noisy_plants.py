@@ -264,7 +264,7 @@ def test_a_live_change_while_seeking_leaves_the_search_as_it_is():
 
 def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_rescheduled():
     """Settled: the first sample after a hold sends theta_hat exactly and the next ones are
-    watched again (a drop then starts a search from the settled level). A probe cut by a
+    watched again (a drop then starts a search at the level it revealed). A probe cut by a
     hold ends: settled again, the next probe a full interval later. Every held sample is
     counted. While probing, theta is theta_hat plus the probe's dither."""
     controller = _example1_run(_settled, **SETTLE, **PROBE)
@@ -289,7 +289,9 @@ def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_resc
         theta = controller.step(t + 0.1 * steps, j(s.theta_hat) - 1.0)
     assert controller.phase == "seeking" and s.reseeks == 1
     assert theta == s.theta_hat  # the sample that found the drop: the new dither's phase 0
-    assert s.eta == s.level  # the search starts its high-pass at the settled level
+    # the search starts its high-pass at the sample that showed the drop, not at the stale
+    # settled level (test_high_pass_start.py)
+    assert s.eta == j(s.theta_hat) - 1.0 and s.eta != s.level
     assert s.samples == samples + 1 + steps
 
 

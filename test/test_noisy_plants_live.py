@@ -35,7 +35,7 @@ def test_a_moved_optimum_is_found_again_live_and_replays_exactly(tmp_path, ros_e
     assert "phase: settled -> seeking (drop)" in controller.output()
     differences = replay(run, controller_config(run, None)).differences
     assert max(d.largest for d in differences.values()) < 1e-9, differences
-    assert differences["phase changes"].compared == 3
+    assert differences["phase changes"].compared == 4  # the phase at start, then 3 changes
     verify = subprocess.run([sys.executable, "-m", "esc_ros.cli", "verify", str(out)],
                             capture_output=True, text=True, env=ros_env)
     assert "new searches: 1" in verify.stdout, verify.stdout + verify.stderr

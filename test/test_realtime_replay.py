@@ -119,12 +119,12 @@ def _older_recordings_replay_approximately_and_say_so(out: Path, tmp_path: Path,
     result = replay(read_run(older), controller_config(read_run(older), None))
     assert result.mode == APPROXIMATE
     assert result.largest > 1e-9  # really not exact: the log times are not the sample times
-    assert result.matches(1e-9)
+    assert result.matches(1e-9)  # nothing exact to match: never a false FAILED
     command = subprocess.run([sys.executable, "-m", "esc_ros.cli", "replay", str(older)],
                              capture_output=True, text=True, env=env)
     assert command.returncode == 0, command.stdout + command.stderr
-    assert "replay matches approximately" in command.stdout
-    assert "does not have" in command.stdout
+    assert "replay is approximate, not checked to 1e-09" in command.stdout
+    assert "the approximate tolerance" in command.stdout and "does not have" in command.stdout
 
 
 def test_a_realtime_run_through_a_lossy_slow_link_replays_exactly(tmp_path, ros_env):

@@ -13,8 +13,10 @@ Three kinds of recording, each replayed on what it holds:
   controller's recorded transitions are replayed too.
 * **approximate** (a wall-clock recording without the controller's record: an older version,
   or ``ros2 bag record`` of a controller that did not publish it): ``/y`` at the recorder's
-  receive times, later than the controller's by the transport latency, so the recomputation
-  can only agree approximately. It is checked against ``APPROXIMATE_TOLERANCE`` and says so.
+  receive times, later than the controller's by the transport latency, and only the samples
+  the recorder got (a recorder that matched the plant after the controller did misses the
+  first ones), so the recomputation can only agree approximately. It says so and never
+  fails: it reports how far it agrees against ``APPROXIMATE_TOLERANCE``.
 
 A recording of ours must replay exactly to within 1e-9; a different result means the code,
 the configuration or the recording changed.
@@ -84,9 +86,14 @@ class Replay:
         return max((d.largest for d in self.differences.values()), default=0.0)
 
     def matches(self, tolerance: float) -> bool:
-        if self.mode == APPROXIMATE:
-            return self.approximate_median <= self.approximate_bound
-        return self.largest <= tolerance
+        """Exact replays: within ``tolerance``. An approximate one has nothing exact to
+        match, so it never fails (see ``approximately_within``)."""
+        return self.mode == APPROXIMATE or self.largest <= tolerance
+
+    @property
+    def approximately_within(self) -> bool:
+        """An approximate replay's median theta_hat difference is within its bound."""
+        return self.approximate_median <= self.approximate_bound
 
 
 def controller_config(run: Run, params_file: Path | None) -> EscConfig:

@@ -126,7 +126,7 @@ class ScalarOps:
     @staticmethod
     def windup(raw: float, sent: float) -> int:
         """+1 where theta was clamped from above, -1 from below, 0 where it was not."""
-        return (sent < raw) - (sent > raw)
+        return int(sent < raw) - int(sent > raw)  # ints: numpy's bools do not subtract
 
     @staticmethod
     def zeros_like(x: float | int) -> float | int:

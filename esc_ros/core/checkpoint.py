@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ import numpy as np
 from esc_ros.core.base import EscController
 from esc_ros.core.config import FIXED_WHILE_RUNNING
 from esc_ros.core.parameters import CONTROLLER
+from esc_ros.files import write_atomically
 
 FORMAT = "esc_ros-checkpoint"
 VERSION = 1
@@ -34,16 +34,7 @@ def save_checkpoint(path: str | os.PathLike, controller: EscController) -> None:
     document = {"format": FORMAT, "version": VERSION, "config": controller.config.to_params(),
                 "state": controller.get_state()}
     text = json.dumps(document, allow_nan=True)
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(descriptor, "w") as stream:
-            stream.write(text)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda stream: stream.write(text))
 
 
 def load_checkpoint(path: str | os.PathLike, controller: EscController) -> None:

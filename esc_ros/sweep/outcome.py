@@ -1,0 +1,102 @@
+"""What each run of a batch achieved, measured while it runs (nothing per step is kept).
+
+Per run, against theta*(t) of its own plant (the map's maximizer moved by the plant's
+changes):
+
+* ``theta_hat_final``, ``error_final``: theta_hat at the end and |theta_hat - theta*| / |theta*|;
+* ``t_5``, ``t_1``, ``t_0.1``: the time from which theta_hat stays within 5 / 1 / 0.1 % of
+  theta* to the end (verify's settle_time; empty when never);
+* ``swing_theta``, ``swing_y``: peak-to-peak of theta and of y over the last 10 % of the run
+  (the steady-state oscillation the paper attenuates);
+* ``loss_y``: the mean of J(theta*) - y (goal-signed: what the run gives away) over the same
+  last 10 %;
+* ``first_settled``: when the supervisor first settled (empty: never), ``reseeks``: new
+  searches;
+* ``diverged``: theta_hat stopped being a finite number, or ended farther from theta* than
+  |theta*| (error above 100 %); ``parked``: theta sat on a limit (clamped) through the whole
+  last 10 %.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+BANDS = {"t_5": 0.05, "t_1": 0.01, "t_0.1": 0.001}
+METRICS = ("theta_hat_final", "error_final", *BANDS, "swing_theta", "swing_y", "loss_y",
+           "first_settled", "reseeks", "diverged", "parked")
+TAIL = 0.1  # the share of the run at its end over which swings and the loss are measured
+
+
+class Outcome:
+    """Fed by ``simulation.run_batch``'s on_step; ``rows()`` at the end."""
+
+    def __init__(self, controller, plant, times: np.ndarray) -> None:
+        self.controller, self.plant, self.times = controller, plant, times
+        size = controller.size
+        self._tail_from = int(math.floor((1.0 - TAIL) * (len(times) - 1)))
+        self._last_outside = {name: np.full(size, -1) for name in BANDS}
+        self._finite = np.ones(size, dtype=bool)
+        self._low = {name: np.full(size, math.inf) for name in ("theta", "y")}
+        self._high = {name: np.full(size, -math.inf) for name in ("theta", "y")}
+        self._loss = np.zeros(size)
+        self._tail_steps = 0
+        self._parked = np.ones(size, dtype=bool)
+        self._sign = np.array(controller.sign)
+        self._fixed_limits: dict[str, np.ndarray] | None = None
+
+    def __call__(self, k: int, t: float, y: np.ndarray) -> None:
+        theta_hat = self.controller.theta_hat[:, 0]
+        distance = np.abs(theta_hat - self.plant.optimum())
+        for name, limit in self._limits().items():
+            outside = ~(distance <= limit)  # NaN counts as outside
+            self._last_outside[name] = np.where(outside, k, self._last_outside[name])
+        self._finite &= np.isfinite(theta_hat)
+        if k < self._tail_from:
+            return
+        theta = self.controller.theta[:, 0]
+        for name, value in (("theta", theta), ("y", y)):
+            self._low[name] = np.fmin(self._low[name], value)
+            self._high[name] = np.fmax(self._high[name], value)
+        self._loss += self._sign * (self.plant.optimum_value() - y)
+        self._tail_steps += 1
+        self._parked &= (self.controller.windup[:, 0] != 0)
+
+    def _limits(self) -> dict[str, np.ndarray]:
+        """Each band's largest distance from theta*(t); computed once for plants that do not
+        change."""
+        if self._fixed_limits is not None:
+            return self._fixed_limits
+        scale = np.abs(self.plant.optimum())
+        limits = {name: band * scale for name, band in BANDS.items()}
+        if not self.plant.changes:
+            self._fixed_limits = limits
+        return limits
+
+    def rows(self) -> list[dict]:
+        controller = self.controller
+        theta_hat = controller.theta_hat[:, 0]
+        star = self.plant.optimum()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            error = np.abs(theta_hat - star) / np.abs(star)
+        last = len(self.times) - 1
+        rows = []
+        for b in range(controller.size):
+            settle = {}
+            for name in BANDS:
+                outside = int(self._last_outside[name][b])
+                settle[name] = None if outside == last else float(self.times[outside + 1])
+            first = float(controller.first_settled_at[b])
+            rows.append({
+                "theta_hat_final": float(theta_hat[b]), "error_final": float(error[b]),
+                **settle,
+                "swing_theta": float(self._high["theta"][b] - self._low["theta"][b]),
+                "swing_y": float(self._high["y"][b] - self._low["y"][b]),
+                "loss_y": float(self._loss[b] / max(self._tail_steps, 1)),
+                "first_settled": None if math.isnan(first) else first,
+                "reseeks": int(controller.reseeks[b]),
+                "diverged": bool(not self._finite[b] or not error[b] <= 1.0),
+                "parked": bool(self._parked[b] and self._tail_steps > 0),
+            })
+        return rows
