@@ -5,7 +5,8 @@ wall time, controller and plant together (Example-1 with noise 0.05), on one cor
 baselines, measured in the same run: the single-loop core (``make_controller`` on
 ``PlantConfig.build()``, stepped by ``simulation.run``) and a numpy floor: scheme-2 and the
 Example-1 plant written out by hand on arrays of the batch's size, no objects, in-place
-updates, one configuration for all loops. Goals (the batch issue): scheme-2 and scheme-1
+updates, one configuration for all loops, noise from a seeded stream per run as the batch
+plants draw it (in blocks, in place). Goals (the batch issue): scheme-2 and scheme-1
 batched at >= 15x their single loop, the batch within 1.5x of the floor, the live one-loop
 step <= 10 us, a sweep of 4 096 runs x 100 000 steps within 60 s with --workers 2.
 """
@@ -64,16 +65,20 @@ def numpy_floor_steps_per_s(loops: int, steps: int) -> float:
     w, wh, wl, k, lam, gamma, dt = 0.1, 0.03, 0.01, 0.03, 0.001, 8.0, 0.1
     c0, c1, c2, c3, c4 = 10.0, 0.0, 5.0 / 6.0, 8.0 / 15.0, -1.0
     (p11, p12, p21, p22), (g1, g2) = example_transition(dt)
-    rng = np.random.default_rng(0)
-    noise = rng.normal(0.0, 0.05, (steps, loops))
+    generators = [np.random.default_rng(seed) for seed in range(loops)]  # a stream per run
+    block = np.empty((loops, 1024))
     x1, x2, eta, xi = (np.zeros(loops) for _ in range(4))
     theta_hat, a = np.full(loops, -1.0), np.ones(loops)
     gh, gl = -math.expm1(-wh * dt), -math.expm1(-wl * dt)
     il = gl / wl
     started = time.perf_counter()
     for n in range(steps):
+        if n % 1024 == 0:
+            for row, generator in zip(block, generators, strict=True):
+                generator.standard_normal(out=row)
+            block *= 0.05
         v = x1 + 3.0 * x2
-        y = (((c4 * v + c3) * v + c2) * v + c1) * v + c0 + noise[n]
+        y = (((c4 * v + c3) * v + c2) * v + c1) * v + c0 + block[:, n % 1024]
         sine = math.sin(w * n * dt)
         eta += gh * (y - eta)
         u = (y - eta) * sine

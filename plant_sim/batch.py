@@ -47,7 +47,10 @@ class BatchPlant:
         objectives = [config.objective().coefficients for config in configs]
         degree = max(map(len, objectives))
         # ascending coefficients, zero-padded at the top: Horner's extra steps add exact zeros
-        self._coefficients = np.array([[*c, *(0.0,) * (degree - len(c))] for c in objectives])
+        padded = np.array([[*c, *(0.0,) * (degree - len(c))] for c in objectives])
+        # highest power first, a float where every plant has the same coefficient
+        self._horner = [float(column[0]) if (column == column[0]).all() else column
+                        for column in padded.T[::-1]]
         goals = [1.0] * len(configs) if goals is None else list(goals)
         self._best = np.array([_best_point(config.objective(), goal)
                                for config, goal in zip(configs, goals, strict=True)])
@@ -60,11 +63,12 @@ class BatchPlant:
         self._drift = np.array([float(c.drift_rate) for c in changes])
         self._drift_start = np.array([c.drift_start for c in changes])
         self.changes = bool(np.any([c.active for c in changes]))  # does any map change?
-        self._noise = [(np.random.default_rng(config.seed), config.noise_std)
-                       for config in configs]
-        self._noisy = any(std > 0 for _, std in self._noise)
-        self._block = np.zeros((self.size, 0))
-        self._next = 0
+        self._generators = [np.random.default_rng(config.seed) if config.noise_std > 0 else None
+                            for config in configs]
+        self._std = np.array([config.noise_std for config in configs])[:, None]
+        self._noisy = bool((self._std > 0).any())
+        self._block = np.zeros((self.size, NOISE_BLOCK))  # a row of samples per plant
+        self._next = NOISE_BLOCK
         if self.model == "example":
             x0 = np.array([config.x0 for config in configs], dtype=float)
             self._x1, self._x2 = x0[:, 0].copy(), x0[:, 1].copy()
@@ -89,8 +93,8 @@ class BatchPlant:
         """J(v - shift(t)) + offset(t): plants._Measurement, per plant."""
         if self.changes:
             v = v - self._moved()
-        value = np.zeros(self.size)
-        for coefficient in self._coefficients.T[::-1]:  # Horner, as PolynomialObjective
+        value = 0.0
+        for coefficient in self._horner:  # Horner, as PolynomialObjective, from value = 0
             value = value * v + coefficient
         if self.changes:
             value = value + self._offset_now()
@@ -107,9 +111,12 @@ class BatchPlant:
     def _noise_sample(self) -> np.ndarray:
         if not self._noisy:
             return np.zeros(self.size)
-        if self._next == self._block.shape[1]:
-            self._block = np.array([rng.normal(0.0, std, NOISE_BLOCK) if std > 0 else
-                                    np.zeros(NOISE_BLOCK) for rng, std in self._noise])
+        if self._next == NOISE_BLOCK:
+            # normal(0, std) is 0 + std z of standard_normal's z: drawn in place, then scaled
+            for row, generator in zip(self._block, self._generators, strict=True):
+                if generator is not None:
+                    generator.standard_normal(out=row)
+            self._block *= self._std
             self._next = 0
         sample = self._block[:, self._next]
         self._next += 1

@@ -62,14 +62,24 @@ class BatchEsc:
         p.update({name: np.array([getattr(config, name) for config in configs], dtype=float)
                   for name in PER_LOOP})
         self._p = p
+        # what every step uses, a plain float where all loops share it (numpy then does one
+        # multiplication per element instead of two reads): floats broadcast like the arrays
+        self._hot = {name: _uniform(p[name]) for name in ("omega", "k", "omega_h", "omega_l",
+                                                          "decay_rate", "gamma")}
         self._sign = np.array([config.sign for config in configs])
         self._power = np.array([config.decay_power for config in configs])[:, None]
+        self._linear_decay = bool((self._power == 1.0).all())
         self._eta_first_y = np.array([config.eta0_first_y for config in configs])
         self._limited = bool(np.isfinite(p["theta_min"]).any() or
                              np.isfinite(p["theta_max"]).any() or
                              np.isfinite(p["slew_rate"]).any())
         self._slew_limited = bool(np.isfinite(p["slew_rate"]).any())
-        self._supervised = bool((p["settle_amplitude"] > 0).any())
+        self._settles = p["settle_amplitude"] > 0
+        self._supervised = bool(self._settles.any())
+        self._all_maximize = bool((self._sign == 1.0).all())
+        self._everyone = np.ones(len(configs), dtype=bool)
+        self._starts_pending = True  # a loop has not started, or a new search will restart
+        self._any_held = False  # a loop is settled
         period = 2.0 * np.pi / p["omega"].min(axis=1)
         windows = np.array([config.level_window for config in configs])
         self._level_window = np.where(windows > 0, windows, period)
@@ -82,6 +92,7 @@ class BatchEsc:
         self.eta = p["eta0"].copy()
         self.windup = np.zeros((b, n))
         self.t_origin = np.full(b, math.nan)
+        self._common_origin: float | None = None  # t0 while every loop's is the same
         self.t_last: float | None = None
         self.resuming = np.zeros(b, dtype=bool)
         self.phase = np.full(b, SEEKING)
@@ -107,29 +118,34 @@ class BatchEsc:
         """Loop b's sample y[b] measured at time t (s); returns theta, shape (B, n)."""
         y = np.asarray(y, dtype=float)
         dt = None if self.t_last is None else t - self.t_last
-        signed = self._sign * y
-        seeking = self.phase == SEEKING
-        starting = seeking & (np.isnan(self.t_origin) | self.resuming)
-        integrating = seeking & ~starting
-        sine = np.zeros((self.size, self.axes))
-        if starting.any():
-            self._start_dither(starting, t, signed)
+        signed = y if self._all_maximize else self._sign * y
+        if self._starts_pending or self._any_held:
+            seeking = self.phase == SEEKING
+            starting = seeking & (np.isnan(self.t_origin) | self.resuming)
+            integrating = seeking & ~starting
+            if starting.any():
+                self._start_dither(starting, t, signed)
+        else:  # the common step: every loop seeking and integrating
+            seeking = integrating = self._everyone
+        sine = 0.0
         if integrating.any():
             keep = _Selection(integrating)
-            tau = (t - self.t_origin)[:, None]
-            sine = keep(np.sin(self._p["omega"] * tau), 0.0)
+            omega = self._hot["omega"]
+            if keep.everyone and self._common_origin is not None and isinstance(omega, float):
+                sine = math.sin(omega * (t - self._common_origin))  # one for every loop
+            else:
+                sine = keep(np.sin(self._p["omega"] * (t - self.t_origin)[:, None]), 0.0)
             self._integrate(keep, sine, dt, signed)
             if self._limited:  # the integrator never leaves the range theta may take
                 self.theta_hat = keep(np.clip(self.theta_hat, self._p["theta_min"],
                                               self._p["theta_max"]), self.theta_hat)
-        offset_rows = ~seeking
-        if offset_rows.any():
-            self._held(offset_rows, t, dt, signed)
+        if self._any_held:
+            self._held(~seeking, t, dt, signed)
         self._send(self.theta_hat + self.amplitude * sine, dt)
         self.t_last = t
         if self._supervised:
-            settle = seeking & (self._p["settle_amplitude"] > 0) & \
-                (self.amplitude.max(axis=1) < self._p["settle_amplitude"])
+            largest = self.amplitude[:, 0] if self.axes == 1 else self.amplitude.max(axis=1)
+            settle = seeking & self._settles & (largest < self._p["settle_amplitude"])
             if settle.any():
                 self._settle(settle, t, signed)
         return self.theta
@@ -144,41 +160,41 @@ class BatchEsc:
             self.kalman.rotate(resuming, -phase)
         first = rows & ~self.resuming & self._eta_first_y
         self.eta = np.where(first, signed, self.eta)
+        everyone_at_once = bool(rows.all()) and np.isnan(self.t_origin).all()
         self.t_origin = np.where(rows, t, self.t_origin)
+        self._common_origin = t if everyone_at_once else None
         self.resuming = self.resuming & ~rows
+        self._starts_pending = bool(np.isnan(self.t_origin).any() or self.resuming.any())
 
     def _coefficients(self, dt: float):
         """(high-pass gain, low-pass gain, w_old, w_input) of FirstOrderLag, per loop."""
         if self._coefficients_dt != dt:
-            p = self._p
-            high = -np.expm1(-p["omega_h"] * dt)
-            low = -np.expm1(-p["omega_l"] * dt)
-            old = low / p["omega_l"]  # only filtered schemes ask: omega_l > 0 there
-            self._coefficients_cache = (high, low, old, dt - old)
+            hot = self._hot
+            high = -np.expm1(-hot["omega_h"] * dt)
+            low = -np.expm1(-hot["omega_l"] * dt)
+            old = low / hot["omega_l"]  # only filtered schemes ask: omega_l > 0 there
+            self._coefficients_cache = (high, _column(low), _column(old), _column(dt - old))
             self._coefficients_dt = dt
         return self._coefficients_cache
 
     def _integrate(self, keep: _Selection, sine: np.ndarray, dt: float,
                    signed: np.ndarray) -> None:
-        p = self._p
+        hot = self._hot
         if not self._filtered:  # Tan et al.: theta_hat' = w delta y sin(w t) (tan.py)
             # k sign y_raw = k y_signed exactly: a sign flip rounds nothing
-            increment = self._unwound(p["k"] * signed[:, None] * sine * dt)
+            increment = self._unwound(hot["k"] * signed[:, None] * sine * dt)
             self.theta_hat = keep(self.theta_hat + increment, self.theta_hat)
-            decayed = self._decay(p["decay_rate"][:, None], dt)
+            decayed = self._decay(_column(hot["decay_rate"]), dt)
             self.amplitude = keep(self._unless_clamped(decayed), self.amplitude)
             return
         high, low, old, new = self._coefficients(dt)
-        eta = self.eta + high * (signed - self.eta)
-        demodulated = (signed - eta)[:, None] * sine
+        self.eta = keep.added(self.eta, high * (signed - self.eta), per_loop=True)
+        demodulated = (signed - self.eta)[:, None] * sine
         if self.scheme == "classical":
             demodulated = demodulated * self.amplitude
-        increment = self._unwound(p["k"] * (self.xi * old[:, None] +
-                                            demodulated * new[:, None]))
-        self.theta_hat = keep(self.theta_hat + increment, self.theta_hat)
-        xi = self.xi + low[:, None] * (demodulated - self.xi)
-        self.eta = keep.loops(eta, self.eta)
-        self.xi = keep(xi, self.xi)
+        increment = self._unwound(hot["k"] * (self.xi * old + demodulated * new))
+        self.theta_hat = keep.added(self.theta_hat, increment)
+        self.xi = keep.added(self.xi, low * (demodulated - self.xi))
         if self.scheme == "classical":
             return  # the amplitude stays a0 (classical.py)
         if self.kalman is not None:  # eq. (12): the Kalman |J'_hat|, fed the raw y
@@ -189,14 +205,15 @@ class BatchEsc:
             measure = np.abs(self.xi)
         if not self._per_axis_measure and self.axes > 1:
             measure = np.sqrt((measure * measure).sum(axis=1))[:, None]
-        rate = p["decay_rate"][:, None] * np.exp(-p["gamma"][:, None] * measure)
+        # -gamma m and -rate dt as m (-gamma) and rate (-dt): a sign flip rounds nothing
+        rate = _column(hot["decay_rate"]) * np.exp(measure * -_column(hot["gamma"]))
         self.amplitude = keep(self._unless_clamped(self._decay(rate, dt)), self.amplitude)
 
     def _decay(self, rate: np.ndarray, dt: float) -> np.ndarray:
         """filters.decay_amplitude: a exp(-rate dt) for g(a) = a, the power law otherwise."""
         a = self.amplitude
-        linear = a * np.exp(-rate * dt)
-        if (self._power == 1.0).all():
+        linear = a * np.exp(rate * -dt)
+        if self._linear_decay:
             return linear
         power = 1.0 - self._power
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -229,6 +246,7 @@ class BatchEsc:
     # supervisor (supervisor.py) -------------------------------------------------------------
     def _settle(self, rows: np.ndarray, t: float, signed: np.ndarray) -> None:
         self.phase = np.where(rows, SETTLED, self.phase)
+        self._any_held = True
         self.amplitude = np.where(rows[:, None], 0.0, self.amplitude)
         self.settled_at = np.where(rows, t, self.settled_at)
         self.first_settled_at = np.where(rows & np.isnan(self.first_settled_at), t,
@@ -288,6 +306,19 @@ class BatchEsc:
             self.gradient_estimate = np.where(column, self.kalman.magnitude(),
                                               self.gradient_estimate)
         self.resuming = self.resuming | rows
+        self._starts_pending = True
+        self._any_held = bool((self.phase != SEEKING).any())
+
+
+def _uniform(values: np.ndarray) -> float | np.ndarray:
+    """The value as a float when every loop (and axis) has the same one."""
+    first = values.flat[0]
+    return float(first) if (values == first).all() else values
+
+
+def _column(value: float | np.ndarray) -> float | np.ndarray:
+    """A per-loop value against per-axis arrays: (B,) -> (B, 1); a float as it is."""
+    return value if isinstance(value, float) else value[:, None]
 
 
 class _Selection:
@@ -302,9 +333,14 @@ class _Selection:
         """Per-axis values, (B, n)."""
         return new if self.everyone else np.where(self._rows[:, None], new, old)
 
-    def loops(self, new, old):
-        """Per-loop values, (B,)."""
-        return new if self.everyone else np.where(self._rows, new, old)
+    def added(self, old: np.ndarray, increment, per_loop: bool = False) -> np.ndarray:
+        """old + increment: in place (the same arithmetic, no new array) when every loop is
+        selected."""
+        if self.everyone:
+            old += increment
+            return old
+        rows = self._rows if per_loop else self._rows[:, None]
+        return np.where(rows, old + increment, old)
 
     def matrices(self, new, old):
         """Per-loop matrices, (B, m, m)."""
