@@ -23,7 +23,8 @@ REALTIME = Path(__file__).parent / "data" / "realtime_reseek.yaml"  # settles an
 FILTERED_VARIANTS = [{}, {"k": 1.5}, {"a0": 0.3, "theta_max": 2.5}, {"slew_rate": 0.5},
                      {"goal": "minimize"}, {"eta0_first_y": True},
                      {"decay_shape": "power", "decay_exponent": 1.5, "gamma": 2.0},
-                     {"reseek_sigmas": 3.0, "reseek_amplitude": 0.2}]
+                     {"reseek_sigmas": 3.0, "reseek_amplitude": 0.2},
+                     {"probe_interval": 2.0, "probe_amplitude": 0.05, "probe_threshold": 3.0}]
 
 
 def _scheme_params(scheme: str) -> dict:
@@ -40,7 +41,8 @@ def _scheme_params(scheme: str) -> dict:
 def _variants(scheme: str) -> list[dict]:
     variants = [v for v in FILTERED_VARIANTS if scheme != "tan" or "eta0_first_y" not in v]
     if scheme == "classical":  # no decay and no supervisor to vary
-        variants = [v for v in variants if not {"decay_shape", "reseek_sigmas"} & set(v)]
+        variants = [v for v in variants
+                    if not {"decay_shape", "reseek_sigmas", "probe_interval"} & set(v)]
     return variants
 
 
@@ -74,6 +76,7 @@ def test_each_loop_of_a_batch_is_its_configuration_run_alone(scheme):
         reseeks.append(int(batch.reseeks[b]))
     if scheme in ("scheme2", "tan"):  # the supervisor's paths were taken, not skipped
         assert max(reseeks) >= 1 and (batch.first_settled_at > 0).any()
+        assert batch.probe_statistic[-1] > 0  # the probing loop ran probes to their end
 
 
 def test_two_axes_of_every_loop_as_alone():
@@ -124,10 +127,6 @@ def test_plants_of_a_batch_are_the_plants_alone_with_their_own_noise():
     (lambda: BatchEsc([EscConfig.from_params(_scheme_params("scheme2")),
                        EscConfig.from_params(_scheme_params("tan"))]),
      "parameter 'scheme' differs between the loops of a batch"),
-    (lambda: BatchEsc([EscConfig.from_params({**_scheme_params("scheme2"),
-                                              "probe_interval": 10.0,
-                                              "probe_amplitude": 0.05})]),
-     "parameter 'probe_interval' > 0: probes are not in the batch engine yet"),
     (lambda: BatchPlant([PlantConfig.from_params({"model": "quadratic", "centre": [1, 2]})]),
      "parameter 'model' = quadratic: a batch runs one model of one input"),
 ])

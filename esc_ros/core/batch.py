@@ -9,9 +9,8 @@ rules (supervisor.py) and scheme-1's Kalman filter of eq. (5) as batched array o
 array of shape (B, n), or (B,) where it is one per loop.
 
 All loops take their samples at the same times. Any numeric parameter may differ from loop
-to loop; the scheme, the number of axes and ``decay_coupling`` are the batch's. Not here (the
-per-loop controller has them; a configuration that needs them is refused): probes, and
-hold / seek / reset / checkpoints, which belong to a live node.
+to loop; the scheme, the number of axes and ``decay_coupling`` are the batch's. Not here:
+hold / seek / reset / reconfigure / checkpoints, which belong to a live node.
 """
 
 from __future__ import annotations
@@ -22,12 +21,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from esc_ros.core.config import EscConfig
-from esc_ros.core.supervisor import BASELINE_WINDOWS
+from esc_ros.core.supervisor import BASELINE_WINDOWS, Supervisor
 
-SEEKING, SETTLED = 0, 1  # phase codes (supervisor.SEEKING, SETTLED)
+SEEKING, SETTLED, PROBING = 0, 1, 2  # phase codes (supervisor.SEEKING, SETTLED, PROBING)
 PER_AXIS = ("omega", "k", "a0", "theta_hat0", "xi0", "theta_min", "theta_max", "slew_rate")
 PER_LOOP = ("omega_h", "omega_l", "decay_rate", "gamma", "eta0", "settle_amplitude",
-            "reseek_drop", "reseek_sigmas", "reseek_amplitude")
+            "reseek_drop", "reseek_sigmas", "reseek_amplitude", "probe_interval",
+            "probe_amplitude", "probe_threshold")
 
 
 class BatchError(ValueError):
@@ -52,10 +52,6 @@ class BatchEsc:
         self.axes = _same(configs, "axes")
         self._per_axis_measure = _same(configs, "decay_coupling") == "per_axis" and \
             self.axes > 1
-        for config in configs:
-            if config.probe_interval > 0:
-                raise BatchError("parameter 'probe_interval' > 0: probes are not in the batch "
-                                 "engine yet (esc_ros simulate runs them)")
         self.size = len(configs)
         p = {name: np.array([config.per_axis(name) for config in configs], dtype=float)
              for name in PER_AXIS}
@@ -83,6 +79,11 @@ class BatchEsc:
         period = 2.0 * np.pi / p["omega"].min(axis=1)
         windows = np.array([config.level_window for config in configs])
         self._level_window = np.where(windows > 0, windows, period)
+        self._probe_length = np.array([config.probe_periods for config in configs]) * period
+        # a probe's result is the per-loop supervisor's own least-squares code, run for the
+        # few loops whose probe ends at a step
+        self._supervisors = [Supervisor(config) if config.supervised else None
+                             for config in configs]
         self._filtered = self.scheme != "tan"
         b, n = self.size, self.axes
         self.theta_hat = p["theta_hat0"].copy()
@@ -104,6 +105,11 @@ class BatchEsc:
         self.level_samples = np.zeros(b)
         self.best_level = np.zeros(b)
         self.noise_std = np.zeros(b)
+        self.next_probe_at = np.zeros(b)
+        self.probe_start = np.zeros(b)
+        self.probe_sums = np.zeros((b, (2 * n + 1) * (2 * n + 2) + 1))
+        self.probe_statistic = np.zeros(b)
+        self.probe_gradient = np.zeros(b)
         self._coefficients_dt = None
         self.kalman = _BatchKalman(configs, p["omega"]) if self.scheme == "scheme1" else None
         self.gradient_estimate = self.kalman.magnitude() if self.kalman else \
@@ -139,9 +145,8 @@ class BatchEsc:
             if self._limited:  # the integrator never leaves the range theta may take
                 self.theta_hat = keep(np.clip(self.theta_hat, self._p["theta_min"],
                                               self._p["theta_max"]), self.theta_hat)
-        if self._any_held:
-            self._held(~seeking, t, dt, signed)
-        self._send(self.theta_hat + self.amplitude * sine, dt)
+        offset = self._held(~seeking, t, dt, signed) if self._any_held else 0.0
+        self._send(self.theta_hat + self.amplitude * sine + offset, dt)
         self.t_last = t
         if self._supervised:
             largest = self.amplitude[:, 0] if self.axes == 1 else self.amplitude.max(axis=1)
@@ -247,6 +252,9 @@ class BatchEsc:
     def _settle(self, rows: np.ndarray, t: float, signed: np.ndarray) -> None:
         self.phase = np.where(rows, SETTLED, self.phase)
         self._any_held = True
+        first_probe = t + np.maximum(self._p["probe_interval"],
+                                     BASELINE_WINDOWS * self._level_window)
+        self.next_probe_at = np.where(rows, first_probe, self.next_probe_at)
         self.amplitude = np.where(rows[:, None], 0.0, self.amplitude)
         self.settled_at = np.where(rows, t, self.settled_at)
         self.first_settled_at = np.where(rows & np.isnan(self.first_settled_at), t,
@@ -255,8 +263,13 @@ class BatchEsc:
         self.level = np.where(rows, signed, self.level)
         self.level_m2 = np.where(rows, 0.0, self.level_m2)
 
-    def _held(self, rows: np.ndarray, t: float, dt: float, signed: np.ndarray) -> None:
-        """Settled loops: theta_hat frozen, the level watched for a drop."""
+    def _held(self, rows: np.ndarray, t: float, dt: float,
+              signed: np.ndarray) -> np.ndarray | float:
+        """Settled and probing loops: theta_hat frozen, the level watched for a drop, probes
+        every probe_interval; returns the probes' dither offsets (0 elsewhere)."""
+        probing = rows & (self.phase == PROBING)
+        rows = rows & ~probing  # a probe that ends now is settled only from the next sample
+        offset = self._probe(probing, t, signed) if probing.any() else 0.0
         baseline = rows & (t - self.settled_at < BASELINE_WINDOWS * self._level_window)
         if baseline.any():  # Welford mean and variance of the settled output
             samples = self.level_samples + 1.0
@@ -268,7 +281,7 @@ class BatchEsc:
             self.level_samples = np.where(baseline, samples, self.level_samples)
         watching = rows & ~baseline
         if not watching.any():
-            return
+            return offset
         ending = watching & (self.level_samples > 0)
         if ending.any():
             n = self.level_samples
@@ -289,6 +302,40 @@ class BatchEsc:
         drop = watching & (p["reseek_drop"] > 0) & (self.best_level - self.level > threshold)
         if drop.any():  # base.py _held_step: restarted at the sample that showed the drop
             self._start_search(drop, signed)
+        start = watching & ~drop & (p["probe_interval"] > 0) & (t >= self.next_probe_at)
+        if start.any():
+            self.phase = np.where(start, PROBING, self.phase)
+            self.probe_start = np.where(start, t, self.probe_start)
+            self.probe_sums[start] = 0.0
+        return offset
+
+    def _probe(self, rows: np.ndarray, t: float, signed: np.ndarray) -> np.ndarray:
+        """supervisor._probe_step for the probing loops: accumulate the least-squares sums
+        over [1, sin w tau, cos w tau, ...], or at the probe's end test its gradient."""
+        p = self._p
+        tau = t - self.probe_start
+        ending = rows & (tau >= self._probe_length)
+        for b in np.flatnonzero(ending):
+            self.probe_statistic[b], self.probe_gradient[b] = \
+                self._supervisors[b]._probe_result(self.probe_sums[b].tolist())
+        found = ending & (self.probe_statistic > p["probe_threshold"])
+        quiet = ending & ~found
+        self.phase = np.where(quiet, SETTLED, self.phase)
+        self.next_probe_at = np.where(quiet, t + p["probe_interval"], self.next_probe_at)
+        if found.any():  # a new search from the settled level (base.py _held_step)
+            self._start_search(found, self.level)
+        going = rows & ~ending
+        angle = self._p["omega"] * tau[:, None]
+        sines, cosines = np.sin(angle), np.cos(angle)
+        regressors = np.empty((self.size, 2 * self.axes + 1))
+        regressors[:, 0], regressors[:, 1::2], regressors[:, 2::2] = 1.0, sines, cosines
+        m = regressors.shape[1]
+        sums = self.probe_sums
+        outer = (regressors[:, :, None] * regressors[:, None, :]).reshape(self.size, m * m)
+        sums[going, :m * m] += outer[going]
+        sums[going, m * m:-1] += signed[going, None] * regressors[going]
+        sums[going, -1] += signed[going] * signed[going]
+        return np.where(going[:, None], p["probe_amplitude"][:, None] * sines, 0.0)
 
     def _start_search(self, rows: np.ndarray, level: np.ndarray) -> None:
         p = self._p
