@@ -53,7 +53,10 @@ def scenario_row(scenario: str, change: dict, scheme: str, law: str, extra: dict
     t = np.array([r[0] for r in rows])
     theta_hat = np.array([r[1] for r in rows])
     seeking = np.array([r[2] == "seeking" for r in rows])
-    target = np.array([plant_config.optimum(x) for x in t])
+    # theta*(t) = the map's maximizer (found once: it takes the roots of J') moved by the
+    # plant's change
+    star, change = plant_config.objective().global_maximizer(), plant_config.change()
+    target = star + np.array([change.optimum_shift(x) for x in t])
     error = np.abs(theta_hat - target) / np.abs(target)
     starts = t[1:][np.diff(seeking.astype(int)) > 0]
 

@@ -26,9 +26,9 @@ COLUMNS = ["run", "controller.gamma", "controller.k", "plant.noise_std", "plant.
            "loss_y", "first_settled", "reseeks", "diverged", "parked"]
 
 
-def _spec(tmp_path: Path, body: str = "", name: str = "spec.yaml") -> Path:
-    path = tmp_path / name
-    path.write_text(f"base: {REALTIME}\nduration: 30\ndt: 0.02\n" + (body or
+def _spec(tmp_path: Path, body: str = "", duration: float = 30.0) -> Path:
+    path = tmp_path / "spec.yaml"
+    path.write_text(f"base: {REALTIME}\nduration: {duration}\ndt: 0.02\n" + (body or
                     "set:\n  plant.noise_std: 0.004\ngrid:\n  controller.gamma: [4.0, 8.0]\n"
                     "  controller.k: [1.0, 2.0]\nseeds: 3\n"))
     return path
@@ -49,7 +49,7 @@ def test_a_grid_over_seeds_writes_one_row_per_run_equal_to_the_run_alone(tmp_pat
     out = tmp_path / "rows.csv"
     result = _sweep(spec, "-o", out)
     assert result.returncode == 0, result.stderr
-    assert "sweep: 12/12 runs (100 %)" in result.stderr  # the progress line
+    assert "sweep: [####################] 12/12 runs (100 %)" in result.stderr  # progress
     with open(out, newline="") as stream:
         assert next(csv.reader(stream)) == COLUMNS
     rows = _rows(out)
@@ -91,7 +91,7 @@ def test_two_workers_give_the_rows_of_one(tmp_path):
 
 def test_a_killed_sweep_resumes_to_every_row_once_with_the_same_numbers(tmp_path):
     spec = _spec(tmp_path, "grid:\n  controller.gamma: [2.0, 4.0, 8.0, 16.0]\n"
-                           "  controller.k: [1.0, 2.0, 3.0]\nseeds: 4\n")
+                           "  controller.k: [1.0, 2.0, 3.0]\nseeds: 4\n", duration=150.0)
     whole, cut = tmp_path / "whole.csv", tmp_path / "cut.csv"
     assert _sweep(spec, "-o", whole, "--chunk", "4").returncode == 0
     sweep = subprocess.Popen([sys.executable, "-m", "esc_ros.cli", "sweep", str(spec), "-o",
@@ -107,7 +107,7 @@ def test_a_killed_sweep_resumes_to_every_row_once_with_the_same_numbers(tmp_path
     assert refused.returncode == 2 and "--resume" in refused.stderr
     resumed = _sweep(spec, "-o", cut, "--chunk", "4", "--resume")
     assert resumed.returncode == 0, resumed.stderr
-    assert f"sweep: {kept + 4}/48" in resumed.stderr or kept == 48
+    assert f"] {kept + 4}/48 runs" in resumed.stderr  # counted on from the rows kept
     assert _rows(cut) == _rows(whole)
 
 

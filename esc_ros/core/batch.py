@@ -58,8 +58,8 @@ class BatchEsc:
         p.update({name: np.array([getattr(config, name) for config in configs], dtype=float)
                   for name in PER_LOOP})
         self._p = p
-        # what every step uses, a plain float where all loops share it (numpy then does one
-        # multiplication per element instead of two reads): floats broadcast like the arrays
+        # the gains every step uses, as a float where all loops share one: an array times a
+        # float costs less than an array times an array, and broadcasts the same
         self._hot = {name: _uniform(p[name]) for name in ("omega", "k", "omega_h", "omega_l",
                                                           "decay_rate", "gamma")}
         self._sign = np.array([config.sign for config in configs])

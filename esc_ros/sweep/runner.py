@@ -16,7 +16,7 @@ import math
 import sys
 import time
 from collections.abc import Iterable
-from concurrent.futures import Executor, Future, as_completed
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from pathlib import Path
 
 import numpy as np
@@ -109,8 +109,12 @@ def meta_path(output: Path) -> Path:
     return output.with_name(output.name + ".sweep.json")
 
 
+BAR = 20  # characters of the progress bar
+
+
 class Progress:
-    """``sweep: 2048/4096 runs (50 %), 171 runs/s, 1.7e7 loop-steps/s, about 12 s left``."""
+    """``sweep: [##########..........] 2048/4096 runs (50 %), 171 runs/s, 1.7e+07
+    loop-steps/s, about 12 s left``, at every finished batch."""
 
     def __init__(self, total: int, done: int, steps_per_run: int, stream=sys.stderr) -> None:
         self.total, self.done, self.steps = total, done, steps_per_run
@@ -121,9 +125,11 @@ class Progress:
         elapsed = max(time.monotonic() - self._start, 1e-9)
         rate = (self.done - self._started_with) / elapsed
         left = (self.total - self.done) / rate if rate else math.inf
-        print(f"sweep: {self.done}/{self.total} runs ({100 * self.done / self.total:.0f} %), "
-              f"{rate:.0f} runs/s, {rate * self.steps:.2g} loop-steps/s, about {left:.0f} s "
-              "left", file=self._stream, flush=True)
+        filled = round(BAR * self.done / self.total)
+        print(f"sweep: [{'#' * filled}{'.' * (BAR - filled)}] {self.done}/{self.total} runs "
+              f"({100 * self.done / self.total:.0f} %), {rate:.0f} runs/s, "
+              f"{rate * self.steps:.2g} loop-steps/s, about {left:.0f} s left",
+              file=self._stream, flush=True)
 
 
 def run_sweep(spec: Spec, runs: list[Run], output: Path, executor: Executor,
@@ -153,12 +159,23 @@ def run_sweep(spec: Spec, runs: list[Run], output: Path, executor: Executor,
     size = chunk or max(1, min(CHUNK, math.ceil(len(pending) / max(workers, 1))))
     progress = Progress(len(runs), len(rows), round(spec.duration / spec.dt) + 1,
                         progress_stream)
-    futures = [executor.submit(run_chunk, task) for task in chunks(spec, pending, size)]
-    for future in as_completed(futures):
-        finished = future.result()
-        rows.update({row["run"]: row for row in finished})
-        write_rows(output, spec.columns, by_index, rows)
-        progress(len(finished))
+    # a few batches in flight per worker, the next submitted as one finishes: each finished
+    # batch is on disk before more are started (an inline executor runs one at a time)
+    tasks = iter(chunks(spec, pending, size))
+    running: set[Future] = set()
+    while True:
+        for task in tasks:
+            running.add(executor.submit(run_chunk, task))
+            if len(running) >= 2 * workers:
+                break
+        if not running:
+            break
+        done, running = wait(running, return_when=FIRST_COMPLETED)
+        for future in done:
+            finished = future.result()
+            rows.update({row["run"]: row for row in finished})
+            write_rows(output, spec.columns, by_index, rows)
+            progress(len(finished))
     if not pending:
         write_rows(output, spec.columns, by_index, rows)
     return rows
