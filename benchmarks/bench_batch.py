@@ -47,8 +47,9 @@ def _configs(scheme: str, loops: int) -> tuple[list[EscConfig], list[PlantConfig
 
 def single_steps_per_s(scheme: str, steps: int) -> float:
     (config,), (plant,) = _configs(scheme, 1)
+    controller, model = make_controller(config), plant.build()  # outside: filterpy's import
     started = time.perf_counter()
-    run(make_controller(config), plant.build(), step_times(0.1, (steps - 1) * 0.1))
+    run(controller, model, step_times(0.1, (steps - 1) * 0.1))
     return steps / (time.perf_counter() - started)
 
 
