@@ -91,7 +91,7 @@ def run_batch(controller, plant, times_ns: Iterator[int],
     steps = 0
     for k, t_ns in enumerate(times_ns):
         if previous_ns is not None:
-            y = plant.step(controller.theta[:, 0], seconds(t_ns - previous_ns))
+            y = plant.step(controller.theta, seconds(t_ns - previous_ns))
         controller.step(seconds(t_ns), y)
         if on_step is not None:
             on_step(k, seconds(t_ns), y)

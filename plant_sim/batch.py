@@ -3,8 +3,9 @@
 Plant b of a batch computes what ``PlantConfig.build()`` of configuration b computes, to
 rounding: the same exact steps (plants.py), the same changes of the map, and noise from its
 own generator seeded with its own ``seed``, drawn in blocks (numpy's generator gives the same
-numbers in a block as one at a time), so run b of a batch is run b alone. One input per plant
-(``example`` and ``static_map``); the models of several inputs run one at a time.
+numbers in a block as one at a time), so run b of a batch is run b alone. Every model:
+``example`` and ``static_map`` (one input), ``quadratic`` and ``rosenbrock`` (several, each
+lagged by the plant's own tau); all plants of a batch have the same model and inputs.
 """
 
 from __future__ import annotations
@@ -38,30 +39,43 @@ class BatchPlant:
                  goals: Sequence[float] | None = None) -> None:
         """``goals``: +1 where theta* is J's global maximizer (the default), -1 where it is
         the minimizer (a controller that minimizes y)."""
-        models = {config.model for config in configs}
-        if len(models) != 1 or models & {"quadratic", "rosenbrock"}:
-            raise BatchPlantError(f"parameter 'model' = {', '.join(sorted(models))}: a batch "
-                                  "runs one model of one input (example or static_map)")
-        self.model = models.pop()
+        for name in ("model", "inputs"):
+            values = {getattr(config, name) for config in configs}
+            if len(values) != 1:
+                raise BatchPlantError(f"parameter '{name}' differs between the plants of a "
+                                      f"batch ({', '.join(sorted(map(str, values)))}): run "
+                                      "one batch for each")
+        self.model, self.inputs = configs[0].model, configs[0].inputs
         self.size = len(configs)
-        objectives = [config.objective().coefficients for config in configs]
-        degree = max(map(len, objectives))
-        # ascending coefficients, zero-padded at the top: Horner's extra steps add exact zeros
-        padded = np.array([[*c, *(0.0,) * (degree - len(c))] for c in objectives])
-        # highest power first, a float where every plant has the same coefficient
-        self._horner = [float(column[0]) if (column == column[0]).all() else column
-                        for column in padded.T[::-1]]
-        goals = [1.0] * len(configs) if goals is None else list(goals)
-        self._best = np.array([_best_point(config.objective(), goal)
-                               for config, goal in zip(configs, goals, strict=True)])
-        self._peaks = np.array([config.objective()(x) for config, x in
-                                zip(configs, self._best, strict=True)])
+        objectives = [config.objective() for config in configs]
+        if self.inputs == 1:
+            degree = max(len(o.coefficients) for o in objectives)
+            # ascending coefficients, zero-padded at the top: Horner's extra steps add zeros
+            padded = np.array([[*o.coefficients, *(0.0,) * (degree - len(o.coefficients))]
+                               for o in objectives])
+            # highest power first, a float where every plant has the same coefficient
+            self._horner = [float(column[0]) if (column == column[0]).all() else column
+                            for column in padded.T[::-1]]
+            goals = [1.0] * len(configs) if goals is None else list(goals)
+            self._best = np.array([_best_point(o, goal)
+                                   for o, goal in zip(objectives, goals, strict=True)])
+        else:  # the optimum is the centre (a maximum, or for a positive H the minimum)
+            self._best = np.array([o.global_maximizer() for o in objectives])
+            self._peak = np.array([o.peak for o in objectives])
+            if self.model == "quadratic":
+                self._hessian = np.array([o.hessian_matrix for o in objectives])
+            else:
+                self._valley = np.array([o.valley for o in objectives])
+        self._peaks = np.array([o(x) for o, x in zip(objectives, self._best, strict=True)])
         changes = [config.change() for config in configs]
-        self._shift_at = np.array([c.shift_at for c in changes])
-        self._shift = np.array([float(c.shift) for c in changes])
+        self._shift_at = self._per_plant([c.shift_at for c in changes])
+        self._shift = np.array([np.broadcast_to(c.shift, (self.inputs,)) for c in changes])
         self._offset = np.array([c.shift_offset for c in changes])
-        self._drift = np.array([float(c.drift_rate) for c in changes])
-        self._drift_start = np.array([c.drift_start for c in changes])
+        self._offset_at = np.array([c.shift_at for c in changes])  # (B,): y is one value
+        self._drift = np.array([np.broadcast_to(c.drift_rate, (self.inputs,)) for c in changes])
+        self._drift_start = self._per_plant([c.drift_start for c in changes])
+        if self.inputs == 1:
+            self._shift, self._drift = self._shift[:, 0], self._drift[:, 0]
         self.changes = bool(np.any([c.active for c in changes]))  # does any map change?
         self._generators = [np.random.default_rng(config.seed) if config.noise_std > 0 else None
                             for config in configs]
@@ -72,12 +86,20 @@ class BatchPlant:
         if self.model == "example":
             x0 = np.array([config.x0 for config in configs], dtype=float)
             self._x1, self._x2 = x0[:, 0].copy(), x0[:, 1].copy()
-        else:
+        elif self.inputs == 1:
             self._z = np.array([config.x0[0] if config.x0 else 0.0 for config in configs])
             self._tau = np.array([config.lag_tau for config in configs])
-        self._theta = np.zeros(self.size)
+        else:
+            self._z = np.array([np.broadcast_to(np.array(config.x0, dtype=float),
+                                                (self.inputs,)) for config in configs])
+            self._tau = self._per_plant([config.lag_tau for config in configs])
         self._dt = None
         self.t = 0.0
+
+    def _per_plant(self, values) -> np.ndarray:
+        """One value per plant, shaped to meet per-input arrays: (B,), or (B, 1)."""
+        values = np.array(values, dtype=float)
+        return values if self.inputs == 1 else values[:, None]
 
     def _moved(self) -> np.ndarray:
         """How far each optimum has moved at the plant's time (PlantChange.optimum_shift)."""
@@ -87,15 +109,24 @@ class BatchPlant:
                         moved + self._drift * (t - self._drift_start), moved)
 
     def _offset_now(self) -> np.ndarray:
-        return np.where(self.t >= self._shift_at, self._offset, 0.0)
+        return np.where(self.t >= self._offset_at, self._offset, 0.0)
 
     def _map(self, v: np.ndarray) -> np.ndarray:
         """J(v - shift(t)) + offset(t): plants._Measurement, per plant."""
         if self.changes:
             v = v - self._moved()
-        value = 0.0
-        for coefficient in self._horner:  # Horner, as PolynomialObjective, from value = 0
-            value = value * v + coefficient
+        if self.inputs == 1:
+            value = 0.0
+            for coefficient in self._horner:  # Horner, as PolynomialObjective, from 0
+                value = value * v + coefficient
+        elif self.model == "quadratic":  # peak + 1/2 d^T H d (objectives.QuadraticMap)
+            d = v - self._best
+            value = self._peak + np.einsum("bi,bi->b",
+                                           np.einsum("bi,bij->bj", 0.5 * d, self._hessian), d)
+        else:  # objectives.CurvedValleyMap
+            u = v - self._best + 1.0
+            value = self._peak - np.sum((1.0 - u[:, :-1]) ** 2 + self._valley[:, None] *
+                                        (u[:, 1:] - u[:, :-1] ** 2) ** 2, axis=1)
         if self.changes:
             value = value + self._offset_now()
         return value
@@ -127,8 +158,11 @@ class BatchPlant:
         return self._map(v) + self._noise_sample()
 
     def step(self, theta: np.ndarray, dt: float) -> np.ndarray:
-        """Hold theta (B,) for dt, integrate exactly, return y at the end of the step."""
+        """Hold theta, (B, inputs) or for one input (B,) too, for dt, integrate exactly,
+        return y at the end of the step."""
         theta = np.asarray(theta, dtype=float)
+        if self.inputs == 1 and theta.ndim == 2:
+            theta = theta[:, 0]
         if self.model == "example":
             if dt != self._dt:
                 self._transition = example_transition(dt)
@@ -141,6 +175,5 @@ class BatchPlant:
             with np.errstate(divide="ignore"):  # tau = 0: no lag, z = theta
                 factor = np.exp(-dt / self._tau)
             self._z = np.where(self._tau == 0.0, theta, theta + (self._z - theta) * factor)
-        self._theta = theta
         self.t += dt
         return self.output()

@@ -124,6 +124,11 @@ class QuadraticMap:
     def inputs(self) -> int:
         return len(self.centre)
 
+    @property
+    def hessian_matrix(self) -> np.ndarray:
+        """H as an n x n matrix (-I when ``hessian`` is not given)."""
+        return self._h
+
     def __call__(self, theta) -> float:
         d = np.asarray(theta, dtype=float) - self.centre
         return float(self.peak + 0.5 * d @ self._h @ d)

@@ -123,12 +123,37 @@ def test_plants_of_a_batch_are_the_plants_alone_with_their_own_noise():
     assert batch.optimum()[2] == pytest.approx(configs[2].optimum(batch.t))
 
 
+@pytest.mark.parametrize("model", ["quadratic", "rosenbrock"])
+def test_plants_of_several_inputs_are_the_plants_alone(model):
+    base = {"model": model, "centre": [1.0, -0.5], "peak": 3.0, "lag_tau": 0.3,
+            "noise_std": 0.01, "x0": [0.2]}
+    extras = [{}, {"shift_at": 2.0, "shift": [0.3, -0.1], "shift_offset": 0.5},
+              {"drift_rate": [1e-2, 0.0], "seed": 4, "lag_tau": 0.0}]
+    if model == "quadratic":
+        extras.append({"hessian": [-2.0, 0.5, 0.5, -1.0]})
+    else:
+        extras.append({"valley": 3.0})
+    configs = [PlantConfig.from_params({**base, **extra}) for extra in extras]
+    alone = [config.build() for config in configs]
+    batch = BatchPlant(configs)
+    ys, expected = [batch.output()], [[plant.output().y for plant in alone]]
+    for k in range(500):
+        theta = np.array([[0.5 + 0.2 * np.sin(0.05 * k * (b + 1)), -0.2 * np.cos(0.03 * k)]
+                          for b in range(len(configs))])
+        ys.append(batch.step(theta, 0.1))
+        expected.append([plant.step(theta[b], 0.1).y for b, plant in enumerate(alone)])
+    assert np.array(ys) == pytest.approx(np.array(expected), abs=1e-12, rel=0)
+    assert batch.optimum()[1] == pytest.approx(configs[1].optimum(batch.t))
+    assert batch.optimum()[2] == pytest.approx(configs[2].optimum(batch.t))
+
+
 @pytest.mark.parametrize(("build", "message"), [
     (lambda: BatchEsc([EscConfig.from_params(_scheme_params("scheme2")),
                        EscConfig.from_params(_scheme_params("tan"))]),
      "parameter 'scheme' differs between the loops of a batch"),
-    (lambda: BatchPlant([PlantConfig.from_params({"model": "quadratic", "centre": [1, 2]})]),
-     "parameter 'model' = quadratic: a batch runs one model of one input"),
+    (lambda: BatchPlant([PlantConfig.from_params({"model": "quadratic", "centre": [1, 2]}),
+                         PlantConfig.from_params({"model": "static_map"})]),
+     "parameter 'model' differs between the plants of a batch"),
 ])
 def test_what_a_batch_cannot_run_is_refused_by_name(build, message):
     with pytest.raises((BatchError, BatchPlantError), match=message.replace("(", r"\(")):

@@ -80,6 +80,24 @@ def test_a_grid_over_seeds_writes_one_row_per_run_equal_to_the_run_alone(tmp_pat
     assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_sweep_of_two_axes_on_a_quadratic_map_is_the_runs_alone(tmp_path):
+    base = Path(__file__).parents[1] / "esc_ros" / "config" / "quadratic2_scheme2.yaml"
+    spec = tmp_path / "two.yaml"
+    spec.write_text(f"base: {base}\nduration: 400\ngrid:\n  controller.gamma: [50.0, 200.0]\n"
+                    "seeds: 2\n")
+    out = tmp_path / "two.csv"
+    result = _sweep(spec, "-o", out)
+    assert result.returncode == 0, result.stderr
+    rows = _rows(out)
+    assert len(rows) == 4
+    recording = tmp_path / "row3.mcap"
+    assert _sweep(spec, "--run", 3, "--out", recording).returncode == 0
+    final = read_run(recording)["/controller/theta_hat"].values[-1]
+    assert json.loads(rows[3]["theta_hat_final"]) == pytest.approx(final.tolist(), abs=1e-9)
+    report = build_report(read_run(recording), VerifyOptions())
+    assert float(rows[3]["error_final"]) == pytest.approx(report["final"]["error"], abs=1e-9)
+
+
 def test_two_workers_give_the_rows_of_one(tmp_path):
     spec = _spec(tmp_path)
     one, two = tmp_path / "one.csv", tmp_path / "two.csv"

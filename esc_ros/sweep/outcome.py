@@ -1,20 +1,21 @@
 """What each run of a batch achieved, measured while it runs (nothing per step is kept).
 
 Per run, against theta*(t) of its own plant (the map's maximizer moved by the plant's
-changes):
+changes); with several axes |.| is the Euclidean norm over them (as verify measures):
 
-* ``theta_hat_final``, ``error_final``: theta_hat at the end and |theta_hat - theta*| / |theta*|;
+* ``theta_hat_final``, ``error_final``: theta_hat at the end (a list with several axes) and
+  |theta_hat - theta*| / |theta*|;
 * ``t_5``, ``t_1``, ``t_0.1``: the time from which theta_hat stays within 5 / 1 / 0.1 % of
   theta* to the end (verify's settle_time; empty when never);
-* ``swing_theta``, ``swing_y``: peak-to-peak of theta and of y over the last 10 % of the run
-  (the steady-state oscillation the paper attenuates);
+* ``swing_theta``, ``swing_y``: peak-to-peak of theta (the largest of the axes') and of y over
+  the last 10 % of the run (the steady-state oscillation the paper attenuates);
 * ``loss_y``: the mean of J(theta*) - y (goal-signed: what the run gives away) over the same
   last 10 %;
 * ``first_settled``: when the supervisor first settled (empty: never), ``reseeks``: new
   searches;
 * ``diverged``: theta_hat stopped being a finite number, or ended farther from theta* than
-  |theta*| (error above 100 %); ``parked``: theta sat on a limit (clamped) through the whole
-  last 10 %.
+  |theta*| (error above 100 %); ``parked``: theta sat on a limit (clamped, on some axis)
+  through the whole last 10 %.
 """
 
 from __future__ import annotations
@@ -38,37 +39,43 @@ class Outcome:
         self._tail_from = int(math.floor((1.0 - TAIL) * (len(times) - 1)))
         self._last_outside = {name: np.full(size, -1) for name in BANDS}
         self._finite = np.ones(size, dtype=bool)
-        self._low = {name: np.full(size, math.inf) for name in ("theta", "y")}
-        self._high = {name: np.full(size, -math.inf) for name in ("theta", "y")}
+        self._low = {"theta": np.full((size, controller.axes), math.inf),
+                     "y": np.full(size, math.inf)}
+        self._high = {name: -low for name, low in self._low.items()}
         self._loss = np.zeros(size)
         self._tail_steps = 0
         self._parked = np.ones(size, dtype=bool)
         self._sign = np.array(controller.sign)
         self._fixed_limits: dict[str, np.ndarray] | None = None
 
+    def _theta_hat(self) -> np.ndarray:
+        """theta_hat as the plant's theta* is shaped: (B,) for one axis, else (B, n)."""
+        theta_hat = self.controller.theta_hat
+        return theta_hat[:, 0] if theta_hat.shape[1] == 1 else theta_hat
+
     def __call__(self, k: int, t: float, y: np.ndarray) -> None:
-        theta_hat = self.controller.theta_hat[:, 0]
-        distance = np.abs(theta_hat - self.plant.optimum())
+        theta_hat = self._theta_hat()
+        distance = _length(theta_hat - self.plant.optimum())
         for name, limit in self._limits().items():
             outside = ~(distance <= limit)  # NaN counts as outside
             self._last_outside[name] = np.where(outside, k, self._last_outside[name])
-        self._finite &= np.isfinite(theta_hat)
+        self._finite &= np.isfinite(theta_hat) if theta_hat.ndim == 1 else \
+            np.isfinite(theta_hat).all(axis=1)
         if k < self._tail_from:
             return
-        theta = self.controller.theta[:, 0]
-        for name, value in (("theta", theta), ("y", y)):
+        for name, value in (("theta", self.controller.theta), ("y", y)):
             self._low[name] = np.fmin(self._low[name], value)
             self._high[name] = np.fmax(self._high[name], value)
         self._loss += self._sign * (self.plant.optimum_value() - y)
         self._tail_steps += 1
-        self._parked &= (self.controller.windup[:, 0] != 0)
+        self._parked &= (self.controller.windup != 0).any(axis=1)
 
     def _limits(self) -> dict[str, np.ndarray]:
         """Each band's largest distance from theta*(t); computed once for plants that do not
         change."""
         if self._fixed_limits is not None:
             return self._fixed_limits
-        scale = np.abs(self.plant.optimum())
+        scale = _length(self.plant.optimum())
         limits = {name: band * scale for name, band in BANDS.items()}
         if not self.plant.changes:
             self._fixed_limits = limits
@@ -76,10 +83,10 @@ class Outcome:
 
     def rows(self) -> list[dict]:
         controller = self.controller
-        theta_hat = controller.theta_hat[:, 0]
+        theta_hat = self._theta_hat()
         star = self.plant.optimum()
         with np.errstate(invalid="ignore", divide="ignore"):
-            error = np.abs(theta_hat - star) / np.abs(star)
+            error = _length(theta_hat - star) / _length(star)
         last = len(self.times) - 1
         rows = []
         for b in range(controller.size):
@@ -89,9 +96,9 @@ class Outcome:
                 settle[name] = None if outside == last else float(self.times[outside + 1])
             first = float(controller.first_settled_at[b])
             rows.append({
-                "theta_hat_final": float(theta_hat[b]), "error_final": float(error[b]),
+                "theta_hat_final": theta_hat[b].tolist(), "error_final": float(error[b]),
                 **settle,
-                "swing_theta": float(self._high["theta"][b] - self._low["theta"][b]),
+                "swing_theta": float(np.max(self._high["theta"][b] - self._low["theta"][b])),
                 "swing_y": float(self._high["y"][b] - self._low["y"][b]),
                 "loss_y": float(self._loss[b] / max(self._tail_steps, 1)),
                 "first_settled": None if math.isnan(first) else first,
@@ -100,3 +107,8 @@ class Outcome:
                 "parked": bool(self._parked[b] and self._tail_steps > 0),
             })
         return rows
+
+
+def _length(values: np.ndarray) -> np.ndarray:
+    """|v| per run: the absolute value (B,), or the norm over the axes of (B, n)."""
+    return np.abs(values) if values.ndim == 1 else np.sqrt((values * values).sum(axis=1))

@@ -27,6 +27,8 @@ no_key:
   mcap-ros2-support: "no rosdep key; pip install -r requirements.txt (pure Python)"
   zstandard: "no rosdep key; a pip dependency of mcap, so it comes with it"
   rosbags: "test only, no rosdep key; pip install -r requirements-dev.txt"
+  distributed: "an extra for esc_ros sweep --dask (pip install 'esc_ros[dask]'), tested on a LocalCluster; pip install -r requirements-dev.txt"
+  dask: "comes with distributed (pinned beside it)"
   ruff: "lint only (not a test of the package), no rosdep key"
   py-spy: "profiling only (benchmarks/profile_lockstep.py), no rosdep key"
   colcon-core: "the build tool itself (on a ROS machine it is already there)"
