@@ -341,8 +341,7 @@ class ControllerBehaviour:
         self._gate.taken(t_ns)
         self.clamped_samples += self.controller.clamped
         self._sample_message.data = array("d", (t, y))
-        self._sample_pub.publish(self._sample_message)
-        self._publish(theta)
+        self._publish(theta, self._sample_message)
 
     def _publish_event(self, kind: str, detail: str = "") -> None:
         self._event_pub.publish(String(data=event_text(kind, detail)))
@@ -352,13 +351,16 @@ class ControllerBehaviour:
         self._publish_event(HOLD, reason)
         self._publish(self.controller.hold())
 
-    def _publish(self, theta: float) -> None:
+    def _publish(self, theta: float, sample: Float64MultiArray | None = None) -> None:
         # On sim time the signals go first, so all of step k is published before the plant's
         # next /clock tick (a recorder stamps by that order); on the wall clock theta goes
-        # first, for the shortest y -> theta latency.
+        # first, for the shortest y -> theta latency. The sample taken, if any, always comes
+        # before the state and the phase it led to (replay dates a phase by it).
         set_data(self._theta_message, theta)
         if not self._signals_first:
             self._publish_theta(theta)
+        if sample is not None:
+            self._sample_pub.publish(sample)
         signals = self.controller.signals
         if self._state_pub is not None:
             values = self._state_fields(signals)
