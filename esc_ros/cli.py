@@ -216,6 +216,10 @@ def sweep(args: argparse.Namespace) -> int:
     from esc_ros.sweep.runner import InlineExecutor, run_sweep
     from esc_ros.sweep.spec import MAX_RUNS, load_spec
 
+    for name in ("workers", "chunk"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name} {value} is out of range: must be >= 1")
     spec, runs = load_spec(args.spec, None if args.yes else MAX_RUNS)
     if args.run is not None:
         return _sweep_row(spec, runs, args)

@@ -178,6 +178,13 @@ def test_a_bad_spec_is_one_line_naming_it_and_exit_2(tmp_path, body, message):
     assert not (tmp_path / "x.csv").exists()
 
 
+@pytest.mark.parametrize("option", ["--workers", "--chunk"])
+def test_a_worker_or_chunk_count_below_one_is_refused(tmp_path, option):
+    result = _sweep(_spec(tmp_path), "-o", tmp_path / "x.csv", option, "0")
+    assert result.returncode == 2
+    assert f"{option} 0 is out of range: must be >= 1" in result.stderr
+
+
 def test_the_meta_file_ties_the_rows_to_their_spec(tmp_path):
     spec = _spec(tmp_path)
     out = tmp_path / "rows.csv"
