@@ -96,11 +96,14 @@ def test_lockstep_run_is_recorded_once_per_step_and_equals_offline(tmp_path, ros
     assert not {"/plant/u", "/controller/theta_hat"} & set(read_run(out).types)
 
 
+LATCHED = ("/controller/phase", "/controller/config", "/controller/event")
+
+
 def test_the_pair_in_one_process_records_the_same_messages_as_two_processes(tmp_path,
                                                                             ros_env):
     """``esc_ros pair`` (the demo's default) is a deployment choice, not another run: every
     recorded message, its log time and its order are those of separate processes."""
-    recordings = {}
+    recordings, latched = {}, {}
     for paired in (False, True):
         out, processes = _lockstep(tmp_path, ros_env, 200.0, out_name=f"{paired}.mcap",
                                    paired=paired)
@@ -109,12 +112,17 @@ def test_the_pair_in_one_process_records_the_same_messages_as_two_processes(tmp_
         _finish(processes)
         assert read_run(out).metadata["recorder"] == {"missing": {}, "uncounted": []}
         with open(out, "rb") as stream:
-            recordings[paired] = [
-                (channel.topic, message.log_time, message.data)
-                for _schema, channel, message in NonSeekingReader(stream).iter_messages()
-                if channel.topic not in ("/diagnostics", "/rosout")]  # wall-clock timed
-    assert len(recordings[True]) > 4 * 2001  # /clock, y, state, theta each step
+            messages = [(channel.topic, message.log_time, message.data)
+                        for _schema, channel, message in NonSeekingReader(stream).iter_messages()
+                        if channel.topic not in ("/diagnostics", "/rosout")]  # wall-clock timed
+        # what the controller latches at its start reaches the recorder when discovery
+        # matches each topic, in an order of discovery's: compared topic by topic
+        latched[paired] = {topic: [m for m in messages if m[0] == topic] for topic in LATCHED}
+        recordings[paired] = [m for m in messages if m[0] not in LATCHED]
+    assert len(recordings[True]) == 5 * 2001  # /clock, y, sample, state, theta each step
     assert recordings[True] == recordings[False]
+    assert latched[True] == latched[False]
+    assert latched[True]["/controller/event"][0][2].endswith(b"started\x00")
 
 
 @pytest.mark.parametrize(("options", "shape"), [((), "controller and plant in one process"),

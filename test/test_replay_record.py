@@ -144,7 +144,7 @@ def test_every_event_of_a_wall_clock_run_replays_exactly(tmp_path):
     result = replay(run, controller_config(run, None))
     assert result.mode == EXACT
     assert result.largest == 0.0, result.differences  # the same arithmetic, step for step
-    assert result.differences["theta"].compared == run.counts[THETA] == 1500 + 2
+    assert result.differences["theta"].compared == len(y.values) - 1  # that one skipped == 1500 + 2
 
 
 def test_the_log_times_alone_do_not_replay_a_wall_clock_run(tmp_path):
@@ -162,3 +162,17 @@ def test_a_record_that_lost_a_part_does_not_replay(tmp_path, missing):
     _record(path, leave_out=missing)
     run = read_run(path)
     assert replay(run, controller_config(run, None)).largest > 1e-3
+
+
+def test_an_approximate_replay_skips_a_sample_as_the_node_would(tmp_path):
+    """Two y received 50 ns apart are one float second at epoch times: the node rejects the
+    second (its time does not advance), and so does the replay from log times."""
+    path = tmp_path / "record.mcap"
+    _record(path)
+    run = read_run(path)
+    del run.series[SAMPLE]  # an older recording: no controller record
+    y = run.series[Y]
+    y.t_ns[11] = y.t_ns[10] + 50
+    result = replay(run, controller_config(run, None))
+    assert result.mode == "approximate" and result.matches(1e-9)
+    assert result.differences["theta"].compared == len(y.values) - 1  # that one skipped

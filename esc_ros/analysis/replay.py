@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from esc_ros.core import EscConfig, make_controller
+from esc_ros.core import EscConfig, SampleRejected, make_controller
 from esc_ros.core.base import EscController
 from esc_ros.params import node_params
 from esc_ros.recording import metadata
@@ -218,7 +218,12 @@ class _Recomputed:
             if not active:
                 waiting = (t_ns, y)
                 continue
-            controller.step(seconds(t_ns), y)
+            try:
+                controller.step(seconds(t_ns), y)
+            except SampleRejected:
+                # as the node does: two samples received closer than a float second can
+                # tell apart at epoch times (about 240 ns) make the second not advance
+                continue
             result.publish(seconds(t_ns))
         return result
 
