@@ -144,7 +144,7 @@ def test_every_event_of_a_wall_clock_run_replays_exactly(tmp_path):
     result = replay(run, controller_config(run, None))
     assert result.mode == EXACT
     assert result.largest == 0.0, result.differences  # the same arithmetic, step for step
-    assert result.differences["theta"].compared == len(y.values) - 1  # that one skipped == 1500 + 2
+    assert result.differences["theta"].compared == run.counts[THETA] == 1500 + 2
 
 
 def test_the_log_times_alone_do_not_replay_a_wall_clock_run(tmp_path):
