@@ -182,7 +182,7 @@ def replay(args: argparse.Namespace) -> int:
     run = read_run(args.run)
     result = replay(run, controller_config(run, args.params), args.y_topic,
                     follow_config=args.params is None)
-    origin = run.from_first_sample(args.y_topic).origin_ns / 1e9
+    origin = (run.first_sample_ns(args.y_topic) or 0) / 1e9
     print(f"replayed from {result.basis}")
     if origin:
         print(f"wall-clock run: times from the first y, at {start_time_text(origin)}")
@@ -212,7 +212,7 @@ def replay(args: argparse.Namespace) -> int:
 def sweep(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor
 
-    from esc_ros.sweep.report import draw, write_summary
+    from esc_ros.sweep.report import draw, points, write_summary
     from esc_ros.sweep.runner import InlineExecutor, run_sweep
     from esc_ros.sweep.spec import MAX_RUNS, load_spec
 
@@ -247,7 +247,8 @@ def sweep(args: argparse.Namespace) -> int:
         if client is not None:
             client.close()
     wall = time.monotonic() - started
-    summary, figure = write_summary(spec, output), draw(spec, output)
+    grouped = points(spec, output)  # the rows as written, read once for both
+    summary, figure = write_summary(spec, output, grouped), draw(spec, output, grouped)
     print(f"esc_ros sweep: {len(rows)} runs x {round(spec.duration / spec.dt) + 1} steps in "
           f"{wall:.1f} s -> {output}, {summary}, {figure}")
     return 0

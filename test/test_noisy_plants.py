@@ -342,7 +342,7 @@ def test_probe_statistic_matches_an_independent_least_squares_fit(omegas, harmon
     state.probe_sums = [0.0] * (design.shape[1] * (design.shape[1] + 1) + 1)
     for tau, value in zip(t, y, strict=True):
         supervisor._probe_step(state, float(tau), float(value))  # probe_start 0: tau = t
-    statistic, gradient = supervisor._probe_result(state.probe_sums)
+    statistic, gradient = supervisor.probe_result(state.probe_sums)
     beta, residual, *_ = np.linalg.lstsq(design, y, rcond=None)
     variance = residual[0] / (t.size - design.shape[1])
     covariance = variance * np.linalg.inv(design.T @ design)[1:, 1:]
@@ -368,7 +368,7 @@ def test_a_probe_too_short_or_degenerate_for_a_fit_says_nothing_was_found():
         state.probe_sums = [0.0] * 13
         for tau in taus:
             supervisor._probe_step(state, float(tau), 3.0 + rng.normal(0.0, 0.05))
-        return supervisor._probe_result(state.probe_sums)
+        return supervisor.probe_result(state.probe_sums)
 
     assert result([0.1, 0.9, 2.0]) == (0.0, 0.0)  # n = m: no residual left to judge by
     statistic, gradient = result([0.1, 0.9, 2.0, 3.1])  # n = m + 1: one degree of freedom
@@ -376,8 +376,8 @@ def test_a_probe_too_short_or_degenerate_for_a_fit_says_nothing_was_found():
     assert result([0.0] * 8) == (0.0, 0.0)  # one phase only: sin and cos not told apart
     # sums of an exact fit y = 3 + 1 sin (gram diag(10, 5, 5)), and of y = 3 exactly
     gram = np.diag([10.0, 5.0, 5.0]).ravel().tolist()
-    assert supervisor._probe_result([*gram, 30.0, 5.0, 0.0, 95.0]) == (math.inf, 5.0)
-    assert supervisor._probe_result([*gram, 30.0, 0.0, 0.0, 90.0]) == (0.0, 0.0)
+    assert supervisor.probe_result([*gram, 30.0, 5.0, 0.0, 95.0]) == (math.inf, 5.0)
+    assert supervisor.probe_result([*gram, 30.0, 0.0, 0.0, 90.0]) == (0.0, 0.0)
 
 
 def _probe(omegas: tuple[float, ...], y):

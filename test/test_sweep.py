@@ -77,6 +77,11 @@ def test_a_grid_over_seeds_writes_one_row_per_run_equal_to_the_run_alone(tmp_pat
     assert len(summary) == 4 and summary[0]["runs"] == "3"
     errors = sorted(float(r["error_final"]) for r in rows[:3])
     assert float(summary[0]["error_final_median"]) == errors[1]  # by hand: the middle one
+    # a time never reached counts as later than any: inf, not NaN and not left out
+    never = [r for r in rows[:3] if r["t_5"] == ""]
+    assert len(never) == 3 and summary[0]["t_5_median"] == "inf"
+    times = sorted(float(r["t_1"]) for r in rows[9:12])
+    assert float(summary[3]["t_1_median"]) == times[1]
     assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -38,7 +38,6 @@ from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.simulation import seconds
 from esc_ros.topics import (
     AMPLITUDE,
-    CLOCK,
     CONFIG,
     EVENT,
     HOLD,
@@ -119,7 +118,7 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y",
         return _compare(run, _Recomputed.from_record(run, config, follow_config), EXACT,
                         f"the controller's record ({SAMPLE}, {EVENT}, {CONFIG})")
     recomputed = _Recomputed.from_log_times(run, config, y_topic)
-    if len(run.times.get(CLOCK, ())):
+    if not run.wall_clock:
         return _compare(run, recomputed, EXACT_LOG_TIMES,
                         f"{y_topic} at its log times (the /clock times the controller took it)")
     result = _compare(run, recomputed, APPROXIMATE,
@@ -302,8 +301,13 @@ def _phase_difference(recorded: list[tuple[str, float | None]],
         recorded, recomputed = recorded[1:], recomputed[1:]
     if [p for p, _ in recorded] != [p for p, _ in recomputed]:
         return Difference("phase changes", math.inf, 0.0, len(recorded))
-    gaps = [(0.0 if a == b else abs((a or 0.0) - (b or 0.0)) if None not in (a, b) else
-             math.inf, a or 0.0) for (_, a), (_, b) in zip(recorded, recomputed, strict=True)]
+    def gap(a: float | None, b: float | None) -> float:
+        """Seconds between two change times; a change at start (None) matches only another."""
+        if a is None or b is None:
+            return 0.0 if a is b else math.inf
+        return abs(a - b)
+
+    gaps = [(gap(a, b), a or 0.0) for (_, a), (_, b) in zip(recorded, recomputed, strict=True)]
     largest, at_t = max(gaps, default=(0.0, 0.0))
     return Difference("phase changes", largest, at_t, len(recorded))
 

@@ -232,11 +232,12 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
                           f"{names.theta_hat}")
     mean_t, mean = moving_mean(t, values, 2 * math.pi / slowest) if slowest else ([], [])
     final_mean = _plain(mean[-1]) if len(mean) else None
-    shift = _optimum_shift(run, options) if not options.theta_star_at else None
+    initial_star = theta_star
     if options.theta_star_at:
         piecewise = _piecewise_star(options.theta_star_at, axes)
         shift = lambda times: piecewise(times) - initial_star  # noqa: E731 (as the plant's)
-    initial_star = theta_star
+    else:
+        shift = _optimum_shift(run, options)
     if shift is not None:
         theta_star = initial_star + shift(t[-1])
 

@@ -109,7 +109,6 @@ class BatchEsc:
         self.probe_start = np.zeros(b)
         self.probe_sums = np.zeros((b, (2 * n + 1) * (2 * n + 2) + 1))
         self.probe_statistic = np.zeros(b)
-        self.probe_gradient = np.zeros(b)
         self._coefficients_dt = None
         self.kalman = _BatchKalman(configs, p["omega"]) if self.scheme == "scheme1" else None
         self.gradient_estimate = self.kalman.magnitude() if self.kalman else \
@@ -188,7 +187,7 @@ class BatchEsc:
         if not self._filtered:  # Tan et al.: theta_hat' = w delta y sin(w t) (tan.py)
             # k sign y_raw = k y_signed exactly: a sign flip rounds nothing
             increment = self._unwound(hot["k"] * signed[:, None] * sine * dt)
-            self.theta_hat = keep(self.theta_hat + increment, self.theta_hat)
+            self.theta_hat = keep.added(self.theta_hat, increment)
             decayed = self._decay(_column(hot["decay_rate"]), dt)
             self.amplitude = keep(self._unless_clamped(decayed), self.amplitude)
             return
@@ -316,8 +315,9 @@ class BatchEsc:
         tau = t - self.probe_start
         ending = rows & (tau >= self._probe_length)
         for b in np.flatnonzero(ending):
-            self.probe_statistic[b], self.probe_gradient[b] = \
-                self._supervisors[b]._probe_result(self.probe_sums[b].tolist())
+            statistic, _gradient = self._supervisors[b].probe_result(
+                self.probe_sums[b].tolist())
+            self.probe_statistic[b] = statistic
         found = ending & (self.probe_statistic > p["probe_threshold"])
         quiet = ending & ~found
         self.phase = np.where(quiet, SETTLED, self.phase)

@@ -119,7 +119,7 @@ class Supervisor:
     def _probe_step(self, state, t: float, y_signed: float) -> float | None:
         tau = t - state.probe_start
         if tau >= self.probe_length:
-            state.probe_statistic, state.probe_gradient = self._probe_result(state.probe_sums)
+            state.probe_statistic, state.probe_gradient = self.probe_result(state.probe_sums)
             if state.probe_statistic > self.probe_threshold:
                 state.last_trigger = "probe"
                 return None
@@ -138,7 +138,7 @@ class Supervisor:
         offset = self.probe_amplitude * sines
         return float(offset[0]) if self._axes == 1 else offset
 
-    def _probe_result(self, sums: list[float]) -> tuple[float, float]:
+    def probe_result(self, sums: list[float]) -> tuple[float, float]:
         """(Wald statistic of the sine and cosine terms in standard errors, |J'| estimate:
         the norm over the axes)."""
         m = self._regressors

@@ -78,23 +78,27 @@ class Run:
         """A wall-clock run with its times counted from the first y (t = 0 there), and the
         controller's phase at start dated from the first sample it took; a sim-time run as
         it is (its times are already the plant's)."""
-        if not self.wall_clock or self.origin_ns:
+        origin = self.first_sample_ns(y_topic)
+        if origin is None or self.origin_ns:
             return self
-        # the first y recorded, or the first the controller took if it came before (the
-        # recorder may have matched the plant later than the controller did)
-        y, taken = self.series.get(y_topic), self.series.get(topics.SAMPLE)
-        firsts = [int(y.t_ns[0])] if y is not None and len(y.t_ns) else []
-        if taken is not None and len(taken.t_ns):
-            firsts.append(round(float(taken.values[0, 0]) * 1e9))
-        if not firsts:
-            return self
-        origin = min(firsts)
         first_taken = self._first_taken_ns()
         series = {topic: replace(s, t_ns=s.t_ns - origin) for topic, s in self.series.items()}
         events = {topic: [((max(t_ns, first_taken) if topic == topics.PHASE else t_ns) - origin,
                            text) for t_ns, text in entries]
                   for topic, entries in self.events.items()}
         return replace(self, series=series, events=events, origin_ns=origin)
+
+    def first_sample_ns(self, y_topic: str = topics.Y) -> int | None:
+        """The epoch time of a wall-clock run's first y: the first recorded, or the first the
+        controller took if that came before (the recorder may have matched the plant later
+        than the controller did). None for a sim-time run or one without samples."""
+        if not self.wall_clock:
+            return None
+        y, taken = self.series.get(y_topic), self.series.get(topics.SAMPLE)
+        firsts = [int(y.t_ns[0])] if y is not None and len(y.t_ns) else []
+        if taken is not None and len(taken.t_ns):
+            firsts.append(round(float(taken.values[0, 0]) * 1e9))
+        return min(firsts) if firsts else None
 
     def _first_taken_ns(self) -> int:
         """Log time of the controller's first output (its answer to the first sample)."""

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from esc_ros.files import write_atomically
-from esc_ros.sweep.outcome import METRICS
+from esc_ros.sweep.outcome import BANDS, METRICS
 from esc_ros.sweep.runner import read_rows
 from esc_ros.sweep.spec import Spec
 
@@ -23,9 +23,12 @@ SUMMARIZED = ("error_final", "t_5", "t_1", "t_0.1", "swing_theta", "swing_y", "l
 FIGURE_METRIC = "t_1"
 
 
-def _number(text: str) -> float:
-    """A CSV cell as a number (NaN when empty: never)."""
-    return float(text) if text not in ("", None) else math.nan
+def _numbers(rows: list[dict], metric: str) -> np.ndarray:
+    """A metric over rows. An empty cell is NaN, except for a time to a band: a time that
+    never came is later than any (inf), so the median and 95th percentile of "never" show as
+    inf, not as a good value."""
+    numbers = np.array([float(r[metric]) if r[metric] != "" else math.nan for r in rows])
+    return np.where(np.isnan(numbers), math.inf, numbers) if metric in BANDS else numbers
 
 
 def points(spec: Spec, output: Path) -> list[tuple[dict, list[dict]]]:
@@ -37,7 +40,8 @@ def points(spec: Spec, output: Path) -> list[tuple[dict, list[dict]]]:
     return list(grouped.values())
 
 
-def write_summary(spec: Spec, output: Path) -> Path:
+def write_summary(spec: Spec, output: Path, grouped: list[tuple[dict, list[dict]]]) -> Path:
+    """``grouped``: ``points(spec, output)``."""
     path = output.with_name(output.stem + ".summary.csv")
     header = [*spec.swept, "runs", "diverged", "parked", "settled",
               *(f"{m}_{s}" for m in SUMMARIZED for s in ("median", "p95"))]
@@ -45,17 +49,13 @@ def write_summary(spec: Spec, output: Path) -> Path:
     def write(stream) -> None:
         writer = csv.writer(stream)
         writer.writerow(header)
-        for values, rows in points(spec, output):
+        for values, rows in grouped:
             cells = [*values.values(), len(rows),
                      sum(r["diverged"] == "true" for r in rows),
                      sum(r["parked"] == "true" for r in rows),
                      sum(r["first_settled"] != "" for r in rows)]
             for metric in SUMMARIZED:
-                numbers = np.array([_number(r[metric]) for r in rows])
-                # a time that never came is later than any: the median and 95th percentile
-                # count it as infinitely late, so "never" shows as inf, not as a good value
-                numbers = np.where(np.isnan(numbers), math.inf, numbers) \
-                    if metric in ("t_5", "t_1", "t_0.1") else numbers
+                numbers = _numbers(rows, metric)
                 cells += [repr(float(np.median(numbers))),
                           repr(float(np.percentile(numbers, 95, method="inverted_cdf")))]
             writer.writerow(cells)
@@ -64,22 +64,21 @@ def write_summary(spec: Spec, output: Path) -> Path:
     return path
 
 
-def draw(spec: Spec, output: Path) -> Path:
+def draw(spec: Spec, output: Path, grouped: list[tuple[dict, list[dict]]]) -> Path:
+    """``grouped``: ``points(spec, output)``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     path = output.with_suffix(".png")
-    grouped = points(spec, output)
     two = len(spec.grid) == 2 and not spec.random_ranges
     fig, ax = plt.subplots(figsize=(8, 6) if two else (max(6, 0.5 * len(grouped) + 3), 5))
     if two:
         (x_name, xs), (y_name, ys) = spec.grid.items()
         median = np.full((len(ys), len(xs)), math.nan)
         for values, rows in grouped:
-            times = np.array([_number(r[FIGURE_METRIC]) for r in rows])
-            times = np.where(np.isnan(times), math.inf, times)
+            times = _numbers(rows, FIGURE_METRIC)
             i = [str(v) for v in ys].index(values[y_name])
             j = [str(v) for v in xs].index(values[x_name])
             median[i, j] = np.median(times)
@@ -99,9 +98,9 @@ def draw(spec: Spec, output: Path) -> Path:
     else:
         data, labels, never = [], [], []
         for values, rows in grouped:
-            times = np.array([_number(r[FIGURE_METRIC]) for r in rows])
+            times = _numbers(rows, FIGURE_METRIC)
             data.append(times[np.isfinite(times)])
-            never.append(int(np.isnan(times).sum()))
+            never.append(int(np.isinf(times).sum()))
             labels.append("\n".join(f"{n.split('.', 1)[1]}={float(v):.3g}"
                                     for n, v in values.items()) or "all")
         ax.boxplot(data, tick_labels=labels)
