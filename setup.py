@@ -34,6 +34,7 @@ setup(
             "managed_controller = esc_ros.nodes.managed_controller:main",
             "recorder = esc_ros.nodes.recorder:main",
             "pair = esc_ros.nodes.pair:main",
+            "tune = esc_ros.nodes.tune:main",
         ],
     },
 )

@@ -289,6 +289,28 @@ def salvage(args: argparse.Namespace) -> int:
     return 0
 
 
+def tune_from(args: argparse.Namespace) -> int:
+    """``esc_ros tune --from RECORDING``: identification, design and verification offline."""
+    from esc_ros.tuning import report
+    from esc_ros.tuning.identify import NoOptimum
+    from esc_ros.tuning.pipeline import Samples, tune
+
+    output = Path(args.output)
+    if output.exists() and not args.overwrite:
+        raise FileExistsError(f"{output} exists (--overwrite replaces it)")
+    samples = Samples.from_recording(args.source, args.theta_min, args.theta_max, args.goal,
+                                     args.y_topic, args.theta_topic)
+    try:
+        result = tune(samples, args.scheme, lambda line: print(line, file=sys.stderr))
+    except NoOptimum as error:
+        print(f"esc_ros tune: no params file written: {error}", file=sys.stderr)
+        return 3
+    paths = report.write(result, output, args.overwrite, args.use_sim_time)
+    print(f"tuned: theta_hat0 = {result.params['theta_hat0']:.6g}; wrote "
+          f"{', '.join(str(path) for path in paths)}")
+    return 0
+
+
 def demo(args: argparse.Namespace) -> int:
     from esc_ros.launcher.demo import run_demo  # no rclpy here: the nodes are processes
 
@@ -382,17 +404,34 @@ def build_parser() -> argparse.ArgumentParser:
     fix.add_argument("broken", help="the cut .mcap file")
     fix.add_argument("-o", "--output", required=True, help="the recovered, indexed file")
     fix.set_defaults(handler=salvage)
-    for node in NODES:
+    for node in NODES[:-1]:  # tune: its parser above (the node, or --from)
         what = "the plant and controller nodes in one process" if node == "pair" else \
             f"the {node} node"
         commands.add_parser(node, help=f"run {what} (ROS arguments after --ros-args)")
+    offline = commands.add_parser("tune", help="the tune node (ROS arguments after --ros-args), "
+                                  "or with --from: tune offline from a recording")
+    offline.add_argument("--from", dest="source", required=True, help="an .mcap recording "
+                         "with theta and y (of esc_ros tune's record, or any)")
+    offline.add_argument("--theta-min", type=float, required=True)
+    offline.add_argument("--theta-max", type=float, required=True)
+    offline.add_argument("--goal", choices=("maximize", "minimize"), default="maximize")
+    offline.add_argument("--scheme", choices=("scheme1", "scheme2", "tan", "classical"),
+                         default="scheme2")
+    offline.add_argument("-o", "--output", required=True, help="the params file to write")
+    offline.add_argument("--overwrite", action="store_true")
+    offline.add_argument("--use-sim-time", action="store_true", help="the controller will run "
+                         "on /clock (a lockstep plant): the params file says so")
+    offline.add_argument("--y-topic", default="/y")
+    offline.add_argument("--theta-topic", default="/theta")
+    offline.set_defaults(handler=tune_from)
     commands.add_parser("two-hosts", help="plant and controller in two network namespaces")
     commands.add_parser("lifecycle", help="get or change a managed node's state (as ros2 "
                         "lifecycle get/set)")
     return parser
 
 
-NODES = ("plant", "controller", "managed_controller", "recorder", "player", "relay", "pair")
+NODES = ("plant", "controller", "managed_controller", "recorder", "player", "relay", "pair",
+         "tune")
 
 
 def run_node_command(node: str, ros_argv: list[str]) -> int:
@@ -404,7 +443,9 @@ def run_node_command(node: str, ros_argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] in NODES:
+    offline_tune = argv[:1] == ["tune"] and any(a == "--from" or a.startswith("--from=")
+                                                 for a in argv)
+    if argv and argv[0] in NODES and not offline_tune:
         return run_node_command(argv[0], argv[1:])
     if argv and argv[0] == "lifecycle":
         from esc_ros.launcher.lifecycle import main as lifecycle

@@ -93,6 +93,9 @@ class BatchPlant:
             self._z = np.array([np.broadcast_to(np.array(config.x0, dtype=float),
                                                 (self.inputs,)) for config in configs])
             self._tau = self._per_plant([config.lag_tau for config in configs])
+        self._dead_time = np.array([config.dead_time for config in configs])
+        self._delayed = bool((self._dead_time > 0).any())
+        self._rest = self._z.copy() if self.model != "example" else None
         self._dt = None
         self.t = 0.0
 
@@ -171,9 +174,38 @@ class BatchPlant:
             x1, x2 = self._x1, self._x2
             self._x1 = p11 * x1 + p12 * x2 + g1 * theta
             self._x2 = p21 * x1 + p22 * x2 + g2 * theta
+        elif self._delayed:
+            self._delayed_step(theta, dt)
         else:
             with np.errstate(divide="ignore"):  # tau = 0: no lag, z = theta
                 factor = np.exp(-dt / self._tau)
             self._z = np.where(self._tau == 0.0, theta, theta + (self._z - theta) * factor)
         self.t += dt
         return self.output()
+
+    def _delayed_step(self, theta: np.ndarray, dt: float) -> None:
+        """The lag behind dead times D = m dt + r (plants.StaticMapPlant): over a step the
+        lag's input is the theta sent m + 1 steps ago for r s, then the one sent m steps ago
+        (before the first arrives, the rest value x0). Needs one dt for the whole run."""
+        if self._dt is None:
+            self._dt = dt
+            steps = np.floor(self._dead_time / dt)
+            self._steps = steps.astype(np.int64)
+            share = self._per_plant(self._dead_time - steps * dt)
+            with np.errstate(divide="ignore", invalid="ignore"):  # tau = 0: z = the input
+                self._factors = [np.where(self._tau == 0.0, 0.0, np.exp(-span / self._tau))
+                                 for span in (share, dt - share)]
+            self._sent = np.zeros((int(self._steps.max()) + 2, *theta.shape))
+            self._count = 0
+        elif dt != self._dt:
+            raise BatchPlantError(f"parameter 'dead_time': a batch with a dead time steps at "
+                                  f"one dt (it was {self._dt!r} s, now {dt!r} s)")
+        size = len(self._sent)
+        self._sent[self._count % size] = theta
+        plants = np.arange(self.size)
+        for ago, factor in zip((self._steps + 1, self._steps), self._factors, strict=True):
+            index = self._count - ago
+            arrived = index >= 0 if self.inputs == 1 else (index >= 0)[:, None]
+            u = np.where(arrived, self._sent[index % size, plants], self._rest)
+            self._z = u + (self._z - u) * factor
+        self._count += 1

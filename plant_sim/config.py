@@ -50,6 +50,8 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
               live=False),
     Parameter("lag_tau", default=0.0, description="static_map lag time constant in s (0: no "
               "lag)", **_SECONDS),
+    Parameter("dead_time", default=0.0, description="static_map, quadratic, rosenbrock: s "
+              "from a theta sent to its reaching the lag (0: none)", **_SECONDS),
     Parameter("noise_std", default=0.0, description="standard deviation of additive "
               "measurement noise on y", **_SECONDS),
     Parameter("seed", "int", 0, "seed of the measurement noise", live=False),
@@ -95,6 +97,9 @@ class _PlantConfigMethods:
             if isinstance(value, tuple) and len(value) != n:
                 raise ValueError(f"parameter '{name}' has {len(value)} values: the plant has "
                                  f"{n} input(s); give one value or one per input")
+        if self.model == "example" and self.dead_time > 0.0:
+            raise ValueError(f"parameter 'dead_time' = {self.dead_time:g}: the example plant "
+                             "has none (static_map, quadratic and rosenbrock have)")
         if self.model in MULTI_INPUT and len(self.x0) not in (1, n):
             raise ValueError(f"parameter 'x0' has {len(self.x0)} values: {self.model} with "
                              f"{n} inputs needs 1 or {n}")
@@ -133,7 +138,7 @@ class _PlantConfigMethods:
         if self.model in MULTI_INPUT:
             z0 = np.broadcast_to(np.array(self.x0, dtype=float), (self.inputs,)).copy()
         return StaticMapPlant(self.objective(), self.lag_tau, z0, self.noise_std, self.seed,
-                              self.change())
+                              self.change(), self.dead_time)
 
     def to_params(self) -> dict[str, Any]:
         params = asdict(self)
@@ -159,5 +164,6 @@ PlantConfig = make_dataclass(
 PlantConfig.__module__ = __name__
 PlantConfig.__doc__ = """A validated plant configuration. ``model: example`` is the Section 4
 plant with objective ``example`` (1 or 2); ``model: static_map`` is y = J(z) with lag
-``lag_tau`` and J from ``polynomial`` (ascending coefficients) or from ``example``.
+``lag_tau`` (behind a dead time ``dead_time``) and J from ``polynomial`` (ascending
+coefficients) or from ``example``.
 ``duration`` 0 runs until stopped. The fields are PLANT_PARAMETERS'."""

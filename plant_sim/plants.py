@@ -14,6 +14,7 @@ which costs no matrix exponential when dt varies from step to step.
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -167,11 +168,13 @@ class ExamplePlant:
 
 
 class StaticMapPlant:
-    """y = J(z) + noise with a first-order lag z' = (theta - z) / tau (tau = 0: no lag).
+    """y = J(z) + noise with a first-order lag z' = (theta(t - D) - z) / tau (tau = 0: no lag)
+    behind a dead time D (0: none).
 
-    A stand-in for a user's own process: any objective, any lag, seeded measurement noise.
-    With several inputs (a ``QuadraticMap`` or ``CurvedValleyMap``) z0, z and theta are
-    arrays, each input lagged by the same tau.
+    A stand-in for a user's own process: any objective, any lag and dead time, seeded
+    measurement noise. With several inputs (a ``QuadraticMap`` or ``CurvedValleyMap``) z0, z
+    and theta are arrays, each input lagged by the same tau. A theta sent at plant time t
+    reaches the lag at t + D; until the first one does, the lag's input is z0 (at rest).
     """
 
     def __init__(
@@ -182,26 +185,46 @@ class StaticMapPlant:
         noise_std: float = 0.0,
         seed: int = 0,
         change: PlantChange | None = None,
+        dead_time: float = 0.0,
     ) -> None:
-        if not (lag_tau >= 0.0 and np.isfinite(lag_tau)):
-            raise ValueError(f"parameter 'lag_tau' = {lag_tau!r} is out of range: must be "
-                             "finite and >= 0")
+        for name, value in (("lag_tau", lag_tau), ("dead_time", dead_time)):
+            if not (value >= 0.0 and np.isfinite(value)):
+                raise ValueError(f"parameter '{name}' = {value!r} is out of range: must be "
+                                 "finite and >= 0")
         if not np.all(np.isfinite(z0)):
             raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
         self._measure = _Measurement(objective, change, noise_std, seed)
         self._tau = lag_tau
+        self._dead_time = dead_time
         self._z = np.array(z0, dtype=float) if np.ndim(z0) else float(z0)
         self._theta = self._z
+        self._input = self._z  # what reaches the lag now (behind the dead time)
+        self._pending: collections.deque = collections.deque()  # (arrives at, theta)
 
     def output(self) -> PlantOutput:
         return PlantOutput(y=self._measure(self._z), u=self._theta)
 
+    def _lagged(self, z, u, span: float):
+        """z after ``span`` s with the lag's input held at u (exact)."""
+        if self._tau == 0.0:
+            return u
+        return u + (z - u) * float(np.exp(-span / self._tau))
+
     def step(self, theta: float, dt: float) -> PlantOutput:
         _check_step(theta, dt)
-        if self._tau == 0.0:
-            self._z = theta
+        if self._dead_time == 0.0:
+            self._z = self._lagged(self._z, theta, dt)
         else:
-            self._z = theta + (self._z - theta) * float(np.exp(-dt / self._tau))
+            t = self._measure.t
+            end = t + dt
+            self._pending.append((t + self._dead_time, theta))
+            while self._pending and self._pending[0][0] < end:
+                arrives, value = self._pending.popleft()
+                if arrives > t:
+                    self._z = self._lagged(self._z, self._input, arrives - t)
+                    t = arrives
+                self._input = value
+            self._z = self._lagged(self._z, self._input, end - t)
         self._theta = theta
         self._measure.t += dt
         return self.output()

@@ -17,6 +17,7 @@ from esc_ros.core.parameters import (
     CONTROLLER_NODE_PARAMETERS,
     CONTROLLER_PARAMETERS,
     SCHEMES,
+    TUNE_PARAMETERS,
     Parameter,
 )
 from esc_ros.nodes.player import PARAMETERS as PLAYER_PARAMETERS
@@ -31,6 +32,7 @@ SECTIONS = [
     ("recorder", RECORDER_PARAMETERS, True),
     ("player", PLAYER_PARAMETERS, True),
     ("relay", RELAY_PARAMETERS, True),
+    ("tune", TUNE_PARAMETERS, True),
 ]
 
 

@@ -147,6 +147,24 @@ def test_plants_of_several_inputs_are_the_plants_alone(model):
     assert batch.optimum()[2] == pytest.approx(configs[2].optimum(batch.t))
 
 
+def test_plants_with_dead_times_are_the_plants_alone():
+    """Dead times that are whole steps, fractions of one, none; with a lag and without."""
+    configs = [PlantConfig.from_params({"model": "static_map", "polynomial": [1.0, 4.0, -1.0],
+                                        "lag_tau": tau, "dead_time": dead, "x0": [0.3],
+                                        "noise_std": 0.01, "seed": b})
+               for b, (tau, dead) in enumerate([(0.5, 0.0), (0.5, 0.3), (0.0, 0.25),
+                                                 (2.0, 1.05), (0.0, 0.0)])]
+    alone = [config.build() for config in configs]
+    batch = BatchPlant(configs)
+    ys, expected = [batch.output()], [[plant.output().y for plant in alone]]
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        theta = rng.uniform(-1.0, 3.0, len(configs))
+        ys.append(batch.step(theta, 0.1))
+        expected.append([plant.step(float(theta[b]), 0.1).y for b, plant in enumerate(alone)])
+    assert np.array(ys) == pytest.approx(np.array(expected), abs=1e-12, rel=0)
+
+
 @pytest.mark.parametrize(("build", "message"), [
     (lambda: BatchEsc([EscConfig.from_params(_scheme_params("scheme2")),
                        EscConfig.from_params(_scheme_params("tan"))]),

@@ -239,13 +239,14 @@ def test_the_lifecycle_command_names_what_is_wrong(ros_env, arguments, message):
 
 def test_the_lifecycle_command_names_a_change_state_service_that_is_not_there(ros_env):
     """A node with a get_state service but no change_state (not a lifecycle node, or one
-    whose services are remapped): the command says which service does not answer."""
+    whose services are remapped): the command says which service does not answer. The
+    timeout leaves the command's discovery of get_state time on a loaded machine."""
     half = Participant(ros_env, "half_managed")
     half.node.create_service(GetState, "/half_managed/get_state",
                              lambda _request, response: response)
     command = subprocess.Popen(
         [sys.executable, "-m", "esc_ros.cli", "lifecycle", "/half_managed", "activate",
-         "--timeout", "2"], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+         "--timeout", "6"], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     try:
         half.wait_for(lambda: command.poll() is not None, 60.0)

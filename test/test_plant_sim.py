@@ -260,3 +260,34 @@ def test_only_the_papers_two_examples_have_objectives():
 def test_an_unknown_plant_parameter_is_named_as_the_plants():
     with pytest.raises(ValueError, match=r"^unknown plant parameter\(s\) zzz; known: centre, "):
         PlantConfig.from_params({"zzz": 1})
+
+
+def test_a_dead_time_delays_theta_by_whole_steps_exactly():
+    """D = 3 dt: the plant is the plant without dead time fed theta three steps late (at
+    rest at z0 until the first one arrives)."""
+    objective = PolynomialObjective((1.0, 4.0, -1.0))
+    delayed = StaticMapPlant(objective, lag_tau=0.4, z0=0.5, dead_time=0.3)
+    reference = StaticMapPlant(objective, lag_tau=0.4, z0=0.5)
+    thetas = [0.5 + 0.3 * math.sin(0.2 * k) + (k % 7 == 0) for k in range(200)]
+    for k, theta in enumerate(thetas):
+        y = delayed.step(theta, 0.1).y
+        expected = reference.step(thetas[k - 3] if k >= 3 else 0.5, 0.1).y
+        assert y == pytest.approx(expected, abs=1e-12)
+
+
+def test_without_a_lag_y_is_the_map_of_theta_one_dead_time_ago():
+    objective = PolynomialObjective((0.0, 1.0, 0.5))
+    plant = StaticMapPlant(objective, dead_time=0.25, z0=2.0)
+    thetas = [0.1 * k for k in range(40)]
+    for k, theta in enumerate(thetas):
+        y = plant.step(theta, 0.1).y
+        # at t = (k + 1) dt the lag's input is the theta sent at the last t_j <= t - 0.25
+        j = math.floor(round((k + 1) * 0.1 - 0.25, 9) / 0.1)
+        assert y == pytest.approx(objective(thetas[j] if j >= 0 else 2.0), abs=1e-12)
+
+
+def test_a_dead_time_is_refused_for_the_example_plant_and_when_negative():
+    with pytest.raises(ValueError, match="parameter 'dead_time' = 0.5: the example plant"):
+        PlantConfig.from_params({"model": "example", "dead_time": 0.5})
+    with pytest.raises(ValueError, match="parameter 'dead_time' = -1.0 is out of range"):
+        PlantConfig.from_params({"model": "static_map", "dead_time": -1.0})

@@ -8,8 +8,10 @@ waits for the controller's theta_k, integrates dt with theta_k held and repeats,
 deterministic and as fast as DDS allows. It starts once the graph is there (matched events of
 the ``y`` publisher and the ``theta`` subscription, no polling). While it waits it never hangs
 silently: it resends ``/clock`` (its subscribers take it best effort) after a short pause,
-warns every ``response_timeout`` wall seconds, and when a new controller appears (a restart)
-it resends step k to it. The sequence is the one ``esc_ros simulate`` runs offline.
+warns every ``response_timeout`` wall seconds and sends step k again then (a controller that
+came up while the plant waited may have matched the plant before its own subscription did,
+and missed it), and when a new controller appears (a restart) it resends step k to it. The
+sequence is the one ``esc_ros simulate`` runs offline.
 
 ``RealtimeLoop``: a wall-clock timer every dt integrates with the latest theta received and
 publishes y; no ``/clock``.
@@ -225,7 +227,8 @@ class LockstepLoop:
         self._publish_sample()
 
     def _watch(self) -> None:
-        """While waiting for theta: resend /clock, warn every response_timeout."""
+        """While waiting for theta: resend /clock; every response_timeout warn and resend
+        step k."""
         node = self.node
         now = time.monotonic()
         if not self._awaiting:
@@ -240,8 +243,10 @@ class LockstepLoop:
             node.get_logger().warning(
                 f"no theta for step {node.step} (t = {seconds(node.t_ns):.3f} s) after "
                 f"{waited:.1f} s; {node.theta_sub.get_publisher_count()} controller(s) "
-                "connected; waiting"
+                "connected; sending it again"
             )
+            self.retries += 1
+            node.publish_output(self._output)
 
     def _publish_clock(self) -> None:
         self._clock_pub.publish(clock_message(self.node.t_ns))

@@ -1,0 +1,187 @@
+"""Tune node: runs the identification experiment on the plant, then writes a params file.
+
+It talks to the plant as the controller does (subscribes ``y``, publishes ``theta``, answers
+every y), so it works with the realtime plant on the wall clock and with the lockstep plant
+on /clock (``use_sim_time:=true``). The experiment (tuning/experiment.py) decides each theta;
+when it is over the node identifies the model, designs and verifies the controller
+(tuning/pipeline.py, on a thread) while the plant holds the best theta seen (on the wall
+clock it is answered with it; a lockstep plant's clock waits), then publishes the tuned
+theta_hat0, writes OUTPUT (the controller's section), OUTPUT.md, .json and .png,
+and exits 0; the controller started next begins where the plant is. When the map has no
+optimum to seek (flat, or best on a limit) it says so in one line and exits 3 with no
+params file; bad parameters, a plant that does not answer and a y that is not a number end
+in one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+
+from esc_ros import topics
+from esc_ros.core.parameters import TUNE_PARAMETERS
+from esc_ros.nodes.common import (
+    DATA_QOS,
+    NodeStartupError,
+    declare_settings,
+    log_final,
+    run_node,
+)
+from esc_ros.recording.samples import write_run_metadata
+from esc_ros.recording.schemas import FLOAT64, encode_float64
+from esc_ros.recording.writer import BagWriter
+from esc_ros.tuning import report
+from esc_ros.tuning.experiment import Experiment, ExperimentError, ExperimentSettings
+from esc_ros.tuning.identify import IdentifyError, NoOptimum
+from esc_ros.tuning.pipeline import METADATA_KEY, Samples, tune
+
+NO_OPTIMUM_STATUS = 3
+PROGRESS_INTERVAL_S = 2.0
+
+
+def _settings(values: dict) -> ExperimentSettings:
+    for name in ("theta_min", "theta_max", "output"):
+        if values[name] in (None, ""):
+            raise NodeStartupError(f"parameter '{name}' is required (-p {name}:=...)")
+    try:
+        return ExperimentSettings(values["theta_min"], values["theta_max"],
+                                  values["theta_start"], values["goal"],
+                                  values["max_duration"], values["y_floor"])
+    except ExperimentError as error:
+        raise NodeStartupError(str(error)) from None
+
+
+class TuneNode(Node):
+    NAME = "tune"
+
+    def __init__(self) -> None:
+        super().__init__(self.NAME)
+        values = declare_settings(self, TUNE_PARAMETERS)
+        self.settings = _settings(values)
+        self.scheme, self.output = values["scheme"], Path(values["output"])
+        self.overwrite, self.timeout = values["overwrite"], values["response_timeout"]
+        self.use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        if self.output.exists() and not self.overwrite:
+            raise NodeStartupError(f"parameter 'output': {self.output} exists (set "
+                                   "overwrite:=true to replace it)")
+        self.experiment = Experiment(self.settings)
+        self.done, self.exit_status = False, 0
+        self._theta_pub = self.create_publisher(Float64, "theta", DATA_QOS)
+        self.create_subscription(Float64, "y", self._on_y, DATA_QOS)
+        if self.use_sim_time:  # a y that came before its /clock tick waits for it
+            self.create_subscription(Clock, "/clock", self._on_clock, 10)
+        self._held: float | None = None
+        self._last_ns: int | None = None
+        self._answer: float | None = None  # once the experiment is over
+        self._worker: threading.Thread | None = None
+        self._failure: tuple[int, str] | None = None
+        self._started = self._last_y = time.monotonic()
+        self._last_progress = 0.0
+        self._writer = self._open_record(values["record"])
+        self.create_timer(0.2, self._watch, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"tuning on [{self.settings.theta_min:g}, {self.settings.theta_max:g}] from "
+            f"theta = {self.settings.theta_start:g}, {self.settings.goal}, at most "
+            f"{self.settings.max_duration:g} s of plant time; waiting for y")
+
+    def _open_record(self, path: str):
+        if not path:
+            return None
+        writer = BagWriter(path, overwrite=self.overwrite)
+        for topic in (topics.Y, topics.THETA):
+            writer.add_topic(topic, FLOAT64)
+        return writer
+
+    # samples ----------------------------------------------------------------------------
+    def _on_y(self, message: Float64) -> None:
+        self._last_y = time.monotonic()
+        now_ns = self.get_clock().now().nanoseconds
+        if self._last_ns is not None and now_ns <= self._last_ns:
+            self._held = message.data  # its /clock tick has not come yet
+            return
+        self._take(now_ns, message.data)
+
+    def _on_clock(self, message: Clock) -> None:
+        now_ns = message.clock.sec * 1_000_000_000 + message.clock.nanosec
+        if self._held is not None and (self._last_ns is None or now_ns > self._last_ns):
+            y, self._held = self._held, None
+            self._take(now_ns, y)
+
+    def _take(self, t_ns: int, y: float) -> None:
+        self._last_ns = t_ns
+        if self._worker is not None:
+            if self.use_sim_time:
+                return  # a lockstep plant's clock waits for the tuned theta, not a held one
+            theta = self._answer
+        else:
+            try:
+                theta = self.experiment.step(t_ns / 1e9, y)
+            except ExperimentError as error:
+                self._fail(2, str(error))
+                return
+        self._theta_pub.publish(Float64(data=theta))
+        if self._writer is not None:
+            self._writer.write(topics.Y, t_ns, encode_float64(y))
+            self._writer.write(topics.THETA, t_ns, encode_float64(theta))
+        if self.experiment.done and self._worker is None:
+            self._answer = theta
+            samples = Samples.from_experiment(self.experiment)
+            if self._writer is not None:  # here: the writer is this thread's alone
+                write_run_metadata(self._writer, "tune", **{METADATA_KEY: samples.estimates()})
+            self._worker = threading.Thread(target=self._tune, args=(samples,), daemon=True)
+            self._worker.start()
+
+    # the work after the experiment ------------------------------------------------------
+    def _tune(self, samples: Samples) -> None:
+        try:
+            result = tune(samples, self.scheme, self.get_logger().info)
+            self._answer = float(result.params["theta_hat0"])
+            paths = report.write(result, self.output, self.overwrite, self.use_sim_time)
+        except NoOptimum as error:
+            self._fail(NO_OPTIMUM_STATUS, f"no params file written: {error}")
+            return
+        except (IdentifyError, ValueError, OSError) as error:
+            self._fail(2, str(error))
+            return
+        self._theta_pub.publish(Float64(data=self._answer))
+        log_final(self, f"tuned: theta at {self._answer:.6g}; wrote "
+                  f"{', '.join(str(p) for p in paths)}")
+        self.done = True
+
+    def _fail(self, status: int, text: str) -> None:
+        self._failure = (status, text)
+        self.exit_status = status
+        self.done = True
+
+    def _watch(self) -> None:
+        now = time.monotonic()
+        if self._answer is None and now - self._last_y > self.timeout:
+            waited = "since the last y" if self.experiment.t else "for the first y"
+            self._fail(2, f"topic {self.resolve_topic_name('y')}: no y for "
+                       f"{now - self._last_y:.1f} s {waited} (response_timeout "
+                       f"{self.timeout:g} s): is the plant running, on this "
+                       "ROS_DOMAIN_ID?")
+        elif now - self._last_progress >= PROGRESS_INTERVAL_S and self.experiment.t:
+            self._last_progress = now
+            e = self.experiment
+            state = "identifying and verifying" if e.done else e.phase
+            self.get_logger().info(f"tune: {state}, {e.elapsed:.4g} s of plant time, "
+                                   f"{e.time_left:.4g} s left")
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        if self._failure is not None:
+            log_final(self, self._failure[1], error=True)
+
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(TuneNode, args)

@@ -1,0 +1,409 @@
+"""The identification experiment: which theta to send for each y, and what was learned online.
+
+A pure state machine (``Experiment.step(t, y) -> theta``) that the tune node drives with every
+sample it receives, on the wall clock or on /clock, and that a test drives with a simulated
+plant. It never leaves [theta_min, theta_max] and never moves theta faster than the plant
+follows once its lag is known. The phases, each a list of holds (a target theta, reached by a
+ramp, then held):
+
+1. ``rest``: hold ``theta_start`` for ``REST_SHARE`` of the budget: the level and the noise.
+2. ``step``: one step of ``STEP_SHARE`` of the range toward the wider side, held until the
+   response has levelled off (a first-order-plus-dead-time fit of it, tau and D, stands out
+   of the noise by ``RESPONSE_SIGMAS`` std and has had D + ``LEVELLED_TAUS`` tau), or
+   ``STEP_CAP_SHARE`` of the budget is spent. A response lost in the noise is tried once more
+   with a step twice as large. The fit's tau and D pace the rest.
+3. ``coarse``: a staircase over the range, each level held D + ``SETTLE_TAUS`` tau (shorter
+   when the budget cannot hold at least ``MIN_COARSE`` levels that long), entered by a ramp
+   of one tau: first from where theta is toward the nearer end, then across to the other end.
+4. ``fine``: four levels around the best coarse level, a quarter and half a spacing each side.
+5. ``return``: to the best level seen (the mean of the settled part of each hold), held
+   D + 3 tau; then ``done``.
+
+``y_floor``: when the goal-signed y falls past it, the levels beyond theta in that direction
+are dropped, theta goes back to the best level seen, and the experiment goes on without that
+side; ``floor_at`` keeps where it happened, so the design keeps the controller away from it.
+
+The model is fitted afterwards from every sample (identify.py); what is estimated here is just
+enough to pace the experiment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+REST_SHARE = 0.05
+STEP_SHARE = 0.1
+STEP_CAP_SHARE = 0.25
+LEVELLED_TAUS = 4.0  # a first-order response is within 2 % of its end after 4 tau
+RESPONSE_SIGMAS = 6.0  # a step response smaller than this many noise std is not seen
+SETTLE_TAUS = 5.0
+MIN_COARSE = 5
+MAX_COARSE = 17
+FINE_OFFSETS = (-0.5, -0.25, 0.25, 0.5)  # in coarse spacings around the best coarse level
+COARSE_SHARE = 0.6  # of what is left after the step: the rest is the fine scan and return
+MIN_SAMPLES = 25  # per hold, whatever the lag: a level's mean against the noise
+MAX_BAD_SAMPLES = 20  # NaN or infinite y in a row before the experiment gives up
+
+
+class ExperimentError(ValueError):
+    """The experiment cannot go on (the message says why, naming the parameter or topic)."""
+
+
+@dataclass(frozen=True)
+class ExperimentSettings:
+    """What the user allows (the tune node's parameters of the same names)."""
+
+    theta_min: float
+    theta_max: float
+    theta_start: float | None = None  # None: the middle of the range
+    goal: str = "maximize"
+    max_duration: float = 60.0
+    y_floor: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("theta_min", "theta_max", "max_duration"):
+            if not math.isfinite(getattr(self, name)):
+                raise ExperimentError(f"parameter '{name}' = {getattr(self, name)!r} is out "
+                                      "of range: must be a finite number")
+        if not self.theta_max > self.theta_min:
+            raise ExperimentError(f"parameters 'theta_min' = {self.theta_min:g} and "
+                                  f"'theta_max' = {self.theta_max:g}: the range must have a "
+                                  "width > 0 (theta_max > theta_min)")
+        if self.theta_start is None:
+            object.__setattr__(self, "theta_start", 0.5 * (self.theta_min + self.theta_max))
+        if not self.theta_min <= self.theta_start <= self.theta_max:
+            raise ExperimentError(f"parameter 'theta_start' = {self.theta_start:g} is out of "
+                                  f"range: must be within [theta_min, theta_max] = "
+                                  f"[{self.theta_min:g}, {self.theta_max:g}]")
+        if self.goal not in ("maximize", "minimize"):
+            raise ExperimentError(f"parameter 'goal' = {self.goal!r} is out of range: must "
+                                  "be one of maximize, minimize")
+        if not self.max_duration > 0.0:
+            raise ExperimentError(f"parameter 'max_duration' = {self.max_duration:g} is out "
+                                  "of range: must be > 0 s")
+        if self.y_floor is not None and not math.isfinite(self.y_floor):
+            raise ExperimentError(f"parameter 'y_floor' = {self.y_floor!r} is out of range: "
+                                  "must be a finite number")
+
+    @property
+    def width(self) -> float:
+        return self.theta_max - self.theta_min
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.goal == "maximize" else -1.0
+
+
+@dataclass
+class Hold:
+    """theta ramps from ``start`` to ``target`` over ``ramp`` s, then stays for ``hold`` s."""
+
+    phase: str
+    target: float
+    hold: float
+    ramp: float = 0.0
+    start: float = math.nan
+    began: float = math.nan  # plant time the ramp began
+    samples: list[tuple[float, float]] = field(default_factory=list)  # (t, y) of the hold
+
+    @property
+    def ends(self) -> float:
+        return self.began + self.ramp + self.hold
+
+    def theta(self, t: float) -> float:
+        if self.ramp <= 0.0 or t >= self.began + self.ramp:
+            return self.target
+        share = max(0.0, (t - self.began) / self.ramp)
+        return self.start + share * (self.target - self.start)
+
+
+@dataclass(frozen=True)
+class Level:
+    """A held level: its theta, the mean y of its settled part, and how many samples that is."""
+
+    theta: float
+    y: float
+    count: int
+
+
+STAGES = ("rest", "step", "coarse", "fine", "return")
+
+
+class Experiment:
+    """``step(t, y)`` for each sample; ``done`` when over; ``samples()`` gives every (t,
+    theta, y), theta the value sent in answer to that y (held until the next sample)."""
+
+    def __init__(self, settings: ExperimentSettings) -> None:
+        self.settings = settings
+        self.t: list[float] = []
+        self.theta: list[float] = []
+        self.y: list[float] = []
+        self.levels: list[Level] = []
+        self.tau: float | None = None  # the first lag estimate (step stage)
+        self.dead_time = 0.0
+        self.noise = math.nan  # the rest stage's standard deviation of y about its trend
+        self.floor_at: list[float] = []
+        self.notes: list[str] = []
+        self.done = False
+        self.stage = "rest"
+        self.stage_started: dict[str, float] = {}  # plant time each stage began
+        self._t0: float | None = None
+        self._bad_in_row = 0
+        self._step_tries = 1
+        self._spacing = STEP_SHARE * settings.width
+        self._level_hold = 0.0
+        self._rest_level = math.nan
+        self._next_fit = MIN_SAMPLES
+        self._queue: list[Hold] = []
+        self._hold = Hold("rest", settings.theta_start, REST_SHARE * settings.max_duration)
+        self._theta = settings.theta_start
+
+    # -- what a caller reads -------------------------------------------------------------
+
+    @property
+    def phase(self) -> str:
+        """What theta is doing now: a stage's name, ``back`` (after y_floor) or ``done``."""
+        return "done" if self.done else self._hold.phase
+
+    @property
+    def elapsed(self) -> float:
+        return 0.0 if self._t0 is None or not self.t else self.t[-1] - self._t0
+
+    @property
+    def time_left(self) -> float:
+        return max(0.0, self.settings.max_duration - self.elapsed)
+
+    def best_level(self) -> Level | None:
+        """The held level with the best mean y (goal-signed), levels at one theta pooled."""
+        pooled: dict[float, list[Level]] = {}
+        for level in self.levels:
+            pooled.setdefault(level.theta, []).append(level)
+        means = [Level(theta, sum(lv.y * lv.count for lv in group) /
+                       sum(lv.count for lv in group), sum(lv.count for lv in group))
+                 for theta, group in pooled.items()]
+        return max(means, key=lambda level: self.settings.sign * level.y, default=None)
+
+    def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.array(self.t), np.array(self.theta), np.array(self.y)
+
+    # -- one sample ----------------------------------------------------------------------
+
+    def step(self, t: float, y: float) -> float:
+        """The theta to send in answer to the sample y taken at plant time t (s)."""
+        if self.done:
+            return self._theta
+        if not math.isfinite(y):
+            self._bad_in_row += 1
+            if self._bad_in_row >= MAX_BAD_SAMPLES:
+                raise ExperimentError(f"topic y: {self._bad_in_row} samples in a row are not "
+                                      f"finite numbers (last {y!r}): the plant's output is "
+                                      "unusable, no model can be fitted")
+            return self._theta
+        self._bad_in_row = 0
+        if self.t and t <= self.t[-1]:
+            return self._theta  # a repeated time integrates nothing (as the controller)
+        if self._t0 is None:
+            self._t0 = t
+            self._hold.began = t
+            self.stage_started["rest"] = t
+        hold = self._hold
+        if t >= hold.began + hold.ramp:
+            hold.samples.append((t, y))
+        self.t.append(t)
+        if self._below_floor(y) and hold.phase in ("step", "coarse", "fine"):
+            self._floor(t)
+        elif self.elapsed >= self.settings.max_duration:
+            self._close(hold)
+            self.notes.append(f"max_duration ({self.settings.max_duration:g} s) reached in "
+                              f"the {hold.phase} phase")
+            self.done = True
+        elif t >= hold.ends and len(hold.samples) >= MIN_SAMPLES and self._finished(hold, t):
+            self._next(t)
+        if not self.done:
+            self._theta = min(max(self._hold.theta(t), self.settings.theta_min),
+                              self.settings.theta_max)
+        self.theta.append(self._theta)
+        self.y.append(y)
+        return self._theta
+
+    def _below_floor(self, y: float) -> bool:
+        floor = self.settings.y_floor
+        return floor is not None and self.settings.sign * (y - floor) < 0.0
+
+    def _finished(self, hold: Hold, t: float) -> bool:
+        if hold.phase != "step":
+            return True
+        return self._levelled(hold, t) or t - hold.began >= STEP_CAP_SHARE * \
+            self.settings.max_duration
+
+    def _levelled(self, hold: Hold, t: float) -> bool:
+        """The step response has had D + LEVELLED_TAUS tau of a first-order-plus-dead-time fit
+        (refitted each time the hold has grown by a tenth), and stands out of the noise."""
+        if len(hold.samples) < self._next_fit:
+            return False
+        self._next_fit = int(len(hold.samples) * 1.1) + 1
+        tau, dead_time, change = self._step_fit(hold)
+        return abs(change) >= RESPONSE_SIGMAS * self.noise and \
+            t - hold.began >= dead_time + LEVELLED_TAUS * tau
+
+    def _step_fit(self, hold: Hold) -> tuple[float, float, float]:
+        """(tau, D, change) of y = rest + change (1 - exp(-(t - D) / tau)) for t > D, by least
+        squares over a grid of tau and D (change is linear: solved for each pair)."""
+        times = np.array([s[0] for s in hold.samples]) - hold.began
+        values = np.array([s[1] for s in hold.samples]) - self._rest_level
+        span = max(float(times[-1]), 1e-9)
+        period = float(np.median(np.diff(times))) if len(times) > 1 else span
+        taus = np.geomspace(max(0.5 * period, 1e-9), span, 40)[:, None, None]
+        deads = np.linspace(0.0, 0.5 * span, 21)[None, :, None]
+        after = np.clip(times[None, None, :] - deads, 0.0, None)
+        basis = -np.expm1(-after / taus)
+        along = basis @ values
+        norm = np.maximum((basis * basis).sum(axis=2), 1e-300)
+        best = np.unravel_index(np.argmax(along * along / norm), norm.shape)
+        return (float(taus[best[0], 0, 0]), float(deads[0, best[1], 0]),
+                float(along[best] / norm[best]))
+
+    # -- moving on -----------------------------------------------------------------------
+
+    def _close(self, hold: Hold) -> None:
+        """Keep the settled part of a finished hold as a level."""
+        settle = self.dead_time + 3.0 * (self.tau or 0.0)
+        settled = [y for t, y in hold.samples if t >= hold.began + hold.ramp + settle]
+        if len(settled) < 3:
+            settled = [y for _, y in hold.samples[len(hold.samples) // 2:]]
+        if settled:
+            self.levels.append(Level(hold.target, float(np.mean(settled)), len(settled)))
+
+    def _next(self, t: float) -> None:
+        finished = self._hold
+        self._close(finished)
+        if finished.phase == "rest":
+            self._learn_noise(finished)
+        elif finished.phase == "step" and not self._learn_lag(finished):
+            self._queue = [self._step_hold()]
+        while not self._queue:
+            if self.stage == "return":
+                self.done = True
+                return
+            self.stage = STAGES[STAGES.index(self.stage) + 1]
+            self.stage_started[self.stage] = t
+            self._queue = self._plan(self.stage, t)
+        self._start(self._queue.pop(0), t)
+
+    def _start(self, hold: Hold, t: float, ramp: bool = True) -> None:
+        hold.start, hold.began = self._theta, t
+        if ramp and self.tau is not None and hold.target != self._theta:
+            hold.ramp = self.tau  # the plant follows a ramp of one lag without falling behind
+        self._hold = hold
+
+    def _plan(self, stage: str, t: float) -> list[Hold]:
+        if stage == "step":
+            return [self._step_hold()]
+        if stage == "coarse":
+            return self._coarse_holds(t)
+        if stage == "fine":
+            return self._fine_holds()
+        return [self._return_hold()]
+
+    def _learn_noise(self, hold: Hold) -> None:
+        times = np.array([s for s, _ in hold.samples])
+        values = np.array([y for _, y in hold.samples])
+        centred = times - times.mean()
+        trend = values.mean() + centred * (centred @ (values - values.mean()) /
+                                           max(centred @ centred, 1e-300))
+        self.noise = float(np.std(values - trend, ddof=2)) if len(values) > 2 else 0.0
+        self._rest_level = float(values[len(values) // 2:].mean())
+
+    def _step_hold(self) -> Hold:
+        s = self.settings
+        size = min(STEP_SHARE * s.width * 2 ** (self._step_tries - 1), 0.3 * s.width)
+        up = s.theta_max - s.theta_start >= s.theta_start - s.theta_min
+        return Hold("step", s.theta_start + (size if up else -size), 0.0)
+
+    def _learn_lag(self, hold: Hold) -> bool:
+        """tau and D of the step's fit; False when the response is lost in the noise and a
+        step twice as large is worth a try."""
+        tau, dead_time, change = self._step_fit(hold)
+        if abs(change) < RESPONSE_SIGMAS * self.noise or change == 0.0:
+            if self._step_tries < 2:
+                self._step_tries += 1
+                self._rest_level = float(np.mean([y for _, y in hold.samples[-10:]]))
+                self._next_fit = MIN_SAMPLES
+                return False
+            tau = (hold.samples[-1][0] - hold.began) / LEVELLED_TAUS
+            self.notes.append(f"the step responses ({change:.3g}) are lost in the noise "
+                              f"({self.noise:.3g}): the lag is taken as the step's length "
+                              f"/ {LEVELLED_TAUS:g} = {tau:.3g} s")
+            dead_time = 0.0
+        self.tau, self.dead_time = tau, dead_time
+        return True
+
+    def _return_time(self) -> float:
+        return self.dead_time + 3.0 * (self.tau or 0.0)
+
+    def _coarse_holds(self, t: float) -> list[Hold]:
+        s = self.settings
+        budget = COARSE_SHARE * (s.max_duration - (t - self._t0) - self._return_time())
+        hold = self.dead_time + SETTLE_TAUS * self.tau
+        visits = 1.5  # levels are visited 1.5 times on average: toward one end, then across
+        count = int(min(MAX_COARSE, max(MIN_COARSE, budget / (visits * (hold + self.tau)))))
+        if count * visits * (hold + self.tau) > budget:
+            hold = max(budget / (visits * count) - self.tau, 0.0)
+            settled = self.dead_time + SETTLE_TAUS * self.tau
+            self.notes.append(f"max_duration leaves {hold:.3g} s per map level, less than D + "
+                              f"{SETTLE_TAUS:g} tau = {settled:.3g} s: the map points are "
+                              "taken before the lag has settled (the fit takes the lag into "
+                              "account)")
+        points = [float(p) for p in np.linspace(s.theta_min, s.theta_max, count)]
+        self._spacing = points[1] - points[0]
+        self._level_hold = hold
+        here = self._theta
+        if here - s.theta_min <= s.theta_max - here:
+            order = [p for p in points[::-1] if p < here] + points
+        else:
+            order = [p for p in points if p > here] + points[::-1]
+        return [Hold("coarse", p, hold) for p in order if self._allowed(p)]
+
+    def _fine_holds(self) -> list[Hold]:
+        s = self.settings
+        best = self.best_level()
+        centre = best.theta if best is not None else self._theta
+        targets = sorted({min(max(centre + offset * self._spacing, s.theta_min), s.theta_max)
+                          for offset in FINE_OFFSETS} - {centre})
+        targets = [x for x in targets if self._allowed(x)]
+        if targets and abs(targets[-1] - self._theta) < abs(targets[0] - self._theta):
+            targets.reverse()
+        left = self.time_left - self._return_time()
+        per_level = min(self._level_hold, max(left / max(len(targets), 1) - self.tau, 0.0))
+        return [Hold("fine", x, per_level) for x in targets]
+
+    def _return_hold(self) -> Hold:
+        best = self.best_level()
+        target = best.theta if best is not None else self.settings.theta_start
+        return Hold("return", target, min(self._return_time(), self.time_left))
+
+    def _allowed(self, theta: float) -> bool:
+        """Not at or beyond a point where y fell past y_floor, seen from the best level."""
+        best = self.best_level()
+        centre = best.theta if best is not None else self.settings.theta_start
+        return all((theta - floor) * (floor - centre) < 0.0 for floor in self.floor_at)
+
+    def _floor(self, t: float) -> None:
+        here, hold = self._theta, self._hold
+        self.floor_at.append(here)
+        self.notes.append(f"y fell past y_floor = {self.settings.y_floor:g} at theta = "
+                          f"{here:.6g} (t = {t - self._t0:.3g} s): straight back to the best "
+                          "level, nothing at or beyond that theta is tried")
+        # the interrupted hold is no level: its end is below the floor
+        if hold.phase == "step":
+            self._step_tries = 2  # no larger step: this one went too far already
+            self._learn_lag(hold)
+        self._queue = [h for h in self._queue if self._allowed(h.target)]
+        best = self.best_level()
+        target = best.theta if best is not None else self.settings.theta_start
+        # no ramp: past the floor the plant is where it must not stay
+        self._start(Hold("back", target, self.dead_time + SETTLE_TAUS * (self.tau or 0.0)), t,
+                     ramp=False)

@@ -1,0 +1,229 @@
+"""A Hammerstein model of the plant from an experiment's samples: a lag, then a smooth map.
+
+    z' = (theta(t - D) - z) / tau,   y = J(z) + v,   J a polynomial of degree 2..MAX_DEGREE
+
+fitted to every sample (t_k, theta_k, y_k) at once, theta_k being the value sent in answer to
+y_k and held until the next sample (what the controller and the lockstep plant do). For a given
+(tau, D) the lag's state z_k is exact (zero-order hold, as plant_sim integrates it) and J is
+linear in its coefficients, so the fit is separable: an outer search over (tau, D), from a
+grid around the experiment's first estimates refined by Nelder-Mead on (log tau, D), and an
+inner linear least-squares fit of J (numpy's Polynomial.fit, scaled to the range). The degree
+is chosen by the Bayesian information criterion. The residuals are the noise: their standard
+deviation, and whether they are white (lag-1 autocorrelation within 3/sqrt(N) of zero).
+
+The map is only known where theta went, so the model's range is the visited one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+MAX_DEGREE = 6
+SEARCH_DEGREE = 5
+MIN_SAMPLES = 30
+FLAT_SIGMAS = 3.0  # a map whose values span less than this many noise std is flat
+LIMIT_SHARE = 0.005  # an optimum within this share of the width of an end is on the limit
+GRID_POINTS = 1001
+
+
+class IdentifyError(ValueError):
+    """The samples do not determine a model (the message says what is missing)."""
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """The fitted plant. ``map_coefficients`` are ascending powers of theta (as plant_sim's
+    ``polynomial`` takes them); ``theta_best``/``y_best`` the model's optimum over the range,
+    ``curvature`` |J''| there; ``noise_std`` the residuals' standard deviation."""
+
+    tau: float
+    dead_time: float
+    map_coefficients: tuple[float, ...]
+    degree: int
+    noise_std: float
+    noise_correlation: float
+    noise_white: bool
+    fit_r2: float
+    sample_period: float
+    theta_min: float
+    theta_max: float
+    goal: str
+    theta_best: float
+    y_best: float
+    curvature: float
+    samples: int
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.goal == "maximize" else -1.0
+
+    @property
+    def width(self) -> float:
+        return self.theta_max - self.theta_min
+
+    def map(self, theta):
+        return np.polynomial.Polynomial(self.map_coefficients)(theta)
+
+    def slope(self, theta):
+        return np.polynomial.Polynomial(self.map_coefficients).deriv()(theta)
+
+    def second_derivative(self, theta):
+        return np.polynomial.Polynomial(self.map_coefficients).deriv(2)(theta)
+
+    def as_dict(self) -> dict:
+        values = asdict(self)
+        values["map_coefficients"] = list(self.map_coefficients)
+        return values
+
+
+def lagged(t: np.ndarray, theta: np.ndarray, tau: float, dead_time: float) -> np.ndarray:
+    """z_k at each sample time: z starts at rest at theta_0 and follows theta_j from
+    t_j + D on, through the exact first-order step over every piece of constant input."""
+    times, commands = t.tolist(), theta.tolist()
+    z = u = commands[0]
+    out = [z]
+    j, n = 0, len(times)
+    for k in range(1, n):
+        s, end = times[k - 1], times[k]
+        while j < n and times[j] + dead_time < end:
+            switch = max(times[j] + dead_time, s)
+            if switch > s:
+                z = u + (z - u) * (math.exp(-(switch - s) / tau) if tau > 0.0 else 0.0)
+                s = switch
+            u = commands[j]
+            j += 1
+        z = u + (z - u) * (math.exp(-(end - s) / tau) if tau > 0.0 else 0.0)
+        out.append(z)
+    return np.array(out)
+
+
+def _fit_map(z: np.ndarray, y: np.ndarray, degree: int, domain: tuple[float, float]):
+    polynomial = np.polynomial.Polynomial.fit(z, y, degree, domain=list(domain))
+    residual = y - polynomial(z)
+    return polynomial, float(residual @ residual)
+
+
+def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None,
+             first_dead_time: float = 0.0, floors: tuple[float, ...] = (),
+             best_seen: float | None = None) -> PlantModel:
+    """Fit the model to the samples; ``first_tau``/``first_dead_time`` centre the search
+    (the experiment's estimates). ``floors`` are thetas where y fell past the floor: the
+    model's range ends short of them, on the side of ``best_seen``."""
+    t, theta, y = (np.asarray(a, dtype=float) for a in (t, theta, y))
+    good = np.isfinite(t) & np.isfinite(theta) & np.isfinite(y)
+    t, theta, y = t[good], theta[good], y[good]
+    if len(t) < MIN_SAMPLES:
+        raise IdentifyError(f"{len(t)} usable samples: at least {MIN_SAMPLES} are needed")
+    low, high = float(theta.min()), float(theta.max())
+    if not high > low:
+        raise IdentifyError(f"theta never moved (always {low:g}): the map cannot be fitted")
+    levels = len(np.unique(theta))
+    if levels < 3:
+        raise IdentifyError(f"{levels} levels of theta: at least 3 are needed to fit a map "
+                            "with an optimum")
+    top = min(MAX_DEGREE, levels - 1)
+    period = float(np.median(np.diff(t)))
+    span = float(t[-1] - t[0])
+    domain = (low, high)
+
+    def cost(log_tau: float, dead_time: float) -> float:
+        if not 0.0 <= dead_time <= 0.5 * span:
+            return math.inf
+        z = lagged(t, theta, math.exp(log_tau), dead_time)
+        return _fit_map(z, y, min(SEARCH_DEGREE, top), domain)[1]
+
+    if first_tau and first_tau > 0:  # the experiment's estimates: a decade either side
+        taus = first_tau * np.logspace(-1.0, 1.0, 11)
+        deads = np.concatenate([[0.0], first_dead_time * np.array([0.5, 1.0, 1.5]),
+                                first_tau * np.array([0.25, 0.5, 1.0])])
+    else:  # a recording of anything: every lag the samples can show
+        taus = np.geomspace(max(0.5 * period, 1e-9), max(span / 3.0, period), 25)
+        deads = np.concatenate([[0.0], np.geomspace(period, max(span / 5.0, period), 8)])
+    trials = [(cost(math.log(tau), d), math.log(tau), d) for tau in taus
+              for d in np.unique(deads)]
+    _, log_tau, dead_time = min(trials)
+    scale = np.array([0.3, 0.3 * max(math.exp(log_tau), period)])
+    result = minimize(lambda p: cost(log_tau + p[0] * scale[0], dead_time + p[1] * scale[1])
+                      / max(float(y.var()) * len(y), 1e-300), np.zeros(2),
+                      method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-10})
+    log_tau += float(result.x[0]) * scale[0]
+    dead_time = max(0.0, dead_time + float(result.x[1]) * scale[1])
+    tau = math.exp(log_tau)
+    if tau < 0.05 * period:
+        tau = 0.0  # faster than a sample: no lag the samples can see
+    z = lagged(t, theta, tau, dead_time)
+    n = len(y)
+    fits = []
+    for degree in range(2, top + 1):
+        polynomial, rss = _fit_map(z, y, degree, domain)
+        bic = n * math.log(max(rss / n, 1e-300)) + (degree + 1 + 2) * math.log(n)
+        fits.append((bic, degree, polynomial, rss))
+    _, degree, polynomial, rss = min(fits, key=lambda fit: fit[0])
+    residual = y - polynomial(z)
+    noise = float(math.sqrt(rss / max(n - degree - 3, 1)))
+    centred = residual - residual.mean()
+    correlation = float(centred[1:] @ centred[:-1] / max(centred @ centred, 1e-300))
+    total = float(((y - y.mean()) ** 2).sum())
+    coefficients = tuple(float(c) for c in polynomial.convert().coef)
+    sign = 1.0 if goal == "maximize" else -1.0
+    grid = np.linspace(low, high, GRID_POINTS)
+    allowed = np.ones_like(grid, dtype=bool)
+    values = sign * polynomial(grid)
+    for floor in floors:
+        allowed &= np.sign(grid - floor) == np.sign(best_seen - floor)
+    best = int(np.argmax(np.where(allowed, values, -np.inf)))
+    theta_best = _refined(polynomial, float(grid[best]), grid[1] - grid[0])
+    return PlantModel(
+        tau=tau, dead_time=dead_time, map_coefficients=coefficients, degree=degree,
+        noise_std=noise, noise_correlation=correlation,
+        noise_white=bool(abs(correlation) < 3.0 / math.sqrt(n)),
+        fit_r2=1.0 - rss / total if total > 0 else 0.0, sample_period=period,
+        theta_min=float(grid[allowed].min()), theta_max=float(grid[allowed].max()), goal=goal,
+        theta_best=theta_best, y_best=float(polynomial(theta_best)),
+        curvature=float(abs(polynomial.deriv(2)(theta_best))), samples=n)
+
+
+def _refined(polynomial, theta: float, spacing: float) -> float:
+    """The stationary point of J next to a grid optimum (Newton on J'), if there is one
+    within one grid spacing; else the grid point (an optimum on a limit)."""
+    first, second = polynomial.deriv(), polynomial.deriv(2)
+    x = theta
+    for _ in range(20):
+        curvature = float(second(x))
+        if curvature == 0.0:
+            return theta
+        x -= float(first(x)) / curvature
+    return float(x) if abs(x - theta) <= spacing else theta
+
+
+class NoOptimum(ValueError):
+    """The fitted map has no optimum worth seeking inside the range (flat, or on a limit)."""
+
+
+def check_optimum(model: PlantModel) -> None:
+    """NoOptimum with a one-line statement when ESC has nothing to find in the range."""
+    grid = np.linspace(model.theta_min, model.theta_max, GRID_POINTS)
+    values = model.sign * model.map(grid)
+    spread = float(values.max() - values.min())
+    ends = {"theta_min": model.theta_min, "theta_max": model.theta_max}
+    better = max(ends, key=lambda name: model.sign * model.map(ends[name]))
+    if spread < FLAT_SIGMAS * model.noise_std or spread <= 1e-9 * max(abs(model.y_best), 1.0):
+        raise NoOptimum(
+            f"the map is flat over [{model.theta_min:g}, {model.theta_max:g}]: y varies by "
+            f"{spread:.3g}, within {FLAT_SIGMAS:g} noise std ({model.noise_std:.3g}); nothing "
+            f"to seek. The better end is {better} = {ends[better]:g} (y = "
+            f"{float(model.map(ends[better])):.6g})")
+    edge = LIMIT_SHARE * model.width
+    for name, value, outward in (("theta_min", model.theta_min, -1.0),
+                                 ("theta_max", model.theta_max, 1.0)):
+        if abs(model.theta_best - value) <= edge and \
+                model.sign * outward * float(model.slope(value)) > 0.0:
+            raise NoOptimum(
+                f"the best point is on the limit {name} = {value:g} (y = {model.y_best:.6g} "
+                f"and still {'rising' if model.sign > 0 else 'falling'} past it): widen the "
+                f"range beyond {name} if the plant allows it, or hold theta there; ESC has "
+                "no optimum to find inside [theta_min, theta_max]")

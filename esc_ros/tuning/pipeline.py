@@ -1,0 +1,137 @@
+"""From an experiment's samples to a verified design: identify, check, design, refine.
+
+The same path for a live experiment (the tune node hands over its ``Experiment``) and for a
+recording (``esc_ros tune --from``): both become ``Samples``, and from there everything is a
+pure function of them, so a recording tuned twice gives the same files byte for byte.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from esc_ros import topics
+from esc_ros.tuning.design import Design, design
+from esc_ros.tuning.experiment import Experiment, ExperimentSettings
+from esc_ros.tuning.identify import PlantModel, check_optimum, identify, lagged
+from esc_ros.tuning.predict import VARIANTS, Prediction, refine, theta_hat_band
+
+METADATA_KEY = "tune"  # the tune node's record in a recording's esc_ros metadata
+
+
+@dataclass(frozen=True)
+class Samples:
+    """Every sample of an experiment: y_k taken at t_k (s, from the first) and theta_k sent in
+    answer; with what the experiment learned while running (when it is known)."""
+
+    t: np.ndarray
+    theta: np.ndarray
+    y: np.ndarray
+    settings: ExperimentSettings
+    first_tau: float | None = None
+    first_dead_time: float = 0.0
+    floors: tuple[float, ...] = ()
+    best_seen: float | None = None
+    levels: tuple[tuple[float, float], ...] = ()  # (theta, mean y) of the held levels
+    notes: tuple[str, ...] = ()
+
+    @classmethod
+    def from_experiment(cls, experiment: Experiment) -> Samples:
+        t, theta, y = experiment.samples()
+        best = experiment.best_level()
+        return cls(t - t[0], theta, y, experiment.settings, experiment.tau,
+                   experiment.dead_time, tuple(experiment.floor_at),
+                   None if best is None else best.theta,
+                   tuple((level.theta, level.y) for level in experiment.levels),
+                   tuple(experiment.notes))
+
+    def estimates(self) -> dict:
+        """What ``from_recording`` reads back from a recording's metadata."""
+        s = self.settings
+        return {"theta_start": s.theta_start, "max_duration": s.max_duration,
+                "y_floor": s.y_floor,
+                "first_tau": self.first_tau, "first_dead_time": self.first_dead_time,
+                "floors": list(self.floors), "best_seen": self.best_seen,
+                "levels": [list(level) for level in self.levels], "notes": list(self.notes)}
+
+    @classmethod
+    def from_recording(cls, path: str | Path, theta_min: float, theta_max: float,
+                       goal: str = "maximize", y_topic: str = topics.Y,
+                       theta_topic: str = topics.THETA) -> Samples:
+        """The samples of a recording: each y with the theta in effect until the next y (the
+        last theta logged before it). A recording of the tune node's also brings back its
+        settings and what its experiment learned."""
+        from esc_ros.recording.reader import read_run
+
+        run = read_run(path)
+        y, theta = run[y_topic], run[theta_topic]
+        if theta.values.ndim > 1 and theta.values.shape[1] != 1:
+            raise ValueError(f"topic {theta_topic}: {theta.values.shape[1]} axes; tune "
+                             "identifies one theta")
+        theta_values = theta.values.reshape(-1)
+        following = np.append(y.t_ns[1:], np.iinfo(np.int64).max)
+        index = np.searchsorted(theta.t_ns, following, side="left") - 1
+        keep = index >= 0
+        if not keep.any():
+            raise ValueError(f"{path}: no {theta_topic} message comes before the last "
+                             f"{y_topic}: there is no experiment to identify")
+        t = (y.t_ns[keep] - y.t_ns[keep][0]) / 1e9
+        commands = theta_values[index[keep]]
+        known = run.metadata.get(METADATA_KEY) or {}
+        settings = ExperimentSettings(
+            theta_min, theta_max, known.get("theta_start", float(commands[0])), goal,
+            known.get("max_duration", max(float(t[-1]), 1e-9)), known.get("y_floor"))
+        return cls(t, commands, y.values.reshape(-1)[keep], settings,
+                   known.get("first_tau"), known.get("first_dead_time", 0.0),
+                   tuple(known.get("floors", ())), known.get("best_seen"),
+                   tuple(tuple(level) for level in known.get("levels", ())),
+                   tuple(known.get("notes", ())))
+
+
+@dataclass
+class TuneResult:
+    samples: Samples
+    model: PlantModel
+    design: Design
+    params: dict
+    prediction: Prediction
+    band: dict[str, np.ndarray]
+    progress_lines: list[str] = field(default_factory=list)
+
+    def model_y(self) -> np.ndarray:
+        """The fitted model's y at every sample (the figure's fit panel)."""
+        z = lagged(self.samples.t, self.samples.theta, self.model.tau, self.model.dead_time)
+        return self.model.map(z)
+
+
+def tune(samples: Samples, scheme: str = "scheme2",
+         progress: Callable[[str], None] = print) -> TuneResult:
+    """Identify, check there is an optimum to seek (NoOptimum otherwise), design, refine."""
+    settings = samples.settings
+    progress(f"identifying from {len(samples.t)} samples over {samples.t[-1]:.4g} s")
+    model = identify(samples.t, samples.theta, samples.y, settings.goal, samples.first_tau,
+                     samples.first_dead_time, samples.floors, samples.best_seen)
+    progress(f"model: lag tau = {model.tau:.4g} s, dead time {model.dead_time:.4g} s, map of "
+             f"degree {model.degree} (R^2 {model.fit_r2:.4f}), noise {model.noise_std:.3g}; "
+             f"theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}")
+    check_optimum(model)
+    designed = design(model, scheme)
+    lines: list[str] = []
+
+    def report(line: str) -> None:
+        lines.append(line)
+        progress(f"verify: {line}")
+
+    params, prediction = refine(designed, model, report)
+    nominal = prediction.percentiles(VARIANTS[0].name, "t_1")[1]
+    shown = min(prediction.move_at, 3.0 * max(nominal if math.isfinite(nominal) else 0.0,
+                                              1.0 / designed.rate))
+    band = theta_hat_band(params, designed, model, shown)
+    if not math.isfinite(prediction.score):
+        designed.notes.append("some predicted runs never stay within 1 % (the noise against "
+                              "the map's curvature): see the percentiles")
+    return TuneResult(samples, model, designed, params, prediction, band, lines)

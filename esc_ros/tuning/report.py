@@ -1,0 +1,197 @@
+"""What a tune writes: the controller's params file, a report (Markdown and JSON), a figure.
+
+Nothing here depends on the wall clock or the machine, so the same samples give the same
+bytes (the figure's too, for one matplotlib version).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from esc_ros.files import write_atomically
+from esc_ros.recording.metadata import dumps
+from esc_ros.tuning.pipeline import TuneResult
+from esc_ros.tuning.predict import VARIANTS
+
+TIMES = (("t_5", "5 %"), ("t_1", "1 %"), ("t_0.1", "0.1 %"))
+
+
+def _yaml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_yaml_value(v) for v in value) + "]"
+    return str(value)
+
+
+def _rules(result: TuneResult) -> list[tuple[str, object, str]]:
+    """(name, value, rule) of every parameter, the rule saying when verification changed
+    the rules' value."""
+    designed = result.design.params()
+    lines = []
+    for rule in result.design.rules:
+        value = result.params[rule.name]
+        text = rule.rule
+        original = designed[rule.name]
+        if isinstance(value, float) and value != original and original:
+            text += (f"; verification chose x{value / original:.3g} of the rule's "
+                     f"{original:.4g}" if value else f"; verification chose 0 over the "
+                     f"rule's {original:.4g}")
+        lines.append((rule.name, value, text))
+    return lines
+
+
+def params_text(result: TuneResult, use_sim_time: bool) -> str:
+    model = result.model
+    lines = [f"# esc_ros tune: {result.design.scheme} for a plant identified from "
+             f"{model.samples} samples over {result.samples.t[-1]:.4g} s.",
+             f"# Model: lag tau = {model.tau:.4g} s, dead time {model.dead_time:.4g} s, a map "
+             f"of degree {model.degree}, noise std {model.noise_std:.3g};",
+             f"# theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}. Each value's rule "
+             "follows it; the report (.md) has the predictions.",
+             "/**/controller:", "  ros__parameters:"]
+    if use_sim_time:
+        lines.append("    use_sim_time: true  # the tune ran on /clock: so does the controller")
+    for name, value, rule in _rules(result):
+        lines.append(f"    {name}: {_yaml_value(value)}  # {rule}")
+    return "\n".join(lines) + "\n"
+
+
+def prediction_record(result: TuneResult) -> dict:
+    prediction = result.prediction
+    record = {"runs": sum(len(rows) for rows in prediction.rows.values()),
+              "seeds": len(next(iter(prediction.rows.values()))),
+              "duration": prediction.duration, "moved_at": prediction.move_at,
+              "diverged_or_parked": prediction.failures,
+              "steady_loss_y": prediction.steady_loss(), "variants": {}}
+    for name in ("all", *prediction.rows):
+        record["variants"][name] = {
+            label: dict(zip(("median", "p95"), prediction.percentiles(name, metric),
+                            strict=True)) for metric, label in TIMES}
+    return record
+
+
+def report_record(result: TuneResult) -> dict:
+    s = result.samples.settings
+    return {"experiment": {"theta_min": s.theta_min, "theta_max": s.theta_max,
+                           "theta_start": s.theta_start, "goal": s.goal,
+                           "max_duration": s.max_duration, "y_floor": s.y_floor,
+                           "samples": len(result.samples.t),
+                           "duration": float(result.samples.t[-1]),
+                           "notes": list(result.samples.notes)},
+            "model": result.model.as_dict(),
+            "params": result.params,
+            "rules": {name: rule for name, _, rule in _rules(result)},
+            "loop": {"rate": result.design.rate, "loop_gain": result.design.loop_gain},
+            "prediction": prediction_record(result),
+            "verification": result.progress_lines,
+            "notes": result.design.notes}
+
+
+def _seconds(value: float) -> str:
+    return "never" if not math.isfinite(value) else f"{value:.4g} s"
+
+
+def markdown(result: TuneResult, figure: str) -> str:
+    model, prediction, s = result.model, result.prediction, result.samples.settings
+    record = prediction_record(result)
+    whiteness = "white" if model.noise_white else "not white"
+    lines = [f"# Tuned {result.design.scheme} controller", "",
+             f"Experiment: theta in [{s.theta_min:g}, {s.theta_max:g}], {s.goal}, "
+             f"{len(result.samples.t)} samples over {result.samples.t[-1]:.4g} s "
+             f"(max_duration {s.max_duration:g} s).", "",
+             "## Model", "",
+             "z' = (theta(t - D) - z) / tau, y = J(z) + noise, J a polynomial:", "",
+             "| | |", "|---|---|",
+             f"| lag tau | {model.tau:.4g} s |", f"| dead time D | {model.dead_time:.4g} s |",
+             f"| map | degree {model.degree}, R^2 {model.fit_r2:.5f} |",
+             f"| noise std | {model.noise_std:.4g} ({whiteness}, lag-1 correlation "
+             f"{model.noise_correlation:.3f}) |",
+             f"| sample period | {model.sample_period:.4g} s |",
+             f"| optimum | theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}, "
+             f"abs(J'') = {model.curvature:.4g} |",
+             f"| range | [{model.theta_min:g}, {model.theta_max:g}] |", "",
+             "## Parameters", "",
+             "xi, the filtered demodulated signal that gamma multiplies, is about "
+             "(a / 2) c_loop J'(theta_hat) in units of y: c_loop = "
+             f"{result.design.loop_gain:.3f} here, and the loop converges at "
+             f"r = {result.design.rate:.4g} 1/s near theta*.", "",
+             "| parameter | value | rule |", "|---|---|---|"]
+    lines += [f"| {name} | {_yaml_value(value)} | {rule} |" for name, value, rule in
+              _rules(result)]
+    lines += ["", "## Predicted (the model, its uncertainty, "
+              f"{record['seeds']} noise seeds each)", "",
+              "Time for theta_hat to come within 5 / 1 / 0.1 % of theta* and stay there (after "
+              "a move of the optimum: from the move), median / 95th percentile:", "",
+              "| runs | " + " | ".join(label for _, label in TIMES) + " |",
+              "|---|" + "---|" * len(TIMES)]
+    for name in ("all", *(v.name for v in VARIANTS if v.name in prediction.rows)):
+        cells = [f"{_seconds(t['median'])} / {_seconds(t['p95'])}"
+                 for t in record["variants"][name].values()]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", f"Steady loss of y once settled: {record['steady_loss_y']:.4g} "
+              f"({100 * record['steady_loss_y'] / max(abs(model.y_best), 1e-300):.3g} % of "
+              f"abs(y*)); diverged or parked on a limit: {prediction.failures} of "
+              f"{record['runs']} runs.", ""]
+    notes = list(result.samples.notes) + result.design.notes
+    if notes:
+        lines += ["## Notes", ""] + [f"- {note}" for note in notes] + [""]
+    lines += ["## Verification", ""] + [f"- {line}" for line in result.progress_lines]
+    lines += ["", f"![the map, the fit and the predicted convergence]({figure})", ""]
+    return "\n".join(lines)
+
+
+def draw(result: TuneResult, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    model, samples = result.model, result.samples
+    figure, (map_axes, fit_axes, band_axes) = plt.subplots(3, 1, figsize=(8, 10))
+    grid = np.linspace(model.theta_min, model.theta_max, 400)
+    if samples.levels:
+        levels = np.array(samples.levels)
+        map_axes.plot(levels[:, 0], levels[:, 1], "o", label="held levels (mean y)")
+    map_axes.plot(grid, model.map(grid), label=f"fitted map (degree {model.degree})")
+    map_axes.axvline(model.theta_best, color="grey", linestyle=":", label="theta*")
+    map_axes.set(xlabel="theta", ylabel="y", title="Static map")
+    map_axes.legend()
+    fit_axes.plot(samples.t, samples.y, ",", alpha=0.5, label="y measured")
+    fit_axes.plot(samples.t, result.model_y(), label=f"model: tau {model.tau:.3g} s, "
+                  f"D {model.dead_time:.3g} s")
+    fit_axes.set(xlabel="t (s)", ylabel="y", title="Experiment and the fitted lag")
+    fit_axes.legend()
+    band = result.band
+    band_axes.fill_between(band["t"], band["low"], band["high"], alpha=0.3,
+                           label="theta_hat 5-95 %")
+    band_axes.plot(band["t"], band["median"], label="median")
+    width = 0.01 * abs(model.theta_best)
+    band_axes.axhspan(model.theta_best - width, model.theta_best + width, color="grey",
+                      alpha=0.2, label="1 % of theta*")
+    band_axes.set(xlabel="t (s)", ylabel="theta_hat", title="Predicted convergence (started "
+                  "10 % of the range below)")
+    band_axes.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=90, metadata={"Software": None})
+    plt.close(figure)
+
+
+def write(result: TuneResult, output: Path, overwrite: bool, use_sim_time: bool) -> list[Path]:
+    """The params file at ``output`` and beside it OUTPUT.md, .json and .png."""
+    paths = [output, output.with_suffix(".md"), output.with_suffix(".json"),
+             output.with_suffix(".png")]
+    if not overwrite:
+        for path in paths:
+            if path.exists():
+                raise FileExistsError(f"{path} exists (set overwrite to replace it)")
+    texts = (params_text(result, use_sim_time), markdown(result, paths[3].name),
+             dumps(report_record(result)) + "\n")
+    for path, text in zip(paths, texts, strict=False):
+        write_atomically(path, lambda stream, text=text: stream.write(text))
+    draw(result, paths[3])
+    return paths

@@ -1,0 +1,163 @@
+"""``esc_ros tune`` over ROS topics, as a user runs it: the tune node against the plant (the
+lockstep plant on /clock, the realtime plant at 100 Hz on the wall clock), then the
+controller started with the file it wrote, on the same plant, which moves its optimum; and
+every way the tune refuses (one line, exit 2; a map with nothing to seek: exit 3, no file).
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from ros_probe import Participant
+from std_msgs.msg import Float64
+from tune_plants import PLANTS
+
+from esc_ros import topics
+from esc_ros.launcher.processes import NodeProcess
+from esc_ros.nodes.common import DATA_QOS
+from esc_ros.recording.reader import read_run
+
+
+def _plant_file(tmp_path: Path, name: str, **changes) -> Path:
+    path = tmp_path / f"{name}_plant.yaml"
+    params = {**PLANTS[name].plant, "x0": [PLANTS[name].theta_start], **changes}
+    path.write_text(yaml.safe_dump({"/**/plant": {"ros__parameters": params}}))
+    return path
+
+
+def _tune_args(name: str, output: Path, *extra: str) -> list[str]:
+    plant = PLANTS[name]
+    return ["-p", f"theta_min:={plant.theta_min}", "-p", f"theta_max:={plant.theta_max}",
+            "-p", f"theta_start:={plant.theta_start}", "-p",
+            f"max_duration:={plant.max_duration}", "-p", f"output:={output}", *extra]
+
+
+def _session(tmp_path: Path, env: dict, name: str, plant_changes: dict,
+             sim_time: bool) -> tuple[Path, Path]:
+    """Plant, tune (recorded), then controller and recorder with the tuned file until the
+    plant's duration is over. Returns (the controller run's recording, the tuned file)."""
+    tuned, experiment, run = tmp_path / "tuned.yaml", tmp_path / "exp.mcap", tmp_path / "run.mcap"
+    clock = ["-p", "use_sim_time:=true"] if sim_time else []
+    plant = NodeProcess("plant", ["--params-file", str(_plant_file(tmp_path, name,
+                                                                   **plant_changes))],
+                        env, tmp_path / "plant.log")
+    processes = [plant]
+    try:
+        tune = NodeProcess("tune", _tune_args(name, tuned, "-p", f"record:={experiment}",
+                                              *clock), env, tmp_path / "tune.log")
+        processes.append(tune)
+        assert tune.wait(240) == 0, tune.output()
+        assert "tuned: theta at" in tune.output()
+        recorder = NodeProcess("recorder", ["-p", f"output:={run}", *clock], env,
+                               tmp_path / "rec.log")
+        controller = NodeProcess("controller", ["--params-file", str(tuned)], env,
+                                 tmp_path / "controller.log")
+        processes += [recorder, controller]
+        assert plant.wait(300) == 0, plant.output()
+        assert controller.stop() == 0, controller.output()
+        assert recorder.stop(30) == 0, recorder.output()
+    finally:
+        for process in reversed(processes):
+            process.stop()
+    return run, tuned
+
+
+def _check_run(run_path: Path, name: str) -> None:
+    """Settled within 1 % of theta* before the optimum moved (the theta_hat it held when the
+    drop started a new search), within 1 % of the moved one at the end, theta held still
+    while settled."""
+    plant = PLANTS[name]
+    run = read_run(run_path)
+    theta_hat = run[topics.THETA_HAT]
+    phases = run.events[topics.PHASE]
+    reseek = next(t_ns for (t_ns, phase), (_, before) in zip(phases[1:], phases, strict=False)
+                  if phase == "seeking" and before == "settled")
+    held = theta_hat.values[np.searchsorted(theta_hat.t_ns, reseek) - 1]
+    assert abs(held - plant.theta_star) <= 0.01 * abs(plant.theta_star), held
+    moved = plant.theta_star + plant.shift
+    assert abs(theta_hat.values[-1] - moved) <= 0.01 * abs(moved), theta_hat.values[-1]
+    assert phases[-1][1] == "settled"
+
+
+def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
+    """The valve on /clock: the controller takes over where the tune ended (the plant
+    resends the step it waits on), holds the optimum, finds it again after it moved. The
+    experiment's recording tunes offline to the same bytes twice (--from)."""
+    run, tuned = _session(tmp_path, ros_env, "valve",
+                          {"duration": 520.0, "shift_at": 260.0,
+                           "shift": PLANTS["valve"].shift}, sim_time=True)
+    _check_run(run, "valve")
+    assert "use_sim_time: true" in tuned.read_text()
+    outputs = []
+    for attempt in ("a", "b"):
+        (tmp_path / attempt).mkdir()
+        output = tmp_path / attempt / "tuned.yaml"
+        result = subprocess.run(
+            [sys.executable, "-m", "esc_ros.cli", "tune", "--from", str(tmp_path / "exp.mcap"),
+             "--theta-min", "0.2", "--theta-max", "1.2", "-o", str(output)],
+            capture_output=True, text=True, env=ros_env, timeout=300)
+        assert result.returncode == 0, result.stderr
+        outputs.append([output.with_suffix(suffix).read_bytes()
+                        for suffix in (".yaml", ".md", ".json")])
+    assert outputs[0] == outputs[1]
+
+
+def test_tune_then_control_a_realtime_plant_at_100_hz(ros_env, tmp_path):
+    """The tracker on the wall clock (its steep side above 30 V): tune, then the controller
+    from the written file, the optimum moving 30 -> 25 V half-way."""
+    run, tuned = _session(tmp_path, ros_env, "tracker",
+                          {"duration": 50.0, "shift_at": 32.0,
+                           "shift": PLANTS["tracker"].shift}, sim_time=False)
+    _check_run(run, "tracker")
+    assert "use_sim_time" not in tuned.read_text()
+
+
+@pytest.mark.parametrize(("changes", "extra", "status", "message"), [
+    ({}, ["-p", "theta_max:=0.2"], 2, "the range must have a width > 0"),
+    ({}, ["-p", "theta_start:=5.0"], 2, "parameter 'theta_start' = 5 is out of range"),
+    ({"polynomial": [5.0, 0.0]}, [], 3, "the map is flat over [0.2, 1.2]"),
+    ({"polynomial": [0.0, 100.0]}, [], 3, "the best point is on the limit theta_max = 1.2"),
+])
+def test_the_tune_refuses_in_one_line(ros_env, tmp_path, changes, extra, status, message):
+    output = tmp_path / "tuned.yaml"
+    plant = NodeProcess("plant", ["--params-file", str(_plant_file(
+        tmp_path, "valve", noise_std=1.0, **changes))], env=ros_env,
+        log_path=tmp_path / "plant.log")
+    try:
+        tune = NodeProcess("tune", [*_tune_args("valve", output, "-p", "use_sim_time:=true",
+                                                "-p", "max_duration:=40.0"), *extra],
+                           ros_env, tmp_path / "tune.log")
+        assert tune.wait(180) == status, tune.output()
+    finally:
+        plant.stop()
+    assert message in tune.output() and "Traceback" not in tune.output()
+    assert not output.exists()
+
+
+def test_a_plant_that_does_not_answer_and_a_y_that_is_nan(ros_env, tmp_path):
+    silent = NodeProcess("tune", _tune_args("valve", tmp_path / "a.yaml", "-p",
+                                            "response_timeout:=2.0"), ros_env,
+                         tmp_path / "silent.log")
+    assert silent.wait(60) == 2
+    assert "no y for" in silent.output() and "is the plant running" in silent.output()
+    tune = NodeProcess("tune", _tune_args("valve", tmp_path / "b.yaml"), ros_env,
+                       tmp_path / "nan.log")
+    sender = Participant(ros_env, "nan_plant")
+    publisher = sender.node.create_publisher(Float64, "y", DATA_QOS)
+    try:
+        sender.wait_for(lambda: publisher.get_subscription_count() > 0, 60.0)
+        for _ in range(40):
+            publisher.publish(Float64(data=math.nan))
+            sender.spin(0.02)
+        assert tune.wait(60) == 2, tune.output()
+    finally:
+        sender.close()
+        tune.stop()
+    assert "samples in a row are not finite" in tune.output()
+    assert not (tmp_path / "b.yaml").exists()

@@ -1,0 +1,142 @@
+"""Three plants whose scales are nothing like the paper's, nor like each other's, for the tune's
+acceptance tests (test_tuning.py, test_tune_live.py):
+
+* ``heater``: a slow thermal process on the lockstep plant: theta a heater power in % over
+  1-100, y an efficiency figure of about 0.3-8, a 20 s lag behind a 5 s dead time, sampled
+  every 0.5 s, noise 0.5 % of y.
+* ``tracker``: a solar panel's power against its voltage on the realtime plant at 100 Hz:
+  theta 0-45 V, y up to 600 W, a 10 ms lag, noise 0.5 % of y; the map falls steeply past the
+  maximum-power voltage (the cubic term), an asymmetric map with a steep side.
+* ``valve``: a valve opening 0.2-1.2 against a flow of up to 1000 units, a 0.5 s lag, sampled
+  every 50 ms on the lockstep plant, noise 0.1 % of y.
+
+Each has the tune's settings (range, start, budget), the move of its optimum for the re-find
+check, and the best gains found by hand (``HAND``, see there).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _polynomial(peak: float, centre: float, curvature: float, cubic: float = 0.0) -> list:
+    """Ascending coefficients of peak - curvature (x - c)^2 - cubic (x - c)^3."""
+    x = np.polynomial.Polynomial([-centre, 1.0])
+    return [float(c) for c in (peak - curvature * x**2 - cubic * x**3).coef]
+
+
+@dataclass(frozen=True)
+class TunePlant:
+    name: str
+    plant: dict  # the plant node's parameters
+    theta_min: float
+    theta_max: float
+    theta_start: float
+    max_duration: float
+    shift: float  # the optimum's move for the re-find check
+    theta_star: float
+    hand_gains: tuple[float, float, float, float] = ()  # omega, a0, k, decay_rate: HAND
+
+    @property
+    def hand(self) -> dict:
+        """The best gains found by hand (scripts/hand_tuning.py: a grid search on the true
+        plant from three starts, 32 seeds each) as a controller's parameters."""
+        omega, a0, k, decay_rate = self.hand_gains
+        return {"scheme": "scheme2", "omega": omega, "omega_h": omega / 5,
+                "omega_l": omega / 5, "a0": a0, "k": k, "decay_rate": decay_rate,
+                "gamma": 0.0, "settle_amplitude": a0 / 4, "eta0_first_y": True,
+                "theta_min": self.theta_min, "theta_max": self.theta_max}
+
+    @property
+    def y_star(self) -> float:
+        return float(np.polynomial.Polynomial(self.plant["polynomial"])(self.theta_star))
+
+
+PLANTS = {
+    "heater": TunePlant(
+        "heater", {"model": "static_map", "polynomial": _polynomial(8.0, 63.0, 0.002),
+                   "lag_tau": 20.0, "dead_time": 5.0, "dt": 0.5, "noise_std": 0.04,
+                   "seed": 2, "mode": "lockstep"},
+        1.0, 100.0, 30.0, 1500.0, shift=-15.0, theta_star=63.0,
+        hand_gains=(0.052473313442946284, 29.7, 0.17667782304022317, 0.0013118328360736571)),
+    "tracker": TunePlant(
+        "tracker", {"model": "static_map", "polynomial": _polynomial(600.0, 30.0, 0.8, 0.02),
+                    "lag_tau": 0.01, "dt": 0.01, "noise_std": 3.0, "seed": 4,
+                    "mode": "realtime"},
+        0.0, 45.0, 10.0, 20.0, shift=-5.0, theta_star=30.0,
+        hand_gains=(25.0, 9.0, 0.6944444444444445, 0.625)),
+    "valve": TunePlant(
+        "valve", {"model": "static_map", "polynomial": _polynomial(1000.0, 0.8, 2000.0),
+                  "lag_tau": 0.5, "dt": 0.05, "noise_std": 1.0, "seed": 6,
+                  "mode": "lockstep"},
+        0.2, 1.2, 0.5, 120.0, shift=-0.15, theta_star=0.8,
+        hand_gains=(3.0, 0.3, 0.001, 0.0375)),
+}
+
+
+def run_experiment(plant: TunePlant, **settings):
+    """The experiment on the plant in lockstep (each y answered before the plant steps)."""
+    from esc_ros.tuning.experiment import Experiment, ExperimentSettings
+    from plant_sim.config import PlantConfig
+
+    config = PlantConfig.from_params({**plant.plant, "x0": [plant.theta_start]})
+    experiment = Experiment(ExperimentSettings(
+        settings.pop("theta_min", plant.theta_min), settings.pop("theta_max", plant.theta_max),
+        settings.pop("theta_start", plant.theta_start), settings.pop("goal", "maximize"),
+        settings.pop("max_duration", plant.max_duration), settings.pop("y_floor", None)))
+    assert not settings, settings
+    model = config.build()
+    y, k = model.output().y, 0
+    while not experiment.done:
+        theta = experiment.step(k * config.dt, y)
+        y = model.step(theta, config.dt).y
+        k += 1
+    return experiment
+
+
+@dataclass
+class ControllerRun:
+    """A controller run from the tuned file's parameters: the optimum moves at ``moved_at``."""
+
+    t: np.ndarray
+    theta_hat: np.ndarray
+    theta: np.ndarray
+    y: np.ndarray
+    settled: np.ndarray
+    moved_at: float
+
+    def time_to(self, band: float, target: float, start: float = 0.0,
+                end: float = np.inf) -> float:
+        """From when (counted from ``start``) theta_hat stays within band x |target| of target
+        until ``end``; inf if it is not there at the end."""
+        window = (self.t >= start) & (self.t < end)
+        t, theta_hat = self.t[window], self.theta_hat[window]
+        outside = np.nonzero(np.abs(theta_hat - target) > band * abs(target))[0]
+        if not len(outside):
+            return 0.0
+        if outside[-1] == len(t) - 1:
+            return np.inf
+        return float(t[outside[-1] + 1] - start)
+
+
+def run_controller(plant: TunePlant, params: dict, moved_at: float,
+                   shift: float | None = None, seed: int = 11) -> ControllerRun:
+    """The tuned controller (the params file's values) on the plant, which starts at rest
+    where the tune left it and moves its optimum by ``shift`` at ``moved_at``."""
+    from esc_ros.core import EscConfig, make_controller
+    from esc_ros.simulation import run, step_times
+    from plant_sim.config import PlantConfig
+
+    controller_params = {k: v for k, v in params.items() if k != "use_sim_time"}
+    config = PlantConfig.from_params({
+        **plant.plant, "x0": [params["theta_hat0"]], "seed": seed, "shift_at": moved_at,
+        "shift": plant.shift if shift is None else shift})
+    rows = []
+    run(make_controller(EscConfig.from_params(controller_params)), config.build(),
+        step_times(config.dt, 2.0 * moved_at),
+        lambda s: rows.append((s.t_ns / 1e9, s.signals.theta_hat, s.signals.theta,
+                               s.plant.y, s.signals.phase != "seeking")))
+    t, theta_hat, theta, y, settled = np.array(rows).T
+    return ControllerRun(t, theta_hat, theta, y, settled.astype(bool), moved_at)
