@@ -121,7 +121,7 @@ def test_tune_then_control_a_realtime_plant_at_100_hz(ros_env, tmp_path):
 @pytest.mark.parametrize(("changes", "extra", "status", "message"), [
     ({}, ["-p", "theta_max:=0.2"], 2, "the range must have a width > 0"),
     ({}, ["-p", "theta_start:=5.0"], 2, "parameter 'theta_start' = 5 is out of range"),
-    ({"polynomial": [5.0, 0.0]}, [], 3, "the map is flat over [0.2, 1.2]"),
+    ({"polynomial": [5.0, 0.0]}, [], 3, "the map is flat over [0.2, "),
     ({"polynomial": [0.0, 100.0]}, [], 3, "the best point is on the limit theta_max = 1.2"),
 ])
 def test_the_tune_refuses_in_one_line(ros_env, tmp_path, changes, extra, status, message):
@@ -137,6 +137,8 @@ def test_the_tune_refuses_in_one_line(ros_env, tmp_path, changes, extra, status,
     finally:
         plant.stop()
     assert message in tune.output() and "Traceback" not in tune.output()
+    if status == 3 and "flat" in message:
+        assert "The better end is theta_" in tune.output()
     assert not output.exists()
 
 

@@ -62,7 +62,7 @@ def test_the_scheme2_rules_by_hand():
     corner = omega / 5.0
     c_loop = (1.0 / (1.0 + 1j * omega * 0.1) * (1j * omega / (1j * omega + corner))).real
     rate = corner / 2.0
-    band = 0.01 * 3.0
+    band = 0.01 * (3.0 - 0.15 * 10.0)  # 1 % of theta* after a move of 15 % of the range to 0
     a0 = 0.05 * 10.0  # the quadratic map has no steep side; the noise asks for less:
     assert 4.0 * 0.01 * math.sqrt(rate * 0.01 * 4.0) / (c_loop * 4.0 * band) < a0
     assert params["omega"] == pytest.approx(omega)
@@ -89,7 +89,7 @@ def test_the_amplitude_keeps_off_a_steep_side_and_grows_for_noise():
     points = np.linspace(3.0 - 2.0 * a0, 3.0 + 2.0 * a0, 101)
     assert a0 < 0.5 and np.abs(j2(points)).max() <= 3.0 * steep.curvature + 1e-9
     noisy = rules.design(_model(noise_std=0.2)).get("a0")
-    assert 0.5 < noisy <= 0.15 * 10.0
+    assert 0.5 < noisy <= min(0.25 * 10.0, 0.8 * 3.0)  # the range share, the limit
 
 
 @pytest.mark.parametrize("scheme", ["scheme1", "scheme2", "classical", "tan"])

@@ -8,9 +8,10 @@ waits for the controller's theta_k, integrates dt with theta_k held and repeats,
 deterministic and as fast as DDS allows. It starts once the graph is there (matched events of
 the ``y`` publisher and the ``theta`` subscription, no polling). While it waits it never hangs
 silently: it resends ``/clock`` (its subscribers take it best effort) after a short pause,
-warns every ``response_timeout`` wall seconds and sends step k again then (a controller that
-came up while the plant waited may have matched the plant before its own subscription did,
-and missed it), and when a new controller appears (a restart) it resends step k to it. The
+warns every ``response_timeout`` wall seconds, and when a new controller appears (a restart,
+or the controller that takes over from ``esc_ros tune``) it resends step k to it,
+``start_delay`` after it saw it, as at the start: the new controller's own subscription may
+match the plant later than the plant matched it, and would miss a y sent at once. The
 sequence is the one ``esc_ros simulate`` runs offline.
 
 ``RealtimeLoop``: a wall-clock timer every dt integrates with the latest theta received and
@@ -178,6 +179,7 @@ class LockstepLoop:
         self._sent_at = self._warned_at = 0.0
         self._controllers = self._y_readers = 0  # what the step in flight was sent to
         self._start_timer = None
+        self._resend_timer = None
         self._clock_pub = node.create_publisher(Clock, "/clock", DATA_QOS)
         node.create_timer(CLOCK_RESEND_S, self._watch, clock=node.wall)
 
@@ -209,12 +211,20 @@ class LockstepLoop:
         # nobody. The baselines follow departures down, so a restart counts as new.
         if self._awaiting and controllers > self._controllers and y_readers > self._y_readers:
             node.get_logger().info(f"a controller appeared; resending step {node.step}")
-            self.retries += 1
-            self._publish_sample()
             self._controllers, self._y_readers = controllers, y_readers
+            if self._resend_timer is None:
+                self._resend_timer = node.create_timer(node.config.start_delay or 1e-3,
+                                                       self._resend, clock=node.wall)
         else:
             self._controllers = min(self._controllers, controllers)
             self._y_readers = min(self._y_readers, y_readers)
+
+    def _resend(self) -> None:
+        self._resend_timer.cancel()  # one shot, as _start's
+        self._resend_timer = None
+        if self._awaiting:
+            self.retries += 1
+            self._publish_sample()
 
     def _start(self) -> None:
         node = self.node
@@ -227,8 +237,7 @@ class LockstepLoop:
         self._publish_sample()
 
     def _watch(self) -> None:
-        """While waiting for theta: resend /clock; every response_timeout warn and resend
-        step k."""
+        """While waiting for theta: resend /clock, warn every response_timeout."""
         node = self.node
         now = time.monotonic()
         if not self._awaiting:
@@ -243,10 +252,8 @@ class LockstepLoop:
             node.get_logger().warning(
                 f"no theta for step {node.step} (t = {seconds(node.t_ns):.3f} s) after "
                 f"{waited:.1f} s; {node.theta_sub.get_publisher_count()} controller(s) "
-                "connected; sending it again"
+                "connected; waiting"
             )
-            self.retries += 1
-            node.publish_output(self._output)
 
     def _publish_clock(self) -> None:
         self._clock_pub.publish(clock_message(self.node.t_ns))

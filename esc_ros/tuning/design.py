@@ -11,13 +11,14 @@ converges at the rate r = k c(a) a c_loop |J''| / 2 near theta*. The rules, in o
 
 * ``omega``: the largest frequency at which the plant's phase lag is PHASE_BUDGET (time-scale
   separation: the plant looks static to the dither), and at most 2 pi / (SAMPLES_PER_PERIOD
-  Ts) so a period has enough samples.
+  Ts) so a period has enough samples; lower where the noise asks for a slower loop than that
+  (the a0 rule below at its largest a0, solved for the rate).
 * ``omega_h`` = ``omega_l`` = omega / FILTER_RATIO: the high-pass takes out y's level, the
   low-pass the dither's 2 w ripple, both well below w.
 * ``a0``: A0_SHARE of the range, or more if the noise needs it (theta_hat's noise within the
-  1 % band / SNR, see below); no more than MAX_A0_SHARE of the range, half the way to the
-  nearer limit, and keeps the dither's +-2 a0 where |J''| stays within CURVATURE_SPREAD x its
-  value at theta* (away from a steep side).
+  1 % band / SNR, see below); no more than MAX_A0_SHARE of the range, LIMIT_SHARE of the way
+  to the nearer limit, and keeps the dither's +-2 a0 where |J''| stays within
+  CURVATURE_SPREAD x its value at theta* (away from a steep side).
 * ``k``: for the rate r = w_l / RATE_RATIO: slower than the low-pass, so averaging holds.
 * ``decay_rate`` = r / DECAY_RATIO: theta_hat moves r / lambda = DECAY_RATIO time constants
   while the amplitude decays, which leaves exp(-DECAY_RATIO) of the initial error.
@@ -49,7 +50,8 @@ SAMPLES_PER_PERIOD = 16
 FILTER_RATIO = 5.0
 RATE_RATIO = 2.0
 A0_SHARE = 0.05
-MAX_A0_SHARE = 0.15
+MAX_A0_SHARE = 0.25
+LIMIT_SHARE = 0.8  # of the way from theta* to a limit: the dither stays inside
 CURVATURE_SPREAD = 3.0
 SNR = 4.0
 DECAY_RATIO = 8.0
@@ -60,6 +62,7 @@ SETTLE_RATIO = 4.0
 RESEEK_SIGMAS = 10.0
 LEVEL_PERIODS = 4.0
 BAND = 0.01
+MOVE = 0.15  # of the range: the moves of the optimum the design is made for (and verified)
 
 
 @dataclass(frozen=True)
@@ -119,9 +122,12 @@ def loop_gain(omega: float, omega_h: float, tau: float, dead_time: float,
 
 
 def band(model: PlantModel) -> float:
-    """The 1 % band in theta units: of |theta*|, or of a tenth of the range when theta* is
-    near 0 (where 1 % of theta* would ask for more than any noise allows)."""
-    return BAND * max(abs(model.theta_best), 0.1 * model.width)
+    """The 1 % band in theta units the design holds: of |theta*| after a move of MOVE of the
+    range toward 0 (the tightest band the controller must keep once the optimum moves), or
+    of a tenth of the range when that is near 0 (where 1 % of theta* would ask for more than
+    any noise allows)."""
+    moved = min(abs(model.theta_best + side * MOVE * model.width) for side in (-1.0, 1.0))
+    return BAND * max(min(abs(model.theta_best), moved), 0.1 * model.width)
 
 
 def _steep_limit(model: PlantModel, a_max: float) -> float:
@@ -147,22 +153,40 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
     d.set("scheme", scheme, "chosen (tune's scheme parameter)")
     d.set("goal", model.goal, "as the experiment")
     ts = model.sample_period
+    filtered = scheme != "tan"
+    ratio = FILTER_RATIO * RATE_RATIO  # r = w_l / RATE_RATIO = w / ratio (tan: the same)
+    e1 = band(model)
+    curvature = max(model.curvature, 1e-300)
+    to_limit = min(model.theta_best - model.theta_min, model.theta_max - model.theta_best)
+    a_most = _steep_limit(model, min(MAX_A0_SHARE * model.width,
+                                     LIMIT_SHARE * to_limit if to_limit > 0 else math.inf))
     omega = dither_frequency(model.tau, model.dead_time, ts)
     lag_deg = math.degrees(phase_lag(omega, model.tau, model.dead_time))
-    d.set("omega", omega, f"plant phase lag atan(w tau) + w D = {lag_deg:.0f} deg at w "
-          f"(tau = {model.tau:.3g} s, D = {model.dead_time:.3g} s), w <= 2 pi / "
-          f"({SAMPLES_PER_PERIOD} Ts), Ts = {ts:.3g} s")
-    filtered = scheme != "tan"
+    omega_rule = (f"plant phase lag atan(w tau) + w D = {lag_deg:.0f} deg at w (tau = "
+                  f"{model.tau:.3g} s, D = {model.dead_time:.3g} s), w <= 2 pi / "
+                  f"({SAMPLES_PER_PERIOD} Ts), Ts = {ts:.3g} s")
+    c_loop = loop_gain(omega, omega / FILTER_RATIO, model.tau, model.dead_time, filtered)
+    # the a0 rule below solved for the rate, at the largest a0 allowed: a faster loop would
+    # let theta_hat's noise out of the 1 % band / SNR
+    noise_rate = (e1 * a_most * c_loop * curvature / (SNR * model.noise_std)) ** 2 / (
+        ts * SETTLE_RATIO) if model.noise_std > 0 else math.inf
+    if noise_rate < omega / ratio:
+        omega = noise_rate * ratio
+        c_loop = loop_gain(omega, omega / FILTER_RATIO, model.tau, model.dead_time, filtered)
+        omega_rule = (f"{ratio:g} x the rate the noise allows ({noise_rate:.3g} 1/s: theta_hat"
+                      f"'s noise within the 1 % band / {SNR:g} at a0 = {a_most:.3g}), below "
+                      f"the lag's limit ({omega_rule})")
+        d.notes.append(f"the noise ({model.noise_std:.3g}) sets the pace: the loop runs at "
+                       f"{noise_rate:.3g} 1/s, slower than the plant's lag allows, so that "
+                       "theta_hat stays within the 1 % band")
+    d.set("omega", omega, omega_rule)
     corner = omega / FILTER_RATIO
     if filtered:
         d.set("omega_h", corner, f"omega / {FILTER_RATIO:g}: the high-pass removes the level")
         d.set("omega_l", corner, f"omega / {FILTER_RATIO:g}: the low-pass removes the 2 w "
               "ripple")
-    c_loop = loop_gain(omega, corner, model.tau, model.dead_time, filtered)
     d.loop_gain = c_loop
-    e1 = band(model)
-    curvature = max(model.curvature, 1e-300)
-    rate = corner / RATE_RATIO if filtered else omega / (FILTER_RATIO * RATE_RATIO)
+    rate = omega / ratio
     d.rate = rate
     # (y - eta) sin(w t) carries the noise as white noise of density sigma^2 Ts / 2, which
     # theta_hat' = -r theta_hat + k n integrates to a standard deviation k sigma sqrt(Ts /
@@ -172,11 +196,10 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
     a_snr = SNR * model.noise_std * math.sqrt(rate * ts * SETTLE_RATIO) / (
         c_loop * curvature * e1)
     xi_noise = model.noise_std * math.sqrt(0.5 * corner * ts / 2.0)  # the low-passed noise
-    to_limit = min(model.theta_best - model.theta_min, model.theta_max - model.theta_best)
     candidates = {"share": A0_SHARE * model.width, "noise": a_snr}
     wanted = max(candidates, key=candidates.get)
     bounds = {"most": MAX_A0_SHARE * model.width,
-              "limit": 0.5 * to_limit if to_limit > 0 else math.inf}
+              "limit": LIMIT_SHARE * to_limit if to_limit > 0 else math.inf}
     bound = min(bounds, key=bounds.get)
     a0 = min(candidates[wanted], bounds[bound])
     steep = _steep_limit(model, a0)
@@ -187,7 +210,7 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
                           "its value at theta* (the map's steep side)")
     elif a0 < candidates[wanted]:
         why = {"most": f"at most {MAX_A0_SHARE:g} of the range",
-               "limit": "half the way from theta* to the nearer limit"}[bound]
+               "limit": f"{LIMIT_SHARE:g} of the way from theta* to the nearer limit"}[bound]
     if a_snr > a0:
         d.notes.append(f"the noise ({model.noise_std:.3g}) asks for a0 >= {a_snr:.3g} to hold "
                        f"theta_hat within the 1 % band / {SNR:g}, more than {a0:.3g} ({why}): "

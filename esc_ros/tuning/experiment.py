@@ -9,7 +9,8 @@ ramp, then held):
 1. ``rest``: hold ``theta_start`` for ``REST_SHARE`` of the budget: the level and the noise.
 2. ``step``: one step of ``STEP_SHARE`` of the range toward the wider side, held until the
    response has levelled off (a first-order-plus-dead-time fit of it, tau and D, stands out
-   of the noise by ``RESPONSE_SIGMAS`` std and has had D + ``LEVELLED_TAUS`` tau), or
+   of the noise by ``RESPONSE_SIGMAS`` standard errors and has had D + ``LEVELLED_TAUS``
+   tau), or
    ``STEP_CAP_SHARE`` of the budget is spent. A response lost in the noise is tried once more
    with a step twice as large. The fit's tau and D pace the rest.
 3. ``coarse``: a staircase over the range, each level held D + ``SETTLE_TAUS`` tau (shorter
@@ -38,7 +39,7 @@ REST_SHARE = 0.05
 STEP_SHARE = 0.1
 STEP_CAP_SHARE = 0.25
 LEVELLED_TAUS = 4.0  # a first-order response is within 2 % of its end after 4 tau
-RESPONSE_SIGMAS = 6.0  # a step response smaller than this many noise std is not seen
+RESPONSE_SIGMAS = 6.0  # a step's change smaller than this many standard errors is not seen
 SETTLE_TAUS = 5.0
 MIN_COARSE = 5
 MAX_COARSE = 17
@@ -156,6 +157,7 @@ class Experiment:
         self._spacing = STEP_SHARE * settings.width
         self._level_hold = 0.0
         self._rest_level = math.nan
+        self._rest_count = 1
         self._next_fit = MIN_SAMPLES
         self._queue: list[Hold] = []
         self._hold = Hold("rest", settings.theta_start, REST_SHARE * settings.max_duration)
@@ -246,8 +248,14 @@ class Experiment:
             return False
         self._next_fit = int(len(hold.samples) * 1.1) + 1
         tau, dead_time, change = self._step_fit(hold)
-        return abs(change) >= RESPONSE_SIGMAS * self.noise and \
+        return abs(change) >= RESPONSE_SIGMAS * self._change_error(hold) and \
             t - hold.began >= dead_time + LEVELLED_TAUS * tau
+
+    def _change_error(self, hold: Hold) -> float:
+        """The standard error of a step's change: the noise of the rest level's mean and of
+        the mean of the step's second half (the fit's change rests on about those)."""
+        after = max(len(hold.samples) // 2, 1)
+        return self.noise * math.sqrt(1.0 / self._rest_count + 1.0 / after)
 
     def _step_fit(self, hold: Hold) -> tuple[float, float, float]:
         """(tau, D, change) of y = rest + change (1 - exp(-(t - D) / tau)) for t > D, by least
@@ -316,6 +324,7 @@ class Experiment:
                                            max(centred @ centred, 1e-300))
         self.noise = float(np.std(values - trend, ddof=2)) if len(values) > 2 else 0.0
         self._rest_level = float(values[len(values) // 2:].mean())
+        self._rest_count = len(values) - len(values) // 2
 
     def _step_hold(self) -> Hold:
         s = self.settings
@@ -327,10 +336,12 @@ class Experiment:
         """tau and D of the step's fit; False when the response is lost in the noise and a
         step twice as large is worth a try."""
         tau, dead_time, change = self._step_fit(hold)
-        if abs(change) < RESPONSE_SIGMAS * self.noise or change == 0.0:
+        if abs(change) < RESPONSE_SIGMAS * self._change_error(hold) or change == 0.0:
             if self._step_tries < 2:
                 self._step_tries += 1
-                self._rest_level = float(np.mean([y for _, y in hold.samples[-10:]]))
+                last = hold.samples[-max(len(hold.samples) // 2, 1):]
+                self._rest_level = float(np.mean([y for _, y in last]))
+                self._rest_count = len(last)
                 self._next_fit = MIN_SAMPLES
                 return False
             tau = (hold.samples[-1][0] - hold.began) / LEVELLED_TAUS

@@ -9,7 +9,8 @@ linear in its coefficients, so the fit is separable: an outer search over (tau, 
 grid around the experiment's first estimates refined by Nelder-Mead on (log tau, D), and an
 inner linear least-squares fit of J (numpy's Polynomial.fit, scaled to the range). The degree
 is chosen by the Bayesian information criterion. The residuals are the noise: their standard
-deviation, and whether they are white (lag-1 autocorrelation within 3/sqrt(N) of zero).
+deviation (of their differences: white noise, not the model's smooth misfit), and whether
+they are white (lag-1 autocorrelation within 3/sqrt(N) of zero).
 
 The map is only known where theta went, so the model's range is the visited one.
 """
@@ -164,7 +165,10 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
         fits.append((bic, degree, polynomial, rss))
     _, degree, polynomial, rss = min(fits, key=lambda fit: fit[0])
     residual = y - polynomial(z)
-    noise = float(math.sqrt(rss / max(n - degree - 3, 1)))
+    # white measurement noise from the residuals' differences (var of a difference of two
+    # independent draws is 2 sigma^2): a smooth misfit of the model's lag, which the plain
+    # residuals would count as noise, hardly changes from one sample to the next
+    noise = float(np.std(np.diff(residual)) / math.sqrt(2.0))
     centred = residual - residual.mean()
     correlation = float(centred[1:] @ centred[:-1] / max(centred @ centred, 1e-300))
     total = float(((y - y.mean()) ** 2).sum())

@@ -4,7 +4,8 @@ The designed controller runs on the fitted Hammerstein model (plant_sim's static
 fitted polynomial, lag and dead time, and the measured noise) in one batch (core/batch.py,
 the sweep's ``run_chunk``) over ``SEEDS`` noise seeds and the model's uncertainty:
 
-* the start off by START_OFFSET of the range to either side (the model's optimum is wrong);
+* the start off by START_OFFSET of the range to either side (the model's optimum is wrong),
+  and by FAR_OFFSET (a search across much of the range, as after a large move);
 * the lag and dead time x0.5 and x2, the curvature x0.5 and x2 (the map scaled about its
   optimum), each started off to one side;
 * the optimum moved by MOVE of the range, either way, half-way through (the search must
@@ -30,19 +31,19 @@ import numpy as np
 from esc_ros.core import EscConfig
 from esc_ros.simulation import run_batch, step_times
 from esc_ros.sweep.runner import run_chunk
-from esc_ros.tuning.design import Design
+from esc_ros.tuning.design import MOVE, Design
 from esc_ros.tuning.identify import PlantModel
 
 SEEDS = 32
 START_OFFSET = 0.1
-MOVE = 0.15
+FAR_OFFSET = 0.3
 RUN_RATES = 25.0  # half a run: this many 1 / r (convergence time constants)
 STEPS_PER_PERIOD = 32
-NEVER_SHARE = 0.01  # of a design's runs may end outside their band (the noise's tail)
-MARGIN = 0.7  # the plant as identified ends within this share of the 1 % band
+NEVER_SHARE = 0.02  # of a design's runs may end outside their band (the noise's tail)
+MARGIN = 0.8  # the plant as identified ends within this share of the 1 % band
 RATE_FACTORS = (0.5, 2.0, 4.0)
 DECAY_FACTORS = (0.5, 2.0, 4.0)
-A0_FACTORS = (0.5, 1.5)
+A0_FACTORS = (0.5, 1.5, 2.0)
 OMEGA_FACTORS = (0.6, 1.5)
 
 
@@ -64,6 +65,8 @@ class Variant:
 VARIANTS = (
     Variant("nominal, started below", -START_OFFSET),
     Variant("nominal, started above", START_OFFSET),
+    Variant("started far below", -FAR_OFFSET),
+    Variant("started far above", FAR_OFFSET),
     Variant("lag x0.5", -START_OFFSET, lag=0.5),
     Variant("lag x2", START_OFFSET, lag=2.0),
     Variant("curvature x0.5", -START_OFFSET, curvature=0.5),
