@@ -12,7 +12,7 @@ How each is tuned, fairly in the one direction that matters (cernml gets more he
 * cernml: a grid search on the true plant, knowing its curvature at theta*: oscillation
   samples per period x oscillation size (share of the range) x gain (for an averaged step of
   0.1-3 % of the distance per sample) x decay per step (none, or the amplitude falling by e
-  over 20 or 100 dither periods), SEARCH_SEEDS seeds each; the best 95th-percentile time
+  over 5, 20 or 100 dither periods), SEARCH_SEEDS seeds each; the best 95th-percentile time
   among points whose every run got there wins, and is then measured on SEEDS seeds.
 
 Prints figures; asserts nothing.
@@ -49,7 +49,10 @@ CASES = {
     "Example-1, noise 0.05": dict(plant={"model": "example", "example": 1, "dt": 0.1,
                                          "noise_std": 0.05},
                                   range=(0.0, 2.0), start=0.3, star=EXAMPLE1_STAR,
-                                  curvature=4.74, budget=60.0, duration=20000.0),
+                                  curvature=4.74, budget=60.0, duration=12000.0,
+                                  # a constant or quickly decaying dither never holds the
+                                  # band against this noise: the slow decays only
+                                  decay_periods=(100, 20)),
     "concave map, 50 ms lag, 50 Hz": dict(plant={"model": "static_map",
                                                  "polynomial": [1.0, 4.0, -1.0],
                                                  "lag_tau": 0.05, "dt": 0.02,
@@ -115,7 +118,7 @@ def cernml_grid(case: dict) -> list[tuple]:
     points = []
     for samples, share, per_sample, periods in itertools.product(
             (10, 20, 50, 100), (0.01, 0.03, 0.1), (0.001, 0.003, 0.01, 0.03),
-            (math.inf, 100, 20)):
+            case.get("decay_periods", (math.inf, 100, 20, 5))):
         size = share * width
         # Scheinker's ES averages to theta' = -(gain size^2 w / 2) J'(theta): a step of
         # per_sample of the distance to theta* per sample

@@ -20,12 +20,14 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on this m
 import bench_batch  # noqa: E402
 import bench_core  # noqa: E402
 import bench_nodes  # noqa: E402
+import bench_tune  # noqa: E402
 
 
 def main() -> int:
     sections = [("Core (ROS-free)", bench_core.collect),
                 ("Batch and sweeps (ROS-free)", bench_batch.collect),
-                ("Nodes over DDS", bench_nodes.collect)]
+                ("Nodes over DDS", bench_nodes.collect),
+                ("Tuning: esc_ros tune against cernml-extremum-seeking", bench_tune.collect)]
     lines = ["# Benchmark report", "",
              f"`make bench` on {platform.node()} ({os.cpu_count()} cores, Python "
              f"{platform.python_version()}), {datetime.datetime.now():%Y-%m-%d %H:%M}.", ""]

@@ -306,8 +306,11 @@ def tune_from(args: argparse.Namespace) -> int:
         print(f"esc_ros tune: no params file written: {error}", file=sys.stderr)
         return 3
     paths = report.write(result, output, args.overwrite, args.use_sim_time)
-    print(f"tuned: theta_hat0 = {result.params['theta_hat0']:.6g}; wrote "
-          f"{', '.join(str(path) for path in paths)}")
+    if args.json:
+        print(paths[2].read_text(), end="")
+    else:
+        print(f"tuned: theta_hat0 = {result.params['theta_hat0']:.6g}; wrote "
+              f"{', '.join(str(path) for path in paths)}")
     return 0
 
 
@@ -421,6 +424,8 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--overwrite", action="store_true")
     offline.add_argument("--use-sim-time", action="store_true", help="the controller will run "
                          "on /clock (a lockstep plant): the params file says so")
+    offline.add_argument("--json", action="store_true", help="print the report (OUTPUT.json) "
+                         "on stdout instead of the one-line summary")
     offline.add_argument("--y-topic", default="/y")
     offline.add_argument("--theta-topic", default="/theta")
     offline.set_defaults(handler=tune_from)

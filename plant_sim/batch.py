@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from plant_sim.config import PlantConfig
-from plant_sim.plants import example_transition
+from plant_sim.plants import example_transition, second_lag
 
 NOISE_BLOCK = 1024  # noise samples drawn per plant at a time
 
@@ -94,6 +94,10 @@ class BatchPlant:
                                                 (self.inputs,)) for config in configs])
             self._tau = self._per_plant([config.lag_tau for config in configs])
         self._dead_time = np.array([config.dead_time for config in configs])
+        if self.model != "example":
+            self._tau2 = self._per_plant([config.lag_tau2 for config in configs])
+            self._second = bool((self._tau2 > 0).any())
+            self._z2 = self._z.copy()  # the second lag's state, where a plant has one
         self._delayed = bool((self._dead_time > 0).any())
         self._rest = self._z.copy() if self.model != "example" else None
         self._dt = None
@@ -157,8 +161,17 @@ class BatchPlant:
         return sample
 
     def output(self) -> np.ndarray:
-        v = self._x1 + 3.0 * self._x2 if self.model == "example" else self._z
+        if self.model == "example":
+            v = self._x1 + 3.0 * self._x2
+        else:
+            v = np.where(self._tau2 > 0.0, self._z2, self._z) if self._second else self._z
         return self._map(v) + self._noise_sample()
+
+    def _second_lag(self, u: np.ndarray, span) -> None:
+        """The second lags over ``span`` (plants.second_lag), before the first one moves."""
+        if self._second:
+            with np.errstate(all="ignore"):  # tau2 = 0: no second lag, the value unused
+                self._z2 = second_lag(self._z2, self._z, u, span, self._tau, self._tau2)
 
     def step(self, theta: np.ndarray, dt: float) -> np.ndarray:
         """Hold theta, (B, inputs) or for one input (B,) too, for dt, integrate exactly,
@@ -177,6 +190,7 @@ class BatchPlant:
         elif self._delayed:
             self._delayed_step(theta, dt)
         else:
+            self._second_lag(theta, dt)
             with np.errstate(divide="ignore"):  # tau = 0: no lag, z = theta
                 factor = np.exp(-dt / self._tau)
             self._z = np.where(self._tau == 0.0, theta, theta + (self._z - theta) * factor)
@@ -192,9 +206,10 @@ class BatchPlant:
             steps = np.floor(self._dead_time / dt)
             self._steps = steps.astype(np.int64)
             share = self._per_plant(self._dead_time - steps * dt)
+            self._spans = (share, dt - share)
             with np.errstate(divide="ignore", invalid="ignore"):  # tau = 0: z = the input
                 self._factors = [np.where(self._tau == 0.0, 0.0, np.exp(-span / self._tau))
-                                 for span in (share, dt - share)]
+                                 for span in self._spans]
             self._sent = np.zeros((int(self._steps.max()) + 2, *theta.shape))
             self._count = 0
         elif dt != self._dt:
@@ -203,9 +218,11 @@ class BatchPlant:
         size = len(self._sent)
         self._sent[self._count % size] = theta
         plants = np.arange(self.size)
-        for ago, factor in zip((self._steps + 1, self._steps), self._factors, strict=True):
+        for ago, factor, span in zip((self._steps + 1, self._steps), self._factors,
+                                     self._spans, strict=True):
             index = self._count - ago
             arrived = index >= 0 if self.inputs == 1 else (index >= 0)[:, None]
             u = np.where(arrived, self._sent[index % size, plants], self._rest)
+            self._second_lag(u, span)
             self._z = u + (self._z - u) * factor
         self._count += 1

@@ -50,6 +50,9 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
               live=False),
     Parameter("lag_tau", default=0.0, description="static_map lag time constant in s (0: no "
               "lag)", **_SECONDS),
+    Parameter("lag_tau2", default=0.0, description="static_map, quadratic, rosenbrock: time "
+              "constant in s of a second lag after the first (0: none; a lag of order 2)",
+              **_SECONDS),
     Parameter("dead_time", default=0.0, description="static_map, quadratic, rosenbrock: s "
               "from a theta sent to its reaching the lag (0: none)", **_SECONDS),
     Parameter("noise_std", default=0.0, description="standard deviation of additive "
@@ -97,9 +100,10 @@ class _PlantConfigMethods:
             if isinstance(value, tuple) and len(value) != n:
                 raise ValueError(f"parameter '{name}' has {len(value)} values: the plant has "
                                  f"{n} input(s); give one value or one per input")
-        if self.model == "example" and self.dead_time > 0.0:
-            raise ValueError(f"parameter 'dead_time' = {self.dead_time:g}: the example plant "
-                             "has none (static_map, quadratic and rosenbrock have)")
+        for name in ("dead_time", "lag_tau2"):
+            if self.model == "example" and getattr(self, name) > 0.0:
+                raise ValueError(f"parameter '{name}' = {getattr(self, name):g}: the example "
+                                 "plant has none (static_map, quadratic and rosenbrock have)")
         if self.model in MULTI_INPUT and len(self.x0) not in (1, n):
             raise ValueError(f"parameter 'x0' has {len(self.x0)} values: {self.model} with "
                              f"{n} inputs needs 1 or {n}")
@@ -138,7 +142,7 @@ class _PlantConfigMethods:
         if self.model in MULTI_INPUT:
             z0 = np.broadcast_to(np.array(self.x0, dtype=float), (self.inputs,)).copy()
         return StaticMapPlant(self.objective(), self.lag_tau, z0, self.noise_std, self.seed,
-                              self.change(), self.dead_time)
+                              self.change(), self.dead_time, self.lag_tau2)
 
     def to_params(self) -> dict[str, Any]:
         params = asdict(self)

@@ -167,9 +167,32 @@ class ExamplePlant:
         return self.output()
 
 
+def second_lag(z2, z1, u, span, tau1, tau2):
+    """The second of two first-order lags in series after ``span`` s, input u held:
+    z1' = (u - z1) / tau1, z2' = (z1 - z2) / tau2, exact. With e_i = z_i - u,
+
+        e2(h) = e2 e^(-h/tau2) + e1 (e^(-h/tau1) - e^(-h/tau2)) / (tau2 d),  d = 1/tau2 - 1/tau1,
+
+    which tends to e1 (h / tau2) e^(-h/tau2) as tau1 -> tau2 (the expm1 form keeps that
+    limit exact) and to e2 e^(-h/tau2) as tau1 -> 0 (z1 is at u at once). Floats or arrays
+    (one value per plant)."""
+    e1, e2 = z1 - u, z2 - u
+    with np.errstate(all="ignore"):  # tau1 = 0 is 1 / tau1 = inf, and its terms vanish
+        decay2 = np.exp(-span / tau2)
+        rate1 = np.where(tau1 > 0.0, np.divide(1.0, tau1), np.inf)
+        d = 1.0 / tau2 - rate1
+        plain = (np.exp(-span * rate1) - decay2) / (tau2 * d)
+        small = decay2 * np.expm1(span * d) / (tau2 * d)  # no cancellation where hd is small
+        coupling = np.where(d == 0.0, decay2 * span / tau2,
+                            np.where(np.abs(span * d) <= 1.0, small, plain))
+        coupling = np.where(np.isinf(rate1), 0.0, coupling)
+    return u + e2 * decay2 + e1 * coupling
+
+
 class StaticMapPlant:
     """y = J(z) + noise with a first-order lag z' = (theta(t - D) - z) / tau (tau = 0: no lag)
-    behind a dead time D (0: none).
+    behind a dead time D (0: none), and optionally a second lag in series, z2' = (z - z2) /
+    tau2 with y = J(z2) (a stable lag of order 2).
 
     A stand-in for a user's own process: any objective, any lag and dead time, seeded
     measurement noise. With several inputs (a ``QuadraticMap`` or ``CurvedValleyMap``) z0, z
@@ -186,8 +209,10 @@ class StaticMapPlant:
         seed: int = 0,
         change: PlantChange | None = None,
         dead_time: float = 0.0,
+        lag_tau2: float = 0.0,
     ) -> None:
-        for name, value in (("lag_tau", lag_tau), ("dead_time", dead_time)):
+        for name, value in (("lag_tau", lag_tau), ("dead_time", dead_time),
+                            ("lag_tau2", lag_tau2)):
             if not (value >= 0.0 and np.isfinite(value)):
                 raise ValueError(f"parameter '{name}' = {value!r} is out of range: must be "
                                  "finite and >= 0")
@@ -195,14 +220,16 @@ class StaticMapPlant:
             raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
         self._measure = _Measurement(objective, change, noise_std, seed)
         self._tau = lag_tau
+        self._tau2 = lag_tau2
         self._dead_time = dead_time
         self._z = np.array(z0, dtype=float) if np.ndim(z0) else float(z0)
+        self._z2 = self._z  # the second lag's state (y's argument when there is one)
         self._theta = self._z
         self._input = self._z  # what reaches the lag now (behind the dead time)
         self._pending: collections.deque = collections.deque()  # (arrives at, theta)
 
     def output(self) -> PlantOutput:
-        return PlantOutput(y=self._measure(self._z), u=self._theta)
+        return PlantOutput(y=self._measure(self._z2 if self._tau2 else self._z), u=self._theta)
 
     def _lagged(self, z, u, span: float):
         """z after ``span`` s with the lag's input held at u (exact)."""
@@ -210,10 +237,17 @@ class StaticMapPlant:
             return u
         return u + (z - u) * float(np.exp(-span / self._tau))
 
+    def _advance(self, u, span: float) -> None:
+        """Both lags over ``span`` s with the first one's input held at u."""
+        if self._tau2:
+            z2 = second_lag(self._z2, self._z, u, span, self._tau, self._tau2)
+            self._z2 = float(z2) if np.ndim(z2) == 0 else z2
+        self._z = self._lagged(self._z, u, span)
+
     def step(self, theta: float, dt: float) -> PlantOutput:
         _check_step(theta, dt)
         if self._dead_time == 0.0:
-            self._z = self._lagged(self._z, theta, dt)
+            self._advance(theta, dt)
         else:
             t = self._measure.t
             end = t + dt
@@ -221,10 +255,10 @@ class StaticMapPlant:
             while self._pending and self._pending[0][0] < end:
                 arrives, value = self._pending.popleft()
                 if arrives > t:
-                    self._z = self._lagged(self._z, self._input, arrives - t)
+                    self._advance(self._input, arrives - t)
                     t = arrives
                 self._input = value
-            self._z = self._lagged(self._z, self._input, end - t)
+            self._advance(self._input, end - t)
         self._theta = theta
         self._measure.t += dt
         return self.output()

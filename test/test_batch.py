@@ -147,13 +147,15 @@ def test_plants_of_several_inputs_are_the_plants_alone(model):
     assert batch.optimum()[2] == pytest.approx(configs[2].optimum(batch.t))
 
 
-def test_plants_with_dead_times_are_the_plants_alone():
-    """Dead times that are whole steps, fractions of one, none; with a lag and without."""
+def test_plants_with_dead_times_and_second_lags_are_the_plants_alone():
+    """Dead times that are whole steps, fractions of one, none; with a lag and without; a
+    second lag (order 2), equal to the first or not."""
     configs = [PlantConfig.from_params({"model": "static_map", "polynomial": [1.0, 4.0, -1.0],
-                                        "lag_tau": tau, "dead_time": dead, "x0": [0.3],
-                                        "noise_std": 0.01, "seed": b})
-               for b, (tau, dead) in enumerate([(0.5, 0.0), (0.5, 0.3), (0.0, 0.25),
-                                                 (2.0, 1.05), (0.0, 0.0)])]
+                                        "lag_tau": tau, "lag_tau2": tau2, "dead_time": dead,
+                                        "x0": [0.3], "noise_std": 0.01, "seed": b})
+               for b, (tau, tau2, dead) in enumerate([
+                   (0.5, 0.0, 0.0), (0.5, 0.0, 0.3), (0.0, 0.0, 0.25), (2.0, 0.0, 1.05),
+                   (0.0, 0.0, 0.0), (1.0, 0.4, 0.0), (0.5, 0.5, 0.3), (0.0, 0.3, 0.0)])]
     alone = [config.build() for config in configs]
     batch = BatchPlant(configs)
     ys, expected = [batch.output()], [[plant.output().y for plant in alone]]

@@ -291,3 +291,19 @@ def test_a_dead_time_is_refused_for_the_example_plant_and_when_negative():
         PlantConfig.from_params({"model": "example", "dead_time": 0.5})
     with pytest.raises(ValueError, match="parameter 'dead_time' = -1.0 is out of range"):
         PlantConfig.from_params({"model": "static_map", "dead_time": -1.0})
+
+
+@pytest.mark.parametrize(("tau1", "tau2"), [(1.0, 0.3), (0.4, 0.4), (0.3, 1.0)])
+def test_two_lags_in_series_step_as_their_closed_form(tau1, tau2):
+    """A unit step from rest: z2(t) = 1 - (tau1 e^(-t/tau1) - tau2 e^(-t/tau2)) / (tau1 -
+    tau2), and 1 - (1 + t/tau) e^(-t/tau) for equal ones; y = J(z2) with J the identity."""
+    plant = StaticMapPlant(PolynomialObjective((0.0, 1.0)), lag_tau=tau1, lag_tau2=tau2)
+    for k in range(1, 60):
+        t = 0.05 * k
+        y = plant.step(1.0, 0.05).y
+        if tau1 == tau2:
+            expected = 1.0 - (1.0 + t / tau1) * math.exp(-t / tau1)
+        else:
+            expected = 1.0 - (tau1 * math.exp(-t / tau1) - tau2 * math.exp(-t / tau2)) / (
+                tau1 - tau2)
+        assert y == pytest.approx(expected, abs=1e-12)

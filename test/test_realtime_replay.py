@@ -3,7 +3,7 @@
 The realtime plant at 50 Hz stands in for a user's plant: the controller steps on its own
 clock at each y's arrival, which no recorder can know, so only the controller's record
 (``~/sample``, ``~/event``, ``~/config``) makes the replay exact. Each run settles, sees the
-optimum move (2.0 -> 2.8 at 15 s) and seeks again.
+optimum move (2.0 -> 2.8 at 11 s) and seeks again.
 """
 
 from __future__ import annotations
@@ -24,12 +24,13 @@ from esc_ros.recording.reader import read_run
 from esc_ros.topics import CONFIG, EVENT, SAMPLE
 
 PARAMS = Path(__file__).parent / "data" / "realtime_reseek.yaml"
-OPTIMA = "0:2.0,15:2.8"
+OPTIMA = "0:2.0,11:2.8"
+DURATION, MOVED_AT = 22.0, 11.0  # realtime_reseek.yaml's plant
 
 
 def _record_realtime(tmp_path: Path, env: dict, relay: bool = False,
                      controller_args: tuple[str, ...] = (), during=None) -> Path:
-    """Recorder, controller (and a lossy relay), then the plant until its 30 s are over;
+    """Recorder, controller (and a lossy relay), then the plant until its 22 s are over;
     ``during(controller, logs)`` may act on the run while it goes on and return the
     controller process that runs at the end."""
     out = tmp_path / "realtime.mcap"
@@ -86,14 +87,14 @@ def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(t
     run = read_run(out)
     report = build_report(run, VerifyOptions(theta_star_at=parse_theta_star_at(OPTIMA)))
     assert report["start"] == pytest.approx(run["/y"].t_ns[0] / 1e9)
-    # times from the first y: the run's 30 s, not epoch seconds
-    assert 29.0 < report["final"]["t"] < 31.0
+    # times from the first y: the run's 22 s, not epoch seconds
+    assert DURATION - 1.0 < report["final"]["t"] < DURATION + 1.0
     changes = report["phases"]["changes"]
     assert changes[0] == {"t": pytest.approx(0.0, abs=0.1), "phase": "seeking"}
     assert report["phases"]["reseeks"] == 1
-    # after the move at 15 s of plant time; the plant's first samples were sent before the
+    # after the move at 11 s of plant time; the plant's first samples were sent before the
     # controller and the recorder were connected (the time origin is the first y received)
-    moved_at = 15.0 - (30.0 / 0.02 - run.counts["/y"]) * 0.02
+    moved_at = MOVED_AT - (DURATION / 0.02 - run.counts["/y"]) * 0.02
     assert moved_at < report["phases"]["searches"][0]["t"] < moved_at + 2.0
     assert report["theta_star"] == 2.8
     verify = subprocess.run([sys.executable, "-m", "esc_ros.cli", "verify", str(out),
@@ -131,7 +132,7 @@ def test_a_realtime_run_through_a_lossy_slow_link_replays_exactly(tmp_path, ros_
     out = _record_realtime(tmp_path, ros_env, relay=True)
     run = read_run(out)
     # samples were lost on the way: the controller took fewer than the plant sent
-    assert len(run[SAMPLE].values) < 0.98 * 30.0 / 0.02
+    assert len(run[SAMPLE].values) < 0.98 * DURATION / 0.02
     _replays_exactly(out, ros_env)
 
 

@@ -114,7 +114,7 @@ def test_two_workers_give_the_rows_of_one(tmp_path):
 
 def test_a_killed_sweep_resumes_to_every_row_once_with_the_same_numbers(tmp_path):
     spec = _spec(tmp_path, "grid:\n  controller.gamma: [2.0, 4.0, 8.0, 16.0]\n"
-                           "  controller.k: [1.0, 2.0, 3.0]\nseeds: 4\n", duration=150.0)
+                           "  controller.k: [1.0, 2.0, 3.0]\nseeds: 4\n", duration=75.0)
     whole, cut = tmp_path / "whole.csv", tmp_path / "cut.csv"
     assert _sweep(spec, "-o", whole, "--chunk", "4").returncode == 0
     sweep = subprocess.Popen([sys.executable, "-m", "esc_ros.cli", "sweep", str(spec), "-o",

@@ -6,6 +6,7 @@ every way the tune refuses (one line, exit 2; a map with nothing to seek: exit 3
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from tune_plants import PLANTS
 from esc_ros import topics
 from esc_ros.launcher.processes import NodeProcess
 from esc_ros.nodes.common import DATA_QOS
+from esc_ros.params import node_params
 from esc_ros.recording.reader import read_run
 
 
@@ -100,19 +102,22 @@ def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
         output = tmp_path / attempt / "tuned.yaml"
         result = subprocess.run(
             [sys.executable, "-m", "esc_ros.cli", "tune", "--from", str(tmp_path / "exp.mcap"),
-             "--theta-min", "0.2", "--theta-max", "1.2", "-o", str(output)],
+             "--theta-min", "0.2", "--theta-max", "1.2", "-o", str(output), "--json"],
             capture_output=True, text=True, env=ros_env, timeout=300)
         assert result.returncode == 0, result.stderr
         outputs.append([output.with_suffix(suffix).read_bytes()
                         for suffix in (".yaml", ".md", ".json")])
     assert outputs[0] == outputs[1]
+    report = json.loads(result.stdout)  # --json: the report, as the file has it
+    assert report["params"] == node_params(output, "controller")
+    assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
 
 
 def test_tune_then_control_a_realtime_plant_at_100_hz(ros_env, tmp_path):
     """The tracker on the wall clock (its steep side above 30 V): tune, then the controller
     from the written file, the optimum moving 30 -> 25 V half-way."""
     run, tuned = _session(tmp_path, ros_env, "tracker",
-                          {"duration": 50.0, "shift_at": 32.0,
+                          {"duration": 44.0, "shift_at": 30.0,
                            "shift": PLANTS["tracker"].shift}, sim_time=False)
     _check_run(run, "tracker")
     assert "use_sim_time" not in tuned.read_text()

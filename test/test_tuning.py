@@ -26,7 +26,7 @@ from plant_sim.plants import StaticMapPlant
 
 def _model(**changes) -> PlantModel:
     """J = 10 - 2 (theta - 3)^2 behind a lag: every number the rules need, known."""
-    values = dict(tau=0.1, dead_time=0.0, map_coefficients=(-8.0, 12.0, -2.0), degree=2,
+    values = dict(tau=0.1, tau2=0.0, dead_time=0.0, map_coefficients=(-8.0, 12.0, -2.0), degree=2,
                   noise_std=0.01, noise_correlation=0.0, noise_white=True, fit_r2=1.0,
                   sample_period=0.01, theta_min=0.0, theta_max=10.0, goal="maximize",
                   theta_best=3.0, y_best=10.0, curvature=4.0, samples=1000)
@@ -53,6 +53,19 @@ def test_the_loop_gain_is_the_in_phase_part_of_plant_times_high_pass():
     high_pass = 1j * omega / (1j * omega + omega_h)
     assert rules.loop_gain(omega, omega_h, tau, dead_time) == pytest.approx(
         (plant * high_pass).real, rel=1e-12)
+
+
+def test_the_loop_gain_with_a_second_lag_is_its_transfer_function_too():
+    omega, omega_h, tau, tau2, dead_time = 1.5, 0.3, 0.8, 0.2, 0.05
+    plant = cmath.exp(-1j * omega * dead_time) / ((1.0 + 1j * omega * tau) *
+                                                   (1.0 + 1j * omega * tau2))
+    high_pass = 1j * omega / (1j * omega + omega_h)
+    assert rules.loop_gain(omega, omega_h, tau, dead_time, tau2=tau2) == pytest.approx(
+        (plant * high_pass).real, rel=1e-12)
+    # and the frequency rule puts the whole lag at 45 degrees
+    w = rules.dither_frequency(tau, dead_time, 1e-3, tau2)
+    assert math.atan(w * tau) + math.atan(w * tau2) + w * dead_time == pytest.approx(
+        math.pi / 4, abs=1e-9)
 
 
 def test_the_scheme2_rules_by_hand():
@@ -110,7 +123,7 @@ def test_identification_recovers_lag_dead_time_map_and_noise(tau, dead_time, coe
                                                             noise, star):
     objective = PolynomialObjective(coefficients)
     plant = StaticMapPlant(objective, tau, 1.0, noise, 3, dead_time=dead_time)
-    dt = 0.01 if tau < 0.1 else 0.05
+    dt = 0.01 if tau < 0.1 else 0.05 if tau < 1.0 else 0.2  # ten samples or more a tau
     experiment = Experiment(ExperimentSettings(0.5, 3.0, 1.0, "maximize", 120.0 * max(tau, 0.1)))
     y, k = plant.output().y, 0
     while not experiment.done:
@@ -118,12 +131,35 @@ def test_identification_recovers_lag_dead_time_map_and_noise(tau, dead_time, coe
         k += 1
     t, theta, ys = experiment.samples()
     model = identify(t, theta, ys, "maximize", experiment.tau, experiment.dead_time)
-    assert model.tau == pytest.approx(tau, rel=0.1)
+    assert model.tau2 == 0.0 and model.tau == pytest.approx(tau, rel=0.1)  # order 1
     assert model.dead_time == pytest.approx(dead_time, abs=max(0.1 * tau, 2 * dt))
     assert model.theta_best == pytest.approx(star, abs=0.01 * 2.5)
     assert model.curvature == pytest.approx(abs(objective._poly.deriv(2)(star)), rel=0.1)
     assert model.noise_std == pytest.approx(noise, rel=0.2) and model.noise_white
     assert model.y_best == pytest.approx(objective(star), abs=3 * noise)
+
+
+def test_identification_finds_a_lag_of_order_two():
+    """Two lags in series (1 s and 0.4 s) behind 0.2 s: the fit takes order 2. How the lag
+    splits between tau, tau2 and D the samples hardly say; what the design uses, the phase
+    and gain of the lag at the dither frequency, they do."""
+    objective = PolynomialObjective((1.0, 4.0, -1.0))
+    plant = StaticMapPlant(objective, 1.0, 1.0, 0.005, 7, dead_time=0.2, lag_tau2=0.4)
+    experiment = Experiment(ExperimentSettings(0.5, 3.5, 1.0, "maximize", 200.0))
+    y, k = plant.output().y, 0
+    while not experiment.done:
+        y = plant.step(experiment.step(k * 0.1, y), 0.1).y
+        k += 1
+    model = identify(*experiment.samples(), "maximize", experiment.tau, experiment.dead_time)
+    assert model.tau2 > 0.0
+    omega = rules.dither_frequency(model.tau, model.dead_time, 0.1, model.tau2)
+    true_phase = math.atan(omega * 1.0) + math.atan(omega * 0.4) + omega * 0.2
+    assert math.degrees(rules.phase_lag(omega, model.tau, model.dead_time, model.tau2)) == \
+        pytest.approx(math.degrees(true_phase), abs=5.0)
+    true_gain = 1.0 / (math.hypot(1.0, omega) * math.hypot(1.0, 0.4 * omega))
+    model_gain = 1.0 / (math.hypot(1.0, omega * model.tau) * math.hypot(1.0, omega * model.tau2))
+    assert model_gain == pytest.approx(true_gain, rel=0.05)
+    assert model.theta_best == pytest.approx(2.0, abs=0.02)
 
 
 def test_identification_from_a_recording_needs_no_first_guess():

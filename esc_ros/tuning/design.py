@@ -93,32 +93,33 @@ class Design:
         return self.params()[name]
 
 
-def phase_lag(omega: float, tau: float, dead_time: float) -> float:
-    """phi_p of a first-order lag with dead time at omega (rad)."""
-    return math.atan(omega * tau) + omega * dead_time
+def phase_lag(omega: float, tau: float, dead_time: float, tau2: float = 0.0) -> float:
+    """phi_p at omega (rad) of the model's lag: one or two first-order lags and a dead time."""
+    return math.atan(omega * tau) + math.atan(omega * tau2) + omega * dead_time
 
 
-def dither_frequency(tau: float, dead_time: float, sample_period: float) -> float:
+def dither_frequency(tau: float, dead_time: float, sample_period: float,
+                     tau2: float = 0.0) -> float:
     """The omega rule (module docstring): phi_p(omega) = PHASE_BUDGET by bisection (phi_p
     rises with omega), capped by the sample rate."""
     cap = 2.0 * math.pi / (SAMPLES_PER_PERIOD * sample_period)
-    if phase_lag(cap, tau, dead_time) <= PHASE_BUDGET:
+    if phase_lag(cap, tau, dead_time, tau2) <= PHASE_BUDGET:
         return cap
     low, high = 0.0, cap
     for _ in range(200):
         middle = 0.5 * (low + high)
-        low, high = (middle, high) if phase_lag(middle, tau, dead_time) < PHASE_BUDGET \
-            else (low, middle)
+        low, high = (middle, high) if phase_lag(middle, tau, dead_time, tau2) < \
+            PHASE_BUDGET else (low, middle)
     return 0.5 * (low + high)
 
 
 def loop_gain(omega: float, omega_h: float, tau: float, dead_time: float,
-              high_pass: bool = True) -> float:
+              high_pass: bool = True, tau2: float = 0.0) -> float:
     """c_loop = |G| |H| cos(phi_p - phi_h) (module docstring)."""
-    plant = 1.0 / math.hypot(1.0, omega * tau)
+    plant = 1.0 / (math.hypot(1.0, omega * tau) * math.hypot(1.0, omega * tau2))
     lead = math.atan(omega_h / omega) if high_pass else 0.0
     filter_gain = omega / math.hypot(omega, omega_h) if high_pass else 1.0
-    return plant * filter_gain * math.cos(phase_lag(omega, tau, dead_time) - lead)
+    return plant * filter_gain * math.cos(phase_lag(omega, tau, dead_time, tau2) - lead)
 
 
 def band(model: PlantModel) -> float:
@@ -160,19 +161,21 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
     to_limit = min(model.theta_best - model.theta_min, model.theta_max - model.theta_best)
     a_most = _steep_limit(model, min(MAX_A0_SHARE * model.width,
                                      LIMIT_SHARE * to_limit if to_limit > 0 else math.inf))
-    omega = dither_frequency(model.tau, model.dead_time, ts)
-    lag_deg = math.degrees(phase_lag(omega, model.tau, model.dead_time))
-    omega_rule = (f"plant phase lag atan(w tau) + w D = {lag_deg:.0f} deg at w (tau = "
+    lag = (model.tau, model.dead_time)
+    omega = dither_frequency(*lag, ts, model.tau2)
+    lag_deg = math.degrees(phase_lag(omega, *lag, model.tau2))
+    second = f" + atan(w tau2), tau2 = {model.tau2:.3g} s" if model.tau2 else ""
+    omega_rule = (f"plant phase lag atan(w tau) + w D{second} = {lag_deg:.0f} deg at w (tau = "
                   f"{model.tau:.3g} s, D = {model.dead_time:.3g} s), w <= 2 pi / "
                   f"({SAMPLES_PER_PERIOD} Ts), Ts = {ts:.3g} s")
-    c_loop = loop_gain(omega, omega / FILTER_RATIO, model.tau, model.dead_time, filtered)
+    c_loop = loop_gain(omega, omega / FILTER_RATIO, *lag, filtered, model.tau2)
     # the a0 rule below solved for the rate, at the largest a0 allowed: a faster loop would
     # let theta_hat's noise out of the 1 % band / SNR
     noise_rate = (e1 * a_most * c_loop * curvature / (SNR * model.noise_std)) ** 2 / (
         ts * SETTLE_RATIO) if model.noise_std > 0 else math.inf
     if noise_rate < omega / ratio:
         omega = noise_rate * ratio
-        c_loop = loop_gain(omega, omega / FILTER_RATIO, model.tau, model.dead_time, filtered)
+        c_loop = loop_gain(omega, omega / FILTER_RATIO, *lag, filtered, model.tau2)
         omega_rule = (f"{ratio:g} x the rate the noise allows ({noise_rate:.3g} 1/s: theta_hat"
                       f"'s noise within the 1 % band / {SNR:g} at a0 = {a_most:.3g}), below "
                       f"the lag's limit ({omega_rule})")

@@ -1,14 +1,17 @@
 """A Hammerstein model of the plant from an experiment's samples: a lag, then a smooth map.
 
-    z' = (theta(t - D) - z) / tau,   y = J(z) + v,   J a polynomial of degree 2..MAX_DEGREE
+    z1' = (theta(t - D) - z1) / tau,  [z2' = (z1 - z2) / tau2],  y = J(z) + v
 
-fitted to every sample (t_k, theta_k, y_k) at once, theta_k being the value sent in answer to
-y_k and held until the next sample (what the controller and the lockstep plant do). For a given
-(tau, D) the lag's state z_k is exact (zero-order hold, as plant_sim integrates it) and J is
-linear in its coefficients, so the fit is separable: an outer search over (tau, D), from a
-grid around the experiment's first estimates refined by Nelder-Mead on (log tau, D), and an
-inner linear least-squares fit of J (numpy's Polynomial.fit, scaled to the range). The degree
-is chosen by the Bayesian information criterion. The residuals are the noise: their standard
+with z = z2 for a lag of order 2 (two first-order lags in series), z = z1 for order 1, and J a
+polynomial of degree 2..MAX_DEGREE, fitted to every sample (t_k, theta_k, y_k) at once,
+theta_k being the value sent in answer to y_k and held until the next sample (what the
+controller and the lockstep plant do). For a given (tau, D, tau2) the lag's state z_k is
+exact (zero-order hold, as plant_sim integrates it) and J is linear in its coefficients, so
+the fit is separable: an outer search over the lag, a grid around the experiment's first
+estimates then shrinking local grids (every candidate of a round in one pass over the
+samples), and an inner linear least-squares fit of J (numpy's Polynomial.fit, scaled to the
+range). The order of the lag and the degree of J are chosen by the Bayesian information
+criterion. The residuals are the noise: their standard
 deviation (of their differences: white noise, not the model's smooth misfit), and whether
 they are white (lag-1 autocorrelation within 3/sqrt(N) of zero).
 
@@ -17,11 +20,13 @@ The map is only known where theta went, so the model's range is the visited one.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.optimize import minimize
+
+from plant_sim.plants import second_lag
 
 MAX_DEGREE = 6
 SEARCH_DEGREE = 5
@@ -29,6 +34,8 @@ MIN_SAMPLES = 30
 FLAT_SIGMAS = 3.0  # a map whose values span less than this many noise std is flat
 LIMIT_SHARE = 0.005  # an optimum within this share of the width of an end is on the limit
 GRID_POINTS = 1001
+SECOND_LAG_SHARES = (0.1, 0.3, 0.6, 1.0)  # tau2 / tau1 tried for a lag of order 2
+REFINE_ROUNDS = 10
 
 
 class IdentifyError(ValueError):
@@ -37,11 +44,13 @@ class IdentifyError(ValueError):
 
 @dataclass(frozen=True)
 class PlantModel:
-    """The fitted plant. ``map_coefficients`` are ascending powers of theta (as plant_sim's
-    ``polynomial`` takes them); ``theta_best``/``y_best`` the model's optimum over the range,
-    ``curvature`` |J''| there; ``noise_std`` the residuals' standard deviation."""
+    """The fitted plant (``tau2`` 0: a lag of order 1). ``map_coefficients`` are ascending
+    powers of theta (as plant_sim's ``polynomial`` takes them); ``theta_best``/``y_best`` the
+    model's optimum over the range, ``curvature`` |J''| there; ``noise_std`` the white
+    noise's standard deviation."""
 
     tau: float
+    tau2: float  # a second lag in series (0: the lag is of order 1)
     dead_time: float
     map_coefficients: tuple[float, ...]
     degree: int
@@ -81,25 +90,51 @@ class PlantModel:
         return values
 
 
-def lagged(t: np.ndarray, theta: np.ndarray, tau: float, dead_time: float) -> np.ndarray:
-    """z_k at each sample time: z starts at rest at theta_0 and follows theta_j from
-    t_j + D on, through the exact first-order step over every piece of constant input."""
-    times, commands = t.tolist(), theta.tolist()
-    z = u = commands[0]
-    out = [z]
-    j, n = 0, len(times)
-    for k in range(1, n):
-        s, end = times[k - 1], times[k]
-        while j < n and times[j] + dead_time < end:
-            switch = max(times[j] + dead_time, s)
-            if switch > s:
-                z = u + (z - u) * (math.exp(-(switch - s) / tau) if tau > 0.0 else 0.0)
-                s = switch
-            u = commands[j]
-            j += 1
-        z = u + (z - u) * (math.exp(-(end - s) / tau) if tau > 0.0 else 0.0)
-        out.append(z)
-    return np.array(out)
+def lagged_many(t: np.ndarray, theta: np.ndarray, taus: np.ndarray, dead_times: np.ndarray,
+                taus2: np.ndarray) -> np.ndarray:
+    """z_k of C candidate lags at once, (N, C): each starts at rest at theta_0 and follows
+    theta_j from t_j + D on, through the exact first-order step (and the second lag's, where
+    tau2 > 0: plant_sim.plants.second_lag) over every piece of constant input. Candidates
+    are columns, so a search over them costs one pass over the samples."""
+    taus, dead_times, taus2 = (np.asarray(a, dtype=float) for a in (taus, dead_times, taus2))
+    z = np.full(len(taus), float(theta[0]))
+    z2, u = z.copy(), z.copy()
+    second = taus2 > 0.0
+    following = np.zeros(len(taus), dtype=np.int64)  # the next command to reach each lag
+    out = np.empty((len(t), len(taus)))
+    out[0] = z
+
+    def advance(span: np.ndarray) -> None:
+        nonlocal z, z2
+        if second.any():
+            z2 = np.where(second, second_lag(z2, z, u, span, taus, np.where(second, taus2,
+                                                                             1.0)), z2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(taus > 0.0, u + (z - u) * np.exp(-span / taus), u)
+
+    last = len(t) - 1
+    for k in range(1, len(t)):
+        start, end = t[k - 1], t[k]
+        while True:  # usually one arrival an interval; jittered samples may bring two
+            arrives = t[np.minimum(following, last)] + dead_times
+            switching = (following <= last) & (arrives < end)
+            if not switching.any():
+                break
+            switch = np.where(switching, np.maximum(arrives, start), start)
+            advance(switch - start)
+            start = switch
+            u = np.where(switching, theta[np.minimum(following, last)], u)
+            following = following + switching
+        advance(end - start)
+        out[k] = np.where(second, z2, z)
+    return out
+
+
+def lagged(t: np.ndarray, theta: np.ndarray, tau: float, dead_time: float,
+           tau2: float = 0.0) -> np.ndarray:
+    """``lagged_many`` for one lag."""
+    return lagged_many(t, theta, np.array([tau]), np.array([dead_time]),
+                       np.array([tau2]))[:, 0]
 
 
 def _fit_map(z: np.ndarray, y: np.ndarray, degree: int, domain: tuple[float, float]):
@@ -131,11 +166,12 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
     span = float(t[-1] - t[0])
     domain = (low, high)
 
-    def cost(log_tau: float, dead_time: float) -> float:
-        if not 0.0 <= dead_time <= 0.5 * span:
-            return math.inf
-        z = lagged(t, theta, math.exp(log_tau), dead_time)
-        return _fit_map(z, y, min(SEARCH_DEGREE, top), domain)[1]
+    search_degree = min(SEARCH_DEGREE, top)
+
+    def costs(taus, deads, taus2) -> np.ndarray:
+        zs = lagged_many(t, theta, taus, deads, taus2)
+        return np.array([_fit_map(zs[:, c], y, search_degree, domain)[1]
+                         for c in range(zs.shape[1])])
 
     if first_tau and first_tau > 0:  # the experiment's estimates: a decade either side
         taus = first_tau * np.logspace(-1.0, 1.0, 11)
@@ -144,24 +180,45 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
     else:  # a recording of anything: every lag the samples can show
         taus = np.geomspace(max(0.5 * period, 1e-9), max(span / 3.0, period), 25)
         deads = np.concatenate([[0.0], np.geomspace(period, max(span / 5.0, period), 8)])
-    trials = [(cost(math.log(tau), d), math.log(tau), d) for tau in taus
-              for d in np.unique(deads)]
-    _, log_tau, dead_time = min(trials)
-    scale = np.array([0.3, 0.3 * max(math.exp(log_tau), period)])
-    result = minimize(lambda p: cost(log_tau + p[0] * scale[0], dead_time + p[1] * scale[1])
-                      / max(float(y.var()) * len(y), 1e-300), np.zeros(2),
-                      method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-10})
-    log_tau += float(result.x[0]) * scale[0]
-    dead_time = max(0.0, dead_time + float(result.x[1]) * scale[1])
-    tau = math.exp(log_tau)
+    deads = np.unique(deads[deads <= 0.5 * span])
+    best = {}
+    for order, shares in ((1, (0.0,)), (2, SECOND_LAG_SHARES)):
+        # order 2: tau1 + tau2 spread around the first-order tau, tau2 <= tau1
+        grid = [(tau / (1.0 + share), d, share * tau / (1.0 + share))
+                for tau in taus for d in deads for share in shares]
+        candidates = np.array(grid)
+        values = costs(*candidates.T)
+        point = candidates[int(np.argmin(values))]
+        step = np.array([0.5, 0.5 * max(point[0] + point[2], period), 0.5])
+        for _ in range(REFINE_ROUNDS):  # a shrinking local grid in log tau, D, log tau2
+            around = []
+            for a_, b_, c_ in itertools.product((-1, 0, 1), repeat=3):
+                if order == 1 and c_:
+                    continue
+                around.append((point[0] * math.exp(a_ * step[0]),
+                               max(0.0, point[1] + b_ * step[1]),
+                               point[2] * math.exp(c_ * step[2])))
+            around = np.array(around)
+            values = costs(*around.T)
+            point = around[int(np.argmin(values))]
+            step = step / 2.0
+        best[order] = (float(values.min()), point)
+    n = len(y)
+    bics = {order: n * math.log(max(rss / n, 1e-300)) + (search_degree + 1 + 1 + order) *
+            math.log(n) for order, (rss, _) in best.items()}
+    order = min(bics, key=bics.get)
+    if best[2][1][2] < 0.5 * period:
+        order = 1  # a second lag within half a sample is none the samples can show
+    tau, dead_time, tau2 = (float(v) for v in best[order][1])
     if tau < 0.05 * period:
         tau = 0.0  # faster than a sample: no lag the samples can see
-    z = lagged(t, theta, tau, dead_time)
+    z = lagged(t, theta, tau, dead_time, tau2)
     n = len(y)
     fits = []
     for degree in range(2, top + 1):
         polynomial, rss = _fit_map(z, y, degree, domain)
-        bic = n * math.log(max(rss / n, 1e-300)) + (degree + 1 + 2) * math.log(n)
+        lag_parameters = 3 if tau2 else 2
+        bic = n * math.log(max(rss / n, 1e-300)) + (degree + 1 + lag_parameters) * math.log(n)
         fits.append((bic, degree, polynomial, rss))
     _, degree, polynomial, rss = min(fits, key=lambda fit: fit[0])
     residual = y - polynomial(z)
@@ -182,7 +239,7 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
     best = int(np.argmax(np.where(allowed, values, -np.inf)))
     theta_best = _refined(polynomial, float(grid[best]), grid[1] - grid[0])
     return PlantModel(
-        tau=tau, dead_time=dead_time, map_coefficients=coefficients, degree=degree,
+        tau=tau, tau2=tau2, dead_time=dead_time, map_coefficients=coefficients, degree=degree,
         noise_std=noise, noise_correlation=correlation,
         noise_white=bool(abs(correlation) < 3.0 / math.sqrt(n)),
         fit_r2=1.0 - rss / total if total > 0 else 0.0, sample_period=period,

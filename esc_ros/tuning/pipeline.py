@@ -104,8 +104,13 @@ class TuneResult:
 
     def model_y(self) -> np.ndarray:
         """The fitted model's y at every sample (the figure's fit panel)."""
-        z = lagged(self.samples.t, self.samples.theta, self.model.tau, self.model.dead_time)
+        z = lagged(self.samples.t, self.samples.theta, self.model.tau, self.model.dead_time,
+                   self.model.tau2)
         return self.model.map(z)
+
+
+def _second_lag(model: PlantModel) -> str:
+    return f" and tau2 = {model.tau2:.4g} s" if model.tau2 else ""
 
 
 def tune(samples: Samples, scheme: str = "scheme2",
@@ -115,7 +120,8 @@ def tune(samples: Samples, scheme: str = "scheme2",
     progress(f"identifying from {len(samples.t)} samples over {samples.t[-1]:.4g} s")
     model = identify(samples.t, samples.theta, samples.y, settings.goal, samples.first_tau,
                      samples.first_dead_time, samples.floors, samples.best_seen)
-    progress(f"model: lag tau = {model.tau:.4g} s, dead time {model.dead_time:.4g} s, map of "
+    progress(f"model: lag tau = {model.tau:.4g} s{_second_lag(model)}, dead time "
+             f"{model.dead_time:.4g} s, map of "
              f"degree {model.degree} (R^2 {model.fit_r2:.4f}), noise {model.noise_std:.3g}; "
              f"theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}")
     check_optimum(model)

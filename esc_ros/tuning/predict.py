@@ -174,7 +174,8 @@ def plant_params(model: PlantModel, variant: Variant, start: float, seed: int,
     coefficients = np.array(model.map_coefficients) * variant.curvature
     coefficients[0] += (1.0 - variant.curvature) * model.y_best
     params = {"model": "static_map", "polynomial": coefficients.tolist(),
-              "lag_tau": model.tau * variant.lag, "dead_time": model.dead_time * variant.lag,
+              "lag_tau": model.tau * variant.lag, "lag_tau2": model.tau2 * variant.lag,
+              "dead_time": model.dead_time * variant.lag,
               "noise_std": model.noise_std * math.sqrt(model.sample_period / dt),
               "seed": seed, "x0": [start], "dt": dt, "duration": duration}
     if variant.move:

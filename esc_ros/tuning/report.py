@@ -48,7 +48,8 @@ def params_text(result: TuneResult, use_sim_time: bool) -> str:
     model = result.model
     lines = [f"# esc_ros tune: {result.design.scheme} for a plant identified from "
              f"{model.samples} samples over {result.samples.t[-1]:.4g} s.",
-             f"# Model: lag tau = {model.tau:.4g} s, dead time {model.dead_time:.4g} s, a map "
+             f"# Model: lag tau = {model.tau:.4g} s, tau2 = {model.tau2:.4g} s, dead time "
+             f"{model.dead_time:.4g} s, a map "
              f"of degree {model.degree}, noise std {model.noise_std:.3g};",
              f"# theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}. Each value's rule "
              "follows it; the report (.md) has the predictions.",
@@ -104,9 +105,13 @@ def markdown(result: TuneResult, figure: str) -> str:
              f"{len(result.samples.t)} samples over {result.samples.t[-1]:.4g} s "
              f"(max_duration {s.max_duration:g} s).", "",
              "## Model", "",
-             "z' = (theta(t - D) - z) / tau, y = J(z) + noise, J a polynomial:", "",
+             "z1' = (theta(t - D) - z1) / tau, z2' = (z1 - z2) / tau2 (when there is a second "
+             "lag), y = J(z) + noise, J a polynomial:", "",
              "| | |", "|---|---|",
-             f"| lag tau | {model.tau:.4g} s |", f"| dead time D | {model.dead_time:.4g} s |",
+             f"| lag tau | {model.tau:.4g} s |",
+             f"| second lag tau2 | {model.tau2:.4g} s |" if model.tau2 else
+             "| second lag | none |",
+             f"| dead time D | {model.dead_time:.4g} s |",
              f"| map | degree {model.degree}, R^2 {model.fit_r2:.5f} |",
              f"| noise std | {model.noise_std:.4g} ({whiteness}, lag-1 correlation "
              f"{model.noise_correlation:.3f}) |",
@@ -163,7 +168,7 @@ def draw(result: TuneResult, path: Path) -> None:
     map_axes.legend()
     fit_axes.plot(samples.t, samples.y, ",", alpha=0.5, label="y measured")
     fit_axes.plot(samples.t, result.model_y(), label=f"model: tau {model.tau:.3g} s, "
-                  f"D {model.dead_time:.3g} s")
+                  f"tau2 {model.tau2:.3g} s, D {model.dead_time:.3g} s")
     fit_axes.set(xlabel="t (s)", ylabel="y", title="Experiment and the fitted lag")
     fit_axes.legend()
     band = result.band

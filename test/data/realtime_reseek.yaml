@@ -1,5 +1,5 @@
 # A plant on the wall clock (the realtime plant at 50 Hz, a 50 ms lag, a little noise) whose
-# optimum moves from 2.0 to 2.8 at 15 s; the controller settles, notices the drop and seeks
+# optimum moves from 2.0 to 2.8 at 11 s; the controller settles, notices the drop and seeks
 # again. What test_realtime_replay.py records, replays, verifies and plots.
 /**/plant:
   ros__parameters:
@@ -8,10 +8,10 @@
     polynomial: [1.0, 4.0, -1.0]
     lag_tau: 0.05
     dt: 0.02
-    duration: 30.0
+    duration: 22.0
     noise_std: 0.002
     seed: 3
-    shift_at: 15.0
+    shift_at: 11.0
     shift: 0.8
 /**/controller:
   ros__parameters:

@@ -34,3 +34,4 @@ no_key:
   colcon-core: "the build tool itself (on a ROS machine it is already there)"
   colcon-ros: "the build tool itself"
   colcon-python-setup-py: "the build tool itself"
+  cernml-extremum-seeking: "benchmark only (benchmarks/bench_tune.py: the ES users would pick instead), no rosdep key"
