@@ -12,7 +12,8 @@ How each is tuned, fairly in the one direction that matters (cernml gets more he
 * cernml: a grid search on the true plant, knowing its curvature at theta*: oscillation
   samples per period x oscillation size (share of the range) x gain (for an averaged step of
   0.1-3 % of the distance per sample) x decay per step (none, or the amplitude falling by e
-  over 5, 20 or 100 dither periods), SEARCH_SEEDS seeds each; the best 95th-percentile time
+  over 5, 20 or 100 dither periods), SEARCH_SEEDS seeds each (the noisy case: the slow
+  part of that grid on long runs, 2 seeds); the best 95th-percentile time
   among points whose every run got there wins, and is then measured on SEEDS seeds.
 
 Prints figures; asserts nothing.
@@ -40,6 +41,9 @@ from plant_sim.config import PlantConfig  # noqa: E402
 
 SEEDS = 8
 SEARCH_SEEDS = 3
+# samples a dither period, size (share of the range), step a sample (share of the distance),
+# decay (dither periods to fall by e; inf: none)
+GRID = ((10, 20, 50, 100), (0.01, 0.03, 0.1), (0.001, 0.003, 0.01, 0.03), (math.inf, 100, 20, 5))
 EXAMPLE1_STAR = 0.87577  # the paper's theta* (Section 4)
 
 CASES = {
@@ -49,10 +53,11 @@ CASES = {
     "Example-1, noise 0.05": dict(plant={"model": "example", "example": 1, "dt": 0.1,
                                          "noise_std": 0.05},
                                   range=(0.0, 2.0), start=0.3, star=EXAMPLE1_STAR,
-                                  curvature=4.74, budget=60.0, duration=12000.0,
-                                  # a constant or quickly decaying dither never holds the
-                                  # band against this noise: the slow decays only
-                                  decay_periods=(100, 20)),
+                                  curvature=4.74, budget=60.0, duration=25000.0,
+                                  # long runs: the part of the grid that can hold the band
+                                  # against this noise (slow decays, slow steps), 2 seeds
+                                  grid=((20, 50, 100), (0.03, 0.1), (0.001, 0.003),
+                                        (100, 20)), search_seeds=2),
     "concave map, 50 ms lag, 50 Hz": dict(plant={"model": "static_map",
                                                  "polynomial": [1.0, 4.0, -1.0],
                                                  "lag_tau": 0.05, "dt": 0.02,
@@ -116,9 +121,7 @@ def cernml_grid(case: dict) -> list[tuple]:
     low, high = case["range"]
     width = high - low
     points = []
-    for samples, share, per_sample, periods in itertools.product(
-            (10, 20, 50, 100), (0.01, 0.03, 0.1), (0.001, 0.003, 0.01, 0.03),
-            case.get("decay_periods", (math.inf, 100, 20, 5))):
+    for samples, share, per_sample, periods in itertools.product(*case.get("grid", GRID)):
         size = share * width
         # Scheinker's ES averages to theta' = -(gain size^2 w / 2) J'(theta): a step of
         # per_sample of the distance to theta* per sample
@@ -160,11 +163,11 @@ def collect(workers: int = 2) -> list[tuple[str, str, str, str]]:
             ours = _p95(list(pool.map(esc_ros_run, [(case, params, s) for s in range(SEEDS)])))
             grid = cernml_grid(case)
             started = time.perf_counter()
+            seeds = case.get("search_seeds", SEARCH_SEEDS)
             times = list(pool.map(cernml_run, [(case, point, s) for point in grid
-                                               for s in range(SEARCH_SEEDS)], chunksize=8))
+                                               for s in range(seeds)], chunksize=4))
             search = time.perf_counter() - started
-            scores = [_p95(times[i * SEARCH_SEEDS:(i + 1) * SEARCH_SEEDS])
-                      for i in range(len(grid))]
+            scores = [_p95(times[i * seeds:(i + 1) * seeds]) for i in range(len(grid))]
             best = grid[int(np.argmin(scores))]
             theirs = _p95(list(pool.map(cernml_run, [(case, best, s) for s in range(SEEDS)])))
             ratio = ours / theirs if math.isfinite(theirs) and theirs > 0 else math.nan
