@@ -82,7 +82,7 @@ class TuneNode(Node):
         self._answer: float | None = None  # once the experiment is over
         self._worker: threading.Thread | None = None
         self._failure: tuple[int, str] | None = None
-        self._started = self._last_y = time.monotonic()
+        self._last_y = time.monotonic()
         self._last_progress = 0.0
         self._writer = self._open_record(values["record"])
         self.create_timer(0.2, self._watch, clock=RosClock(clock_type=ClockType.STEADY_TIME))

@@ -156,7 +156,7 @@ def simulation_step(design: Design, model: PlantModel) -> float:
     return max(model.sample_period, period / STEPS_PER_PERIOD)
 
 
-def _moved_map(model: PlantModel, variant: Variant, shift: float) -> bool:
+def _moved_map(model: PlantModel, shift: float) -> bool:
     """Whether the map moved by ``shift`` still has its optimum inside the range at
     theta* + shift (a polynomial may rise past the range it was fitted over)."""
     target = model.theta_best + shift
@@ -196,7 +196,7 @@ def predict(candidates: list[dict], design: Design, model: PlantModel,
     half = run_length(design, model)
     duration = 2.0 * half
     dt = simulation_step(design, model)
-    variants = [v for v in VARIANTS if not v.move or _moved_map(model, v, v.move * model.width)]
+    variants = [v for v in VARIANTS if not v.move or _moved_map(model, v.move * model.width)]
     entries, keys = [], []
     for number, params in enumerate(candidates):
         for variant in variants:
