@@ -23,7 +23,7 @@ demo: $(STAMP)
 	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(VENV)/bin/esc_ros demo --example 1 --scheme scheme2 --out out/demo.mcap --overwrite
 
 test: $(STAMP)
-	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) -m pytest -q --durations=15
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 bench: $(STAMP)
 	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) benchmarks/run_all.py

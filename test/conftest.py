@@ -11,7 +11,18 @@ import numpy as np
 import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+# Under pytest-xdist each worker takes the domains of its own residue, so workers never share.
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_domain = [int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))]
+
+
+def _next_domain() -> int:
+    _domain[0] += 1
+    return 1 + (_domain[0] * _WORKERS + _WORKER) % 200
+
+
+os.environ["ROS_DOMAIN_ID"] = str(_next_domain())
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
@@ -126,24 +137,34 @@ def _paper_run(example: int, scheme: str, dt: float, _mutant: str) -> Trajectory
     return simulate(example, scheme, dt=dt)
 
 
-FAULT_TABLE: list[tuple[str, str, str, str]] = []
+FAULT = "fault"  # the user property a fault-suite row travels in (from an xdist worker too)
+
+
+@pytest.fixture
+def fault_row(request):
+    """Adds a row (fault, expected, observed, messages lost) to the fault summary table."""
+    return lambda row: request.node.user_properties.append((FAULT, tuple(row)))
 
 
 def pytest_collection_modifyitems(items):
     """Tests with ROS processes (the ros_env fixture) are marked ``ros``: ``-m "not ros"``
-    runs the offline ones (what ``make mutate`` runs each mutant against)."""
+    runs the offline ones (what ``make mutate`` runs each mutant against). Under pytest-xdist
+    they are one group, run one after the other on one worker, as without it: two sessions on
+    the wall clock sharing two cores would make their timing the test's flake."""
     for item in items:
         if "ros_env" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.ros)
+            item.add_marker(pytest.mark.xdist_group("ros"))
 
 
 def pytest_terminal_summary(terminalreporter):
     """The fault suite's summary table (issue: faults, bad input and safety limits)."""
-    if not FAULT_TABLE:
+    rows = [value for report in terminalreporter.stats.get("passed", [])
+            for name, value in report.user_properties if name == FAULT and report.when == "call"]
+    if not rows:
         return
     terminalreporter.section("fault summary")
-    header = ("fault", "expected", "observed", "messages lost")
-    rows = [header, *FAULT_TABLE]
+    rows = [("fault", "expected", "observed", "messages lost"), *rows]
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     for row in rows:
         cells = (cell.ljust(width) for cell, width in zip(row, widths, strict=True))
@@ -190,10 +211,3 @@ def ros_env(tmp_path):
     env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
     return env
 
-
-_domain = [int(os.environ["ROS_DOMAIN_ID"])]
-
-
-def _next_domain() -> int:
-    _domain[0] = 1 + (_domain[0] % 200)
-    return _domain[0]

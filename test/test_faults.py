@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import FAULT_TABLE, PAPER
+from conftest import PAPER
 from ros_probe import Probe
 
 from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
@@ -56,7 +56,7 @@ def _latest(probe: Probe, key: str) -> str | None:
     return probe.diagnostics[-1].get(key) if probe.diagnostics else None
 
 
-def test_nan_inf_bursts_and_frozen_time_change_nothing(tmp_path, ros_env, probe):
+def test_nan_inf_bursts_and_frozen_time_change_nothing(tmp_path, ros_env, probe, fault_row):
     controller = NodeProcess("controller", FAST, ros_env, tmp_path / "c.log")
     try:
         probe.wait_connected()
@@ -76,8 +76,8 @@ def test_nan_inf_bursts_and_frozen_time_change_nothing(tmp_path, ros_env, probe)
         assert probe.wait_for(lambda: len(probe.thetas) == 21)
     finally:
         controller.stop()
-    FAULT_TABLE.append(("30 NaN/Inf samples", "rejected, counted, no state change",
-                        "30 rejected, theta_hat unchanged", "0"))
+    fault_row(("30 NaN/Inf samples", "rejected, counted, no state change",
+               "30 rejected, theta_hat unchanged", "0"))
 
     # the same controller on a /clock that does not advance
     controller = NodeProcess("controller", [*FAST, "-p", "use_sim_time:=true"], ros_env,
@@ -98,11 +98,11 @@ def test_nan_inf_bursts_and_frozen_time_change_nothing(tmp_path, ros_env, probe)
         assert probe.wait_for(lambda: len(probe.thetas) == 2)  # ...and is taken at t = 6 s
     finally:
         controller.stop()
-    FAULT_TABLE.append(("10 samples at one /clock time", "first taken, rest not integrated",
-                        "1 taken, 8 rejected, 1 taken when the clock moved", "0"))
+    fault_row(("10 samples at one /clock time", "first taken, rest not integrated",
+               "1 taken, 8 rejected, 1 taken when the clock moved", "0"))
 
 
-def test_enable_and_reset_services(tmp_path, ros_env, probe):
+def test_enable_and_reset_services(tmp_path, ros_env, probe, fault_row):
     controller = NodeProcess("controller", [*FAST, "-p", "reset_keeps_theta_hat:=true"],
                              ros_env, tmp_path / "c.log")
     try:
@@ -133,8 +133,8 @@ def test_enable_and_reset_services(tmp_path, ros_env, probe):
         assert probe.thetas[-1] == pytest.approx(held, abs=1e-12)  # reset kept theta_hat
     finally:
         controller.stop()
-    FAULT_TABLE.append(("~/enable false, then true", "hold at theta_hat, bumpless resume",
-                        "held, 20 samples ignored, resumed at the held theta", "0"))
+    fault_row(("~/enable false, then true", "hold at theta_hat, bumpless resume",
+               "held, 20 samples ignored, resumed at the held theta", "0"))
 
 
 def test_nothing_is_sent_before_the_first_sample(tmp_path, ros_env, probe):
@@ -155,7 +155,7 @@ def test_nothing_is_sent_before_the_first_sample(tmp_path, ros_env, probe):
         controller.stop()
 
 
-def test_plant_killed_for_seconds_then_restarted(tmp_path, ros_env, probe):
+def test_plant_killed_for_seconds_then_restarted(tmp_path, ros_env, probe, fault_row):
     plant_args = ["-p", "model:=static_map", "-p", "polynomial:=[1.0, 4.0, -1.0]",
                   "-p", "lag_tau:=0.05", "-p", "dt:=0.02", "-p", "mode:=realtime"]
     controller = NodeProcess("controller", [*FAST, "-p", "input_timeout:=1.0"], ros_env,
@@ -189,12 +189,12 @@ def test_plant_killed_for_seconds_then_restarted(tmp_path, ros_env, probe):
     finally:
         plant.stop()
         controller.stop()
-    FAULT_TABLE.append(("plant killed 7 s, restarted", "hold + WARN stale, resume, converge",
-                        f"held at {frozen:.3f} (was {before:.3f}), theta_hat -> {final:.3f}",
-                        "none recorded (plant down)"))
+    fault_row(("plant killed 7 s, restarted", "hold + WARN stale, resume, converge",
+               f"held at {frozen:.3f} (was {before:.3f}), theta_hat -> {final:.3f}",
+               "none recorded (plant down)"))
 
 
-def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_env):
+def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_env, fault_row):
     state = tmp_path / "controller_state.json"
     out = tmp_path / "run.mcap"
     controller_args = ("-p", f"state_file:={state}", "-p", "checkpoint_interval:=0.5")
@@ -233,14 +233,14 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
     assert abs(final - theta_star) / theta_star < 0.002, final
     steps = int(4500.0 / dt) + 1
     lost = steps - len(np.unique(run["/y"].t_ns))
-    FAULT_TABLE.append(("controller SIGKILL, restarted with state_file",
-                        "continue from checkpoint, converge",
-                        f"resumed from the checkpoint, theta_hat(T) = {final:.5f} "
-                        f"(theta* {theta_star})", str(lost)))
+    fault_row(("controller SIGKILL, restarted with state_file",
+               "continue from checkpoint, converge",
+               f"resumed from the checkpoint, theta_hat(T) = {final:.5f} "
+               f"(theta* {theta_star})", str(lost)))
 
 
 def test_a_restarted_controller_answers_again_the_step_its_checkpoint_took(tmp_path, ros_env,
-                                                                           probe):
+                                                                           probe, fault_row):
     """Killed after checkpointing step k but before the plant got theta_k: the plant sends
     step k again (same /clock time) and must get an answer, or lockstep would stall."""
     state = tmp_path / "state.json"
@@ -291,9 +291,9 @@ def test_a_restarted_controller_answers_again_the_step_its_checkpoint_took(tmp_p
     finally:
         controller.stop()
     assert "restored" in controller.output()
-    FAULT_TABLE.append(("controller SIGKILL after checkpointing step k, before theta_k",
-                        "the resent step k is answered, run goes on",
-                        "answered with the restored theta, steps k+1, k+2 follow", "0"))
+    fault_row(("controller SIGKILL after checkpointing step k, before theta_k",
+               "the resent step k is answered, run goes on",
+               "answered with the restored theta, steps k+1, k+2 follow", "0"))
 
 
 BAD_AT_START = [
@@ -308,7 +308,7 @@ BAD_AT_START = [
 ]
 
 
-def test_bad_parameters_at_start_stop_the_node_with_one_line(tmp_path, ros_env):
+def test_bad_parameters_at_start_stop_the_node_with_one_line(tmp_path, ros_env, fault_row):
     processes = []
     for index, (name, value, _allowed) in enumerate(BAD_AT_START):
         pairs = [arg for arg in FAST[1::2] if not arg.startswith(f"{name}:=")]
@@ -320,8 +320,8 @@ def test_bad_parameters_at_start_stop_the_node_with_one_line(tmp_path, ros_env):
         output = process.output()
         assert f"'{name}'" in output and allowed in output, output
         assert "Traceback" not in output and len(output.strip().splitlines()) == 1
-    FAULT_TABLE.append(("bad parameters at start", "exit 2, one line naming it",
-                        f"{len(BAD_AT_START)} of {len(BAD_AT_START)} refused", "-"))
+    fault_row(("bad parameters at start", "exit 2, one line naming it",
+               f"{len(BAD_AT_START)} of {len(BAD_AT_START)} refused", "-"))
 
 
 BAD_LIVE = [
@@ -337,7 +337,8 @@ BAD_LIVE = [
 ]
 
 
-def test_bad_live_changes_are_refused_and_the_node_keeps_its_values(tmp_path, ros_env, probe):
+def test_bad_live_changes_are_refused_and_the_node_keeps_its_values(tmp_path, ros_env, probe,
+                                                                    fault_row):
     controller = NodeProcess("controller", FAST, ros_env, tmp_path / "c.log")
     try:
         probe.wait_connected()
@@ -354,11 +355,11 @@ def test_bad_live_changes_are_refused_and_the_node_keeps_its_values(tmp_path, ro
     finally:
         controller.stop()
     assert "Traceback" not in controller.output()
-    FAULT_TABLE.append(("bad live parameter changes", "refused with the range, old values kept",
-                        f"{len(BAD_LIVE)} of {len(BAD_LIVE)} refused; k still 1.0", "-"))
+    fault_row(("bad live parameter changes", "refused with the range, old values kept",
+               f"{len(BAD_LIVE)} of {len(BAD_LIVE)} refused; k still 1.0", "-"))
 
 
-def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
+def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env, fault_row):
     out = tmp_path / "clamped.mcap"
     processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 1500.0,
                                        plant_args=("-p", "dt:=0.25"),  # coarse: fewer steps
@@ -373,12 +374,12 @@ def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env):
     run = read_run(out)
     theta, theta_hat = run["/theta"].values, run["/controller/theta_hat"].values
     assert theta.max() <= 0.5 and theta_hat.max() <= 0.5
-    FAULT_TABLE.append(("theta_max = 0.5 < theta* = 0.876", "theta <= 0.5, no windup",
-                        f"max theta {theta.max():.4f}, max theta_hat {theta_hat.max():.4f}",
-                        "0"))
+    fault_row(("theta_max = 0.5 < theta* = 0.876", "theta <= 0.5, no windup",
+               f"max theta {theta.max():.4f}, max theta_hat {theta_hat.max():.4f}",
+               "0"))
 
 
-def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env, probe):
+def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env, probe, fault_row):
     out = tmp_path / "lossy.mcap"
     recorder = NodeProcess("recorder", [
         "-p", f"output:={out}", "-p",
@@ -408,14 +409,15 @@ def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env, pr
     final = run["/controller/theta_hat"].values[-1]
     assert abs(final - 2.0) < 0.1, final
     assert "relay counts" in relay.output()
-    FAULT_TABLE.append((
+    fault_row((
         "5 % loss + 20 ms delay each way, realtime 50 Hz", "converges; counts show the loss",
         f"theta_hat -> {final:.3f} (optimum 2)",
         f"y {counts['/upstream/y'] - counts['/y']} of {counts['/upstream/y']}, theta "
         f"{counts['/theta'] - counts['/upstream/theta']} of {counts['/theta']}"))
 
 
-def test_corrupt_state_file_stops_the_node_unless_told_to_start_fresh(tmp_path, ros_env):
+def test_corrupt_state_file_stops_the_node_unless_told_to_start_fresh(tmp_path, ros_env,
+                                                                      fault_row):
     state = tmp_path / "state.json"
     state.write_text('{"format": "esc_ros-checkpoint", "version": 1, "config": {')
     refused = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}"], ros_env,
@@ -435,5 +437,5 @@ def test_corrupt_state_file_stops_the_node_unless_told_to_start_fresh(tmp_path, 
         assert fresh.running() and "starting from the initial state" in fresh.output()
     finally:
         fresh.stop()
-    FAULT_TABLE.append(("corrupt state_file at start", "refused; fresh start only if told",
-                        "exit 2 naming the file; runs with start_fresh_on_bad_state", "-"))
+    fault_row(("corrupt state_file at start", "refused; fresh start only if told",
+               "exit 2 naming the file; runs with start_fresh_on_bad_state", "-"))

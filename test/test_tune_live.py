@@ -46,9 +46,8 @@ def _session(tmp_path: Path, env: dict, name: str, plant_changes: dict,
     plant's duration is over. Returns (the controller run's recording, the tuned file)."""
     tuned, experiment, run = tmp_path / "tuned.yaml", tmp_path / "exp.mcap", tmp_path / "run.mcap"
     clock = ["-p", "use_sim_time:=true"] if sim_time else []
-    plant = NodeProcess("plant", ["--params-file", str(_plant_file(tmp_path, name,
-                                                                   **plant_changes))],
-                        env, tmp_path / "plant.log")
+    plant_args = ["--params-file", str(_plant_file(tmp_path, name, **plant_changes))]
+    plant = NodeProcess("plant", plant_args, env, tmp_path / "plant.log")
     processes = [plant]
     try:
         tune = NodeProcess("tune", _tune_args(name, tuned, "-p", f"record:={experiment}",
@@ -56,6 +55,13 @@ def _session(tmp_path: Path, env: dict, name: str, plant_changes: dict,
         processes.append(tune)
         assert tune.wait(240) == 0, tune.output()
         assert "tuned: theta at" in tune.output()
+        if not sim_time:
+            # A wall-clock plant moves its optimum at a time from its own start: restarted, it
+            # moves it a set time after the controller starts, however long the tune's
+            # verification took on this machine.
+            assert plant.stop() == 0, plant.output()
+            plant = NodeProcess("plant", plant_args, env, tmp_path / "plant2.log")
+            processes.append(plant)
         recorder = NodeProcess("recorder", ["-p", f"output:={run}", *clock], env,
                                tmp_path / "rec.log")
         controller = NodeProcess("controller", ["--params-file", str(tuned)], env,
@@ -115,9 +121,9 @@ def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
 
 def test_tune_then_control_a_realtime_plant_at_100_hz(ros_env, tmp_path):
     """The tracker on the wall clock (its steep side above 30 V): tune, then the controller
-    from the written file, the optimum moving 30 -> 25 V half-way."""
+    from the written file, the optimum moving 30 -> 25 V 10 s after it started."""
     run, tuned = _session(tmp_path, ros_env, "tracker",
-                          {"duration": 44.0, "shift_at": 30.0,
+                          {"duration": 24.0, "shift_at": 10.0,
                            "shift": PLANTS["tracker"].shift}, sim_time=False)
     _check_run(run, "tracker")
     assert "use_sim_time" not in tuned.read_text()
