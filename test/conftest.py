@@ -149,12 +149,14 @@ def fault_row(request):
 def pytest_collection_modifyitems(items):
     """Tests with ROS processes (the ros_env fixture) are marked ``ros``: ``-m "not ros"``
     runs the offline ones (what ``make mutate`` runs each mutant against). Under pytest-xdist
-    they are one group, run one after the other on one worker, as without it: two sessions on
-    the wall clock sharing two cores would make their timing the test's flake."""
+    the ``wallclock`` ones (a session on the wall clock, whose timing is what they check) are
+    one group, run one after the other on one worker: two of them sharing two cores would
+    make each other's timing the flake."""
     for item in items:
         if "ros_env" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.ros)
-            item.add_marker(pytest.mark.xdist_group("ros"))
+        if item.get_closest_marker("wallclock"):
+            item.add_marker(pytest.mark.xdist_group("wallclock"))
 
 
 def pytest_terminal_summary(terminalreporter):

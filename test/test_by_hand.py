@@ -29,6 +29,7 @@ def _recipe() -> list[list[str]]:
     return [shlex.split(line) for line in block.group(1).splitlines() if line.strip()]
 
 
+@pytest.mark.wallclock
 def test_the_readme_recipe_as_written_matches_simulate(tmp_path, ros_env):
     lines = _recipe()
     assert [line[:2] for line in lines] == [["esc_ros", "recorder"], ["esc_ros", "controller"],
@@ -65,6 +66,7 @@ def test_the_readme_recipe_as_written_matches_simulate(tmp_path, ros_env):
     assert recorded["final"]["error"] < 0.001 and recorded["global_max_reached"]
 
 
+@pytest.mark.wallclock
 def test_a_node_on_the_wall_clock_next_to_a_lockstep_plant_warns(tmp_path, ros_env):
     from esc_ros.params import shipped_params_file
 

@@ -155,6 +155,7 @@ def test_nothing_is_sent_before_the_first_sample(tmp_path, ros_env, probe):
         controller.stop()
 
 
+@pytest.mark.wallclock
 def test_plant_killed_for_seconds_then_restarted(tmp_path, ros_env, probe, fault_row):
     plant_args = ["-p", "model:=static_map", "-p", "polynomial:=[1.0, 4.0, -1.0]",
                   "-p", "lag_tau:=0.05", "-p", "dt:=0.02", "-p", "mode:=realtime"]
@@ -379,6 +380,7 @@ def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env, fa
                "0"))
 
 
+@pytest.mark.wallclock
 def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env, probe, fault_row):
     out = tmp_path / "lossy.mcap"
     recorder = NodeProcess("recorder", [

@@ -88,6 +88,7 @@ def test_a_list_parameter_of_the_wrong_length_stops_the_controller_naming_it(tmp
                       "give one value (every axis) or one per axis"], controller.output()
 
 
+@pytest.mark.wallclock
 def test_named_axes_are_also_published_one_float64_each(tmp_path, ros_env):
     controller = NodeProcess("controller", ["--params-file",
                                             str(shipped_file("quadratic2_scheme2")), "-p",

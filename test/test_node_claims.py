@@ -219,6 +219,7 @@ def test_replay_publish_at_a_rate_keeps_the_recorded_timing_scaled(tmp_path, ros
     assert 0.8 < span < 1.6, span  # 4 s recorded, played 4x as fast
 
 
+@pytest.mark.wallclock
 def test_diagnostics_come_about_once_a_second_with_the_level_of_the_state(tmp_path, ros_env):
     """README: /diagnostics about once a second, OK while it runs, WARN while it waits for
     the first y or is disabled."""
@@ -272,6 +273,7 @@ def _plant_with_a_frozen_subscriber(tmp_path, ros_env) -> tuple[NodeProcess, Nod
     return plant, controller
 
 
+@pytest.mark.wallclock
 @pytest.mark.parametrize("second_stop", [False, True], ids=["one Ctrl-C", "two Ctrl-C"])
 def test_stopping_waits_for_acknowledgements_and_a_second_ctrl_c_skips_it(tmp_path, ros_env,
                                                                         second_stop):

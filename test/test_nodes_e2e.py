@@ -99,6 +99,7 @@ def test_lockstep_run_is_recorded_once_per_step_and_equals_offline(tmp_path, ros
 LATCHED = ("/controller/phase", "/controller/config", "/controller/event")
 
 
+@pytest.mark.wallclock
 def test_the_pair_in_one_process_records_the_same_messages_as_two_processes(tmp_path,
                                                                             ros_env):
     """``esc_ros pair`` (the demo's default) is a deployment choice, not another run: every
@@ -154,6 +155,7 @@ def test_the_pair_refuses_a_parameter_not_addressed_to_one_node(tmp_path, ros_en
     assert "Traceback" not in pair.output()
 
 
+@pytest.mark.wallclock
 def test_signal_topics_and_plant_input_when_asked_record_the_same_run(tmp_path, ros_env):
     duration = 100.0
     out, processes = _lockstep(tmp_path, ros_env, duration,
@@ -211,6 +213,7 @@ FOREIGN_PLANT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.wallclock
 def test_controller_converges_on_a_foreign_realtime_plant(tmp_path, ros_env):
     import subprocess
     import sys

@@ -80,6 +80,7 @@ def _replays_exactly(out: Path, env: dict) -> None:
     assert "wall-clock run: times from the first y, at 20" in command.stdout
 
 
+@pytest.mark.wallclock
 def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(tmp_path,
                                                                              ros_env):
     out = _record_realtime(tmp_path, ros_env)
@@ -101,7 +102,8 @@ def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(t
                              "--theta-star-at", OPTIMA], capture_output=True, text=True,
                             env=ros_env)
     assert "new searches: 1" in verify.stdout, verify.stdout + verify.stderr
-    assert "phases: seeking at 0.0 s, settled at" in verify.stdout
+    # verify prints the phases the report has (the first within 0.1 s of the first y)
+    assert f"phases: seeking at {changes[0]['t']:.1f} s, settled at" in verify.stdout
     figure = tmp_path / "realtime.png"
     shown = plot_runs([run], figure)
     # scheme-2 on a plant that does not publish u: every panel drawn has data, none empty
@@ -128,6 +130,7 @@ def _older_recordings_replay_approximately_and_say_so(out: Path, tmp_path: Path,
     assert "the approximate tolerance" in command.stdout and "does not have" in command.stdout
 
 
+@pytest.mark.wallclock
 def test_a_realtime_run_through_a_lossy_slow_link_replays_exactly(tmp_path, ros_env):
     out = _record_realtime(tmp_path, ros_env, relay=True)
     run = read_run(out)
@@ -136,6 +139,7 @@ def test_a_realtime_run_through_a_lossy_slow_link_replays_exactly(tmp_path, ros_
     _replays_exactly(out, ros_env)
 
 
+@pytest.mark.wallclock
 def test_a_controller_killed_and_restarted_from_its_state_file_replays_exactly(tmp_path,
                                                                              ros_env):
     state = tmp_path / "state.json"

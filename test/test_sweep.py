@@ -14,16 +14,18 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from esc_ros import topics
 from esc_ros.analysis.verify import VerifyOptions, build_report
 from esc_ros.recording.reader import read_run
 from esc_ros.sweep.spec import load_spec
 
 REALTIME = Path(__file__).parent / "data" / "realtime_reseek.yaml"
 COLUMNS = ["run", "controller.gamma", "controller.k", "plant.noise_std", "plant.seed",
-           "theta_hat_final", "error_final", "t_5", "t_1", "t_0.1", "swing_theta", "swing_y",
-           "loss_y", "first_settled", "reseeks", "diverged", "parked"]
+           "theta_hat_final", "error_final", "t_5", "t_1", "t_0.1", "t_1_theta",
+           "swing_theta", "swing_y", "loss_y", "first_settled", "reseeks", "diverged", "parked"]
 
 
 def _spec(tmp_path: Path, body: str = "", duration: float = 30.0) -> Path:
@@ -71,6 +73,15 @@ def test_a_grid_over_seeds_writes_one_row_per_run_equal_to_the_run_alone(tmp_pat
             expected = report["settle_time"][band]
             assert (None if row[column] == "" else float(row[column])) == \
                 (None if expected is None else pytest.approx(expected, abs=1e-9)), column
+        # theta as sent, against theta* by hand (2.0, 2.8 from 11 s): the last step outside
+        theta = run[topics.THETA]
+        t = theta.t_ns / 1e9
+        outside = np.nonzero(np.abs(theta.values - np.where(t >= 11.0, 2.8, 2.0))
+                             > 0.01 * np.where(t >= 11.0, 2.8, 2.0))[0]
+        by_hand = t[0] if not len(outside) else None if outside[-1] == len(t) - 1 else \
+            t[outside[-1] + 1]
+        assert (None if row["t_1_theta"] == "" else float(row["t_1_theta"])) == \
+            (None if by_hand is None else pytest.approx(by_hand, abs=1e-9))
         params = recording.with_suffix(".params.yaml")
         assert f"seed: {row['plant.seed']}" in params.read_text()
     summary = _rows(out.with_name("rows.summary.csv"))

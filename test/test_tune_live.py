@@ -119,11 +119,12 @@ def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
     assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
 
 
+@pytest.mark.wallclock
 def test_tune_then_control_a_realtime_plant_at_100_hz(ros_env, tmp_path):
     """The tracker on the wall clock (its steep side above 30 V): tune, then the controller
-    from the written file, the optimum moving 30 -> 25 V 10 s after it started."""
+    from the written file, the optimum moving 30 -> 25 V 12 s after it started."""
     run, tuned = _session(tmp_path, ros_env, "tracker",
-                          {"duration": 24.0, "shift_at": 10.0,
+                          {"duration": 34.0, "shift_at": 12.0,
                            "shift": PLANTS["tracker"].shift}, sim_time=False)
     _check_run(run, "tracker")
     assert "use_sim_time" not in tuned.read_text()

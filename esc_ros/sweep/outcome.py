@@ -7,6 +7,8 @@ changes); with several axes |.| is the Euclidean norm over them (as verify measu
   |theta_hat - theta*| / |theta*|;
 * ``t_5``, ``t_1``, ``t_0.1``: the time from which theta_hat stays within 5 / 1 / 0.1 % of
   theta* to the end (verify's settle_time; empty when never);
+* ``t_1_theta``: the same for theta, what the plant gets (the dither included): within 1 %
+  only once the amplitude is below the band or the supervisor holds theta still;
 * ``swing_theta``, ``swing_y``: peak-to-peak of theta (the largest of the axes') and of y over
   the last 10 % of the run (the steady-state oscillation the paper attenuates);
 * ``loss_y``: the mean of J(theta*) - y (goal-signed: what the run gives away) over the same
@@ -25,7 +27,9 @@ import math
 import numpy as np
 
 BANDS = {"t_5": 0.05, "t_1": 0.01, "t_0.1": 0.001}
-METRICS = ("theta_hat_final", "error_final", *BANDS, "swing_theta", "swing_y", "loss_y",
+THETA_BAND = "t_1"  # the band of t_1_theta
+TIMES = (*BANDS, "t_1_theta")  # the metrics that are times to a band (empty: never)
+METRICS = ("theta_hat_final", "error_final", *TIMES, "swing_theta", "swing_y", "loss_y",
            "first_settled", "reseeks", "diverged", "parked")
 TAIL = 0.1  # the share of the run at its end over which swings and the loss are measured
 
@@ -37,7 +41,7 @@ class Outcome:
         self.controller, self.plant, self.times = controller, plant, times
         size = controller.size
         self._tail_from = int(math.floor((1.0 - TAIL) * (len(times) - 1)))
-        self._last_outside = {name: np.full(size, -1) for name in BANDS}
+        self._last_outside = {name: np.full(size, -1) for name in TIMES}
         self._finite = np.ones(size, dtype=bool)
         self._low = {"theta": np.full((size, controller.axes), math.inf),
                      "y": np.full(size, math.inf)}
@@ -49,15 +53,17 @@ class Outcome:
         self._fixed_limits: dict[str, np.ndarray] | None = None
 
     def _theta_hat(self) -> np.ndarray:
-        """theta_hat as the plant's theta* is shaped: (B,) for one axis, else (B, n)."""
-        theta_hat = self.controller.theta_hat
-        return theta_hat[:, 0] if theta_hat.shape[1] == 1 else theta_hat
+        return _as_optimum(self.controller.theta_hat)
 
     def __call__(self, k: int, t: float, y: np.ndarray) -> None:
         theta_hat = self._theta_hat()
-        distance = _length(theta_hat - self.plant.optimum())
-        for name, limit in self._limits().items():
-            outside = ~(distance <= limit)  # NaN counts as outside
+        optimum = self.plant.optimum()
+        limits = self._limits()
+        off = _length(theta_hat - optimum)
+        distances = {**dict.fromkeys(BANDS, off),
+                     "t_1_theta": _length(_as_optimum(self.controller.theta) - optimum)}
+        for name, distance in distances.items():
+            outside = ~(distance <= limits[name])  # NaN counts as outside
             self._last_outside[name] = np.where(outside, k, self._last_outside[name])
         self._finite &= np.isfinite(theta_hat) if theta_hat.ndim == 1 else \
             np.isfinite(theta_hat).all(axis=1)
@@ -77,6 +83,7 @@ class Outcome:
             return self._fixed_limits
         scale = _length(self.plant.optimum())
         limits = {name: band * scale for name, band in BANDS.items()}
+        limits["t_1_theta"] = limits[THETA_BAND]
         if not self.plant.changes:
             self._fixed_limits = limits
         return limits
@@ -91,7 +98,7 @@ class Outcome:
         rows = []
         for b in range(controller.size):
             settle = {}
-            for name in BANDS:
+            for name in TIMES:
                 outside = int(self._last_outside[name][b])
                 settle[name] = None if outside == last else float(self.times[outside + 1])
             first = float(controller.first_settled_at[b])
@@ -107,6 +114,11 @@ class Outcome:
                 "parked": bool(self._parked[b] and self._tail_steps > 0),
             })
         return rows
+
+
+def _as_optimum(values: np.ndarray) -> np.ndarray:
+    """A (B, n) state shaped as the plant's theta*: (B,) for one axis, else (B, n)."""
+    return values[:, 0] if values.shape[1] == 1 else values
 
 
 def _length(values: np.ndarray) -> np.ndarray:

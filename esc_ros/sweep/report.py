@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from esc_ros.files import write_atomically
-from esc_ros.sweep.outcome import BANDS, METRICS
+from esc_ros.sweep.outcome import METRICS, TIMES
 from esc_ros.sweep.runner import read_rows
 from esc_ros.sweep.spec import Spec
 
-SUMMARIZED = ("error_final", "t_5", "t_1", "t_0.1", "swing_theta", "swing_y", "loss_y",
-              "first_settled", "reseeks")
+SUMMARIZED = ("error_final", *TIMES, "swing_theta", "swing_y", "loss_y", "first_settled",
+              "reseeks")
 FIGURE_METRIC = "t_1"
 
 
@@ -28,7 +28,7 @@ def _numbers(rows: list[dict], metric: str) -> np.ndarray:
     never came is later than any (inf), so the median and 95th percentile of "never" show as
     inf, not as a good value."""
     numbers = np.array([float(r[metric]) if r[metric] != "" else math.nan for r in rows])
-    return np.where(np.isnan(numbers), math.inf, numbers) if metric in BANDS else numbers
+    return np.where(np.isnan(numbers), math.inf, numbers) if metric in TIMES else numbers
 
 
 def points(spec: Spec, output: Path) -> list[tuple[dict, list[dict]]]:

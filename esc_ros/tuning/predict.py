@@ -11,9 +11,11 @@ the sweep's ``run_chunk``) over ``SEEDS`` noise seeds and the model's uncertaint
 * the optimum moved by MOVE of the range, either way, half-way through (the search must
   start again and find it).
 
-The score of a design is the 95th percentile time to 1 % (``t_1``: from which theta_hat stays
-within 1 % of theta*; after a move, counted from the move; inf for a run that never gets
-there) of the plant as identified: started off either way, and with its optimum moved. The
+The score of a design is the 95th percentile time to 1 % (``t_1_theta``: from which theta, what
+the plant gets, dither included, stays within 1 % of theta*; after a move, counted from the
+move; inf for a run that never gets there) of the plant as identified: started off either
+way, and with its optimum moved. Theta, not theta_hat: a search whose estimate is there but
+whose dither still swings the plant has not delivered the optimum yet. The
 lag and curvature variants are the uncertainty the design must survive: no run of any
 variant may diverge or park on a limit, and at most NEVER_SHARE of them may end outside 5 %
 (MARGIN x 1 % for the plant as identified: the real plant's noise is another draw). ``refine``
@@ -35,6 +37,7 @@ from esc_ros.tuning.design import MOVE, Design
 from esc_ros.tuning.identify import PlantModel
 
 SEEDS = 32
+SCORE = "t_1_theta"  # the outcome metric the score is the 95th percentile of
 START_OFFSET = 0.1
 FAR_OFFSET = 0.3
 RUN_RATES = 25.0  # half a run: this many 1 / r (convergence time constants)
@@ -115,8 +118,9 @@ class Prediction:
 
     @property
     def score(self) -> float:
-        """The 95th percentile time to 1 % of the plant as identified (s)."""
-        return self.percentiles("scored", "t_1")[1]
+        """The 95th percentile time for theta to stay within 1 % of the plant as identified
+        (s)."""
+        return self.percentiles("scored", SCORE)[1]
 
     @property
     def rank(self) -> tuple[int, int, float]:
@@ -260,9 +264,9 @@ def refine(design: Design, model: PlantModel, progress: Callable[[str], None] = 
 
 
 def _summary(prediction: Prediction) -> str:
-    median, p95 = prediction.percentiles("scored", "t_1")
-    text = f"time to 1 %: median {median:.3g} s, 95th percentile {p95:.3g} s"
-    never = prediction.never("scored")
+    median, p95 = prediction.percentiles("scored", SCORE)
+    text = f"theta within 1 % after: median {median:.3g} s, 95th percentile {p95:.3g} s"
+    never = prediction.never("scored", SCORE)
     if never:
         text += f", {never} never within 1 %"
     robust = prediction.never("robustness", "t_5")

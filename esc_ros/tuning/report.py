@@ -14,7 +14,7 @@ from esc_ros.recording.metadata import dumps
 from esc_ros.tuning.pipeline import TuneResult
 from esc_ros.tuning.predict import VARIANTS
 
-TIMES = (("t_5", "5 %"), ("t_1", "1 %"), ("t_0.1", "0.1 %"))
+TIMES = (("t_5", "5 %"), ("t_1", "1 %"), ("t_0.1", "0.1 %"), ("t_1_theta", "1 %, theta"))
 
 
 def _yaml_value(value) -> str:
@@ -129,8 +129,9 @@ def markdown(result: TuneResult, figure: str) -> str:
               _rules(result)]
     lines += ["", "## Predicted (the model, its uncertainty, "
               f"{record['seeds']} noise seeds each)", "",
-              "Time for theta_hat to come within 5 / 1 / 0.1 % of theta* and stay there (after "
-              "a move of the optimum: from the move), median / 95th percentile:", "",
+              "Time for theta_hat to come within 5 / 1 / 0.1 % of theta* and stay there, and "
+              "for theta, what the plant gets, to come within 1 % (the score; after a move of "
+              "the optimum: from the move), median / 95th percentile:", "",
               "| runs | " + " | ".join(label for _, label in TIMES) + " |",
               "|---|" + "---|" * len(TIMES)]
     for name in ("all", *(v.name for v in VARIANTS if v.name in prediction.rows)):

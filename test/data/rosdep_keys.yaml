@@ -35,3 +35,5 @@ no_key:
   colcon-ros: "the build tool itself"
   colcon-python-setup-py: "the build tool itself"
   cernml-extremum-seeking: "benchmark only (benchmarks/bench_tune.py: the ES users would pick instead), no rosdep key"
+  pytest-xdist: "make test's two workers only: colcon test and a ROS machine run the same tests without it"
+  execnet: "comes with pytest-xdist (pinned beside it)"
