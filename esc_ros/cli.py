@@ -16,7 +16,12 @@ from esc_ros.core import ConfigError, EscConfig, make_controller
 from esc_ros.core.axes import number_text, relative_error
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.samples import SampleRecorder, write_run_metadata
-from esc_ros.recording.writer import BagWriter
+from esc_ros.recording.writer import (
+    DEFAULT_MIN_FREE_SPACE,
+    DISK_STOP_STATUS,
+    BagWriter,
+    RecordingStopped,
+)
 from esc_ros.simulation import Sample, run, step_times
 from plant_sim.config import PlantConfig
 
@@ -57,19 +62,20 @@ def load_run_config(args: argparse.Namespace) -> tuple[EscConfig, PlantConfig]:
 def simulate(args: argparse.Namespace) -> int:
     config, plant_config = load_run_config(args)
     record_simulation(config, plant_config, args.out, args.overwrite, args.jitter, args.seed,
-                      args.signal_topics)
+                      args.signal_topics, args.min_free_space)
     return 0
 
 
 def record_simulation(config: EscConfig, plant_config: PlantConfig, out, overwrite: bool,
-                      jitter: float = 0.0, seed: int = 0, signal_topics: bool = False) -> None:
+                      jitter: float = 0.0, seed: int = 0, signal_topics: bool = False,
+                      min_free_space: int = DEFAULT_MIN_FREE_SPACE) -> None:
     """One offline run recorded to ``out`` as the live nodes record it; prints a summary."""
     if plant_config.duration <= 0:
         raise ConfigError("parameter 'duration' = 0: an offline run needs a duration > 0 s")
     controller, plant = make_controller(config), plant_config.build()
     progress = Progress(plant_config.duration)
     started = time.monotonic()
-    with BagWriter(out, overwrite=overwrite) as writer:
+    with BagWriter(out, overwrite=overwrite, min_free_space=min_free_space) as writer:
         write_run_metadata(
             writer, "simulate", controller=config.to_params(), plant=plant_config.to_params()
         )
@@ -320,6 +326,20 @@ def demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+def _min_free_space(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"--min-free-space = {value}: must be >= 0 bytes")
+    return value
+
+
+def _add_min_free_space(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--min-free-space", type=_min_free_space, default=DEFAULT_MIN_FREE_SPACE,
+                        metavar="BYTES", help="bytes to leave free on the output's filesystem: "
+                        "below it the file is finished and the run stops, exit 3 (0: no check; "
+                        f"default {DEFAULT_MIN_FREE_SPACE})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from esc_ros.analysis.verify import Topics
 
@@ -332,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="seed of the jitter")
     sim.add_argument("--out", required=True, help="output .mcap file")
     sim.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    _add_min_free_space(sim)
     sim.add_argument("--signal-topics", action="store_true",
                      help="one topic per controller signal, as a controller with "
                           "signal_topics:=true publishes (default: one ~/state per step)")
@@ -341,6 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(live)
     live.add_argument("--out", default="out/demo.mcap", help="output .mcap file")
     live.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    _add_min_free_space(live)
     live.add_argument("--managed", action="store_true",
                       help="run the managed (lifecycle) controller, configured and activated "
                       "by service calls (a process of its own)")
@@ -466,6 +488,9 @@ def main(argv: list[str] | None = None) -> int:
         args.scheme = args.scheme or "scheme2"
     try:
         return args.handler(args)
+    except RecordingStopped as stopped:
+        print(f"esc_ros {args.command}: error: {stopped}", file=sys.stderr)
+        return DISK_STOP_STATUS
     except (ValueError, OSError) as error:
         print(f"esc_ros {args.command}: error: {error}", file=sys.stderr)
         return 2

@@ -27,6 +27,7 @@ from esc_ros.launcher.processes import (
 )
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.reader import read_run
+from esc_ros.recording.writer import DISK_STOP_STATUS, STOPPED
 from esc_ros.topics import TRANSITION_EVENT
 from plant_sim.config import PlantConfig
 
@@ -67,7 +68,8 @@ def run_demo(args: argparse.Namespace) -> int:
     try:
         processes = start_lockstep_session(params_file, out, env, logs, plant_config.duration,
                                            plant_args=("-p", "progress_interval:=5.0"),
-                                           recorder_args=("-p", "overwrite:=true"),
+                                           recorder_args=("-p", "overwrite:=true", "-p",
+                                                          f"min_free_space:={args.min_free_space}"),
                                            managed=args.managed, paired=paired)
     except (TimeoutError, RuntimeError) as error:
         print(f"esc_ros demo: error: the nodes did not connect: {error}", file=sys.stderr)
@@ -77,13 +79,16 @@ def run_demo(args: argparse.Namespace) -> int:
         seen = 0
         while plant.wait(0.5) is None:
             seen = _follow(plant, seen)
+            if recorder.process.poll() == DISK_STOP_STATUS:
+                return _recording_stopped(recorder)
             for other in {recorder, controller} - {plant}:
                 if not other.running():
                     raise RuntimeError(f"{other.node} exited early:\n{other.output()}")
         _follow(plant, seen)
         if plant.process.returncode != 0:
             raise RuntimeError(f"plant failed:\n{plant.output()}")
-        end_lockstep_session(processes)
+        if end_lockstep_session(processes)[1] == DISK_STOP_STATUS:
+            return _recording_stopped(recorder)
         wall = time.monotonic() - started  # start to file closed
     except RuntimeError as error:
         print(f"esc_ros demo: error: {error}", file=sys.stderr)
@@ -92,6 +97,14 @@ def run_demo(args: argparse.Namespace) -> int:
         for process in processes:
             process.stop()
     return summarize(out, plant_config, wall, logs)
+
+
+def _recording_stopped(recorder: NodeProcess) -> int:
+    """The recorder's own line (where, what the file holds, how to go on), exit 3."""
+    line = next((line for line in recorder.output().splitlines() if STOPPED in line),
+                "the recorder stopped for the disk")
+    print(f"esc_ros demo: error: {line[line.find(STOPPED):]}", file=sys.stderr)
+    return DISK_STOP_STATUS
 
 
 def summarize(out: Path, plant_config: PlantConfig, wall: float, logs: Path) -> int:

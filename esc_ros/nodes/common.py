@@ -163,13 +163,17 @@ class ClockCheck:
     A controller or recorder on the wall clock next to a lockstep plant (it publishes
     ``/clock``) integrates or stamps wall time while the plant steps simulated time: the run
     comes out wrong without any error. The reverse, ``use_sim_time`` with nothing publishing
-    ``/clock``, stops time. Checked every second on the wall clock (a timer, or ``poll()``
-    from a node's own loop), each case said once.
+    ``/clock``, stops time. Two plants on one domain (``/clock`` or y from more than one
+    publisher, or ``/clock`` going back) interleave their steps until the loop stalls.
+    Checked every second on the wall clock (a timer, or ``poll()`` from a node's own loop),
+    each case said once.
     """
 
-    def __init__(self, node: Node, grace_s: float = 5.0, timer: bool = True) -> None:
+    def __init__(self, node: Node, grace_s: float = 5.0, timer: bool = True,
+                 sole_publisher: tuple[str, ...] = ("y",)) -> None:
         self._node = node
         self._topic = node.resolve_topic_name("/clock")
+        self._sole = [self._topic, *(node.resolve_topic_name(t) for t in sole_publisher)]
         self._sim_time = bool(node.get_parameter("use_sim_time").value)
         self._started = time.monotonic()
         self._grace_s = grace_s
@@ -180,24 +184,45 @@ class ClockCheck:
 
     def poll(self) -> None:
         now = time.monotonic()
-        if now < self._next or len(self._warned) == 2:
+        if now < self._next:
             return
         self._next = now + 1.0
         publishers = self._node.count_publishers(self._topic)
         if not self._sim_time and publishers and "wall" not in self._warned:
-            self._warned.add("wall")
-            self._node.get_logger().warning(
-                f"{self._topic} is published ({publishers} publisher(s)) but this node runs "
-                "on the wall clock: against a lockstep plant its times are wrong. Set "
-                "use_sim_time:=true (-p use_sim_time:=true, or use_sim_time: true in its "
-                "params file section)")
+            self._warn_once("wall", f"{self._topic} is published ({publishers} publisher(s)) "
+                            "but this node runs on the wall clock: against a lockstep plant its "
+                            "times are wrong. Set use_sim_time:=true (-p use_sim_time:=true, or "
+                            "use_sim_time: true in its params file section)")
         elif self._sim_time and not publishers and "sim" not in self._warned and \
                 now - self._started > self._grace_s:
-            self._warned.add("sim")
-            self._node.get_logger().warning(
-                f"use_sim_time is true but nothing publishes {self._topic}: time does not "
-                "move. Start the lockstep plant, or set use_sim_time:=false for a plant on "
-                "the wall clock")
+            self._warn_once("sim", f"use_sim_time is true but nothing publishes {self._topic}: "
+                            "time does not move. Start the lockstep plant, or set "
+                            "use_sim_time:=false for a plant on the wall clock")
+        for topic in self._sole:
+            if topic not in self._warned and self._node.count_publishers(topic) > 1:
+                names = publisher_names(self._node, topic)
+                self._warn_once(topic, f"{topic} has {len(names)} publishers ({', '.join(names)})"
+                                f": {ONE_SOURCE_ADVICE}")
+
+    def went_back(self, from_ns: int, to_ns: int) -> None:
+        """The clock moved back: said once (samples wait until it passes ``from_ns``)."""
+        self._warn_once("back", f"{self._topic} went back from {from_ns / 1e9:.3f} s to "
+                        f"{to_ns / 1e9:.3f} s: {ONE_SOURCE_ADVICE}")
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self._node.get_logger().warning(text)
+
+
+ONE_SOURCE_ADVICE = ("two plants on one domain? Give each session its own ROS_DOMAIN_ID "
+                     "(or namespace)")
+
+
+def publisher_names(node: Node, topic: str) -> list[str]:
+    """The fully qualified names of the nodes publishing ``topic``."""
+    return [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+            for info in node.get_publishers_info_by_topic(topic)]
 
 
 class StopRequest:
@@ -274,7 +299,6 @@ def run_nodes(make_nodes: tuple[Callable[[], Node], ...], args: list[str] | None
             while not stop_requested() and rclpy.ok(context=nodes[0].context) \
                     and not any(getattr(node, "done", False) for node in nodes):
                 executor.spin_once(timeout_sec=0.1)
-        status = next((s for s in (getattr(node, "exit_status", 0) for node in nodes) if s), 0)
     except NodeStartupError as error:
         # the node being built, or the last one (an error of a node's own spin)
         print(f"[{names[min(len(nodes), len(names) - 1)]}] error: {error}", file=sys.stderr)
@@ -292,7 +316,10 @@ def run_nodes(make_nodes: tuple[Callable[[], Node], ...], args: list[str] | None
                 pass
             node.destroy_node()
         rclpy.try_shutdown()
-    return status
+    # the nodes' own status, after close(), which may fail one too (a recorder whose disk is
+    # full at its last write)
+    return status or next((s for s in (getattr(node, "exit_status", 0) for node in nodes) if s),
+                          0)
 
 
 def refuse_undeclared_overrides(node: Node) -> None:

@@ -284,6 +284,8 @@ class ControllerBehaviour:
         self._offer(self.get_clock().now().nanoseconds, message.data)
 
     def _offer(self, now_ns: int, y: float, in_jump_callback: bool = False) -> None:
+        if self._gate.last_ns is not None and now_ns < self._gate.last_ns:
+            self._clock_check.went_back(self._gate.last_ns, now_ns)
         decision = self._gate.offer(now_ns, y)
         if decision is Decision.ANSWER_RESTORED:
             # A plant that never got the answer to the step the checkpoint holds sends that

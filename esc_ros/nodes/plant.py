@@ -52,6 +52,7 @@ from esc_ros.nodes.common import (
     clock_message,
     declare_table,
     log_final,
+    publisher_names,
     refuse_undeclared_overrides,
     run_node,
     set_data,
@@ -62,6 +63,10 @@ from plant_sim.config import PLANT_PARAMETERS, PlantConfig
 
 CLOCK_RESEND_S = 0.05
 STATS_SAMPLES = 100_000
+SOURCE_CHECK_S = 1.0
+# a running plant outlasts a second one this long: that one refuses at its start (or never
+# starts); one that stays is a foreign source, and both loops would stall on each other
+OTHER_SOURCE_GRACE_S = 5.0
 
 
 class PlantNode(Node):
@@ -181,7 +186,10 @@ class LockstepLoop:
         self._start_timer = None
         self._resend_timer = None
         self._clock_pub = node.create_publisher(Clock, "/clock", DATA_QOS)
+        self._topics = (self._clock_pub.topic_name, node.y_pub.topic_name)
+        self._other_since: float | None = None
         node.create_timer(CLOCK_RESEND_S, self._watch, clock=node.wall)
+        node.create_timer(SOURCE_CHECK_S, self._check_sources, clock=node.wall)
 
     @staticmethod
     def y_events(node: PlantNode) -> PublisherEventCallbacks:
@@ -226,10 +234,44 @@ class LockstepLoop:
             self.retries += 1
             self._publish_sample()
 
+    def _other_sources(self) -> list[str]:
+        """'topic (its publishers)' for /clock and y when another publisher than this plant's
+        has them (counted: a second plant has the same node name)."""
+        node = self.node
+        return [f"{topic} (publishers: {', '.join(publisher_names(node, topic))})"
+                for topic in self._topics if node.count_publishers(topic) > 1]
+
+    def _stop_for_other_sources(self, others: list[str]) -> None:
+        node = self.node
+        node.get_logger().error(
+            f"stopping: another node publishes {' and '.join(others)} on this domain; two "
+            "lockstep loops on one domain interleave their steps until both stall. Give "
+            "each session its own ROS_DOMAIN_ID (or namespace)")
+        node.exit_status = 1
+        node.done = True
+
+    def _check_sources(self) -> None:
+        """While running: a second source that stays OTHER_SOURCE_GRACE_S stops this plant
+        (a second plant of ours stops itself at its start, well within that)."""
+        node = self.node
+        if node.done or not (node.step or self._awaiting):
+            return
+        if not self._other_sources():
+            self._other_since = None
+            return
+        now = time.monotonic()
+        self._other_since = self._other_since or now
+        if now - self._other_since >= OTHER_SOURCE_GRACE_S:
+            self._stop_for_other_sources(self._other_sources())
+
     def _start(self) -> None:
         node = self.node
         self._start_timer.cancel()  # one shot (cancelled, not destroyed, inside its callback)
         if node.step or self._awaiting:
+            return
+        others = self._other_sources()
+        if others:
+            self._stop_for_other_sources(others)
             return
         self._controllers = node.theta_sub.get_publisher_count()
         self._y_readers = node.y_pub.get_subscription_count()

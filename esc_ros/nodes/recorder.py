@@ -15,6 +15,10 @@ info (the events executor) or cost too much per message to keep up with a lockst
 A kill loses at most about ``reorder_window + flush_interval`` seconds of data; SIGINT or
 SIGTERM takes what is still queued, writes it, then the summary and index. The closing log
 line gives the count per topic and the messages missing by publication sequence number.
+
+A full disk (or less than ``min_free_space`` left) ends the recording with one ERROR line
+(where, what the file holds, how to continue or to salvage it) and exit status 3; the nodes
+it records are not affected.
 """
 
 from __future__ import annotations
@@ -54,7 +58,13 @@ from esc_ros.recording.schemas import (
     decode_clock,
 )
 from esc_ros.recording.sequence import SequenceGaps
-from esc_ros.recording.writer import BagWriter, qos_profiles_yaml
+from esc_ros.recording.writer import (
+    DEFAULT_MIN_FREE_SPACE,
+    DISK_STOP_STATUS,
+    BagWriter,
+    RecordingStopped,
+    qos_profiles_yaml,
+)
 
 DEFAULT_TOPICS = [  # both forms of the controller's signals (its signal_topics setting)
     "/clock", "y", "theta", "plant/u", "controller/state", "controller/theta_hat",
@@ -83,6 +93,9 @@ PARAMETERS = (
               "a message, once one came (0: never)", kind="float", minimum=0.0),
     Parameter("overwrite", "bool", False, "replace an existing output file (false: refuse to "
               "start)"),
+    Parameter("min_free_space", "int", DEFAULT_MIN_FREE_SPACE, "bytes that must stay free on the "
+              "output's filesystem: below it the file is finished and recording stops (exit 3; "
+              "0: no check)", minimum=0),
 )
 POLL_PERIOD_S = 0.002
 MATCH_CHECK_S = 0.1
@@ -123,6 +136,7 @@ class RecorderNode(Node):
         if not values.get("output"):
             raise NodeStartupError("parameter 'output' is missing: give the .mcap path")
         self.done = False
+        self.exit_status = 0
         self._window_ns = round(float(values["reorder_window"]) * 1e9)
         self._idle_timeout = float(values["idle_timeout"])
         try:
@@ -130,6 +144,7 @@ class RecorderNode(Node):
                 Path(values["output"]), chunk_size=int(values["chunk_size"]),
                 flush_interval=float(values["flush_interval"]),
                 overwrite=values["overwrite"] is True,
+                min_free_space=int(values["min_free_space"]),
             )
         except (OSError, ValueError) as error:
             raise NodeStartupError(f"parameter 'output' = {values['output']!r}: {error}") from None
@@ -213,15 +228,24 @@ class RecorderNode(Node):
     def spin(self, stop_requested: Callable[[], bool]) -> None:
         """Take every waiting message, write those past the reorder window, repeat."""
         context = self.context
-        while not stop_requested() and rclpy.ok(context=context) and not self.done:
-            if not self._take_all():
-                self._check_idle()
-                self._clock_check.poll()
-            self._report_matches()
-            self._write_ready(time.time_ns() - self._window_ns)
-            # Sleeping even when busy lets messages queue up (the DDS history is deep), so
-            # each pass takes a batch instead of spinning on empty takes beside the loop.
-            time.sleep(POLL_PERIOD_S)
+        try:
+            while not stop_requested() and rclpy.ok(context=context) and not self.done:
+                if not self._take_all():
+                    self._check_idle()
+                    self._clock_check.poll()
+                self._report_matches()
+                self._write_ready(time.time_ns() - self._window_ns)
+                # Sleeping even when busy lets messages queue up (the DDS history is deep),
+                # so each pass takes a batch instead of spinning on empty takes beside the
+                # loop.
+                time.sleep(POLL_PERIOD_S)
+        except RecordingStopped as stopped:
+            self._stopped(stopped)
+
+    def _stopped(self, stopped: RecordingStopped) -> None:
+        self.get_logger().error(str(stopped))
+        self.exit_status = DISK_STOP_STATUS
+        self.done = True
 
     def _take_all(self) -> bool:
         took = False
@@ -263,7 +287,10 @@ class RecorderNode(Node):
             source_ns, not_clock, _arrival, topic, data, received_ns = heapq.heappop(pending)
             if self._clock_from_topic:
                 if not not_clock:
-                    self._last_clock_ns = decode_clock(data)
+                    clock_ns = decode_clock(data)
+                    if clock_ns < self._last_clock_ns:
+                        self._clock_check.went_back(self._last_clock_ns, clock_ns)
+                    self._last_clock_ns = clock_ns
                 log_ns = self._last_clock_ns
             else:
                 log_ns = received_ns
@@ -301,14 +328,21 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Take what DDS still holds for us, write it and what is held, then the summary and
-        index. The context is still valid here: run_node handles the stop signals."""
-        if self.context.ok():
-            self._take_all()
-        self._write_ready(None)
-        self._run_config["recorder"] = {"missing": self.gaps.missing,
-                                        "uncounted": sorted(self.gaps.uncounted)}
-        self._write_metadata()
-        self.writer.close()
+        index. The context is still valid here: run_node handles the stop signals. A
+        recording the disk stopped has said so already; nothing more goes to its file."""
+        if self.writer.stopped is not None:
+            return
+        try:
+            if self.context.ok():
+                self._take_all()
+            self._write_ready(None)
+            self._run_config["recorder"] = {"missing": self.gaps.missing,
+                                            "uncounted": sorted(self.gaps.uncounted)}
+            self._write_metadata()
+            self.writer.close()
+        except RecordingStopped as stopped:
+            self._stopped(stopped)
+            return
         counts = ", ".join(f"{t} {n}" for t, n in sorted(self.writer.message_counts.items()))
         log_final(self, f"closed {self.writer.path}: {counts or 'no messages'}; "
                         f"{self.gaps.summary()}")

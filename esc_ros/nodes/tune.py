@@ -36,7 +36,7 @@ from esc_ros.nodes.common import (
 )
 from esc_ros.recording.samples import write_run_metadata
 from esc_ros.recording.schemas import FLOAT64, encode_float64
-from esc_ros.recording.writer import BagWriter
+from esc_ros.recording.writer import BagWriter, RecordingStopped
 from esc_ros.tuning import report
 from esc_ros.tuning.experiment import Experiment, ExperimentError, ExperimentSettings
 from esc_ros.tuning.identify import IdentifyError, NoOptimum
@@ -127,14 +127,14 @@ class TuneNode(Node):
                 self._fail(2, str(error))
                 return
         self._theta_pub.publish(Float64(data=theta))
-        if self._writer is not None:
-            self._writer.write(topics.Y, t_ns, encode_float64(y))
-            self._writer.write(topics.THETA, t_ns, encode_float64(theta))
+        self._record(lambda writer: (writer.write(topics.Y, t_ns, encode_float64(y)),
+                                     writer.write(topics.THETA, t_ns, encode_float64(theta))))
         if self.experiment.done and self._worker is None:
             self._answer = theta
             samples = Samples.from_experiment(self.experiment)
-            if self._writer is not None:  # here: the writer is this thread's alone
-                write_run_metadata(self._writer, "tune", **{METADATA_KEY: samples.estimates()})
+            # here: the writer is this thread's alone
+            self._record(lambda writer: write_run_metadata(
+                writer, "tune", **{METADATA_KEY: samples.estimates()}))
             self._worker = threading.Thread(target=self._tune, args=(samples,), daemon=True)
             self._worker.start()
 
@@ -175,9 +175,19 @@ class TuneNode(Node):
             self.get_logger().info(f"tune: {state}, {e.elapsed:.4g} s of plant time, "
                                    f"{e.time_left:.4g} s left")
 
+    def _record(self, write) -> None:
+        """A write to the experiment's recording; a full disk ends the recording with its
+        one line, not the tune (the samples are in memory)."""
+        if self._writer is None:
+            return
+        try:
+            write(self._writer)
+        except RecordingStopped as stopped:
+            self.get_logger().error(f"{stopped}; the tune goes on")
+            self._writer = None
+
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
+        self._record(BagWriter.close)
         if self._failure is not None:
             log_final(self, self._failure[1], error=True)
 

@@ -13,15 +13,24 @@ of wall time have passed since the last one: a kill loses at most about that muc
 message rate (the kill tests guard it).
 
 An existing file is not overwritten unless ``overwrite`` is set: a recording is data.
+
+A disk that fills (or fails) must not turn into a traceback and a file nobody knows is cut.
+Every write goes through ``_guard``: ENOSPC, EDQUOT or EIO stop the writer and raise
+``RecordingStopped`` with one line saying where, how much is in the file and how to get it
+back (the file holds every chunk flushed before the failure; ``esc_ros salvage`` reads them).
+``min_free_space`` stops earlier, cleanly: checked at every flush, below it the file is
+finished (summary and index) while there is still room for them.
 """
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import os
+import shutil
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import BinaryIO
 
@@ -36,6 +45,10 @@ ROSBAG2_METADATA_VERSION = 9  # Jazzy
 ROS_DISTRO = "jazzy"
 DEFAULT_CHUNK_SIZE = 64 * 1024
 DEFAULT_FLUSH_INTERVAL = 0.5
+DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EIO}
+DEFAULT_MIN_FREE_SPACE = 64 * 1024 * 1024  # what the recorder and simulate leave free
+DISK_STOP_STATUS = 3  # a recording stopped for the disk: not a bad parameter (2)
+STOPPED = "recording stopped:"  # how its one line starts
 
 
 
@@ -72,8 +85,36 @@ OUR_PUBLISHER_QOS = {  # what our nodes offer (an offline file records it as the
 RELIABLE_QOS_YAML = qos_profiles_yaml([OUR_PUBLISHER_QOS])
 
 
+class RecordingStopped(OSError):
+    """The recording ended early: the disk is full or failing, or below ``min_free_space``.
+
+    ``clean``: the file was finished (readable as it is); else it is cut after its last
+    flushed chunk and ``esc_ros salvage`` recovers what it holds. ``str()`` is the one line
+    to show an operator."""
+
+    def __init__(self, path: Path, reason: str, clean: bool, messages: int,
+                 last_ns: int | None) -> None:
+        self.path, self.reason, self.clean, self.messages = path, reason, clean, messages
+        size = path.stat().st_size if path.exists() else 0
+        upto = "" if last_ns is None else f" up to t = {last_ns / 1e9:.3f} s"
+        if clean:
+            kept = (f"{path} is complete with {messages} messages{upto} ({size} bytes); "
+                    "free some space and record to a new file to continue")
+        else:
+            fixed = path.with_name(f"{path.stem}.salvaged{path.suffix}")
+            kept = (f"{path} is cut after {messages} messages{upto} ({size} bytes on disk): "
+                    f"recover them with `esc_ros salvage {path} -o {fixed}`")
+        super().__init__(errno.ENOSPC, f"{STOPPED} {reason}; {kept}")
+
+    def __str__(self) -> str:
+        return self.strerror
+
+
 class BagWriter:
-    """Write CDR messages on named topics; use as a context manager or call ``close``."""
+    """Write CDR messages on named topics; use as a context manager or call ``close``.
+
+    ``min_free_space`` (bytes, 0: no check): below it on the file's filesystem the writer
+    finishes the file and raises ``RecordingStopped`` (clean)."""
 
     def __init__(
         self,
@@ -82,10 +123,16 @@ class BagWriter:
         flush_interval: float = DEFAULT_FLUSH_INTERVAL,
         compression: str = "zstd",
         overwrite: bool = False,
+        min_free_space: int = 0,
     ) -> None:
         self.path = Path(path)
+        self._min_free_space = min_free_space
         if self.path.parent and not self.path.parent.is_dir():
             raise FileNotFoundError(f"output folder {self.path.parent} does not exist")
+        free = shutil.disk_usage(self.path.parent).free
+        if min_free_space and free < min_free_space:
+            raise OSError(f"{free} bytes free in {self.path.parent}, below min_free_space = "
+                          f"{min_free_space}: free some space, or record elsewhere")
         try:
             self._stream: BinaryIO = open(self.path, "wb" if overwrite else "xb")
         except FileExistsError:
@@ -100,7 +147,9 @@ class BagWriter:
             chunk_size=chunk_size,
             compression={"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression],
         )
-        self._writer.start(profile=PROFILE, library="esc_ros")
+        self._flushed = (0, None)  # (messages, last log time) in the file at the last flush
+        self._stopped: RecordingStopped | None = None
+        self._guard(lambda: self._writer.start(profile=PROFILE, library="esc_ros"))
         self._flush_interval = flush_interval
         self._last_flush = time.monotonic()
         self._schemas: dict[str, int] = {}
@@ -129,13 +178,15 @@ class BagWriter:
         self.message_counts[topic] = 0
 
     def write(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None):
+        if self._stopped is not None:
+            raise self._stopped
         if self._closed:
             raise ValueError(f"{self.path} is closed")
-        self._writer.add_message(
+        self._guard(lambda: self._writer.add_message(
             channel_id=self._channels[topic], log_time=log_time_ns, data=data,
             publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
             sequence=self._sequence[topic],
-        )
+        ))
         self._sequence[topic] += 1
         self.message_counts[topic] += 1
         if self._first_ns is None or log_time_ns < self._first_ns:
@@ -146,24 +197,69 @@ class BagWriter:
             self.flush()
 
     def flush(self) -> None:
-        """End the chunk in progress and push everything to the file."""
-        self._writer.flush()
+        """End the chunk in progress and push everything to the file; then, with
+        ``min_free_space``, finish the file if the filesystem has less than that left."""
+        if self._stopped is not None:
+            raise self._stopped
+        self._guard(lambda: (self._writer.flush(), self._stream.flush()))
         self._last_flush = time.monotonic()
+        self._flushed = (sum(self.message_counts.values()),
+                         self._last_ns if self._first_ns is not None else None)
+        if self._min_free_space:
+            free = shutil.disk_usage(self.path.parent).free
+            if free < self._min_free_space:
+                self.close()
+                self._stopped = RecordingStopped(
+                    self.path, f"{free} bytes free on its filesystem, below min_free_space = "
+                    f"{self._min_free_space}", True, *self._flushed)
+                raise self._stopped
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        if self._stopped is not None:
+            raise self._stopped
+        self._guard(lambda: self._writer.add_metadata(
+            name, {str(k): str(v) for k, v in data.items()}))
         self.flush()
 
+    @property
+    def stopped(self) -> RecordingStopped | None:
+        """Why the recording ended early (None: it did not)."""
+        return self._stopped
+
     def close(self) -> None:
-        """Write the summary and index; safe to call twice."""
+        """Write the summary and index; safe to call twice. After the disk failed there is
+        nothing more to write: the file stays as the failure left it."""
         if self._closed:
             return
         self._closed = True
         try:
-            self._writer.add_metadata("rosbag2", {"serialized_metadata": self._bag_metadata()})
-            self._writer.finish()
+            self._guard(lambda: (
+                self._writer.add_metadata("rosbag2",
+                                          {"serialized_metadata": self._bag_metadata()}),
+                self._writer.finish(), self._stream.flush()))
         finally:
-            self._stream.close()
+            try:
+                self._stream.close()
+            except OSError:  # the buffer's last bytes had no room either: already reported
+                pass
+
+    def _guard(self, write: Callable[[], object]) -> None:
+        """Run a write; a full or failing disk stops the writer with ``RecordingStopped``."""
+        if self._stopped is not None:
+            raise self._stopped
+        try:
+            write()
+        except OSError as error:
+            if error.errno not in DISK_ERRORS:
+                raise
+            self._closed = True
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+            self._stopped = RecordingStopped(self.path, f"{os.strerror(error.errno).lower()} "
+                                             "while writing", False, *self._flushed)
+            raise self._stopped from None
 
     def _bag_metadata(self) -> str:
         """rosbag2_storage's BagMetadata as YAML, the fields in its order."""
