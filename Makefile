@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test bench lint venv clean mutate
+.PHONY: demo test bench soak lint venv clean mutate
 
 $(STAMP): requirements.txt requirements-dev.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) benchmarks/run_all.py
+
+# A day of Example-1 at 100 Hz in lockstep, recorded in 1-hour files (not in CI: about an hour).
+soak: $(STAMP)
+	AMENT_PREFIX_PATH=$(abspath $(VENV)) $(PY) benchmarks/soak.py
 
 # Mutation testing (not part of CI: hours on 2 cores); the report lists every survivor.
 MUTMUT := mutmut==3.8.1

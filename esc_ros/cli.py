@@ -169,7 +169,8 @@ def verify(args: argparse.Namespace) -> int:
     report = build_report(read_run(args.run), options)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     if not report["ok"]:
-        failed = ", ".join(c["metric"] for c in report["checks"] if not c["ok"])
+        failed = ", ".join([c["metric"] for c in report["checks"] if not c["ok"]]
+                           + (["the files' joins"] if report["files"]["joins"] else []))
         print(f"esc_ros verify: FAILED: {failed}", file=sys.stderr)
         return 1
     return 0
@@ -290,8 +291,15 @@ def plot(args: argparse.Namespace) -> int:
 
 def salvage(args: argparse.Namespace) -> int:
     from esc_ros.recording.salvage import salvage as salvage_file
+    from esc_ros.recording.salvage import salvage_recording
 
-    print(salvage_file(Path(args.broken), Path(args.output)).describe() + f" -> {args.output}")
+    broken, output = Path(args.broken), Path(args.output)
+    if broken.is_dir() or broken.name == "metadata.yaml":
+        for path, result in salvage_recording(broken, output):
+            print(f"{path.name}: {result.describe()}")
+        print(f"-> {output} (a split recording: its files and metadata.yaml)")
+        return 0
+    print(salvage_file(broken, output).describe() + f" -> {output}")
     return 0
 
 
@@ -371,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "process with both nodes, esc_ros pair, about twice as fast)")
     live.set_defaults(handler=demo)
     check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
-    check.add_argument("run", help="the .mcap file")
+    check.add_argument("run", help="the .mcap file, or a split recording's folder")
     star = check.add_mutually_exclusive_group()
     star.add_argument("--theta-star", type=float, help="the optimum theta*")
     star.add_argument("--example", type=int, choices=(1, 2), help="theta* of Section 4's")
@@ -392,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--json", action="store_true", help="one JSON object on stdout")
     check.set_defaults(handler=verify)
     again = commands.add_parser("replay", help="re-run the recorded controller on recorded y")
-    again.add_argument("run", help="the .mcap file")
+    again.add_argument("run", help="the .mcap file, or a split recording's folder")
     again.add_argument("--params", type=Path, help="params file instead of the configurations "
                        "the controller published (its live changes are then not followed)")
     again.add_argument("--tolerance", type=float, default=1e-9)
@@ -422,12 +430,14 @@ def build_parser() -> argparse.ArgumentParser:
     sweeping.add_argument("--out", help="--run's recording (default sweep_run_ROW.mcap)")
     sweeping.set_defaults(handler=sweep)
     figure = commands.add_parser("plot", help="the paper's figure panels from runs")
-    figure.add_argument("runs", nargs="+", help=".mcap files, drawn over each other")
+    figure.add_argument("runs", nargs="+", help=".mcap files (or split recordings' folders), "
+                        "drawn over each other")
     figure.add_argument("-o", "--output", required=True, help="output image (.png)")
     figure.set_defaults(handler=plot)
     fix = commands.add_parser("salvage", help="recover a killed writer's file")
-    fix.add_argument("broken", help="the cut .mcap file")
-    fix.add_argument("-o", "--output", required=True, help="the recovered, indexed file")
+    fix.add_argument("broken", help="the cut .mcap file, or a split recording's folder")
+    fix.add_argument("-o", "--output", required=True, help="the recovered, indexed file (a "
+                     "folder for a split recording)")
     fix.set_defaults(handler=salvage)
     for node in NODES[:-1]:  # tune: its parser above (the node, or --from)
         what = "the plant and controller nodes in one process" if node == "pair" else \

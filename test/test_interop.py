@@ -124,13 +124,17 @@ def _read_foxglove(command: list[str], path: Path) -> dict[str, dict]:
     return topics
 
 
-def _agree(path: Path, foxglove_reader: list[str]) -> dict[str, dict]:
+def _agree(path: Path, foxglove_reader: list[str], empty_channels: bool = False
+           ) -> dict[str, dict]:
+    """The three readers read ``path`` the same. ``empty_channels``: a channel may have no
+    message (a split recording's later files declare every topic of the run)."""
     readers = {"rosbags": _read_rosbags(path), "mcap_ros2": _read_mcap_ros2(path),
                "foxglove": _read_foxglove(foxglove_reader, path)}
     reference = readers["foxglove"]
     assert reference, f"{path.name}: no channels"
     for topic, entry in reference.items():
-        assert entry["count"] == entry["summary_count"] > 0, (path.name, topic, entry)
+        assert entry["count"] == entry["summary_count"], (path.name, topic, entry)
+        assert entry["count"] > 0 or empty_channels, (path.name, topic, entry)
     for name, topics in readers.items():
         assert topics == reference, f"{path.name}: {name} differs from the Foxglove readers"
     return reference

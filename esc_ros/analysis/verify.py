@@ -287,9 +287,11 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         "counts": dict(sorted(run.counts.items())),
         "missing": _missing(run),
         "gaps": _gaps(y or theta_hat),
+        # a split recording's files, and where they do not join (a gap or a repeat)
+        "files": {"names": [file.name for file in run.files], "joins": run.join_problems},
     }
     report["checks"] = [check.evaluate(report) for check in options.checks]
-    report["ok"] = all(check["ok"] for check in report["checks"])
+    report["ok"] = all(check["ok"] for check in report["checks"]) and not run.join_problems
     return report
 
 
@@ -395,6 +397,12 @@ def format_report(report: dict) -> str:
         + (f", goes backwards {report['gaps']['time_goes_backwards']} time(s)"
            if report["gaps"]["time_goes_backwards"] else ""),
     ]
+    files = report["files"]
+    if len(files["names"]) > 1:
+        lines.append(f"  files: {len(files['names'])} ({files['names'][0]} ... "
+                     f"{files['names'][-1]}), " + (
+                         "joined without a gap or a repeat" if not files["joins"] else
+                         "FAIL joins: " + "; ".join(files["joins"])))
     for check in report["checks"]:
         lines.append(f"  {'ok  ' if check['ok'] else 'FAIL'} {check['metric']} = "
                      f"{_value(check['value'])} (limit {check['limit']})")

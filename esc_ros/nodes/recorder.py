@@ -1,4 +1,5 @@
-"""Recorder node: records topics to one rosbag2-style MCAP file (see recording/writer.py).
+"""Recorder node: records topics to a rosbag2-style MCAP file (see recording/writer.py), or
+to a folder of them split by size or duration (``max_file_size``, ``max_file_duration``).
 
 Messages are taken raw, so the CDR bytes are written unchanged. log_time is the receive time
 on the node clock; with ``use_sim_time`` that is the ``/clock`` time. In lockstep a message of
@@ -63,7 +64,9 @@ from esc_ros.recording.writer import (
     DISK_STOP_STATUS,
     BagWriter,
     RecordingStopped,
+    SplitBagWriter,
     qos_profiles_yaml,
+    split_folder,
 )
 
 DEFAULT_TOPICS = [  # both forms of the controller's signals (its signal_topics setting)
@@ -93,6 +96,11 @@ PARAMETERS = (
               "a message, once one came (0: never)", kind="float", minimum=0.0),
     Parameter("overwrite", "bool", False, "replace an existing output file (false: refuse to "
               "start)"),
+    Parameter("max_file_size", "int", 0, "bytes per file: past it the next file starts, and "
+              "output names a folder of NAME_0.mcap, NAME_1.mcap, ... and metadata.yaml "
+              "(rosbag2's layout; a .mcap suffix is dropped; 0: one file)", minimum=0),
+    Parameter("max_file_duration", default=0.0, description="s of the run's time (sim or wall) "
+              "per file, as max_file_size (0: no limit)", kind="float", minimum=0.0),
     Parameter("min_free_space", "int", DEFAULT_MIN_FREE_SPACE, "bytes that must stay free on the "
               "output's filesystem: below it the file is finished and recording stops (exit 3; "
               "0: no check)", minimum=0),
@@ -139,13 +147,17 @@ class RecorderNode(Node):
         self.exit_status = 0
         self._window_ns = round(float(values["reorder_window"]) * 1e9)
         self._idle_timeout = float(values["idle_timeout"])
+        options = {"chunk_size": int(values["chunk_size"]),
+                   "flush_interval": float(values["flush_interval"]),
+                   "overwrite": values["overwrite"] is True,
+                   "min_free_space": int(values["min_free_space"])}
         try:
-            self.writer = BagWriter(
-                Path(values["output"]), chunk_size=int(values["chunk_size"]),
-                flush_interval=float(values["flush_interval"]),
-                overwrite=values["overwrite"] is True,
-                min_free_space=int(values["min_free_space"]),
-            )
+            if values["max_file_size"] or values["max_file_duration"]:
+                self.writer = SplitBagWriter(split_folder(values["output"]),
+                                             int(values["max_file_size"]),
+                                             float(values["max_file_duration"]), **options)
+            else:
+                self.writer = BagWriter(Path(values["output"]), **options)
         except (OSError, ValueError) as error:
             raise NodeStartupError(f"parameter 'output' = {values['output']!r}: {error}") from None
         self._clock_topic = self.resolve_topic_name("/clock")

@@ -8,6 +8,11 @@ so readers need not know which form the controller published; String topics list
 (time, text) events, lifecycle TransitionEvent topics lists of (time, "start -> goal")
 events; other topics are counted.
 Our metadata record, when present, is parsed; nothing depends on it being there.
+
+A split recording (a folder of NAME_0.mcap, NAME_1.mcap, ... with rosbag2's metadata.yaml,
+as the recorder's max_file_size / max_file_duration write it) reads as one run: its folder or
+its metadata.yaml in place of the file. Where its files join, each topic's MCAP sequence
+numbers must go on by one; anything else is listed in ``Run.join_problems``.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -68,6 +74,9 @@ class Run:
     published: dict[str, np.ndarray] = field(default_factory=dict)
     # ns subtracted from every log time (from_first_sample); 0: the times are as recorded
     origin_ns: int = 0
+    files: list[Path] = field(default_factory=list)  # the MCAP files read, in order
+    # where a split recording's files do not join (a gap or a repeat of sequence numbers)
+    join_problems: list[str] = field(default_factory=list)
 
     @property
     def wall_clock(self) -> bool:
@@ -151,58 +160,126 @@ def _add_state_signals(path: Path, topic: str, series: dict[str, Series],
             publish_ns[f"{node}/{name}"] = publish_ns[topic]
 
 
+SPLIT_INDEX = "metadata.yaml"
+
+
+def recording_files(path: str | Path) -> list[Path]:
+    """The MCAP files of a recording, in order: the file itself, or the files a split
+    recording's metadata.yaml lists (given its folder or the metadata.yaml)."""
+    path = Path(path)
+    index = path / SPLIT_INDEX if path.is_dir() else path
+    if index.name != SPLIT_INDEX:
+        return [path]
+    if not index.is_file():
+        raise RunReadError(f"{path}: a folder without {SPLIT_INDEX} (a split recording has "
+                           "one)")
+    try:
+        names = yaml.safe_load(index.read_text())["rosbag2_bagfile_information"][
+            "relative_file_paths"]
+    except (yaml.YAMLError, KeyError, TypeError) as error:
+        raise RunReadError(f"{index}: not rosbag2 metadata ({error})") from None
+    return [index.parent / name for name in names]
+
+
+def _joins(sequences: dict[str, list[tuple[str, int, int] | None]]) -> list[str]:
+    """Where a topic's sequence numbers do not go on by one from one file to the next."""
+    problems = []
+    for topic, spans in sequences.items():
+        if None in spans:
+            continue
+        for (name, _, last), (next_name, first, _) in zip(spans, spans[1:], strict=False):
+            if first != last + 1:
+                what = f"{first - last - 1} missing" if first > last + 1 else "a repeat"
+                problems.append(f"{topic}: {next_name} starts at sequence {first} after {last} "
+                                f"in {name} ({what})")
+    return problems
+
+
+class _Collected:
+    """What the files of one recording hold, gathered file by file."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, list[int]] = {}
+        self.published: dict[str, list[int]] = {}
+        self.values: dict[str, list] = {}
+        self.counts: dict[str, int] = {}
+        self.types: dict[str, str] = {}
+        self.metadata: dict[str, dict] = {}
+        self.events: dict[str, list[tuple[int, str]]] = {}
+        self.clock_times: dict[str, set[int]] = {}
+        self.labels: dict[str, str] = {}
+        # per topic and file (name, first, last sequence); None: not numbered as a counter
+        self.sequences: dict[str, list[tuple[str, int, int] | None]] = {}
+        self._decoders: dict[str, object] = {}
+
+    def add_file(self, path: Path) -> None:
+        # locals: the loop below runs once per message
+        times, published, values, counts, types = (self.times, self.published, self.values,
+                                                   self.counts, self.types)
+        events, clock_times, labels, decoders = (self.events, self.clock_times, self.labels,
+                                                 self._decoders)
+        spans: dict[str, list[int]] = {}
+        try:
+            with open(path, "rb") as stream:
+                reader = make_reader(stream)
+                # file order (log-time order through the whole file costs half the read);
+                # each topic is put in log-time order below, ties in file order as mcap has
+                # them
+                for schema, channel, message in reader.iter_messages(log_time_order=False):
+                    topic = channel.topic
+                    span = spans.setdefault(topic, [message.sequence, message.sequence, 0])
+                    span[1] = message.sequence
+                    span[2] += 1
+                    types[topic] = schema.name if schema else ""
+                    counts[topic] = counts.get(topic, 0) + 1
+                    if types[topic] in (FLOAT64, FLOAT64_ARRAY, STRING, TRANSITION_EVENT):
+                        published.setdefault(topic, []).append(message.publish_time)
+                    if types[topic] == FLOAT64:
+                        times.setdefault(topic, []).append(message.log_time)
+                        values.setdefault(topic, []).append(decode_float64(message.data))
+                    elif types[topic] == FLOAT64_ARRAY:
+                        row, dims = decode_float64_array(message.data)
+                        times.setdefault(topic, []).append(message.log_time)
+                        values.setdefault(topic, []).append(row)
+                        labels.setdefault(topic, dims[0] if dims else "")
+                    elif types[topic] == CLOCK:
+                        clock_times.setdefault(topic, set()).add(message.log_time)
+                    elif types[topic] == STRING:
+                        events.setdefault(topic, []).append(
+                            (message.log_time, decode_string(message.data)))
+                    elif types[topic] == TRANSITION_EVENT:
+                        if topic not in decoders:
+                            decoders[topic] = DecoderFactory().decoder_for("cdr", schema)
+                        event = decoders[topic](message.data)
+                        events.setdefault(topic, []).append(
+                            (message.log_time,
+                             f"{event.start_state.label} -> {event.goal_state.label}"))
+                for record in reader.iter_metadata():
+                    if record.name == METADATA_NAME:
+                        self.metadata.update({k: loads(v) for k, v in record.metadata.items()})
+        except Exception as error:  # the mcap reader raises many types on a damaged file
+            raise RunReadError(f"{path}: {_diagnose(path, error)}") from None
+        for topic, (first, last, count) in spans.items():
+            # numbered as a counter (ours): the joins can be checked; else (a writer that
+            # numbers otherwise, rosbag2's zeros) they cannot, and are not
+            numbered = last - first + 1 == count
+            self.sequences.setdefault(topic, []).append((path.name, first, last) if numbered
+                                                        else None)
+
+
 def read_run(path: str | Path) -> Run:
     path = Path(path)
-    if not path.is_file():
-        raise RunReadError(f"{path}: no such file")
-    if path.stat().st_size == 0:
-        raise RunReadError(f"{path}: the file is empty")
-    times: dict[str, list[int]] = {}
-    published: dict[str, list[int]] = {}
-    values: dict[str, list[float]] = {}
-    counts: dict[str, int] = {}
-    types: dict[str, str] = {}
-    metadata: dict[str, dict] = {}
-    events: dict[str, list[tuple[int, str]]] = {}
-    clock_times: dict[str, set[int]] = {}
-    decoders: dict[str, object] = {}
-    labels: dict[str, str] = {}
-    try:
-        with open(path, "rb") as stream:
-            reader = make_reader(stream)
-            # file order (log-time order through the whole file costs half the read);
-            # each topic is put in log-time order below, ties in file order as mcap has them
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
-                topic = channel.topic
-                types[topic] = schema.name if schema else ""
-                counts[topic] = counts.get(topic, 0) + 1
-                if types[topic] in (FLOAT64, FLOAT64_ARRAY, STRING, TRANSITION_EVENT):
-                    published.setdefault(topic, []).append(message.publish_time)
-                if types[topic] == FLOAT64:
-                    times.setdefault(topic, []).append(message.log_time)
-                    values.setdefault(topic, []).append(decode_float64(message.data))
-                elif types[topic] == FLOAT64_ARRAY:
-                    row, dims = decode_float64_array(message.data)
-                    times.setdefault(topic, []).append(message.log_time)
-                    values.setdefault(topic, []).append(row)
-                    labels.setdefault(topic, dims[0] if dims else "")
-                elif types[topic] == CLOCK:
-                    clock_times.setdefault(topic, set()).add(message.log_time)
-                elif types[topic] == STRING:
-                    events.setdefault(topic, []).append(
-                        (message.log_time, decode_string(message.data)))
-                elif types[topic] == TRANSITION_EVENT:
-                    if topic not in decoders:
-                        decoders[topic] = DecoderFactory().decoder_for("cdr", schema)
-                    event = decoders[topic](message.data)
-                    events.setdefault(topic, []).append(
-                        (message.log_time,
-                         f"{event.start_state.label} -> {event.goal_state.label}"))
-            for record in reader.iter_metadata():
-                if record.name == METADATA_NAME:
-                    metadata.update({k: loads(v) for k, v in record.metadata.items()})
-    except Exception as error:  # the mcap reader raises many types on a damaged file
-        raise RunReadError(f"{path}: {_diagnose(path, error)}") from None
+    files = recording_files(path)
+    collected = _Collected()
+    for file in files:
+        if not file.is_file():
+            raise RunReadError(f"{file}: no such file")
+        if file.stat().st_size == 0:
+            raise RunReadError(f"{file}: the file is empty")
+        collected.add_file(file)
+    times, values, labels, published, types, events = (
+        collected.times, collected.values, collected.labels, collected.published,
+        collected.types, collected.events)
     series, publish_ns = {}, {}
     for topic in times:
         if topic in labels and len({len(row) for row in values[topic]}) > 1:
@@ -219,5 +296,6 @@ def read_run(path: str | Path) -> Run:
     for topic in [t for t in series if types[t] == FLOAT64_ARRAY and t.endswith(f"/{STATE}")]:
         _add_state_signals(path, topic, series, publish_ns)
     times = {topic: np.array(sorted(ticks), dtype=np.int64)
-             for topic, ticks in clock_times.items()}
-    return Run(path, series, counts, types, metadata, events, times, publish_ns)
+             for topic, ticks in collected.clock_times.items()}
+    return Run(path, series, collected.counts, types, collected.metadata, events, times,
+               publish_ns, files=files, join_problems=_joins(collected.sequences))

@@ -20,7 +20,8 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from esc_ros.recording.reader import MAGIC
+from esc_ros.recording.reader import MAGIC, recording_files
+from esc_ros.recording.writer import file_summary, write_split_index
 
 _RECORD_HEAD = struct.Struct("<BQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")
@@ -175,3 +176,13 @@ def salvage(source: Path, target: Path) -> SalvageResult:
         if not result.cut_inside and last_end < len(data):
             result.cut_inside = "a record header"
     return result
+
+
+def salvage_recording(source: Path, target: Path) -> list[tuple[Path, SalvageResult]]:
+    """A split recording (its folder or its metadata.yaml): every file salvaged into the
+    folder ``target`` under its own name, and a metadata.yaml of what they now hold."""
+    files = recording_files(source)
+    target.mkdir(parents=True, exist_ok=True)
+    results = [(target / file.name, salvage(file, target / file.name)) for file in files]
+    write_split_index(target, [file_summary(path) for path, _ in results])
+    return results

@@ -31,12 +31,15 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
 import yaml
+from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from esc_ros.files import write_atomically
 from esc_ros.recording.schemas import message_definition, type_hash
 from esc_ros.topics import DATA_QOS_SETTINGS
 
@@ -83,6 +86,52 @@ OUR_PUBLISHER_QOS = {  # what our nodes offer (an offline file records it as the
     "liveliness_lease_duration_ns": 0,
 }
 RELIABLE_QOS_YAML = qos_profiles_yaml([OUR_PUBLISHER_QOS])
+
+
+@dataclass(frozen=True)
+class FileSummary:
+    """One file of a recording: its name, (first, last) log time, counts and topics."""
+
+    name: str
+    span_ns: tuple[int, int] | None
+    counts: dict[str, int]
+    topics: dict[str, tuple[str, str]]  # topic -> (type, offered QoS YAML)
+
+
+def bag_metadata(files: list[FileSummary]) -> dict:
+    """rosbag2_storage's BagMetadata (the fields in its order) of the files of one
+    recording: what each file's ``rosbag2`` record holds for itself, and a split
+    recording's metadata.yaml for all of them."""
+    spans = [f.span_ns for f in files if f.span_ns is not None]
+    start = min(first for first, _ in spans) if spans else 0
+    duration = max(last for _, last in spans) - start if spans else 0
+    counts: dict[str, int] = {}
+    topics: dict[str, tuple[str, str]] = {}
+    for f in files:
+        topics.update(f.topics)
+        for topic, count in f.counts.items():
+            counts[topic] = counts.get(topic, 0) + count
+    return {
+        "version": ROSBAG2_METADATA_VERSION, "storage_identifier": "mcap",
+        "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": sum(counts.values()),
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": topic, "type": type_name, "serialization_format": "cdr",
+                                "offered_qos_profiles": qos_yaml,
+                                "type_description_hash": type_hash(type_name)},
+             "message_count": counts.get(topic, 0)}
+            for topic, (type_name, qos_yaml) in topics.items()],
+        "compression_format": "", "compression_mode": "",
+        "relative_file_paths": [f.name for f in files],
+        "files": [{"path": f.name,
+                   "starting_time": {"nanoseconds_since_epoch": f.span_ns[0] if f.span_ns
+                                     else 0},
+                   "duration": {"nanoseconds": f.span_ns[1] - f.span_ns[0] if f.span_ns
+                                else 0},
+                   "message_count": sum(f.counts.values())} for f in files],
+        "custom_data": {}, "ros_distro": ROS_DISTRO,
+    }
 
 
 class RecordingStopped(OSError):
@@ -161,7 +210,10 @@ class BagWriter:
         self._last_ns = 0
         self._closed = False
 
-    def add_topic(self, topic: str, type_name: str, qos_yaml: str = RELIABLE_QOS_YAML) -> None:
+    def add_topic(self, topic: str, type_name: str, qos_yaml: str = RELIABLE_QOS_YAML,
+                  first_sequence: int = 0) -> None:
+        """``first_sequence``: the topic's first MCAP sequence number (a split recording's
+        later files go on from the one before)."""
         if topic in self._channels:
             return
         if type_name not in self._schemas:
@@ -173,7 +225,7 @@ class BagWriter:
             topic=topic, message_encoding="cdr", schema_id=self._schemas[type_name],
             metadata={"offered_qos_profiles": qos_yaml, "topic_type_hash": type_hash(type_name)},
         )
-        self._sequence[topic] = 0
+        self._sequence[topic] = first_sequence
         self._topics[topic] = (type_name, qos_yaml)
         self.message_counts[topic] = 0
 
@@ -211,7 +263,7 @@ class BagWriter:
                 self.close()
                 self._stopped = RecordingStopped(
                     self.path, f"{free} bytes free on its filesystem, below min_free_space = "
-                    f"{self._min_free_space}", True, *self._flushed)
+                    f"{self._min_free_space}", True, *self.flushed)
                 raise self._stopped
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -220,6 +272,25 @@ class BagWriter:
         self._guard(lambda: self._writer.add_metadata(
             name, {str(k): str(v) for k, v in data.items()}))
         self.flush()
+
+    @property
+    def flushed(self) -> tuple[int, int | None]:
+        """(messages, last log time) in the file as of its last flush."""
+        return self._flushed
+
+    @property
+    def size(self) -> int:
+        """Bytes written so far (the file's size once flushed)."""
+        return self._stream.tell()
+
+    @property
+    def span_ns(self) -> tuple[int, int] | None:
+        """(first, last) log time written, None before the first message."""
+        return None if self._first_ns is None else (self._first_ns, self._last_ns)
+
+    def summary(self) -> FileSummary:
+        return FileSummary(self.path.name, self.span_ns, dict(self.message_counts),
+                           dict(self._topics))
 
     @property
     def stopped(self) -> RecordingStopped | None:
@@ -262,32 +333,153 @@ class BagWriter:
             raise self._stopped from None
 
     def _bag_metadata(self) -> str:
-        """rosbag2_storage's BagMetadata as YAML, the fields in its order."""
-        start = self._first_ns or 0
-        duration = self._last_ns - start if self._first_ns is not None else 0
-        total = sum(self.message_counts.values())
-        topics = [
-            {"topic_metadata": {"name": topic, "type": type_name, "serialization_format": "cdr",
-                                "offered_qos_profiles": qos_yaml,
-                                "type_description_hash": type_hash(type_name)},
-             "message_count": self.message_counts[topic]}
-            for topic, (type_name, qos_yaml) in self._topics.items()
-        ]
-        document = {
-            "version": ROSBAG2_METADATA_VERSION, "storage_identifier": "mcap",
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": total, "topics_with_message_count": topics,
-            "compression_format": "", "compression_mode": "",
-            "relative_file_paths": [self.path.name],
-            "files": [{"path": self.path.name,
-                       "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": total}],
-            "custom_data": {}, "ros_distro": ROS_DISTRO,
-        }
-        return yaml.safe_dump(document, sort_keys=False)
+        return yaml.safe_dump(bag_metadata([self.summary()]), sort_keys=False)
 
     def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+SPLIT_METADATA = "metadata.yaml"
+
+
+def write_split_index(folder: Path, files: list[FileSummary]) -> None:
+    """A split recording's metadata.yaml (rosbag2's, under its top-level key), atomically."""
+    document = {"rosbag2_bagfile_information": bag_metadata(files)}
+    write_atomically(folder / SPLIT_METADATA,
+                     lambda stream: yaml.safe_dump(document, stream, sort_keys=False))
+
+
+def file_summary(path: Path) -> FileSummary:
+    """What a complete MCAP file holds, from its summary section."""
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    if summary is None or summary.statistics is None:
+        raise ValueError(f"{path}: no summary (cut? esc_ros salvage recovers it)")
+    statistics = summary.statistics
+    counts = {channel.topic: statistics.channel_message_counts.get(channel_id, 0)
+              for channel_id, channel in summary.channels.items()}
+    topics = {channel.topic: (summary.schemas[channel.schema_id].name,
+                              channel.metadata.get("offered_qos_profiles", RELIABLE_QOS_YAML))
+              for channel in summary.channels.values()}
+    span = (statistics.message_start_time, statistics.message_end_time) \
+        if statistics.message_count else None
+    return FileSummary(path.name, span, counts, topics)
+
+
+def split_folder(output: str | os.PathLike) -> Path:
+    """The folder a split recording named ``output`` goes to (``run.mcap`` -> ``run``)."""
+    output = Path(output)
+    return output.with_suffix("") if output.suffix == ".mcap" else output
+
+
+class SplitBagWriter:
+    """A recording in files of bounded size or duration, as ``ros2 bag record
+    --max-bag-size / --max-bag-duration`` splits it: FOLDER/NAME_0.mcap, NAME_1.mcap, ... and
+    FOLDER/metadata.yaml (rosbag2's format, so rosbag2 and rosbags open the folder as one bag).
+
+    A file ends once ``max_size`` bytes of it are written (it may pass that by the chunk in
+    progress) or a message would take it past ``max_duration`` s of log time. Each file is
+    complete on its own: its schemas, channels, the latest metadata records and its summary;
+    sequence numbers go on across files, so a join has no gap and no repeat. metadata.yaml is
+    rewritten atomically at every split and at the end. The interface is BagWriter's."""
+
+    def __init__(self, folder: str | os.PathLike, max_size: int = 0, max_duration: float = 0.0,
+                 overwrite: bool = False, **options) -> None:
+        self.path = Path(folder)
+        if self.path.exists() and any(self.path.iterdir()):
+            if not overwrite:
+                raise FileExistsError(f"{self.path} exists and is not empty; not overwriting a "
+                                      "recording (remove it, or allow it: overwrite:=true)")
+            for old in (*self.path.glob(f"{self.path.name}_*.mcap"),
+                        self.path / SPLIT_METADATA):
+                old.unlink(missing_ok=True)
+        if not self.path.parent.is_dir():
+            raise FileNotFoundError(f"output folder {self.path.parent} does not exist")
+        self.path.mkdir(exist_ok=True)
+        self._max_size, self._max_ns = max_size, round(max_duration * 1e9)
+        self._options = options
+        self._topics: dict[str, tuple[str, str]] = {}
+        self._metadata: dict[str, dict[str, str]] = {}
+        self._finished: list[FileSummary] = []
+        self.message_counts: dict[str, int] = {}
+        self._closed = False
+        self._current = self._open(0)
+
+    def _open(self, index: int) -> BagWriter:
+        return BagWriter(self.path / f"{self.path.name}_{index}.mcap", **self._options)
+
+    @property
+    def files(self) -> list[Path]:
+        """The files written so far, in order (the current one too, until closed)."""
+        current = [] if self._closed else [self._current.path]
+        return [self.path / f.name for f in self._finished] + current
+
+    @property
+    def stopped(self) -> RecordingStopped | None:
+        return self._current.stopped
+
+    def add_topic(self, topic: str, type_name: str, qos_yaml: str = RELIABLE_QOS_YAML) -> None:
+        if topic in self._topics:
+            return
+        self._topics[topic] = (type_name, qos_yaml)
+        self.message_counts[topic] = 0
+        self._current.add_topic(topic, type_name, qos_yaml)
+
+    def write(self, topic: str, log_time_ns: int, data: bytes,
+              publish_time_ns: int | None = None) -> None:
+        span = self._current.span_ns
+        if span is not None and ((self._max_size and self._current.size >= self._max_size) or
+                                 (self._max_ns and log_time_ns - span[0] >= self._max_ns)):
+            self._split()
+        self._current.write(topic, log_time_ns, data, publish_time_ns)
+        self.message_counts[topic] += 1
+
+    def _split(self) -> None:
+        self._current.close()
+        self._finished.append(self._current.summary())
+        self._current = self._open(len(self._finished))
+        for topic, (type_name, qos_yaml) in self._topics.items():
+            self._current.add_topic(topic, type_name, qos_yaml,
+                                    first_sequence=self.message_counts[topic])
+        for name, data in self._metadata.items():
+            self._current.add_metadata(name, data)
+        self._write_index()
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._metadata[name] = {str(k): str(v) for k, v in data.items()}
+        self._current.add_metadata(name, data)
+
+    def flush(self) -> None:
+        self._current.flush()
+
+    def close(self) -> None:
+        """Finish the current file and write metadata.yaml; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._current.close()
+        finally:
+            self._finished.append(self._current.summary())
+            self._write_index()
+
+    def _write_index(self) -> None:
+        """metadata.yaml: the finished files and the one being written."""
+        files = self._finished if self._closed else [*self._finished, self._current.summary()]
+        try:
+            write_split_index(self.path, files)
+        except OSError as error:
+            if error.errno not in DISK_ERRORS:
+                raise
+            if self.stopped is None:  # the files are whole; only the index has no room
+                raise RecordingStopped(self._current.path, f"{os.strerror(error.errno).lower()}"
+                                       f" while writing {SPLIT_METADATA}", False,
+                                       *self._current.flushed) from None
+
+    def __enter__(self) -> SplitBagWriter:
         return self
 
     def __exit__(self, *exc) -> None:
