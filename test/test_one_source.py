@@ -1,7 +1,8 @@
 """Two graphs on one domain (issue: recording for days, item 4): a second lockstep plant
 started beside a running session stops itself with one line, the running one goes on to its
-end (no deadlock), and the controller warns once; a foreign /clock publisher that stays stops
-the running plant with the same line instead of stalling it."""
+end (no deadlock); a foreign publisher of /clock and y that stays (a player rewound to 0, say)
+stops the running plant with the same line instead of stalling it, and the controller and the
+recorder warn once of each thing wrong."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import time
 
 from ros_probe import Participant
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
 
 from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
 from esc_ros.nodes.common import DATA_QOS, clock_message
@@ -55,10 +57,12 @@ def test_a_foreign_clock_that_stays_stops_the_running_plant_with_one_line(tmp_pa
     try:
         plant.wait_for_output("progress: ", timeout=60.0)
         foreign = Participant(ros_env, "player")
-        publisher = foreign.node.create_publisher(Clock, "/clock", DATA_QOS)
+        clock = foreign.node.create_publisher(Clock, "/clock", DATA_QOS)
+        y = foreign.node.create_publisher(Float64, "/y", DATA_QOS)
         deadline = time.monotonic() + 30.0
         while plant.running() and time.monotonic() < deadline:
-            publisher.publish(clock_message(0))  # a player rewound to 0, say
+            clock.publish(clock_message(0))  # a player rewound to 0, say
+            y.publish(Float64(data=0.0))
             foreign.spin(0.01)
         assert plant.wait(5) == 1, plant.output()
     finally:
@@ -68,8 +72,11 @@ def test_a_foreign_clock_that_stays_stops_the_running_plant_with_one_line(tmp_pa
             process.stop()
     errors = _errors(plant)
     assert len(errors) == 1 and ANOTHER in errors[0] and "/player" in errors[0], plant.output()
-    # the controller and the recorder said it too, once each: two sources, the clock going back
+    assert "and /y (publishers: " in errors[0]
+    # the controller and the recorder said it too, once each: two sources of each topic, the
+    # clock going back
     for node in (controller, recorder):
         lines = node.output().splitlines()
-        assert sum("/clock has 2 publishers (" in line for line in lines) == 1, node.output()
-        assert sum("/clock went back from " in line for line in lines) == 1, node.output()
+        for text in ("/clock has 2 publishers (", "/y has 2 publishers (",
+                     "/clock went back from "):
+            assert sum(text in line for line in lines) == 1, (text, node.output())
