@@ -21,7 +21,7 @@ from esc_ros.cli import main as cli
 from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import RunReadError, read_run
-from esc_ros.recording.writer import SplitBagWriter
+from esc_ros.recording.writer import RecordingStopped, SplitBagWriter
 
 STEPS = 3001  # Example-1's 300 s at dt = 0.1, both ends
 
@@ -181,3 +181,29 @@ def test_a_split_recording_cut_by_a_kill_salvages_as_a_folder(simulated, tmp_pat
     np.testing.assert_array_equal(run["/y"].values, whole["/y"].values[:run.counts["/y"]])
     with AnyReader([fixed]) as bag:  # the index says what the files now hold
         assert bag.message_count == sum(run.counts.values()) == len(list(bag.messages()))
+
+
+def test_no_room_for_the_next_file_stops_with_the_files_so_far_whole(tmp_path, monkeypatch):
+    from collections import namedtuple
+
+    from esc_ros.recording import writer as writer_module
+
+    usage = namedtuple("usage", "total used free")
+    free = [10**9]
+    monkeypatch.setattr(writer_module.shutil, "disk_usage", lambda _path: usage(0, 0, free[0]))
+    folder = tmp_path / "run"
+    writer = SplitBagWriter(folder, max_duration=1.0, flush_interval=1e9, min_free_space=10**6)
+    writer.add_topic("/y", "std_msgs/msg/Float64")
+    sent = 0
+    with pytest.raises(RecordingStopped) as stopped:
+        for k in range(100):
+            if k == 25:
+                free[0] = 1000  # the disk fills while the third file is written
+            writer.write("/y", k * 100_000_000, b"\x00\x01\x00\x00" + k.to_bytes(8, "little"))
+            sent += 1
+    assert stopped.value.clean and sent == 30  # the third file ended, the fourth had no room
+    assert "below min_free_space = 1000000" in str(stopped.value)
+    assert "run_2.mcap is complete with 10 messages up to t = 2.900 s" in str(stopped.value)
+    run = read_run(folder)  # every file whole, the index written
+    assert run.counts["/y"] == 30 and run.join_problems == []
+    writer.close()  # nothing more to do, nothing raised

@@ -406,6 +406,7 @@ class SplitBagWriter:
         self._finished: list[FileSummary] = []
         self.message_counts: dict[str, int] = {}
         self._closed = False
+        self._stopped: RecordingStopped | None = None
         self._current = self._open(0)
 
     def _open(self, index: int) -> BagWriter:
@@ -419,7 +420,7 @@ class SplitBagWriter:
 
     @property
     def stopped(self) -> RecordingStopped | None:
-        return self._current.stopped
+        return self._stopped or self._current.stopped
 
     def add_topic(self, topic: str, type_name: str, qos_yaml: str = RELIABLE_QOS_YAML) -> None:
         if topic in self._topics:
@@ -430,6 +431,8 @@ class SplitBagWriter:
 
     def write(self, topic: str, log_time_ns: int, data: bytes,
               publish_time_ns: int | None = None) -> None:
+        if self._stopped is not None:
+            raise self._stopped
         span = self._current.span_ns
         if span is not None and ((self._max_size and self._current.size >= self._max_size) or
                                  (self._max_ns and log_time_ns - span[0] >= self._max_ns)):
@@ -440,7 +443,16 @@ class SplitBagWriter:
     def _split(self) -> None:
         self._current.close()
         self._finished.append(self._current.summary())
-        self._current = self._open(len(self._finished))
+        try:
+            self._current = self._open(len(self._finished))
+        except OSError as error:  # no room for the next file: the files so far are whole
+            self._closed = True
+            self._write_index()
+            span = self._current.span_ns
+            self._stopped = RecordingStopped(self._current.path, str(error), True,
+                                             sum(self._current.message_counts.values()),
+                                             span[1] if span else None)
+            raise self._stopped from None
         for topic, (type_name, qos_yaml) in self._topics.items():
             self._current.add_topic(topic, type_name, qos_yaml,
                                     first_sequence=self.message_counts[topic])
