@@ -1,8 +1,10 @@
-"""The ``esc_ros`` command: the nodes (``esc_ros plant|controller|recorder --ros-args ...``),
-the lockstep ``demo`` and offline ``simulate``.
+"""The ``esc_ros`` command: the nodes (``esc_ros NODE --ros-args ...`` for each of ``NODES``),
+the lockstep ``demo``, offline ``simulate``, ``verify``, ``replay``, ``plot``, ``salvage``,
+``sweep`` and ``tune --from``.
 
 Every error a user can cause (a bad parameter, a missing file) ends in one line on stderr that
-names the parameter or file, and exit status 2; never a traceback.
+names the parameter or file, and exit status 2; a recording the disk stopped, exit 3; never a
+traceback.
 """
 
 from __future__ import annotations

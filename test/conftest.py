@@ -189,9 +189,17 @@ def record_lockstep(params_file, out, env, logs, duration: float,
                     timeout: float = 180.0) -> list:
     """A recorded lockstep session to its end: the plant finishes, the controller is stopped,
     then the recorder, which closes the file. Returns [recorder, controller, plant]."""
-    from esc_ros.launcher.processes import end_lockstep_session, start_lockstep_session
+    from esc_ros.launcher.processes import start_lockstep_session
 
-    processes = start_lockstep_session(params_file, out, env, logs, duration)
+    return finish_lockstep(start_lockstep_session(params_file, out, env, logs, duration),
+                           timeout)
+
+
+def finish_lockstep(processes: list, timeout: float = 180.0) -> list:
+    """A started lockstep session ([recorder, controller, plant]) to its end, each exiting 0;
+    every process is stopped whatever happens. Returns them."""
+    from esc_ros.launcher.processes import end_lockstep_session
+
     recorder, controller, plant = processes
     try:
         assert plant.wait(timeout) == 0, plant.output()

@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import simulate
+from conftest import finish_lockstep, simulate
 from mcap.reader import NonSeekingReader
 from ros_probe import Participant
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Float64MultiArray
 
 from esc_ros.analysis.replay import controller_config, replay
-from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
 from esc_ros.nodes.common import DATA_QOS
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
@@ -41,14 +41,7 @@ def _stop(processes):
 
 
 def _finish(processes, timeout=120.0):
-    recorder, controller, plant = processes
-    try:
-        assert plant.wait(timeout) == 0, plant.output()
-        assert end_lockstep_session(processes) == (0, 0), (controller.output(),
-                                                           recorder.output())
-    finally:
-        _stop(processes)
-    for process in processes:
+    for process in finish_lockstep(processes, timeout):
         assert "Traceback" not in process.output(), process.output()
 
 

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import time
 
+from conftest import finish_lockstep
 from ros_probe import Participant
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
-from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
 from esc_ros.nodes.common import DATA_QOS, clock_message
 from esc_ros.params import shipped_params_file
 
@@ -33,17 +34,12 @@ def test_a_second_lockstep_plant_stops_itself_and_the_first_runs_to_its_end(tmp_
                                                                             ros_env):
     processes = _session(tmp_path, ros_env, 3000.0)
     plant = processes[2]
-    try:
-        plant.wait_for_output("progress: ", timeout=60.0)
-        second = NodeProcess("plant", ["--params-file", str(shipped_params_file(1, "scheme2")),
-                                       "-p", "wait_for_subscribers:=1"], ros_env,
-                             tmp_path / "second.log")
-        assert second.wait(60) == 1, second.output()
-        assert plant.wait(300) == 0, plant.output()  # the first one was not stalled
-        assert end_lockstep_session(processes) == (0, 0)
-    finally:
-        for process in processes:
-            process.stop()
+    plant.wait_for_output("progress: ", timeout=60.0)
+    second = NodeProcess("plant", ["--params-file", str(shipped_params_file(1, "scheme2")),
+                                   "-p", "wait_for_subscribers:=1"], ros_env,
+                         tmp_path / "second.log")
+    assert second.wait(60) == 1, second.output()
+    finish_lockstep(processes, 300.0)  # the first one was not stalled: it ends, exit 0
     errors = _errors(second)
     assert len(errors) == 1 and ANOTHER in errors[0] and " and /y (publishers: " in errors[0]
     assert "ROS_DOMAIN_ID" in errors[0]

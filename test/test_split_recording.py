@@ -12,13 +12,14 @@ import sys
 import numpy as np
 import pytest
 import yaml
+from conftest import finish_lockstep
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from test_interop import _agree, foxglove_reader  # noqa: F401 (the fixture, by name)
 
 from esc_ros.analysis.verify import VerifyOptions, build_report
 from esc_ros.cli import main as cli
-from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
+from esc_ros.launcher.processes import NodeProcess, start_lockstep_session
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import RunReadError, read_run
 from esc_ros.recording.writer import RecordingStopped, SplitBagWriter
@@ -137,12 +138,9 @@ def test_a_lockstep_run_recorded_split_and_whole_verifies_the_same(tmp_path, ros
                                        tmp_path / "logs", 300.0,
                                        plant_args=("-p", "wait_for_subscribers:=3"))
     try:
-        assert processes[2].wait(300) == 0, processes[2].output()
-        assert end_lockstep_session(processes) == (0, 0)
+        finish_lockstep(processes, 300.0)
         assert split.stop(30) == 0, split.output()
     finally:
-        for process in processes:
-            process.stop()
         split.stop()
     files = sorted(folder.glob("split_*.mcap"))
     assert [file.name for file in files] == [f"split_{i}.mcap" for i in range(len(files))]

@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from esc_ros.analysis.metrics import start_time_text  # noqa: E402
+from esc_ros.analysis.verify import recorded_plant  # noqa: E402
 from esc_ros.recording.reader import Run  # noqa: E402
 from esc_ros.topics import PHASE  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
@@ -42,18 +43,8 @@ PANELS = [  # in drawing order; only those some run fills are drawn
 GRADIENT_ESTIMATE = "/controller/gradient_estimate"
 
 
-def _plant(run: Run) -> PlantConfig | None:
-    plant = run.metadata.get("plant")
-    if isinstance(plant, dict):
-        try:
-            return PlantConfig.from_params(plant)
-        except (TypeError, ValueError):
-            return None
-    return None
-
-
 def _objective(run: Run):
-    plant = _plant(run)
+    plant = recorded_plant(run)
     return plant.objective() if plant is not None else None
 
 
@@ -135,7 +126,7 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
             step = max(1, len(t) // max_points)
             ax.plot(t[::step], values[::step], linewidth=0.8, label=_label(run))
             if key in ("/controller/theta_hat", "/theta") and objective is not None:
-                _mark_extrema(ax, objective, _plant(run), t)
+                _mark_extrema(ax, objective, recorded_plant(run), t)
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
     for ax in axes.ravel()[len(filled):]:
@@ -182,7 +173,7 @@ def _plot_axes(run: Run, output: Path, max_points: int) -> list[str]:
     axes_count = theta_hat.values.shape[1]
     names = theta_hat.label.split(",") if theta_hat.label and theta_hat.label != "axis" \
         else [f"theta_{i + 1}" for i in range(axes_count)]
-    plant = _plant(run)
+    plant = recorded_plant(run)
     star = plant.optimum(float(theta_hat.t[-1])) if plant is not None else None
     contour = axes_count == 2 and plant is not None
     fig = plt.figure(figsize=(13 if contour else 9, 2.4 * (axes_count + 1)))

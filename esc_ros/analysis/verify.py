@@ -157,7 +157,9 @@ def lookup(report: dict, path: str) -> Any:
     return node
 
 
-def _plant(run: Run) -> PlantConfig | None:
+def recorded_plant(run: Run) -> PlantConfig | None:
+    """The plant a run's metadata records (simulate, demo, our plant node); None without one
+    or when it is not one we can build."""
     plant = run.metadata.get("plant")
     if isinstance(plant, dict):
         try:
@@ -170,7 +172,7 @@ def _plant(run: Run) -> PlantConfig | None:
 def _objective(run: Run, options: VerifyOptions) -> tuple[PolynomialObjective | None, str]:
     if options.example is not None:
         return example_objective(options.example), f"example {options.example}"
-    plant = _plant(run)
+    plant = recorded_plant(run)
     if plant is not None:
         return plant.objective(), "the run's metadata"
     return None, ""
@@ -178,7 +180,7 @@ def _objective(run: Run, options: VerifyOptions) -> tuple[PolynomialObjective | 
 
 def _optimum_shift(run: Run, options: VerifyOptions):
     """t (s, array) -> how far theta* has moved, from the metadata's plant changes."""
-    plant = _plant(run) if options.theta_star is None and options.example is None else None
+    plant = recorded_plant(run) if options.theta_star is None and options.example is None else None
     if plant is None or not plant.change().active:
         return None
     change = plant.change()

@@ -1,4 +1,4 @@
-"""What the three nodes share: QoS, parameter declaration, and the ``main()`` shape.
+"""What the nodes share: QoS, parameter declaration, clock checks, and the ``main()`` shape.
 
 ``main()`` follows ros2/demos: init, build the node, spin, and in ``finally`` destroy the node
 and ``rclpy.try_shutdown()``. Ctrl-C and SIGTERM end the spin quietly; a bad parameter ends
