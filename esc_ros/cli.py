@@ -21,6 +21,7 @@ from esc_ros.recording.samples import SampleRecorder, write_run_metadata
 from esc_ros.recording.writer import (
     DEFAULT_MIN_FREE_SPACE,
     DISK_STOP_STATUS,
+    SPLIT_METADATA,
     BagWriter,
     RecordingStopped,
 )
@@ -296,7 +297,7 @@ def salvage(args: argparse.Namespace) -> int:
     from esc_ros.recording.salvage import salvage_recording
 
     broken, output = Path(args.broken), Path(args.output)
-    if broken.is_dir() or broken.name == "metadata.yaml":
+    if broken.is_dir() or broken.name == SPLIT_METADATA:
         for path, result in salvage_recording(broken, output):
             print(f"{path.name}: {result.describe()}")
         print(f"-> {output} (a split recording: its files and metadata.yaml)")

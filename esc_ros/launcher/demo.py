@@ -101,9 +101,10 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def _recording_stopped(recorder: NodeProcess) -> int:
     """The recorder's own line (where, what the file holds, how to go on), exit 3."""
-    line = next((line for line in recorder.output().splitlines() if STOPPED in line),
-                "the recorder stopped for the disk")
-    print(f"esc_ros demo: error: {line[line.find(STOPPED):]}", file=sys.stderr)
+    line = next((line[line.find(STOPPED):] for line in recorder.output().splitlines()
+                 if STOPPED in line), f"the recorder stopped for the disk (its log: "
+                f"{recorder.log_path})")
+    print(f"esc_ros demo: error: {line}", file=sys.stderr)
     return DISK_STOP_STATUS
 
 

@@ -187,7 +187,8 @@ class ClockCheck:
         if now < self._next:
             return
         self._next = now + 1.0
-        publishers = self._node.count_publishers(self._topic)
+        counts = {topic: self._node.count_publishers(topic) for topic in self._sole}
+        publishers = counts[self._topic]
         if not self._sim_time and publishers and "wall" not in self._warned:
             self._warn_once("wall", f"{self._topic} is published ({publishers} publisher(s)) "
                             "but this node runs on the wall clock: against a lockstep plant its "
@@ -198,11 +199,10 @@ class ClockCheck:
             self._warn_once("sim", f"use_sim_time is true but nothing publishes {self._topic}: "
                             "time does not move. Start the lockstep plant, or set "
                             "use_sim_time:=false for a plant on the wall clock")
-        for topic in self._sole:
-            if topic not in self._warned and self._node.count_publishers(topic) > 1:
-                names = publisher_names(self._node, topic)
-                self._warn_once(topic, f"{topic} has {len(names)} publishers ({', '.join(names)})"
-                                f": {ONE_SOURCE_ADVICE}")
+        for topic, names in shared_topics(self._node, [t for t in self._sole if
+                                                     t not in self._warned and counts[t] > 1]):
+            self._warn_once(topic, f"{topic} has {len(names)} publishers ({', '.join(names)}): "
+                            f"{ONE_SOURCE_ADVICE}")
 
     def went_back(self, from_ns: int, to_ns: int) -> None:
         """The clock moved back: said once (samples wait until it passes ``from_ns``)."""
@@ -219,10 +219,15 @@ ONE_SOURCE_ADVICE = ("two plants on one domain? Give each session its own ROS_DO
                      "(or namespace)")
 
 
-def publisher_names(node: Node, topic: str) -> list[str]:
-    """The fully qualified names of the nodes publishing ``topic``."""
-    return [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-            for info in node.get_publishers_info_by_topic(topic)]
+def shared_topics(node: Node, topics: list[str]) -> list[tuple[str, list[str]]]:
+    """(topic, the fully qualified names of its publishers) for each of ``topics`` that has
+    more than one publisher (counted: two plants have the same node name)."""
+    shared = []
+    for topic in topics:
+        if node.count_publishers(topic) > 1:
+            shared.append((topic, [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                                   for info in node.get_publishers_info_by_topic(topic)]))
+    return shared
 
 
 class StopRequest:

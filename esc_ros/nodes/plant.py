@@ -52,10 +52,10 @@ from esc_ros.nodes.common import (
     clock_message,
     declare_table,
     log_final,
-    publisher_names,
     refuse_undeclared_overrides,
     run_node,
     set_data,
+    shared_topics,
 )
 from esc_ros.recording import metadata
 from esc_ros.simulation import seconds, to_nanoseconds
@@ -235,11 +235,9 @@ class LockstepLoop:
             self._publish_sample()
 
     def _other_sources(self) -> list[str]:
-        """'topic (its publishers)' for /clock and y when another publisher than this plant's
-        has them (counted: a second plant has the same node name)."""
-        node = self.node
-        return [f"{topic} (publishers: {', '.join(publisher_names(node, topic))})"
-                for topic in self._topics if node.count_publishers(topic) > 1]
+        """'topic (its publishers)' for /clock and y where another node publishes them too."""
+        return [f"{topic} (publishers: {', '.join(names)})"
+                for topic, names in shared_topics(self.node, list(self._topics))]
 
     def _stop_for_other_sources(self, others: list[str]) -> None:
         node = self.node
@@ -256,13 +254,14 @@ class LockstepLoop:
         node = self.node
         if node.done or not (node.step or self._awaiting):
             return
-        if not self._other_sources():
+        others = self._other_sources()
+        if not others:
             self._other_since = None
             return
         now = time.monotonic()
         self._other_since = self._other_since or now
         if now - self._other_since >= OTHER_SOURCE_GRACE_S:
-            self._stop_for_other_sources(self._other_sources())
+            self._stop_for_other_sources(others)
 
     def _start(self) -> None:
         node = self.node

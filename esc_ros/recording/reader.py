@@ -37,6 +37,7 @@ from esc_ros.recording.schemas import (
     decode_float64_array,
     decode_string,
 )
+from esc_ros.recording.writer import SPLIT_METADATA
 from esc_ros.topics import STATE, split_state
 
 METADATA_NAME = "esc_ros"
@@ -160,18 +161,15 @@ def _add_state_signals(path: Path, topic: str, series: dict[str, Series],
             publish_ns[f"{node}/{name}"] = publish_ns[topic]
 
 
-SPLIT_INDEX = "metadata.yaml"
-
-
 def recording_files(path: str | Path) -> list[Path]:
     """The MCAP files of a recording, in order: the file itself, or the files a split
     recording's metadata.yaml lists (given its folder or the metadata.yaml)."""
     path = Path(path)
-    index = path / SPLIT_INDEX if path.is_dir() else path
-    if index.name != SPLIT_INDEX:
+    index = path / SPLIT_METADATA if path.is_dir() else path
+    if index.name != SPLIT_METADATA:
         return [path]
     if not index.is_file():
-        raise RunReadError(f"{path}: a folder without {SPLIT_INDEX} (a split recording has "
+        raise RunReadError(f"{path}: a folder without {SPLIT_METADATA} (a split recording has "
                            "one)")
     try:
         names = yaml.safe_load(index.read_text())["rosbag2_bagfile_information"][

@@ -251,12 +251,9 @@ class BagWriter:
     def flush(self) -> None:
         """End the chunk in progress and push everything to the file; then, with
         ``min_free_space``, finish the file if the filesystem has less than that left."""
-        if self._stopped is not None:
-            raise self._stopped
         self._guard(lambda: (self._writer.flush(), self._stream.flush()))
         self._last_flush = time.monotonic()
-        self._flushed = (sum(self.message_counts.values()),
-                         self._last_ns if self._first_ns is not None else None)
+        self._flushed = self._written()
         if self._min_free_space:
             free = shutil.disk_usage(self.path.parent).free
             if free < self._min_free_space:
@@ -267,16 +264,18 @@ class BagWriter:
                 raise self._stopped
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        if self._stopped is not None:
-            raise self._stopped
         self._guard(lambda: self._writer.add_metadata(
             name, {str(k): str(v) for k, v in data.items()}))
         self.flush()
 
     @property
     def flushed(self) -> tuple[int, int | None]:
-        """(messages, last log time) in the file as of its last flush."""
+        """(messages, last log time) in the file as of its last flush (all, once closed)."""
         return self._flushed
+
+    def _written(self) -> tuple[int, int | None]:
+        return sum(self.message_counts.values()), None if self._first_ns is None else \
+            self._last_ns
 
     @property
     def size(self) -> int:
@@ -308,6 +307,7 @@ class BagWriter:
                 self._writer.add_metadata("rosbag2",
                                           {"serialized_metadata": self._bag_metadata()}),
                 self._writer.finish(), self._stream.flush()))
+            self._flushed = self._written()
         finally:
             try:
                 self._stream.close()
@@ -448,10 +448,8 @@ class SplitBagWriter:
         except OSError as error:  # no room for the next file: the files so far are whole
             self._closed = True
             self._write_index()
-            span = self._current.span_ns
             self._stopped = RecordingStopped(self._current.path, str(error), True,
-                                             sum(self._current.message_counts.values()),
-                                             span[1] if span else None)
+                                             *self._current.flushed)
             raise self._stopped from None
         for topic, (type_name, qos_yaml) in self._topics.items():
             self._current.add_topic(topic, type_name, qos_yaml,

@@ -60,10 +60,10 @@ class Outcome:
         optimum = self.plant.optimum()
         limits = self._limits()
         off = _length(theta_hat - optimum)
-        distances = {**dict.fromkeys(BANDS, off),
-                     "t_1_theta": _length(_as_optimum(self.controller.theta) - optimum)}
-        for name, distance in distances.items():
-            outside = ~(distance <= limits[name])  # NaN counts as outside
+        theta_off = _length(_as_optimum(self.controller.theta) - optimum)
+        for name, limit in limits.items():
+            distance = theta_off if name == "t_1_theta" else off
+            outside = ~(distance <= limit)  # NaN counts as outside
             self._last_outside[name] = np.where(outside, k, self._last_outside[name])
         self._finite &= np.isfinite(theta_hat) if theta_hat.ndim == 1 else \
             np.isfinite(theta_hat).all(axis=1)

@@ -204,6 +204,7 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
             step = step / 2.0
         best[order] = (float(values.min()), point)
     n = len(y)
+    # a lag of order 1 has 2 parameters (tau, D), of order 2 three
     bics = {order: n * math.log(max(rss / n, 1e-300)) + (search_degree + 1 + 1 + order) *
             math.log(n) for order, (rss, _) in best.items()}
     order = min(bics, key=bics.get)
@@ -213,11 +214,10 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
     if tau < 0.05 * period:
         tau = 0.0  # faster than a sample: no lag the samples can see
     z = lagged(t, theta, tau, dead_time, tau2)
-    n = len(y)
+    lag_parameters = 3 if tau2 else 2
     fits = []
     for degree in range(2, top + 1):
         polynomial, rss = _fit_map(z, y, degree, domain)
-        lag_parameters = 3 if tau2 else 2
         bic = n * math.log(max(rss / n, 1e-300)) + (degree + 1 + lag_parameters) * math.log(n)
         fits.append((bic, degree, polynomial, rss))
     _, degree, polynomial, rss = min(fits, key=lambda fit: fit[0])
