@@ -65,6 +65,10 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
               live=False),
     Parameter("wait_for_subscribers", "int", 1, "lockstep: subscribers of y to wait for "
               "before step 0", minimum=1, live=False),
+    Parameter("recorder", "str", "recorder", "lockstep: the recorder node whose progress "
+              "(its ~/recorded) paces the plant: a step waits while that recorder has taken "
+              "less than the step half a DDS history before it, so a recorder that falls "
+              "behind loses nothing ('': never wait)", live=False),
     Parameter("progress_interval", default=0.0, description="wall seconds between progress "
               "log lines (0: none)", **_SECONDS),
     Parameter("publish_input", "bool", False, "also publish the model's input u on ~/u each "

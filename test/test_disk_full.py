@@ -206,3 +206,70 @@ def test_the_recorder_refuses_a_negative_min_free_space(tmp_path, ros_env):
                            tmp_path / "r.log")
     assert recorder.wait(60) == 2
     assert "min_free_space" in recorder.output() and ">= 0" in recorder.output()
+
+
+def test_a_full_disk_ends_the_tunes_recording_not_the_tune(tmp_path, ros_env, small_disk):
+    """The tune's record:= file on a disk that fills during the experiment: one ERROR line
+    (the file salvageable, the tune going on), and the tune still ends with its file."""
+    from test_tune_live import _plant_file, _tune_args
+
+    experiment = small_disk(8) / "exp.mcap"
+    tuned = tmp_path / "tuned.yaml"
+    plant = NodeProcess("plant", ["--params-file", str(_plant_file(tmp_path, "valve"))],
+                        ros_env, tmp_path / "plant.log")
+    tune = NodeProcess("tune", _tune_args("valve", tuned, "-p", f"record:={experiment}",
+                                          "-p", "use_sim_time:=true"),
+                       ros_env, tmp_path / "tune.log")
+    try:
+        assert tune.wait(240) == 0, tune.output()
+    finally:
+        tune.stop()
+        plant.stop()
+    log = tune.output()
+    errors = [line for line in log.splitlines() if "ERROR" in line]
+    assert len(errors) == 1 and "Traceback" not in log, log
+    assert f"{STOPPED}{FULL}" in errors[0] and errors[0].endswith("; the tune goes on")
+    assert f"esc_ros salvage {experiment} -o " in errors[0]
+    assert "tuned: theta at" in log and tuned.exists()
+    stated = int(errors[0].split(" is cut after ")[1].split()[0])
+    fixed = tmp_path / "fixed.mcap"
+    assert salvage(experiment, fixed).messages >= stated
+    _every_sequence_from_zero(_messages(fixed))
+
+
+def test_a_split_recorder_with_no_room_for_its_next_file_ends_with_its_files_whole(
+        tmp_path, ros_env, small_disk):
+    """Split by duration on a filling disk, checked only where a file ends (the flush
+    interval is longer than the run): at the split with too little room the recorder stops
+    with one ERROR line and exit 3, every file so far is whole and in metadata.yaml, and the
+    loop runs to its end."""
+    disk = small_disk(1024)
+    folder = disk / "run"
+    free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
+    limit = free - 400 * 1024  # room for a few files of 50 s (about 90 KiB each)
+    processes = start_lockstep_session(
+        shipped_params_file(1, "scheme2"), folder, ros_env, tmp_path / "logs", 3000.0,
+        recorder_args=("-p", f"min_free_space:={limit}", "-p", "flush_interval:=1000.0",
+                       "-p", "max_file_duration:=50.0"))
+    recorder, controller, plant = processes
+    try:
+        assert plant.wait(300) == 0, plant.output()
+        assert recorder.wait(30) == 3, recorder.output()
+        assert controller.stop() == 0, controller.output()
+    finally:
+        for process in processes:
+            process.stop()
+    log = recorder.output()
+    errors = [line for line in log.splitlines() if "ERROR" in line]
+    assert len(errors) == 1 and "Traceback" not in log, log
+    assert f"below min_free_space = {limit}" in errors[0]
+    run = read_run(folder)  # the files so far, read through the index as one run
+    assert run.join_problems == [] and len(run.files) >= 2
+    stated = int(errors[0].split(" is complete with ")[1].split()[0])
+    last = read_run(run.files[-1])
+    assert sum(last.counts.values()) == stated
+    assert f"{run.files[-1]} is complete with " in errors[0]
+    assert f"no room for run_{len(run.files)}.mcap: " in errors[0]
+    for path in run.files:
+        _every_sequence_from_zero({topic: [(s - entries[0][0], d) for s, d in entries]
+                                   for topic, entries in _messages(path).items()})

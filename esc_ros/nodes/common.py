@@ -65,6 +65,15 @@ EVENT_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+# The recorder's progress (the newest /clock it has taken): only the latest matters, and a
+# lockstep plant held on it must get it, so reliable with a history of one.
+PROGRESS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# How far (in lockstep steps) the plant may run ahead of a recorder's progress: half the
+# data topics' history, so no topic's history can overflow before the recorder takes it.
+RECORDER_LEAD_STEPS = DATA_QOS_SETTINGS["depth"] // 2
 FLUSH_TIMEOUT_S = 3.0
 FLUSH_SLICE_S = 0.05
 COMMAND_LINE = list(sys.argv)  # the arguments the node was started with (set by run_node)

@@ -12,7 +12,11 @@ warns every ``response_timeout`` wall seconds, and when a new controller appears
 or the controller that takes over from ``esc_ros tune``) it resends step k to it,
 ``start_delay`` after it saw it, as at the start: the new controller's own subscription may
 match the plant later than the plant matched it, and would miss a y sent at once. The
-sequence is the one ``esc_ros simulate`` runs offline.
+sequence is the one ``esc_ros simulate`` runs offline. While a recorder (parameter
+``recorder``) is connected, a step also waits until that recorder has taken the /clock of
+the step ``RECORDER_LEAD_STEPS`` before it (its ``~/recorded``): the plant waits for the
+controller, not for the recorder, so without this a recorder stalled for longer than the
+topics' DDS history lasts (0.4 s at 2 500 steps/s) would lose messages.
 
 ``RealtimeLoop``: a wall-clock timer every dt integrates with the latest theta received and
 publishes y; no ``/clock``.
@@ -40,6 +44,7 @@ import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, Float64MultiArray, String
@@ -47,6 +52,8 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from esc_ros.nodes.common import (
     DATA_QOS,
     LATCHED_QOS,
+    PROGRESS_QOS,
+    RECORDER_LEAD_STEPS,
     NodeStartupError,
     axis_array_message,
     clock_message,
@@ -178,6 +185,7 @@ class LockstepLoop:
     def __init__(self, node: PlantNode) -> None:
         self.node = node
         self.retries = 0
+        self.held = 0
         self._theta = node.initial_theta
         self._output = node.plant.output()
         self._awaiting = False
@@ -188,8 +196,48 @@ class LockstepLoop:
         self._clock_pub = node.create_publisher(Clock, "/clock", DATA_QOS)
         self._topics = (self._clock_pub.topic_name, node.y_pub.topic_name)
         self._other_since: float | None = None
+        self._recorded_ns: int | None = None  # the recorder's newest /clock; None: no recorder
+        self._held_at: float | None = None  # when the step in hand began to wait for it
+        if node.config.recorder:
+            self._follow_recorder(node.config.recorder)
         node.create_timer(CLOCK_RESEND_S, self._watch, clock=node.wall)
         node.create_timer(SOURCE_CHECK_S, self._check_sources, clock=node.wall)
+
+    def _follow_recorder(self, name: str) -> None:
+        node = self.node
+        try:
+            node.create_subscription(
+                Clock, f"{name}/recorded", self._on_recorded, PROGRESS_QOS,
+                event_callbacks=SubscriptionEventCallbacks(matched=self._recorder_matched))
+        except (InvalidTopicNameException, ValueError):
+            raise NodeStartupError(f"parameter 'recorder' = {name!r}: not a node name "
+                                   "(letters, digits and _, optionally a namespace; '' for "
+                                   "none)") from None
+
+    def _recorder_matched(self, info) -> None:
+        """A recorder came (its progress counts from the step in hand) or went (nothing to
+        wait for: a recorder stopped by a full disk must not stop the run)."""
+        if info.current_count == 0:
+            self._recorded_ns = None
+            self._release()
+        elif self._recorded_ns is None:
+            self._recorded_ns = self.node.t_ns
+
+    def _on_recorded(self, message: Clock) -> None:
+        taken_ns = message.clock.sec * 1_000_000_000 + message.clock.nanosec
+        self._recorded_ns = max(self._recorded_ns or 0, taken_ns)
+        self._release()
+
+    def _recorder_behind(self) -> bool:
+        node = self.node
+        return (self._recorded_ns is not None
+                and node.t_ns - self._recorded_ns > RECORDER_LEAD_STEPS * node.dt_ns)
+
+    def _release(self) -> None:
+        """Publish the held step once the recorder has caught up (or gone)."""
+        if self._held_at is not None and not self._recorder_behind() and not self.node.done:
+            self._held_at = None
+            self._publish_sample()
 
     @staticmethod
     def y_events(node: PlantNode) -> PublisherEventCallbacks:
@@ -278,9 +326,12 @@ class LockstepLoop:
         self._publish_sample()
 
     def _watch(self) -> None:
-        """While waiting for theta: resend /clock, warn every response_timeout."""
+        """While waiting for theta: resend /clock, warn every response_timeout (also while
+        a step waits for the recorder)."""
         node = self.node
         now = time.monotonic()
+        if self._held_at is not None:
+            self._warn_held(now)
         if not self._awaiting:
             return
         node.log_progress(now)
@@ -295,6 +346,18 @@ class LockstepLoop:
                 f"{waited:.1f} s; {node.theta_sub.get_publisher_count()} controller(s) "
                 "connected; waiting"
             )
+
+    def _warn_held(self, now: float) -> None:
+        node = self.node
+        timeout = node.config.response_timeout
+        waited = now - self._held_at
+        if waited >= timeout and now - self._warned_at >= timeout:
+            self._warned_at = now
+            node.get_logger().warning(
+                f"step {node.step} (t = {seconds(node.t_ns):.3f} s) waits for the recorder "
+                f"'{node.config.recorder}': it has taken t = {seconds(self._recorded_ns):.3f}"
+                f" s, more than {RECORDER_LEAD_STEPS} steps behind, for {waited:.1f} s; "
+                "waiting (recorder:='' runs without it)")
 
     def _publish_clock(self) -> None:
         self._clock_pub.publish(clock_message(self.node.t_ns))
@@ -327,11 +390,16 @@ class LockstepLoop:
             return
         node.step += 1
         node.t_ns = node.step * node.dt_ns
+        if self._recorder_behind():
+            self._held_at = time.monotonic()
+            self.held += 1
+            return
         self._publish_sample()
         node.log_progress(self._sent_at)
 
     def summary(self) -> str:
-        return f", {self.retries} resend(s)"
+        held = f", {self.held} step(s) waited for the recorder" if self.held else ""
+        return f", {self.retries} resend(s){held}"
 
 
 def percentiles_ms(values) -> tuple[float, float]:

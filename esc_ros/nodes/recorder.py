@@ -17,6 +17,12 @@ A kill loses at most about ``reorder_window + flush_interval`` seconds of data; 
 SIGTERM takes what is still queued, writes it, then the summary and index. The closing log
 line gives the count per topic and the messages missing by publication sequence number.
 
+When it records ``/clock`` it publishes its progress on ``~/recorded`` (rosgraph_msgs/Clock:
+the newest ``/clock`` it has taken from DDS, at most every ``PROGRESS_PERIOD_S``): a lockstep
+plant holds its next step while the recorder is more than ``RECORDER_LEAD_STEPS`` steps
+behind, so a recorder that stalls (a slow disk, a busy machine) makes the run wait instead
+of overflowing the topics' DDS history.
+
 A full disk (or less than ``min_free_space`` left) ends the recording with one ERROR line
 (where, what the file holds, how to continue or to salvage it) and exit status 3; the nodes
 it records are not affected.
@@ -34,6 +40,7 @@ from pathlib import Path
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from esc_ros.core.parameters import Parameter
@@ -41,8 +48,10 @@ from esc_ros.nodes.common import (
     DATA_QOS,
     EVENT_QOS,
     LATCHED_QOS,
+    PROGRESS_QOS,
     ClockCheck,
     NodeStartupError,
+    clock_message,
     declare_settings,
     log_final,
     run_node,
@@ -106,6 +115,7 @@ PARAMETERS = (
               "0: no check)", minimum=0),
 )
 POLL_PERIOD_S = 0.002
+PROGRESS_PERIOD_S = 0.02
 MATCH_CHECK_S = 0.1
 
 
@@ -173,6 +183,10 @@ class RecorderNode(Node):
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._clock_check = ClockCheck(self, timer=False)  # no executor: see spin()
         self._clock_from_topic = self._sim_time and self._clock_topic in self._types
+        self._progress_pub = (self.create_publisher(Clock, "~/recorded", PROGRESS_QOS)
+                              if self._clock_topic in self._types else None)
+        self._taken_clock_ns = self._told_clock_ns = -1
+        self._told_at = 0.0
         # a heap in publication order; a tick before what it stamps, then arrival order
         self._pending: list[tuple[int, bool, int, str, bytes, int]] = []
         self._arrivals = itertools.count()
@@ -245,6 +259,7 @@ class RecorderNode(Node):
                 if not self._take_all():
                     self._check_idle()
                     self._clock_check.poll()
+                self._tell_progress()
                 self._report_matches()
                 self._write_ready(time.time_ns() - self._window_ns)
                 # Sleeping even when busy lets messages queue up (the DDS history is deep),
@@ -265,6 +280,8 @@ class RecorderNode(Node):
             while (taken := _take(subscription)) is not None:
                 data, info = taken
                 self.gaps.add(topic, info["publication_sequence_number"])
+                if topic == self._clock_topic:
+                    self._taken_clock_ns = max(self._taken_clock_ns, decode_clock(data))
                 heapq.heappush(self._pending, (
                     info["source_timestamp"], topic != self._clock_topic, next(self._arrivals),
                     topic, data, info["received_timestamp"]))
@@ -276,6 +293,16 @@ class RecorderNode(Node):
         if took:
             self._last_receive = time.monotonic()
         return took
+
+    def _tell_progress(self) -> None:
+        """Publish the newest /clock taken, when it moved and PROGRESS_PERIOD_S has passed:
+        what is taken is out of DDS's history, safe from being overwritten."""
+        if self._progress_pub is None or self._taken_clock_ns <= self._told_clock_ns:
+            return
+        now = time.monotonic()
+        if now - self._told_at >= PROGRESS_PERIOD_S:
+            self._progress_pub.publish(clock_message(self._taken_clock_ns))
+            self._told_clock_ns, self._told_at = self._taken_clock_ns, now
 
     def _on_config(self, source: str, text: str) -> None:
         try:

@@ -159,6 +159,15 @@ class RecordingStopped(OSError):
         return self.strerror
 
 
+def _short_of_space(folder: Path, min_free_space: int) -> str | None:
+    """What is wrong when ``folder``'s filesystem has less than ``min_free_space`` (0: no
+    check) left; None when it has room."""
+    free = shutil.disk_usage(folder).free
+    if min_free_space and free < min_free_space:
+        return f"{free} bytes free in {folder}, below min_free_space = {min_free_space}"
+    return None
+
+
 class BagWriter:
     """Write CDR messages on named topics; use as a context manager or call ``close``.
 
@@ -178,10 +187,9 @@ class BagWriter:
         self._min_free_space = min_free_space
         if self.path.parent and not self.path.parent.is_dir():
             raise FileNotFoundError(f"output folder {self.path.parent} does not exist")
-        free = shutil.disk_usage(self.path.parent).free
-        if min_free_space and free < min_free_space:
-            raise OSError(f"{free} bytes free in {self.path.parent}, below min_free_space = "
-                          f"{min_free_space}: free some space, or record elsewhere")
+        short = _short_of_space(self.path.parent, min_free_space)
+        if short:
+            raise OSError(f"{short}: free some space, or record elsewhere")
         try:
             self._stream: BinaryIO = open(self.path, "wb" if overwrite else "xb")
         except FileExistsError:
@@ -254,14 +262,11 @@ class BagWriter:
         self._guard(lambda: (self._writer.flush(), self._stream.flush()))
         self._last_flush = time.monotonic()
         self._flushed = self._written()
-        if self._min_free_space:
-            free = shutil.disk_usage(self.path.parent).free
-            if free < self._min_free_space:
-                self.close()
-                self._stopped = RecordingStopped(
-                    self.path, f"{free} bytes free on its filesystem, below min_free_space = "
-                    f"{self._min_free_space}", True, *self.flushed)
-                raise self._stopped
+        short = _short_of_space(self.path.parent, self._min_free_space)
+        if short:
+            self.close()
+            self._stopped = RecordingStopped(self.path, short, True, *self.flushed)
+            raise self._stopped
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._guard(lambda: self._writer.add_metadata(
@@ -410,7 +415,10 @@ class SplitBagWriter:
         self._current = self._open(0)
 
     def _open(self, index: int) -> BagWriter:
-        return BagWriter(self.path / f"{self.path.name}_{index}.mcap", **self._options)
+        return BagWriter(self._file(index), **self._options)
+
+    def _file(self, index: int) -> Path:
+        return self.path / f"{self.path.name}_{index}.mcap"
 
     @property
     def files(self) -> list[Path]:
@@ -443,13 +451,19 @@ class SplitBagWriter:
     def _split(self) -> None:
         self._current.close()
         self._finished.append(self._current.summary())
+        following = self._file(len(self._finished))
+        short = _short_of_space(self.path, self._options.get("min_free_space", 0))
         try:
+            if short:
+                raise OSError(short)
             self._current = self._open(len(self._finished))
         except OSError as error:  # no room for the next file: the files so far are whole
             self._closed = True
             self._write_index()
-            self._stopped = RecordingStopped(self._current.path, str(error), True,
-                                             *self._current.flushed)
+            reason = error.strerror.lower() if error.strerror else str(error)
+            self._stopped = RecordingStopped(self._current.path,
+                                             f"no room for {following.name}: {reason}",
+                                             True, *self._current.flushed)
             raise self._stopped from None
         for topic, (type_name, qos_yaml) in self._topics.items():
             self._current.add_topic(topic, type_name, qos_yaml,
