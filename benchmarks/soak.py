@@ -5,7 +5,8 @@ recorder splitting its recording into files of one hour of simulated time.
 8.64 M steps. Prints the peak resident memory of each process after the first simulated hour
 and at the end (flat: nothing grows with the run's length), the files and bytes written, the
 messages lost (steps against the /y messages the files hold, plus the recorder's count of
-publication sequence numbers missing) and the wall time. ``--hours H`` runs a shorter soak.
+publication sequence numbers missing), how often the plant held a step for a recorder that
+had fallen behind, and the wall time. ``--hours H`` runs a shorter soak.
 Prints figures; asserts nothing.
 """
 
@@ -100,8 +101,12 @@ def soak(hours: float) -> list[tuple[str, str]]:
         first, last = memory.get("first", {}).get(name), memory["last"][name]
         rows.append((f"{name} peak RSS", f"{first[1] if first else '-'} KiB at {mark:.0f} s, "
                                          f"{last[1]} KiB at the end"))
+    done = [line for line in pair.output().splitlines() if "] [plant]: done: " in line]
+    waited = done[-1].split(" step(s) waited for the recorder")[0].rsplit(", ", 1)[-1] \
+        if done and "waited for the recorder" in done[-1] else "0"
     rows += [("files", f"{files} files, {size / 2**20:.1f} MiB in {folder}"),
-             ("messages lost", str(lost))]
+             ("messages lost", str(lost)),
+             ("steps the plant held for the recorder", waited)]
     return rows
 
 

@@ -181,11 +181,15 @@ BAD_SPECS = [
                                           "100000: give --yes"),
     ("grids:\n  controller.gamma: [1.0]\n", "unknown entry 'grids' (did you mean 'grid'?)"),
     ("set:\n  plant.seed: 3\n", "plant.seed is set by 'seeds'"),
+    ("set:\n  controller.settle_amplitude: 0.02\n  controller.probe_interval: 100.0\n"
+     "  controller.probe_amplitude: 0.05\n  controller.probe_tracking: true\n",
+     "parameter 'controller.probe_tracking' = true: a sweep runs on the batch core"),
 ]
 
 
 @pytest.mark.parametrize(("body", "message"), BAD_SPECS,
-                         ids=["unknown", "empty", "low>high", "range", "too many", "key", "seed"])
+                         ids=["unknown", "empty", "low>high", "range", "too many", "key", "seed",
+                              "tracking"])
 def test_a_bad_spec_is_one_line_naming_it_and_exit_2(tmp_path, body, message):
     result = _sweep(_spec(tmp_path, body), "-o", tmp_path / "x.csv")
     assert result.returncode == 2

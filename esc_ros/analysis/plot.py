@@ -7,7 +7,8 @@ schemes |xi|; and the control input u when the plant recorded it. Only panels so
 fill are drawn. theta* and the local extrema of J are drawn as dashed lines. A wall-clock
 recording is drawn from its first y (t = 0), its start named in the title. When the run
 has phase changes (settle / hold / seek again), the seeking periods of the first run are
-shaded in every panel, and a moving theta* is drawn as it moves.
+shaded in every panel (and probe tracking's windows, in green), and a moving theta* is drawn
+as it moves.
 
 A run with several axes gets one panel row per axis (theta_i and theta_hat_i, theta*_i
 dashed), then y and the amplitudes; with two axes also the path of (theta_1, theta_2) over the
@@ -53,12 +54,18 @@ def seeking_periods(run: Run) -> list[tuple[float, float]]:
     events = run.events.get(PHASE, [])
     if not any(phase != "seeking" for _, phase in events):
         return []
+    return phase_periods(run, "seeking")
+
+
+def phase_periods(run: Run, name: str) -> list[tuple[float, float]]:
+    """(start, end) in s of every period in phase ``name``."""
+    events = run.events.get(PHASE, [])
     end_t = max(series.t[-1] for series in run.series.values()) if run.series else 0.0
     periods, start = [], None
     for t_ns, phase in events:
-        if phase == "seeking" and start is None:
+        if phase == name and start is None:
             start = t_ns / 1e9
-        elif phase != "seeking" and start is not None:
+        elif phase != name and start is not None:
             periods.append((start, t_ns / 1e9))
             start = None
     if start is not None:
@@ -114,11 +121,13 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
     filled = [panel for panel in filled if any(series is not None for series in panel[2])]
     rows = (len(filled) + 1) // 2
     fig, axes = plt.subplots(rows, 2, figsize=(13, 3.4 * rows), sharex=True, squeeze=False)
-    shaded = seeking_periods(runs[0]) if runs else []
+    shaded = [(seeking_periods(runs[0]), "seeking", "orange"),
+              (phase_periods(runs[0], "tracking"), "tracking", "green")] if runs else []
     for ax, (key, title, per_run) in zip(axes.ravel(), filled, strict=False):
-        for index, (start, end) in enumerate(shaded):
-            ax.axvspan(start, end, color="orange", alpha=0.12, linewidth=0,
-                       label="seeking" if index == 0 else None)
+        for periods, name, colour in shaded:
+            for index, (start, end) in enumerate(periods):
+                ax.axvspan(start, end, color=colour, alpha=0.12, linewidth=0,
+                           label=name if index == 0 else None)
         for run, objective, series in zip(runs, objectives, per_run, strict=True):
             if series is None:
                 continue

@@ -333,8 +333,32 @@ def _phases(events, t: np.ndarray, values: np.ndarray, target, bands) -> dict | 
                 if inside.any() else None
             recovery[band_label(band)] = None if entered is None else entered - start
         searches.append({"t": start, "recovery": recovery})
-    return {"changes": changes, "reseeks": len(starts), "searches": searches}
+    phases = {"changes": changes, "reseeks": len(starts), "searches": searches}
+    tracking = _tracking_steps(changes, t, values)
+    if tracking is not None:
+        phases["tracking"] = tracking
+    return phases
 
+
+def _tracking_steps(changes: list[dict], t: np.ndarray, values: np.ndarray) -> dict | None:
+    """Probe tracking's windows (tracking -> settled) and the steps of theta_hat they took:
+    the jump of theta_hat at a window's end beyond the drift it follows (its change over the
+    sample before). None without tracking."""
+    ends = [c["t"] for previous, c in zip(changes, changes[1:], strict=False)
+            if previous["phase"] == "tracking" and c["phase"] != "tracking"]
+    if not ends or values.ndim != 1:
+        return None
+    steps = []
+    for end in ends:
+        k = int(np.searchsorted(t, end))
+        if 2 <= k < len(t):
+            jump = (values[k] - values[k - 1]) - (values[k - 1] - values[k - 2])
+            if abs(jump) > TRACKING_STEP_FLOOR:
+                steps.append({"t": float(t[k]), "step": float(jump)})
+    return {"windows": len(ends), "steps": steps}
+
+
+TRACKING_STEP_FLOOR = 1e-12  # theta units: below it a window's end moved nothing
 
 PRIMARY_STATES = ("unconfigured", "inactive", "active", "finalized")
 # a transition step that ends in the state it started from failed (rcl lifecycle design)
@@ -420,6 +444,13 @@ def _phase_lines(phases: dict | None) -> list[str]:
     for search in phases["searches"]:
         lines.append(f"    from {search['t']:.1f} s: back within " + ", ".join(
             f"{band} after {_time(value)}" for band, value in search["recovery"].items()))
+    tracking = phases.get("tracking")
+    if tracking:
+        steps = tracking["steps"]
+        largest = max((abs(s["step"]) for s in steps), default=0.0)
+        lines.append(f"  tracking: {tracking['windows']} windows, {len(steps)} moved theta_hat"
+                     + (f" (largest step {largest:.3g}, the last at {steps[-1]['t']:.1f} s)"
+                        if steps else ""))
     return lines
 
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from esc_ros.core.axes import ops_for
 from esc_ros.core.config import FIXED_WHILE_RUNNING, EscConfig
-from esc_ros.core.supervisor import PROBING, SEEKING, SETTLED, Supervisor
+from esc_ros.core.supervisor import PROBING, SEEKING, SETTLED, TRACKING, Supervisor
 
 AxisValue = float | np.ndarray  # a float for one axis, an array of one entry per axis
 
@@ -75,6 +75,19 @@ class EscState:
     probe_sums: list[float] = field(default_factory=list)
     probe_statistic: float = 0.0
     probe_gradient: float = 0.0
+    # probe tracking (probe_tracking, supervisor.py); unused while it is off
+    track_stage: str = ""  # "", the curvature pair's pair_high / pair_low, or on
+    track_pair: list[float] = field(default_factory=list)  # pair_high's (c1, c2), covariance
+    track_weights: list[float] = field(default_factory=list)  # offset per (c1, c2)
+    track_velocity: float = 0.0  # the drift rate theta_hat follows (theta units per s)
+    # the estimate of (theta_hat - theta*, its rate of change) and its covariance (ee, er, rr)
+    track_estimate: list[float] = field(default_factory=list)
+    track_covariance: list[float] = field(default_factory=list)
+    track_estimated_at: float = 0.0
+    track_steps: int = 0
+    track_step: float = 0.0  # the last step's offset (theta_hat moved by minus it)
+    track_next_eval: float = 0.0
+    track_pause: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -93,6 +106,9 @@ class EscStatus:
     noise_std: float
     probe_statistic: float
     last_trigger: str  # what started the last new search: drop, probe or manual
+    tracking_steps: int = 0  # steps of theta_hat by probe tracking, this run
+    drift_rate: float = 0.0  # the drift theta_hat follows while settled (theta units per s)
+    last_step: float = 0.0  # the last tracking step's offset (theta_hat moved by minus it)
 
 
 @dataclass(frozen=True)
@@ -164,7 +180,8 @@ class EscController(ABC):
         s = self.state
         return EscStatus(s.phase, self.clamped, s.samples, s.t_last, s.theta, s.theta_hat,
                          s.amplitude, s.reseeks, self._sign * s.level, s.noise_std,
-                         s.probe_statistic, s.last_trigger)
+                         s.probe_statistic, s.last_trigger, s.track_steps, s.track_velocity,
+                         s.track_step)
 
     @property
     def clamped(self) -> bool:
@@ -220,7 +237,7 @@ class EscController(ABC):
         offset = 0.0
         if s.resuming:  # after a hold: a sample across the gap says nothing about a change
             s.resuming = False
-            if s.phase == PROBING:
+            if s.phase in (PROBING, TRACKING):
                 s.phase, s.next_probe_at = SETTLED, t + self._supervisor.probe_interval
         else:
             offset = self._supervisor.hold_step(s, t, dt, self._sign * y)
@@ -232,6 +249,8 @@ class EscController(ABC):
                 drop = s.last_trigger == "drop"
                 self._start_search(self._sign * y if drop else s.level)
                 offset = 0.0
+            elif self._limited and self.config.probe_tracking:  # tracking moves theta_hat
+                s.theta_hat = self._within_range(s.theta_hat)
         s.t_last = t
         s.samples += 1
         return self._send(s.theta_hat + offset, dt)
@@ -318,7 +337,11 @@ class EscController(ABC):
     def reconfigure(self, config: EscConfig) -> None:
         """New gains or limits from the next sample on; the state (so theta) is unchanged."""
         self.check_reconfigure(config)
+        changed_probe = (config.probe_amplitude, config.probe_periods) != (
+            self.config.probe_amplitude, self.config.probe_periods)
         self._set_config(config)
+        if config.probe_tracking and changed_probe and self.state.phase != SEEKING:
+            self._supervisor.forget_tracking(self.state)  # learnt with the old probe
         if not config.supervised and self.state.phase != SEEKING:
             self._start_search(self.state.level)  # nothing would end the hold any more
 

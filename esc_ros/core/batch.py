@@ -48,6 +48,11 @@ class BatchEsc:
     def __init__(self, configs: Sequence[EscConfig]) -> None:
         if not configs:
             raise BatchError("a batch needs at least one configuration")
+        tracking = [config for config in configs if config.probe_tracking]
+        if tracking:
+            raise BatchError("parameter 'probe_tracking' = true: the batch core does not "
+                             "track a drifting optimum; run these loops one at a time "
+                             "(esc_ros simulate)")
         self.scheme = _same(configs, "scheme")
         self.axes = _same(configs, "axes")
         self._per_axis_measure = _same(configs, "decay_coupling") == "per_axis" and \

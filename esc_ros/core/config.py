@@ -99,6 +99,8 @@ class EscConfig:
     probe_amplitude: float = _default("probe_amplitude")
     probe_periods: int = _default("probe_periods")
     probe_threshold: float = _default("probe_threshold")
+    probe_tracking: bool = _default("probe_tracking")
+    probe_interval_min: float = _default("probe_interval_min")
     axis_names: tuple[str, ...] = ()
     decay_coupling: str = _default("decay_coupling")
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
@@ -175,6 +177,15 @@ class EscConfig:
         if self.probe_interval:
             _require("probe_amplitude", self.probe_amplitude, "> 0 when probe_interval > 0",
                      self.probe_amplitude > 0)
+        if self.probe_tracking:
+            _require("probe_tracking", True, "false unless probe_interval > 0 and "
+                     "settle_amplitude > 0 (tracking is done by the probes of a settled "
+                     "controller)", bool(self.probe_interval and settle))
+            _require("probe_tracking", True, f"false with {self.axes} axes (tracking follows "
+                     "one axis)", self.axes == 1)
+            _require("probe_interval_min", self.probe_interval_min,
+                     f"<= probe_interval = {self.probe_interval!r}",
+                     self.probe_interval_min <= self.probe_interval)
 
     @property
     def decay_power(self) -> float:

@@ -265,6 +265,14 @@ CONTROLLER_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("probe_threshold", default=5.0, description="a probe starts a new search when "
               "its gradient is this many standard errors from zero", schemes=DECAYING,
               **_POSITIVE),
+    Parameter("probe_tracking", "bool", False, "settled: follow a drifting optimum with the "
+              "probes (a probe pair measures the curvature, then windows of probes step "
+              "theta_hat to the optimum and learn its drift rate; an optimum beyond "
+              "probe_amplitude starts a new search; one axis; needs probe_interval > 0)",
+              schemes=DECAYING, live=False),
+    Parameter("probe_interval_min", default=0.0, description="probe_tracking: the pause "
+              "after a tracking window that moved theta_hat (after a quiet one the pause "
+              "doubles, up to probe_interval)", schemes=DECAYING, **_NON_NEGATIVE),
     Parameter("axis_names", "strs", [], "names of the axes of theta (several parameters: "
               "one per axis; also publishes theta/<name>)", live=False),
     Parameter("decay_coupling", "str", "norm", "several axes: norm (every amplitude decays "

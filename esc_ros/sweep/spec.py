@@ -117,7 +117,12 @@ class Spec:
     def configs(self, run: Run) -> tuple[EscConfig, PlantConfig]:
         controller, plant = self.params(run)
         try:
-            return EscConfig.from_params(controller), PlantConfig.from_params(plant)
+            config = EscConfig.from_params(controller)
+            if config.probe_tracking:  # core/batch.py has no tracking
+                raise ValueError("parameter 'controller.probe_tracking' = true: a sweep runs "
+                                 "on the batch core, which does not track; sweep without it, "
+                                 "or run it alone (esc_ros simulate)")
+            return config, PlantConfig.from_params(plant)
         except (ConfigError, ValueError, TypeError) as error:
             raise SpecError(f"{self.path}: run {run.index} ({_describe(run.values)}): "
                             f"{error}") from None
