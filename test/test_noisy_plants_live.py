@@ -116,3 +116,43 @@ def test_phase_topic_diagnostics_and_the_seek_service(tmp_path, ros_env):
     finally:
         probe.close()
         controller.stop()
+
+
+def test_probe_tracking_live_replays_exactly_and_reports_its_steps(tmp_path, ros_env):
+    """Example-1 with noise and a drift, probe tracking on, over DDS in lockstep (dt 0.25 s:
+    the same run in fewer steps): the phase goes to tracking, replay recomputes every step,
+    verify lists the windows and steps, and /diagnostics carries the tracking values."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from esc_ros.params import node_params
+
+    scheme2 = shipped_params_file(1, "scheme2")
+    params = tmp_path / "tracking.yaml"
+    params.write_text(json.dumps({
+        "/**/controller": {"ros__parameters": {
+            **node_params(scheme2, "controller"), "settle_amplitude": 0.02,
+            "reseek_drop": 0.05, "probe_interval": 1000.0, "probe_amplitude": 0.05,
+            "reseek_amplitude": 0.2, "probe_tracking": True}},
+        "/**/plant": {"ros__parameters": {
+            **node_params(scheme2, "plant"), "dt": 0.25, "noise_std": 0.05, "seed": 3,
+            "drift_rate": 1e-5, "drift_start": 5000.0}}}))
+    out = tmp_path / "tracking.mcap"
+    record_lockstep(params, out, ros_env, tmp_path, 9000.0)
+    run = read_run(out)
+    report = build_report(run, VerifyOptions())
+    assert "tracking" in [change["phase"] for change in report["phases"]["changes"]]
+    tracking = report["phases"]["tracking"]
+    assert tracking["windows"] >= 2 and tracking["steps"]
+    differences = replay(run, controller_config(run, None)).differences
+    assert max(d.largest for d in differences.values()) < 1e-9, differences
+    last = None
+    with open(out, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _schema, _channel, _message, decoded in reader.iter_decoded_messages(
+                topics=["/diagnostics"]):
+            values = {kv.key: kv.value for kv in decoded.status[0].values}
+            if "tracking_steps" in values:
+                last = values
+    assert last is not None and int(last["tracking_steps"]) >= 1
+    assert float(last["probe_pause"]) >= 0.0 and "drift_rate" in last

@@ -254,3 +254,21 @@ def test_simulate_replay_and_verify_take_a_tracking_run(tmp_path):
     assert windows >= 2 and moved >= 1
     assert "tracking at" in verify.stdout  # the phase changes name the new phase
     assert math.isfinite(float(line.split("largest step ")[1].split()[0].rstrip(",")))
+
+
+def test_a_new_probe_amplitude_while_tracking_learns_everything_again():
+    """What the pair measured scales with the probe amplitude: a live change of it (or of
+    probe_periods) ends the tracking probe and starts learning again; other changes keep it."""
+    from dataclasses import replace
+
+    config = EscConfig.from_params({**node_params(shipped_params_file(1, "scheme2"),
+                                                  "controller"), **TRACK})
+    controller = make_controller(config)
+    s = controller.state
+    s.phase, s.track_stage, s.track_velocity, s.t_last = "tracking", "drift", 1e-5, 9000.0
+    controller.reconfigure(replace(config, reseek_drop=0.06))
+    assert (s.phase, s.track_stage, s.track_velocity) == ("tracking", "drift", 1e-5)
+    controller.reconfigure(replace(config, probe_amplitude=0.08))
+    s = controller.state
+    assert (s.phase, s.track_stage, s.track_velocity) == ("settled", "", 0.0)
+    assert s.next_probe_at == 9000.0

@@ -109,6 +109,7 @@ class EscStatus:
     tracking_steps: int = 0  # steps of theta_hat by probe tracking, this run
     drift_rate: float = 0.0  # the drift theta_hat follows while settled (theta units per s)
     last_step: float = 0.0  # the last tracking step's offset (theta_hat moved by minus it)
+    probe_pause: float = 0.0  # s from the last tracking window to the next
 
 
 @dataclass(frozen=True)
@@ -181,7 +182,7 @@ class EscController(ABC):
         return EscStatus(s.phase, self.clamped, s.samples, s.t_last, s.theta, s.theta_hat,
                          s.amplitude, s.reseeks, self._sign * s.level, s.noise_std,
                          s.probe_statistic, s.last_trigger, s.track_steps, s.track_velocity,
-                         s.track_step)
+                         s.track_step, s.track_pause)
 
     @property
     def clamped(self) -> bool:

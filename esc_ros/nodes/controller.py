@@ -473,7 +473,8 @@ class ControllerBehaviour:
                           probe_statistic=f"{s.probe_statistic:.6g}")
         if self.config.probe_tracking:
             values.update(tracking_steps=str(s.tracking_steps),
-                          drift_rate=f"{s.drift_rate:.6g}", last_step=f"{s.last_step:.6g}")
+                          drift_rate=f"{s.drift_rate:.6g}", last_step=f"{s.last_step:.6g}",
+                          probe_pause=f"{s.probe_pause:.6g}")
         status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: ESC",
                                   message=text, hardware_id=self.config.scheme,
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
