@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, field, make_dataclass
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 
-from esc_ros.core.parameters import Parameter, by_name, refuse_unknown
+from esc_ros.core.parameters import Parameter, by_name, refuse_unknown, table_dataclass
 from plant_sim.objectives import (
     CurvedValleyMap,
     PolynomialObjective,
@@ -161,17 +161,9 @@ class _PlantConfigMethods:
         return cls(**params)
 
 
-_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "floats": tuple[float, ...]}
-# One field per table entry, its default the table's (lists as tuples: frozen and hashable).
-PlantConfig = make_dataclass(
-    "PlantConfig",
-    [(p.name, _TYPES[p.kind],
-      field(default=tuple(p.default) if isinstance(p.default, list) else p.default))
-     for p in PLANT_PARAMETERS],
-    bases=(_PlantConfigMethods,), frozen=True)
-PlantConfig.__module__ = __name__
-PlantConfig.__doc__ = """A validated plant configuration. ``model: example`` is the Section 4
-plant with objective ``example`` (1 or 2); ``model: static_map`` is y = J(z) with lag
+PlantConfig = table_dataclass("PlantConfig", PLANT_PARAMETERS, (_PlantConfigMethods,), __name__,
+                              """A validated plant configuration. ``model: example`` is the
+Section 4 plant with objective ``example`` (1 or 2); ``model: static_map`` is y = J(z) with lag
 ``lag_tau`` (behind a dead time ``dead_time``) and J from ``polynomial`` (ascending
-coefficients) or from ``example``.
-``duration`` 0 runs until stopped. The fields are PLANT_PARAMETERS'."""
+coefficients) or from ``example``. ``duration`` 0 runs until stopped. The fields are
+PLANT_PARAMETERS'.""")

@@ -203,3 +203,53 @@ def test_every_shipped_configuration_loads_and_matches_section4():
             assert config.a0 == expected_a0.get((example, scheme), 1.0)
             assert config.theta_hat0 == expected_start[example]
             assert config.omega == 0.1
+
+
+def _other_values(parameter) -> list:
+    """Values of an entry other than its default, for the round trip below."""
+    default = parameter.default
+    if parameter.kind == "bool":
+        return [not default]
+    if parameter.choices:
+        return [choice for choice in parameter.choices if choice != default]
+    if parameter.kind == "int":
+        return [default + 1]
+    if parameter.kind == "strs":
+        return [["x"]]
+    if parameter.kind == "floats":
+        return [[2.0 * value + 0.001 for value in default]]
+    if default is None or not math.isfinite(default):
+        return [0.5, 1.5]
+    return [1.5 * default + 0.001, 0.5]
+
+
+def test_every_table_entry_is_a_config_field_and_comes_back_from_it():
+    """One declaration per parameter: each entry of the controller's table (but the
+    normalized gains, which from_params turns into raw ones) set to a value other than its
+    default reaches EscConfig and comes back from to_params unchanged; and the config's
+    fields are the table's entries (the Kalman ones as its ``kalman``)."""
+    from dataclasses import fields
+
+    from esc_ros.core.config import KALMAN_FIELDS, NORMALIZED_GAINS, RAW_FOR_NORMALIZED
+    from esc_ros.core.parameters import CONTROLLER_PARAMETERS
+
+    entries = [p for p in CONTROLLER_PARAMETERS if p.name not in NORMALIZED_GAINS]
+    assert [f.name for f in fields(EscConfig)] == [
+        p.name for p in entries if p.name not in KALMAN_FIELDS] + ["kalman"]
+    normalized_of = {raw: normalized for normalized, raw in RAW_FOR_NORMALIZED.items()}
+    base = {**node_params(shipped_params_file(1, "scheme1"), "controller"),
+            "settle_amplitude": 0.02, "probe_interval": 100.0, "probe_amplitude": 0.05}
+    for parameter in entries:
+        params = {key: value for key, value in base.items()
+                  if key != normalized_of.get(parameter.name)}
+        for value in _other_values(parameter):
+            try:
+                config = EscConfig.from_params({**params, parameter.name: value})
+            except ConfigError:
+                continue  # a value another parameter's range rules out; try the next
+            back = config.to_params()
+            assert back[parameter.name] == value, parameter.name
+            assert EscConfig.from_params(back) == config, parameter.name
+            break
+        else:
+            pytest.fail(f"no value other than the default reaches {parameter.name}")

@@ -3,10 +3,12 @@ soak's lost burst): the plant holds a step while the recorder is more than
 RECORDER_LEAD_STEPS steps behind, so a recorder that stalls loses nothing, and one that goes
 away does not stop the run.
 
-The stall is made real: the recorder process is stopped (SIGSTOP) for three seconds, longer
-than the topics' DDS history lasts at the pair's step rate (1 000 messages a topic, under
-half a second here). Without the pacing the same stall loses messages, which shows the test
-can fail.
+The stall is made real: the recorder process is stopped (SIGSTOP) for seconds, longer than
+the topics' DDS history lasts at the pair's step rate (1 000 messages a topic, under half a
+second here). With the pacing the plant says it waited (it was 500 steps ahead: the stall
+would have overflowed the history); without it a longer stall loses messages, which shows
+the test can fail. (A stopped reader also slows Fast DDS's writers, to about 200 steps/s
+measured on CI, hence the longer stall there.)
 """
 
 from __future__ import annotations
@@ -31,21 +33,23 @@ DT = 0.01
 DURATION = 100.0
 STEPS = round(DURATION / DT) + 1
 STALL_S = 3.0
+UNPACED_STALL_S = 10.0  # at the 200 steps/s a stopped reader leaves: 2 000 steps, > 1 000
 
 
-def _stalled_run(tmp_path, env, plant_args=()):
-    """A paired lockstep run whose recorder is stopped for STALL_S once the run is under
-    way; returns (the recording, the plant's log)."""
+def _stalled_run(tmp_path, env, plant_args=(), stall: float = STALL_S,
+                 duration: float = DURATION):
+    """A paired lockstep run whose recorder is stopped for ``stall`` s once the run is
+    under way; returns (the recording, the plant's log)."""
     out = tmp_path / "run.mcap"
     processes = start_lockstep_session(
-        shipped_params_file(1, "scheme2"), out, env, tmp_path / "logs", DURATION,
+        shipped_params_file(1, "scheme2"), out, env, tmp_path / "logs", duration,
         plant_args=("-p", f"dt:={DT}", "-p", "response_timeout:=1.0",
                     "-p", "progress_interval:=0.2", *plant_args), paired=True)
     recorder, pair, _ = processes
     try:
         pair.wait_for_output("progress: t = ", timeout=120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
-        time.sleep(STALL_S)
+        time.sleep(stall)
         os.kill(recorder.pid, signal.SIGCONT)
         assert pair.wait(180) == 0, pair.output()
         assert end_lockstep_session(processes) == (0, 0), recorder.output()
@@ -68,9 +72,14 @@ def test_a_stalled_recorder_holds_the_plant_and_loses_nothing(tmp_path, ros_env)
 
 
 def test_without_pacing_the_same_stall_loses_messages(tmp_path, ros_env):
-    run, log = _stalled_run(tmp_path, ros_env, ("-p", "recorder:=''"))
+    # long enough that the plant still runs when the recorder goes on: a loss shows as a
+    # gap in the sequence numbers, not as a cut tail
+    duration = 600.0
+    run, log = _stalled_run(tmp_path, ros_env, ("-p", "recorder:=''"), UNPACED_STALL_S,
+                            duration)
     missing = run.metadata["recorder"]["missing"]
-    assert missing.get("/y", 0) > 0 and run.counts["/y"] + missing["/y"] == STEPS, log
+    steps = round(duration / DT) + 1
+    assert missing.get("/y", 0) > 0 and run.counts["/y"] + missing["/y"] == steps, log
     assert "waits for the recorder" not in log
 
 

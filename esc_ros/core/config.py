@@ -10,7 +10,7 @@ theta_hat' = w delta y sin(w t) and a' = -w delta eps g(a), i.e. K' = lambda' = 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field
 from typing import Any
 
 from esc_ros.core.axes import check_frequencies
@@ -22,6 +22,7 @@ from esc_ros.core.parameters import (
     SCHEMES,
     ConfigError,
     refuse_unknown,
+    table_dataclass,
 )
 
 # The raw gain each normalized one stands for (Section 3).
@@ -30,6 +31,29 @@ RAW_FOR_NORMALIZED = {"k_prime": "k", "omega_h_prime": "omega_h",
 NORMALIZED_GAINS = ("delta", "epsilon", *RAW_FOR_NORMALIZED)
 KALMAN_FIELDS = {"kalman_q": "q", "kalman_r": "r", "kalman_p0": "p0"}
 PER_AXIS = tuple(p.name for p in CONTROLLER_PARAMETERS if p.per_axis)
+
+
+DOC = """Raw-gain configuration of one ESC scheme; see ``from_params`` for the normalized form.
+
+Defaults and ranges come from the parameter table (parameters.py). ``k`` is the
+theta_hat integrator gain (Tan: w delta), ``decay_rate`` is lambda_i of eqs. (12)/(13)
+(Tan: w delta eps; unused by classical, whose amplitude is constant a0). ``decay_shape``
+selects g(a): ``linear`` g(a) = a (the paper's choice) or ``power`` g(a) =
+a**decay_exponent with exponent >= 1 (locally Lipschitz, zero at zero).
+
+The supervisor parameters (``settle_amplitude`` ... ``probe_threshold``, see
+supervisor.py) are all off at their defaults, which is the paper's law unchanged.
+
+Several parameters at once (axes.py): the per-axis parameters (``omega``, ``a0``,
+``theta_hat0``, ``xi0``, ``k``, ``theta_min``, ``theta_max``, ``slew_rate``) take one value
+for every axis or a list, one per axis; the lists give the number of axes ``axes`` and
+must agree. With one axis every one of them is a float, as it always was; with several,
+a tuple of floats of that length. ``decay_coupling`` chooses the gradient measure of the
+amplitude law for several axes (see filtered.py).
+
+The fields are CONTROLLER_PARAMETERS' but the normalized gains (``from_params`` turns
+them into raw ones) and the Kalman entries (``kalman``: a KalmanConfig).
+"""
 
 
 def _default(name: str) -> Any:
@@ -51,59 +75,8 @@ class KalmanConfig:
         object.__setattr__(self, "p0", CONTROLLER["kalman_p0"].check(self.p0))
 
 
-@dataclass(frozen=True)
-class EscConfig:
-    """Raw-gain configuration of one ESC scheme; see ``from_params`` for the normalized form.
-
-    Defaults and ranges come from the parameter table (parameters.py). ``k`` is the
-    theta_hat integrator gain (Tan: w delta), ``decay_rate`` is lambda_i of eqs. (12)/(13)
-    (Tan: w delta eps; unused by classical, whose amplitude is constant a0). ``decay_shape``
-    selects g(a): ``linear`` g(a) = a (the paper's choice) or ``power`` g(a) =
-    a**decay_exponent with exponent >= 1 (locally Lipschitz, zero at zero).
-
-    The supervisor parameters (``settle_amplitude`` ... ``probe_threshold``, see
-    supervisor.py) are all off at their defaults, which is the paper's law unchanged.
-
-    Several parameters at once (axes.py): the per-axis parameters (``omega``, ``a0``,
-    ``theta_hat0``, ``xi0``, ``k``, ``theta_min``, ``theta_max``, ``slew_rate``) take one value
-    for every axis or a list, one per axis; the lists give the number of axes ``axes`` and
-    must agree. With one axis every one of them is a float, as it always was; with several,
-    a tuple of floats of that length. ``decay_coupling`` chooses the gradient measure of the
-    amplitude law for several axes (see filtered.py).
-    """
-
-    scheme: str
-    omega: float | tuple[float, ...]
-    k: float | tuple[float, ...]
-    decay_rate: float = 0.0
-    omega_h: float = 0.0
-    omega_l: float = 0.0
-    gamma: float = _default("gamma")
-    a0: float | tuple[float, ...] = _default("a0")
-    theta_hat0: float | tuple[float, ...] = _default("theta_hat0")
-    eta0: float = _default("eta0")
-    eta0_first_y: bool = _default("eta0_first_y")
-    xi0: float | tuple[float, ...] = _default("xi0")
-    goal: str = _default("goal")
-    decay_shape: str = _default("decay_shape")
-    decay_exponent: float = _default("decay_exponent")
-    theta_min: float | tuple[float, ...] = _default("theta_min")
-    theta_max: float | tuple[float, ...] = _default("theta_max")
-    slew_rate: float | tuple[float, ...] = _default("slew_rate")
-    settle_amplitude: float = _default("settle_amplitude")
-    level_window: float = _default("level_window")
-    reseek_drop: float = _default("reseek_drop")
-    reseek_sigmas: float = _default("reseek_sigmas")
-    reseek_amplitude: float = _default("reseek_amplitude")
-    probe_interval: float = _default("probe_interval")
-    probe_amplitude: float = _default("probe_amplitude")
-    probe_periods: int = _default("probe_periods")
-    probe_threshold: float = _default("probe_threshold")
-    probe_tracking: bool = _default("probe_tracking")
-    probe_interval_min: float = _default("probe_interval_min")
-    axis_names: tuple[str, ...] = ()
-    decay_coupling: str = _default("decay_coupling")
-    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+class _EscConfigMethods:
+    """What EscConfig does; its fields are generated from CONTROLLER_PARAMETERS below."""
 
     def __post_init__(self) -> None:
         CONTROLLER["scheme"].check(self.scheme)
@@ -289,6 +262,22 @@ def _raw_from_normalized(
             gain *= CONTROLLER["epsilon"].check(normalized["epsilon"])
         result[raw_name] = gain
     return result
+
+
+def _field_default(parameter) -> Any:
+    """A table entry's EscConfig default: the table's; for an unset gain, required when every
+    scheme needs it (scheme, omega, k), else 0.0 (the gain a scheme does not use)."""
+    if parameter.default is not None:
+        return parameter.default
+    everyone = not parameter.required_for or set(parameter.required_for) == set(SCHEMES)
+    return MISSING if everyone else 0.0
+
+
+EscConfig = table_dataclass(
+    "EscConfig", [p for p in CONTROLLER_PARAMETERS
+                  if p.name not in NORMALIZED_GAINS and p.name not in KALMAN_FIELDS],
+    (_EscConfigMethods,), __name__, DOC, _field_default,
+    extra=[("kalman", KalmanConfig, field(default_factory=KalmanConfig))])
 
 
 __all__ = ["FIXED_WHILE_RUNNING", "SCHEMES", "ConfigError", "EscConfig", "KalmanConfig"]

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import MISSING, dataclass, field, make_dataclass
 from typing import Any
 
 
@@ -169,6 +169,34 @@ def refuse_unknown(params: Mapping[str, Any], table: Iterable[Parameter], what: 
         hints = "".join(closest_name(name, known) for name in unknown)
         raise ConfigError(f"unknown {what} parameter(s) {', '.join(unknown)}{hints}; known: "
                           f"{', '.join(known)}")
+
+
+_FIELD_TYPES = {"str": str, "int": int, "float": float, "bool": bool,
+                "floats": tuple[float, ...], "strs": tuple[str, ...]}
+
+
+def table_dataclass(name: str, table: Iterable[Parameter], bases: tuple[type, ...],
+                    module: str, doc: str,
+                    default: Callable[[Parameter], Any] = lambda parameter: parameter.default,
+                    extra: Iterable[tuple] = ()) -> type:
+    """A frozen dataclass with a keyword field per table entry (PlantConfig, EscConfig): a
+    parameter is declared once, in its table, and is a field from then on. ``default`` gives
+    an entry's field default (dataclasses.MISSING: a required field; lists become tuples:
+    frozen and hashable); ``extra`` adds fields as make_dataclass takes them."""
+    fields = []
+    for parameter in table:
+        value = default(parameter)
+        kind = _FIELD_TYPES[parameter.kind]
+        if parameter.per_axis:
+            kind = kind | tuple[float, ...]
+        if value is MISSING:
+            fields.append((parameter.name, kind))
+        else:
+            value = tuple(value) if isinstance(value, list) else value
+            fields.append((parameter.name, kind, field(default=value)))
+    generated = make_dataclass(name, [*fields, *extra], bases=bases, frozen=True, kw_only=True)
+    generated.__module__, generated.__doc__ = module, doc
+    return generated
 
 
 def by_name(table: Iterable[Parameter]) -> dict[str, Parameter]:
