@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from esc_ros.core import EscController, EscSignals
+from esc_ros.core.parameters import out_of_range
 from plant_sim import Plant, PlantOutput
 
 NS_PER_S = 1_000_000_000
@@ -27,7 +28,7 @@ def seconds(nanoseconds: int) -> float:
 def to_nanoseconds(duration_s: float, name: str = "dt") -> int:
     ns = round(duration_s * NS_PER_S)
     if not (np.isfinite(duration_s) and ns > 0):
-        raise ValueError(f"parameter '{name}' = {duration_s!r} is out of range: must be >= 1 ns")
+        raise ValueError(out_of_range(name, duration_s, ">= 1 ns"))
     return ns
 
 
@@ -46,7 +47,7 @@ def step_times(
     dt_ns = to_nanoseconds(dt)
     end_ns = to_nanoseconds(duration, "duration")
     if not 0.0 <= jitter < 1.0:
-        raise ValueError(f"parameter 'jitter' = {jitter!r} is out of range: must be in [0, 1)")
+        raise ValueError(out_of_range("jitter", jitter, "in [0, 1)"))
     rng = np.random.default_rng(seed)
     t_ns, k = 0, 0
     while t_ns <= end_ns:

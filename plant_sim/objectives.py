@@ -7,6 +7,8 @@ from typing import Protocol
 
 import numpy as np
 
+from esc_ros.core.parameters import out_of_range
+
 
 class Objective(Protocol):
     """A scalar map J(theta) with its derivative, as used by plants and verification."""
@@ -76,10 +78,8 @@ def example_objective(example: int) -> PolynomialObjective:
     try:
         return EXAMPLE_OBJECTIVES[example]
     except KeyError:
-        raise ValueError(
-            f"parameter 'example' = {example!r} is out of range: must be one of "
-            f"{sorted(EXAMPLE_OBJECTIVES)}"
-        ) from None
+        raise ValueError(out_of_range("example", example,
+                                      f"one of {sorted(EXAMPLE_OBJECTIVES)}")) from None
 
 
 def _vector(values, name: str) -> np.ndarray:

@@ -21,6 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
+from esc_ros.core.parameters import out_of_range
 from plant_sim.objectives import Objective
 
 
@@ -73,7 +74,7 @@ def _check_step(theta, dt: float) -> None:
     if not (math.isfinite(theta) if isinstance(theta, float) else np.all(np.isfinite(theta))):
         raise ValueError(f"theta = {theta!r} is not finite")
     if not (dt > 0.0 and math.isfinite(dt)):
-        raise ValueError(f"parameter 'dt' = {dt!r} is out of range: must be finite and > 0")
+        raise ValueError(out_of_range("dt", dt, "finite and > 0"))
 
 
 class _Measurement:
@@ -99,7 +100,7 @@ class _MeasurementNoise:
 
     def __init__(self, std: float, seed: int) -> None:
         if not (std >= 0.0 and np.isfinite(std)):
-            raise ValueError(f"parameter 'noise_std' = {std!r} is out of range: must be >= 0")
+            raise ValueError(out_of_range("noise_std", std, ">= 0"))
         self._std = std
         self._rng = np.random.default_rng(seed)
 
@@ -214,8 +215,7 @@ class StaticMapPlant:
         for name, value in (("lag_tau", lag_tau), ("dead_time", dead_time),
                             ("lag_tau2", lag_tau2)):
             if not (value >= 0.0 and np.isfinite(value)):
-                raise ValueError(f"parameter '{name}' = {value!r} is out of range: must be "
-                                 "finite and >= 0")
+                raise ValueError(out_of_range(name, value, "finite and >= 0"))
         if not np.all(np.isfinite(z0)):
             raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
         self._measure = _Measurement(objective, change, noise_std, seed)

@@ -5,10 +5,8 @@ away does not stop the run.
 
 The stall is made real: the recorder process is stopped (SIGSTOP) for seconds, longer than
 the topics' DDS history lasts at the pair's step rate (1 000 messages a topic, under half a
-second here). With the pacing the plant says it waited (it was 500 steps ahead: the stall
-would have overflowed the history); without it a longer stall loses messages, which shows
-the test can fail. (A stopped reader also slows Fast DDS's writers, to about 200 steps/s
-measured on CI, hence the longer stall there.)
+second here). With the pacing the plant says it waited, which it does only once it is 500
+steps ahead of the recorder: the stall would have overrun half the history.
 """
 
 from __future__ import annotations
@@ -32,24 +30,22 @@ from esc_ros.recording.reader import read_run
 DT = 0.01
 DURATION = 100.0
 STEPS = round(DURATION / DT) + 1
-STALL_S = 3.0
-UNPACED_STALL_S = 10.0  # at the 200 steps/s a stopped reader leaves: 2 000 steps, > 1 000
+STALL_S = 5.0  # a stopped reader can slow the writers to 200 steps/s: still 500 ahead in 2.5 s
 
 
-def _stalled_run(tmp_path, env, plant_args=(), stall: float = STALL_S,
-                 duration: float = DURATION):
-    """A paired lockstep run whose recorder is stopped for ``stall`` s once the run is
-    under way; returns (the recording, the plant's log)."""
+def _stalled_run(tmp_path, env, plant_args=()):
+    """A paired lockstep run whose recorder is stopped for STALL_S once the run is under
+    way; returns (the recording, the plant's log)."""
     out = tmp_path / "run.mcap"
     processes = start_lockstep_session(
-        shipped_params_file(1, "scheme2"), out, env, tmp_path / "logs", duration,
+        shipped_params_file(1, "scheme2"), out, env, tmp_path / "logs", DURATION,
         plant_args=("-p", f"dt:={DT}", "-p", "response_timeout:=1.0",
                     "-p", "progress_interval:=0.2", *plant_args), paired=True)
     recorder, pair, _ = processes
     try:
         pair.wait_for_output("progress: t = ", timeout=120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
-        time.sleep(stall)
+        time.sleep(STALL_S)
         os.kill(recorder.pid, signal.SIGCONT)
         assert pair.wait(180) == 0, pair.output()
         assert end_lockstep_session(processes) == (0, 0), recorder.output()
@@ -66,21 +62,18 @@ def test_a_stalled_recorder_holds_the_plant_and_loses_nothing(tmp_path, ros_env)
     assert lockstep_counts(run) == {"/y": STEPS, "/theta": STEPS, "/clock ticks": STEPS}
     assert run.metadata["recorder"]["missing"] == {}
     waits = [line for line in log.splitlines() if "waits for the recorder 'recorder'" in line]
-    assert waits, log  # said while it waited (response_timeout 1 s of a 3 s stall)
+    assert waits, log  # said while it waited (response_timeout 1 s)
     assert f"more than {RECORDER_LEAD_STEPS} steps behind" in waits[0]
     assert "step(s) waited for the recorder" in log
 
 
-def test_without_pacing_the_same_stall_loses_messages(tmp_path, ros_env):
-    # long enough that the plant still runs when the recorder goes on: a loss shows as a
-    # gap in the sequence numbers, not as a cut tail
-    duration = 600.0
-    run, log = _stalled_run(tmp_path, ros_env, ("-p", "recorder:=''"), UNPACED_STALL_S,
-                            duration)
-    missing = run.metadata["recorder"]["missing"]
-    steps = round(duration / DT) + 1
-    assert missing.get("/y", 0) > 0 and run.counts["/y"] + missing["/y"] == steps, log
-    assert "waits for the recorder" not in log
+def test_recorder_off_never_waits_for_one(tmp_path, ros_env):
+    """recorder:='' turns the pacing off: the same stall, and the plant never holds a step.
+    (What the stall then costs depends on Fast DDS: here it has dropped whole bursts, the
+    soak's 13 295 messages among them, and on CI it slowed its writers instead.)"""
+    run, log = _stalled_run(tmp_path, ros_env, ("-p", "recorder:=''"))
+    assert "waits for the recorder" not in log and "waited for the recorder" not in log
+    assert run.counts["/y"] <= STEPS
 
 
 def test_a_recorder_that_stops_lets_the_run_go_on(tmp_path, ros_env):

@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from esc_ros.analysis.metrics import start_time_text  # noqa: E402
 from esc_ros.analysis.verify import recorded_plant  # noqa: E402
+from esc_ros.core.supervisor import SEEKING, TRACKING  # noqa: E402
 from esc_ros.recording.reader import Run  # noqa: E402
 from esc_ros.topics import PHASE  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
@@ -52,9 +53,9 @@ def _objective(run: Run):
 def seeking_periods(run: Run) -> list[tuple[float, float]]:
     """(start, end) in s of every seeking period after the first settle; [] without one."""
     events = run.events.get(PHASE, [])
-    if not any(phase != "seeking" for _, phase in events):
+    if not any(phase != SEEKING for _, phase in events):
         return []
-    return phase_periods(run, "seeking")
+    return phase_periods(run, SEEKING)
 
 
 def phase_periods(run: Run, name: str) -> list[tuple[float, float]]:
@@ -121,8 +122,8 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
     filled = [panel for panel in filled if any(series is not None for series in panel[2])]
     rows = (len(filled) + 1) // 2
     fig, axes = plt.subplots(rows, 2, figsize=(13, 3.4 * rows), sharex=True, squeeze=False)
-    shaded = [(seeking_periods(runs[0]), "seeking", "orange"),
-              (phase_periods(runs[0], "tracking"), "tracking", "green")] if runs else []
+    shaded = [(seeking_periods(runs[0]), SEEKING, "orange"),
+              (phase_periods(runs[0], TRACKING), TRACKING, "green")] if runs else []
     for ax, (key, title, per_run) in zip(axes.ravel(), filled, strict=False):
         for periods, name, colour in shaded:
             for index, (start, end) in enumerate(periods):

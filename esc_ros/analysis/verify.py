@@ -29,6 +29,7 @@ from esc_ros.analysis.metrics import (
     time_gaps,
 )
 from esc_ros.core.axes import number_text, relative_error
+from esc_ros.core.supervisor import SEEKING, TRACKING
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.recording.sequence import describe_missing
 from plant_sim import PolynomialObjective, example_objective
@@ -322,7 +323,7 @@ def _phases(events, t: np.ndarray, values: np.ndarray, target, bands) -> dict | 
         return None
     changes = [{"t": t_ns / 1e9, "phase": phase} for t_ns, phase in events]
     starts = [c["t"] for previous, c in zip(changes, changes[1:], strict=False)
-              if c["phase"] == "seeking" and previous["phase"] != "seeking"]
+              if c["phase"] == SEEKING and previous["phase"] != SEEKING]
     searches = []
     for index, start in enumerate(starts):
         end = starts[index + 1] if index + 1 < len(starts) else math.inf
@@ -345,7 +346,7 @@ def _tracking_steps(changes: list[dict], t: np.ndarray, values: np.ndarray) -> d
     the jump of theta_hat at a window's end beyond the drift it follows (its change over the
     sample before). None without tracking."""
     ends = [c["t"] for previous, c in zip(changes, changes[1:], strict=False)
-            if previous["phase"] == "tracking" and c["phase"] != "tracking"]
+            if previous["phase"] == TRACKING and c["phase"] != TRACKING]
     if not ends or values.ndim != 1:
         return None
     steps = []

@@ -22,6 +22,7 @@ from esc_ros.core.parameters import (
     SCHEMES,
     ConfigError,
     refuse_unknown,
+    require,
     table_dataclass,
 )
 
@@ -139,26 +140,26 @@ class _EscConfigMethods:
     def _check_supervisor(self) -> None:
         settle = self.settle_amplitude
         if settle:
-            _require("settle_amplitude", settle, "0 for scheme classical (its amplitude is "
-                     "constant, it never settles)", self.scheme != "classical")
+            require("settle_amplitude", settle, self.scheme != "classical",
+                    "0 for scheme classical (its amplitude is constant, it never settles)")
             smallest_a0 = min(self.per_axis("a0"))
-            _require("settle_amplitude", settle, f"< a0 = {self.a0!r} (0: never settle)",
-                     settle < smallest_a0)
-            _require("reseek_amplitude", self.reseek_amplitude,
-                     f"> settle_amplitude = {settle!r} (0: a0)",
-                     (self.reseek_amplitude or smallest_a0) > settle)
+            require("settle_amplitude", settle, settle < smallest_a0,
+                    f"< a0 = {self.a0!r} (0: never settle)")
+            require("reseek_amplitude", self.reseek_amplitude,
+                    (self.reseek_amplitude or smallest_a0) > settle,
+                    f"> settle_amplitude = {settle!r} (0: a0)")
         if self.probe_interval:
-            _require("probe_amplitude", self.probe_amplitude, "> 0 when probe_interval > 0",
-                     self.probe_amplitude > 0)
+            require("probe_amplitude", self.probe_amplitude, self.probe_amplitude > 0,
+                    "> 0 when probe_interval > 0")
         if self.probe_tracking:
-            _require("probe_tracking", True, "false unless probe_interval > 0 and "
-                     "settle_amplitude > 0 (tracking is done by the probes of a settled "
-                     "controller)", bool(self.probe_interval and settle))
-            _require("probe_tracking", True, f"false with {self.axes} axes (tracking follows "
-                     "one axis)", self.axes == 1)
-            _require("probe_interval_min", self.probe_interval_min,
-                     f"<= probe_interval = {self.probe_interval!r}",
-                     self.probe_interval_min <= self.probe_interval)
+            require("probe_tracking", True, bool(self.probe_interval and settle),
+                    "false unless probe_interval > 0 and settle_amplitude > 0 (tracking is "
+                    "done by the probes of a settled controller)")
+            require("probe_tracking", True, self.axes == 1,
+                    f"false with {self.axes} axes (tracking follows one axis)")
+            require("probe_interval_min", self.probe_interval_min,
+                    self.probe_interval_min <= self.probe_interval,
+                    f"<= probe_interval = {self.probe_interval!r}")
 
     @property
     def decay_power(self) -> float:
@@ -217,11 +218,6 @@ class _EscConfigMethods:
                     f"or {normalized_name} > 0 with delta (and epsilon for the decay rate)"
                 )
         return cls(kalman=kalman, **{k: v for k, v in params.items() if v is not None})
-
-
-def _require(name: str, value: Any, allowed: str, ok: bool) -> None:
-    if not ok:
-        raise ConfigError(f"parameter '{name}' = {value!r} is out of range: must be {allowed}")
 
 
 def _raw_from_normalized(

@@ -83,31 +83,34 @@ class Parameter:
             bounds.append(f"{'<' if self.exclusive_maximum else '<='} {self.maximum:g}")
         return " and ".join(bounds)
 
+    def _require(self, value: Any, ok: bool, allowed: str | None = None) -> None:
+        require(self.name, value, ok, allowed or self.allowed)
+
     def check(self, value: Any, minimum: float | None = None, exclusive: bool = False) -> Any:
         """The value, normalized (numbers as float); ConfigError naming it and the range.
 
         ``minimum``/``exclusive`` tighten the lower bound for one use (a gain required > 0)."""
         if self.choices:
-            _require(self, value, value in self.choices)
+            self._require(value, value in self.choices)
             return value
         if self.kind == "bool":
-            _require(self, value, isinstance(value, bool))
+            self._require(value, isinstance(value, bool))
             return value
         if self.kind == "str":
-            _require(self, value, isinstance(value, str))
+            self._require(value, isinstance(value, str))
             return value
         if self.kind == "strs":
-            _require(self, value, isinstance(value, (list, tuple)) and
-                     all(isinstance(item, str) for item in value))
+            self._require(value, isinstance(value, (list, tuple)) and
+                          all(isinstance(item, str) for item in value))
             return list(value)
         if self.kind == "floats":
             values = list(value) if isinstance(value, (list, tuple)) else [value]
-            _require(self, value, not self.sizes or len(values) in self.sizes,
-                     self._number_text())
+            self._require(value, not self.sizes or len(values) in self.sizes,
+                          self._number_text())
             return [self._number(value, item, minimum, exclusive) for item in values]
         if self.kind == "int":
             ok = isinstance(value, int) and not isinstance(value, bool)
-            _require(self, value, ok)
+            self._require(value, ok)
             self._bounds(value, float(value), minimum, exclusive)
             return value
         return self._number(value, value, minimum, exclusive)
@@ -118,7 +121,7 @@ class Parameter:
         as a tuple (a list of one as that one value)."""
         if not (self.per_axis and isinstance(value, (list, tuple))):
             return self.check(value, minimum, exclusive)
-        _require(self, value, bool(value), "one number or a non-empty list of numbers")
+        self._require(value, bool(value), "one number or a non-empty list of numbers")
         values = tuple(self.check(item, minimum, exclusive) for item in value)
         return values[0] if len(values) == 1 else values
 
@@ -127,9 +130,9 @@ class Parameter:
             raise ConfigError(f"parameter '{self.name}' = {shown!r} has the wrong type: must "
                               f"be {'numbers' if self.kind == 'floats' else 'a number'}")
         number = float(value)
-        _require(self, shown, not math.isnan(number) and (math.isfinite(number) or
-                                                         not self.finite),
-                 "a finite number" if self.finite else "a number or +-inf (not NaN)")
+        usable = not math.isnan(number) and (math.isfinite(number) or not self.finite)
+        self._require(shown, usable,
+                      "a finite number" if self.finite else "a number or +-inf (not NaN)")
         self._bounds(shown, number, minimum, exclusive)
         return number
 
@@ -138,21 +141,26 @@ class Parameter:
         if minimum is not None:
             low, strict = minimum, exclusive
             if not (number > low if strict else number >= low):
-                raise ConfigError(f"parameter '{self.name}' = {shown!r} is out of range: "
-                                  f"must be {'>' if strict else '>='} {low:g}")
+                raise ConfigError(out_of_range(self.name, shown,
+                                               f"{'>' if strict else '>='} {low:g}"))
         ok = (low is None or (number > low if strict else number >= low)) and (
             self.maximum is None or (number < self.maximum if self.exclusive_maximum
                                      else number <= self.maximum))
         text = self._bounds_text()
         if self.kind == "int":
             text = f"an integer {text}"
-        _require(self, shown, ok, text)
+        self._require(shown, ok, text)
 
 
-def _require(parameter: Parameter, value: Any, ok: bool, allowed: str | None = None) -> None:
+def out_of_range(name: str, value: Any, allowed: str) -> str:
+    """The one wording of a parameter's value outside what it allows."""
+    return f"parameter '{name}' = {value!r} is out of range: must be {allowed}"
+
+
+def require(name: str, value: Any, ok: bool, allowed: str) -> None:
+    """ConfigError (``out_of_range``) unless ``ok``."""
     if not ok:
-        raise ConfigError(f"parameter '{parameter.name}' = {value!r} is out of range: must be "
-                          f"{allowed or parameter.allowed}")
+        raise ConfigError(out_of_range(name, value, allowed))
 
 
 def closest_name(name: str, known: Iterable[str]) -> str:

@@ -68,6 +68,7 @@ from esc_ros.core.parameters import (
     by_name,
 )
 from esc_ros.core.sample_gate import Decision, SampleGate
+from esc_ros.core.supervisor import SEEKING
 from esc_ros.nodes.common import (
     DATA_QOS,
     EVENT_QOS,
@@ -387,7 +388,7 @@ class ControllerBehaviour:
         phase = self.controller.phase
         if self._phase and phase != self._phase:
             s = self.controller.status
-            detail = f" ({s.last_trigger})" if phase == "seeking" and s.last_trigger else ""
+            detail = f" ({s.last_trigger})" if phase == SEEKING and s.last_trigger else ""
             self.get_logger().info(f"phase: {self._phase} -> {phase}{detail} at theta_hat = "
                                    f"{number_text(s.theta_hat)}")
         self._phase = phase
@@ -455,7 +456,7 @@ class ControllerBehaviour:
             level, text = DiagnosticStatus.WARN, "waiting for the first y"
         else:
             level = DiagnosticStatus.OK
-            text = s.phase if s.phase != "seeking" else "converged" if converged else "seeking"
+            text = s.phase if s.phase != SEEKING else "converged" if converged else SEEKING
         values = {
             "scheme": self.config.scheme, "theta_hat": number_text(s.theta_hat, ".9g"),
             "theta": number_text(s.theta, ".9g"), "amplitude": number_text(s.amplitude),
@@ -467,7 +468,7 @@ class ControllerBehaviour:
             "active": str(self.active).lower(),
             "phase": s.phase, "reseeks": str(s.reseeks),
         }
-        if s.phase != "seeking":
+        if s.phase != SEEKING:
             values.update(settled_level=f"{s.settled_level:.9g}",
                           noise_std=f"{s.noise_std:.6g}",
                           probe_statistic=f"{s.probe_statistic:.6g}")

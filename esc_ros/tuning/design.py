@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from esc_ros.core.parameters import SCHEMES
+from esc_ros.core.parameters import SCHEMES, out_of_range
 from esc_ros.tuning.identify import PlantModel
 
 PHASE_BUDGET = math.radians(45.0)
@@ -148,8 +148,7 @@ def _steep_limit(model: PlantModel, a_max: float) -> float:
 
 def design(model: PlantModel, scheme: str = "scheme2") -> Design:
     if scheme not in SCHEMES:
-        raise ValueError(f"parameter 'scheme' = {scheme!r} is out of range: must be one of "
-                         f"{', '.join(SCHEMES)}")
+        raise ValueError(out_of_range("scheme", scheme, f"one of {', '.join(SCHEMES)}"))
     d = Design(scheme)
     d.set("scheme", scheme, "chosen (tune's scheme parameter)")
     d.set("goal", model.goal, "as the experiment")

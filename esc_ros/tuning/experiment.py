@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from esc_ros.core.parameters import out_of_range
+
 REST_SHARE = 0.05
 STEP_SHARE = 0.1
 STEP_CAP_SHARE = 0.25
@@ -80,14 +82,13 @@ class ExperimentSettings:
                                   f"range: must be within [theta_min, theta_max] = "
                                   f"[{self.theta_min:g}, {self.theta_max:g}]")
         if self.goal not in ("maximize", "minimize"):
-            raise ExperimentError(f"parameter 'goal' = {self.goal!r} is out of range: must "
-                                  "be one of maximize, minimize")
+            raise ExperimentError(out_of_range("goal", self.goal,
+                                               "one of maximize, minimize"))
         if not self.max_duration > 0.0:
             raise ExperimentError(f"parameter 'max_duration' = {self.max_duration:g} is out "
                                   "of range: must be > 0 s")
         if self.y_floor is not None and not math.isfinite(self.y_floor):
-            raise ExperimentError(f"parameter 'y_floor' = {self.y_floor!r} is out of range: "
-                                  "must be a finite number")
+            raise ExperimentError(out_of_range("y_floor", self.y_floor, "a finite number"))
 
     @property
     def width(self) -> float:
