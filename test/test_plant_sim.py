@@ -14,7 +14,7 @@ import re
 import numpy as np
 import pytest
 
-from plant_sim import ExamplePlant, StaticMapPlant, example_objective
+from plant_sim import ExamplePlant, PlantChange, StaticMapPlant, example_objective
 from plant_sim.config import PlantConfig
 from plant_sim.objectives import CurvedValleyMap, PolynomialObjective, QuadraticMap
 from plant_sim.plants import PlantOutput
@@ -307,3 +307,22 @@ def test_two_lags_in_series_step_as_their_closed_form(tau1, tau2):
             expected = 1.0 - (tau1 * math.exp(-t / tau1) - tau2 * math.exp(-t / tau2)) / (
                 tau1 - tau2)
         assert y == pytest.approx(expected, abs=1e-12)
+
+
+def test_the_plant_changes_as_configured():
+    j = example_objective(1)
+    change = PlantChange(shift_at=10.0, shift=0.3, shift_offset=0.5, drift_rate=0.01,
+                         drift_start=20.0)
+    assert [change.optimum_shift(t) for t in (0.0, 9.9, 10.0, 30.0)] == \
+        pytest.approx([0.0, 0.0, 0.3, 0.4])
+    plant = ExamplePlant(j, x0=(0.2, 0.2), change=change)  # at rest for theta = 0.8
+    for _ in range(9):
+        out = plant.step(0.8, 1.0)
+    assert out.y == pytest.approx(j(0.8), abs=1e-9)  # t = 9 s: before the shift
+    out = plant.step(0.8, 1.0)
+    assert out.y == pytest.approx(j(0.8 - 0.3) + 0.5, abs=1e-9)  # t = 10 s
+    for _ in range(20):
+        out = plant.step(0.8, 1.0)
+    assert out.y == pytest.approx(j(0.8 - 0.4) + 0.5, abs=1e-9)  # t = 30 s: drifted 0.1
+    static = StaticMapPlant(j, change=change)
+    assert static.step(0.8, 10.0).y == pytest.approx(j(0.5) + 0.5)
