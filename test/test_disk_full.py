@@ -59,6 +59,29 @@ def _every_sequence_from_zero(messages: dict[str, list[tuple[int, bytes]]]) -> N
         assert [sequence for sequence, _ in entries] == list(range(len(entries))), topic
 
 
+def _the_one_error(log: str) -> str:
+    """A node's log holds exactly one ERROR line, and no traceback: that line."""
+    errors = [line for line in log.splitlines() if "ERROR" in line]
+    assert len(errors) == 1 and "Traceback" not in log, log
+    return errors[0]
+
+
+def _run_until_the_disk_stops_the_recorder(tmp_path, env, out, recorder_args) -> str:
+    """A lockstep session whose recorder the disk stops: the plant still runs to its end and
+    the controller to its stop (exit 0), the recorder exits 3; its one ERROR line."""
+    processes = start_lockstep_session(shipped_params_file(1, "scheme2"), out, env,
+                                       tmp_path / "logs", 3000.0, recorder_args=recorder_args)
+    recorder, controller, plant = processes
+    try:
+        assert plant.wait(300) == 0, plant.output()
+        assert recorder.wait(30) == 3, recorder.output()
+        assert controller.stop() == 0, controller.output()
+    finally:
+        for process in processes:
+            process.stop()
+    return _the_one_error(recorder.output())
+
+
 @pytest.fixture
 def small_disk(tmp_path):
     """A tmpfs of the size asked for, mounted for the test; returns a mounter."""
@@ -159,23 +182,11 @@ def test_a_recorder_below_min_free_space_finishes_its_file_and_the_loop_goes_on(
     out = disk / "run.mcap"
     free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
     limit = free - 150 * 1024  # stops after about 150 KiB
-    processes = start_lockstep_session(
-        shipped_params_file(1, "scheme2"), out, ros_env, tmp_path / "logs", 3000.0,
-        recorder_args=("-p", f"min_free_space:={limit}", "-p", "flush_interval:=0.05"))
-    recorder, controller, plant = processes
-    try:
-        assert plant.wait(300) == 0, plant.output()
-        assert recorder.wait(30) == 3, recorder.output()
-        assert controller.stop() == 0, controller.output()
-    finally:
-        for process in processes:
-            process.stop()
-    log = recorder.output()
-    errors = [line for line in log.splitlines() if "ERROR" in line]
-    assert len(errors) == 1 and "Traceback" not in log, log
-    assert f"{STOPPED}" in errors[0] and f"below min_free_space = {limit}" in errors[0]
-    assert f"{out} is complete with " in errors[0]
-    stated = int(errors[0].split(" is complete with ")[1].split()[0])
+    error = _run_until_the_disk_stops_the_recorder(
+        tmp_path, ros_env, out, ("-p", f"min_free_space:={limit}", "-p", "flush_interval:=0.05"))
+    assert f"{STOPPED}" in error and f"below min_free_space = {limit}" in error
+    assert f"{out} is complete with " in error
+    stated = int(error.split(" is complete with ")[1].split()[0])
     run = read_run(out)  # finished: readable as it is, no salvage
     assert sum(run.counts.values()) >= stated > 0
     _every_sequence_from_zero(_messages(out))
@@ -226,12 +237,11 @@ def test_a_full_disk_ends_the_tunes_recording_not_the_tune(tmp_path, ros_env, sm
         tune.stop()
         plant.stop()
     log = tune.output()
-    errors = [line for line in log.splitlines() if "ERROR" in line]
-    assert len(errors) == 1 and "Traceback" not in log, log
-    assert f"{STOPPED}{FULL}" in errors[0] and errors[0].endswith("; the tune goes on")
-    assert f"esc_ros salvage {experiment} -o " in errors[0]
+    error = _the_one_error(log)
+    assert f"{STOPPED}{FULL}" in error and error.endswith("; the tune goes on")
+    assert f"esc_ros salvage {experiment} -o " in error
     assert "tuned: theta at" in log and tuned.exists()
-    stated = int(errors[0].split(" is cut after ")[1].split()[0])
+    stated = int(error.split(" is cut after ")[1].split()[0])
     fixed = tmp_path / "fixed.mcap"
     assert salvage(experiment, fixed).messages >= stated
     _every_sequence_from_zero(_messages(fixed))
@@ -247,29 +257,18 @@ def test_a_split_recorder_with_no_room_for_its_next_file_ends_with_its_files_who
     folder = disk / "run"
     free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
     limit = free - 400 * 1024  # room for a few files of 50 s (about 90 KiB each)
-    processes = start_lockstep_session(
-        shipped_params_file(1, "scheme2"), folder, ros_env, tmp_path / "logs", 3000.0,
-        recorder_args=("-p", f"min_free_space:={limit}", "-p", "flush_interval:=1000.0",
-                       "-p", "max_file_duration:=50.0"))
-    recorder, controller, plant = processes
-    try:
-        assert plant.wait(300) == 0, plant.output()
-        assert recorder.wait(30) == 3, recorder.output()
-        assert controller.stop() == 0, controller.output()
-    finally:
-        for process in processes:
-            process.stop()
-    log = recorder.output()
-    errors = [line for line in log.splitlines() if "ERROR" in line]
-    assert len(errors) == 1 and "Traceback" not in log, log
-    assert f"below min_free_space = {limit}" in errors[0]
+    error = _run_until_the_disk_stops_the_recorder(
+        tmp_path, ros_env, folder, ("-p", f"min_free_space:={limit}",
+                                    "-p", "flush_interval:=1000.0",
+                                    "-p", "max_file_duration:=50.0"))
+    assert f"below min_free_space = {limit}" in error
     run = read_run(folder)  # the files so far, read through the index as one run
     assert run.join_problems == [] and len(run.files) >= 2
-    stated = int(errors[0].split(" is complete with ")[1].split()[0])
+    stated = int(error.split(" is complete with ")[1].split()[0])
     last = read_run(run.files[-1])
     assert sum(last.counts.values()) == stated
-    assert f"{run.files[-1]} is complete with " in errors[0]
-    assert f"no room for run_{len(run.files)}.mcap: " in errors[0]
+    assert f"{run.files[-1]} is complete with " in error
+    assert f"no room for run_{len(run.files)}.mcap: " in error
     for path in run.files:
         _every_sequence_from_zero({topic: [(s - entries[0][0], d) for s, d in entries]
                                    for topic, entries in _messages(path).items()})

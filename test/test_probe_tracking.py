@@ -94,7 +94,7 @@ def test_a_steady_drift_is_learnt_and_followed_without_a_lag():
     rows = _hold(supervisor, state, lambda t: 1.0 + rate * t, until=2500.0, noise=0.01)
     assert rows[-1][0] == pytest.approx(2500.0)  # no new search
     assert state.track_stage == "drift"
-    assert state.track_velocity == pytest.approx(rate, rel=0.05)
+    assert state.track_drift_rate == pytest.approx(rate, rel=0.05)
     t, theta_hat = rows[-1][0], rows[-1][1]
     assert abs(theta_hat - (1.0 + rate * t)) < 0.02 * AMPLITUDE
 
@@ -106,7 +106,7 @@ def test_a_still_optimum_gets_one_step_and_then_ever_rarer_probes():
     drift rate, and the pause between quiet windows doubled up to probe_interval."""
     supervisor, state = _quadratic_tracker()
     rows = _hold(supervisor, state, lambda t: 1.0, until=3000.0, noise=0.05, seed=1)
-    assert state.track_steps == 1 and state.track_velocity == 0.0
+    assert state.track_steps == 1 and state.track_drift_rate == 0.0
     stepped = next(k for k, (_t, theta_hat, _phase) in enumerate(rows) if theta_hat != 1.02)
     after = {theta_hat for _t, theta_hat, _phase in rows[stepped:]}
     assert len(after) == 1 and abs(after.pop() - 1.0) < 0.002
@@ -265,10 +265,10 @@ def test_a_new_probe_amplitude_while_tracking_learns_everything_again():
                                                   "controller"), **TRACK})
     controller = make_controller(config)
     s = controller.state
-    s.phase, s.track_stage, s.track_velocity, s.t_last = "tracking", "drift", 1e-5, 9000.0
+    s.phase, s.track_stage, s.track_drift_rate, s.t_last = "tracking", "drift", 1e-5, 9000.0
     controller.reconfigure(replace(config, reseek_drop=0.06))
-    assert (s.phase, s.track_stage, s.track_velocity) == ("tracking", "drift", 1e-5)
+    assert (s.phase, s.track_stage, s.track_drift_rate) == ("tracking", "drift", 1e-5)
     controller.reconfigure(replace(config, probe_amplitude=0.08))
     s = controller.state
-    assert (s.phase, s.track_stage, s.track_velocity) == ("settled", "", 0.0)
+    assert (s.phase, s.track_stage, s.track_drift_rate) == ("settled", "", 0.0)
     assert s.next_probe_at == 9000.0

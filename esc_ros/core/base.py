@@ -79,7 +79,7 @@ class EscState:
     track_stage: str = ""  # "", the curvature pair's pair_high / pair_low, or on
     track_pair: list[float] = field(default_factory=list)  # pair_high's (c1, c2), covariance
     track_weights: list[float] = field(default_factory=list)  # offset per (c1, c2)
-    track_velocity: float = 0.0  # the drift rate theta_hat follows (theta units per s)
+    track_drift_rate: float = 0.0  # the drift rate theta_hat follows (theta units per s)
     # the estimate of (theta_hat - theta*, its rate of change) and its covariance (ee, er, rr)
     track_estimate: list[float] = field(default_factory=list)
     track_covariance: list[float] = field(default_factory=list)
@@ -181,7 +181,7 @@ class EscController(ABC):
         s = self.state
         return EscStatus(s.phase, self.clamped, s.samples, s.t_last, s.theta, s.theta_hat,
                          s.amplitude, s.reseeks, self._sign * s.level, s.noise_std,
-                         s.probe_statistic, s.last_trigger, s.track_steps, s.track_velocity,
+                         s.probe_statistic, s.last_trigger, s.track_steps, s.track_drift_rate,
                          s.track_step, s.track_pause)
 
     @property

@@ -64,6 +64,7 @@ BASELINE_WINDOWS = 3.0
 # probe tracking: the curvature pair's halves, then windows
 PAIR_HIGH, PAIR_LOW, TRACK_ON, TRACK_DRIFT = "pair_high", "pair_low", "on", "drift"
 PAIR = (PAIR_HIGH, PAIR_LOW)
+PAIR_SHIFT = {PAIR_HIGH: 1.0, PAIR_LOW: -1.0}  # theta_hat + h, - h; 0 in the windows
 PAIR_REGRESSORS = 3  # 1, sin w tau, cos w tau
 TRACK_REGRESSORS = 5  # and tau sin w tau, tau cos w tau: the offset's trend
 TRACK_WINDOW_PROBES = 4  # a tracking window: this many probe lengths, fitted at once
@@ -115,7 +116,7 @@ class Supervisor:
             state.next_probe_at = t + BASELINE_WINDOWS * self.level_window
 
     def _start_learning(self, state, t: float) -> None:
-        state.track_stage, state.track_velocity = "", 0.0
+        state.track_stage, state.track_drift_rate = "", 0.0
         state.track_estimate = [0.0, 0.0]
         state.track_covariance = [self.probe_amplitude ** 2, 0.0, self._rate_prior]
         state.track_estimated_at = t
@@ -140,7 +141,7 @@ class Supervisor:
             return 0.0
         if state.level_samples:  # the baseline just ended
             self._end_baseline(state)
-        self.follow_drift(state, dt)
+        self._follow_drift(state, dt)
         state.level += -math.expm1(-dt / self.level_window) * (y_signed - state.level)
         state.best_level = max(state.best_level, state.level)
         if self.reseek_drop and state.best_level - state.level > self._drop_threshold(state, dt):
@@ -213,23 +214,23 @@ class Supervisor:
         self._new_block(state, t)
 
     def _new_block(self, state, t: float) -> None:
-        m = PAIR_REGRESSORS if state.track_stage in PAIR else TRACK_REGRESSORS
+        m = _regressor_count(state.track_stage)
         state.probe_start = t
         state.probe_sums = [0.0] * (m * (m + 1) + 1)
         state.track_next_eval = t + self.settling + self.probe_length
 
-    def follow_drift(self, state, dt: float) -> None:
+    def _follow_drift(self, state, dt: float) -> None:
         """theta_hat moves at the learned drift rate while settled (0 until a step learnt
         one: a still plant's theta_hat stays frozen)."""
-        if state.track_velocity:
-            state.theta_hat = state.theta_hat + state.track_velocity * dt
+        if state.track_drift_rate:
+            state.theta_hat = state.theta_hat + state.track_drift_rate * dt
 
     def _track_step(self, state, t: float, dt: float, y_signed: float) -> float | None:
         """One sample of a tracking probe; the offset to add to theta_hat, None for a new
         search. theta is theta_hat (+h or -h in the curvature pair) + probe_amplitude
         sin(w tau); the first ``settling`` s of each block (the plant's transient after a
         step of theta) are not fitted."""
-        self.follow_drift(state, dt)
+        self._follow_drift(state, dt)
         if t >= state.track_next_eval:
             if not self._track_evaluate(state, t):
                 return None
@@ -244,15 +245,13 @@ class Supervisor:
             else:
                 regressors = [1.0, sine, cosine, tau * sine, tau * cosine]
             _accumulate(state, regressors, y_signed)
-        shift = {PAIR_HIGH: 1.0, PAIR_LOW: -1.0}.get(state.track_stage, 0.0)
-        return self.probe_amplitude * (shift + sine)
+        return self.probe_amplitude * (PAIR_SHIFT.get(state.track_stage, 0.0) + sine)
 
     def _track_evaluate(self, state, t: float) -> bool:
         """At the end of a block: the pair's halves, or a window's test; False for a new
         search."""
         stage = state.track_stage
-        m = PAIR_REGRESSORS if stage in PAIR else TRACK_REGRESSORS
-        fit = least_squares(state.probe_sums, m)
+        fit = least_squares(state.probe_sums, _regressor_count(stage))
         if fit is None:  # no usable fit (a constant y): nothing learnt, try again later
             state.track_stage = "" if stage in PAIR else stage
             self._pause(state, t, self.probe_interval)
@@ -353,7 +352,7 @@ class Supervisor:
         if not drifting and abs(rate) > self.probe_threshold * math.sqrt(prr):
             state.track_stage = drifting = TRACK_DRIFT
         if drifting:
-            state.track_velocity -= rate
+            state.track_drift_rate -= rate
             state.track_estimate[1] = 0.0
         if drifting or state.probe_statistic > STEP_SIGMAS:
             if abs(offset) > self.probe_amplitude:
@@ -373,6 +372,12 @@ class Supervisor:
         state.phase = SETTLED
         state.track_pause = pause
         state.next_probe_at = t + pause
+
+
+def _regressor_count(stage: str) -> int:
+    """How many terms a tracking block fits: the pair's 1, sin, cos, or a window's with the
+    trend too."""
+    return PAIR_REGRESSORS if stage in PAIR else TRACK_REGRESSORS
 
 
 def least_squares(sums: list[float], m: int) -> tuple[np.ndarray, np.ndarray] | None:

@@ -110,6 +110,11 @@ def clock_message(t_ns: int) -> Clock:
     return message
 
 
+def clock_ns(message: Clock) -> int:
+    """The time of a /clock message in ns (``clock_message``'s inverse)."""
+    return message.clock.sec * 1_000_000_000 + message.clock.nanosec
+
+
 class NodeStartupError(Exception):
     """The node cannot start with the parameters it was given; the message says why."""
 

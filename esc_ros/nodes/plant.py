@@ -57,6 +57,7 @@ from esc_ros.nodes.common import (
     NodeStartupError,
     axis_array_message,
     clock_message,
+    clock_ns,
     declare_table,
     log_final,
     refuse_undeclared_overrides,
@@ -224,8 +225,7 @@ class LockstepLoop:
             self._recorded_ns = self.node.t_ns
 
     def _on_recorded(self, message: Clock) -> None:
-        taken_ns = message.clock.sec * 1_000_000_000 + message.clock.nanosec
-        self._recorded_ns = max(self._recorded_ns or 0, taken_ns)
+        self._recorded_ns = max(self._recorded_ns or 0, clock_ns(message))
         self._release()
 
     def _recorder_behind(self) -> bool:

@@ -187,8 +187,9 @@ class RecorderNode(Node):
                               if self._clock_topic in self._types else None)
         self._taken_clock_ns = self._told_clock_ns = -1
         self._told_at = 0.0
-        # a heap in publication order; a tick before what it stamps, then arrival order
-        self._pending: list[tuple[int, bool, int, str, bytes, int]] = []
+        # a heap in publication order; a tick before what it stamps, then arrival order; a
+        # tick carries its time (decoded once, when taken), other messages None
+        self._pending: list[tuple[int, bool, int, str, bytes, int, int | None]] = []
         self._arrivals = itertools.count()
         self.gaps = SequenceGaps()
         self._last_clock_ns = 0
@@ -280,11 +281,12 @@ class RecorderNode(Node):
             while (taken := _take(subscription)) is not None:
                 data, info = taken
                 self.gaps.add(topic, info["publication_sequence_number"])
-                if topic == self._clock_topic:
-                    self._taken_clock_ns = max(self._taken_clock_ns, decode_clock(data))
+                clock_ns = decode_clock(data) if topic == self._clock_topic else None
+                if clock_ns is not None:
+                    self._taken_clock_ns = max(self._taken_clock_ns, clock_ns)
                 heapq.heappush(self._pending, (
-                    info["source_timestamp"], topic != self._clock_topic, next(self._arrivals),
-                    topic, data, info["received_timestamp"]))
+                    info["source_timestamp"], clock_ns is None, next(self._arrivals),
+                    topic, data, info["received_timestamp"], clock_ns))
                 took = True
         for source, subscription in self._config_sources:
             taken = _take(subscription)
@@ -323,10 +325,10 @@ class RecorderNode(Node):
         """Write, in publication order, what was published before ``horizon_ns`` (None: all)."""
         pending = self._pending
         while pending and (horizon_ns is None or pending[0][0] <= horizon_ns):
-            source_ns, not_clock, _arrival, topic, data, received_ns = heapq.heappop(pending)
+            source_ns, _not_clock, _arrival, topic, data, received_ns, clock_ns = \
+                heapq.heappop(pending)
             if self._clock_from_topic:
-                if not not_clock:
-                    clock_ns = decode_clock(data)
+                if clock_ns is not None:
                     if clock_ns < self._last_clock_ns:
                         self._clock_check.went_back(self._last_clock_ns, clock_ns)
                     self._last_clock_ns = clock_ns

@@ -30,6 +30,7 @@ from esc_ros.core.parameters import TUNE_PARAMETERS
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,
+    clock_ns,
     declare_settings,
     log_final,
     run_node,
@@ -109,7 +110,7 @@ class TuneNode(Node):
         self._take(now_ns, message.data)
 
     def _on_clock(self, message: Clock) -> None:
-        now_ns = message.clock.sec * 1_000_000_000 + message.clock.nanosec
+        now_ns = clock_ns(message)
         if self._held is not None and (self._last_ns is None or now_ns > self._last_ns):
             y, self._held = self._held, None
             self._take(now_ns, y)
