@@ -14,22 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from esc_ros.core import EscController, EscSignals
+from esc_ros.core.clock import seconds, to_nanoseconds
 from esc_ros.core.parameters import out_of_range
 from plant_sim import Plant, PlantOutput
-
-NS_PER_S = 1_000_000_000
-
-
-def seconds(nanoseconds: int) -> float:
-    """The one conversion used by every node and the offline runner (bit-identical times)."""
-    return nanoseconds / 1e9
-
-
-def to_nanoseconds(duration_s: float, name: str = "dt") -> int:
-    ns = round(duration_s * NS_PER_S)
-    if not (np.isfinite(duration_s) and ns > 0):
-        raise ValueError(out_of_range(name, duration_s, ">= 1 ns"))
-    return ns
 
 
 @dataclass(frozen=True)

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from esc_ros.core.base import AXIS_SIGNALS
+from esc_ros.core.runtime import HOLD, RESENT, RESET, RESTORED, SEEK, STARTED
+
 Y = "/y"
 THETA = "/theta"
 CLOCK = "/clock"
 PLANT_U = "/plant/u"
 DIAGNOSTICS = "/diagnostics"
-PHASE = "/controller/phase"  # std_msgs/String: seeking, settled or probing, when it changes
+# std_msgs/String: the supervisor's phase (core/supervisor.py), when it changes
+PHASE = "/controller/phase"
 # lifecycle_msgs/TransitionEvent of the managed controller (nodes/managed_controller.py)
 TRANSITION_EVENT = "/controller/transition_event"
 THETA_HAT = "/controller/theta_hat"
@@ -24,15 +28,8 @@ SAMPLE_ENTRIES = ("t", "y")
 EVENT = "/controller/event"
 # std_msgs/String (latched): the configuration as JSON, at start and after each live change.
 CONFIG = "/controller/config"
-STARTED = "started"  # a new controller in its initial state (at start or configure)
-RESTORED = "restored"  # started from a state file; the detail is the restored state as JSON
-HOLD = "hold"  # theta held at theta_hat (input timeout, disabled, deactivated): published
-SEEK = "seek"  # ~/seek
-RESET = "reset"  # ~/reset; detail "keeping theta_hat" with reset_keeps_theta_hat
-RESENT = "resent"  # the restored theta sent again for the step the state file holds
+# The event kinds (EVENT_KINDS) and their details are the runtime's (core/runtime.py).
 EVENT_KINDS = (STARTED, RESTORED, HOLD, SEEK, RESET, RESENT)
-KEEPING_THETA_HAT = "keeping theta_hat"
-
 
 def event_text(kind: str, detail: str = "") -> str:
     return f"{kind}: {detail}" if detail else kind
@@ -50,11 +47,6 @@ def parse_event(text: str) -> tuple[str, str]:
 # behind by a burst still gets every sample.
 DATA_QOS_SETTINGS = {"history": "keep_last", "depth": 1000, "reliability": "reliable",
                      "durability": "volatile"}
-
-
-# The controller's signals of one value per axis (the rest, eta, filters the one output y);
-# with several axes these and theta are std_msgs/Float64MultiArray.
-AXIS_SIGNALS = ("theta", "theta_hat", "amplitude", "xi", "gradient_estimate")
 
 
 def controller_topic(signal: str, node: str = "/controller") -> str:

@@ -278,7 +278,7 @@ def test_an_exception_in_a_transition_is_logged_and_goes_to_error_processing(
         monkeypatch.setattr(node, "_read_parameters", broken)
         node.trigger_configure()
         assert node._state_machine.current_state[1] == "unconfigured"
-        assert node.controller is None
+        assert node.runtime is None
         log = capfd.readouterr().err
         assert "configure failed: RuntimeError: the disk is on fire" in log
         assert "error processing (from unconfigured)" in log  # the state it started from

@@ -58,7 +58,7 @@ def _hold(supervisor, state, optimum, until: float, dt: float = 0.01, noise: flo
         t = start + k * dt
         theta = state.theta_hat + offset
         y = 10.0 + 0.5 * CURVATURE * (theta - optimum(t)) ** 2 + noise * rng.normal()
-        offset = supervisor.hold_step(state, t, dt, y)
+        offset = supervisor.settled_step(state, t, dt, y)
         rows.append((t, state.theta_hat, state.phase))
         if offset is None:
             break

@@ -135,17 +135,17 @@ def test_the_settled_level_is_the_baseline_mean_then_a_lag_and_a_drop_ends_the_h
     assert state.amplitude == 0.0  # the dither stops
     baseline = [10.0] + [10.0 + 0.1 * (-1) ** k for k in range(1, 30)]  # t = 100 ... 129
     for k in range(1, 30):
-        assert supervisor.hold_step(state, 100.0 + k, 1.0, baseline[k]) == 0.0
+        assert supervisor.settled_step(state, 100.0 + k, 1.0, baseline[k]) == 0.0
     assert state.level_samples == 30
     assert state.level == pytest.approx(np.mean(baseline), rel=1e-14)
     mean = np.mean(baseline)
-    assert supervisor.hold_step(state, 130.0, 1.0, mean + 1.0) == 0.0  # the baseline is over
+    assert supervisor.settled_step(state, 130.0, 1.0, mean + 1.0) == 0.0  # the baseline is over
     assert state.level_samples == 0
     assert state.noise_std == pytest.approx(np.std(baseline, ddof=1), rel=1e-12)
     assert state.level == pytest.approx(mean - math.expm1(-0.1) * 1.0, rel=1e-14)
     best = state.best_level = state.level
-    assert supervisor.hold_step(state, 131.0, 1.0, best - 0.3) == 0.0
-    assert supervisor.hold_step(state, 132.0, 1.0, best - 0.3) is None
+    assert supervisor.settled_step(state, 131.0, 1.0, best - 0.3) == 0.0
+    assert supervisor.settled_step(state, 132.0, 1.0, best - 0.3) is None
     assert state.last_trigger == "drop"
 
 
@@ -155,8 +155,8 @@ def test_a_baseline_of_one_or_two_samples_has_the_noise_they_show(later, noise):
     more, the sample standard deviation of two values a, b is |a - b| / sqrt(2)."""
     supervisor, state = _settled_at_100()
     for t, y in later:
-        supervisor.hold_step(state, t, t - 100.0, y)
-    supervisor.hold_step(state, 130.0, 29.0, 10.0)
+        supervisor.settled_step(state, t, t - 100.0, y)
+    supervisor.settled_step(state, 130.0, 29.0, 10.0)
     assert state.noise_std == pytest.approx(noise, rel=1e-12)
 
 
@@ -179,9 +179,9 @@ def test_a_probe_starts_at_its_time_with_empty_sums():
     """next probe at settled_at + max(probe_interval, the 30 s baseline) = 150 s."""
     supervisor, state = _settled_at_100(probe_interval=50.0, probe_amplitude=0.1)
     for t in range(101, 150):
-        supervisor.hold_step(state, float(t), 1.0, 10.0)
+        supervisor.settled_step(state, float(t), 1.0, 10.0)
     assert state.phase == "settled"
-    supervisor.hold_step(state, 150.0, 1.0, 10.0)
+    supervisor.settled_step(state, 150.0, 1.0, 10.0)
     assert state.phase == "probing" and state.probe_start == 150.0
     assert state.probe_sums == [0.0] * (3 * 4 + 1)
 
@@ -193,16 +193,16 @@ def test_the_noise_relative_drop_bound_applies_to_held_samples():
     first sample is below, so it takes several)."""
     supervisor, state = _settled_at_100(reseek_sigmas=4.0)
     for k in range(1, 30):
-        supervisor.hold_step(state, 100.0 + k, 1.0, 10.0 + 0.5 * (-1) ** k)
-    supervisor.hold_step(state, 130.0, 1.0, state.level)
+        supervisor.settled_step(state, 100.0 + k, 1.0, 10.0 + 0.5 * (-1) ** k)
+    supervisor.settled_step(state, 130.0, 1.0, state.level)
     alpha = -math.expm1(-0.1)
     bound = 4.0 * state.noise_std * math.sqrt(alpha / (2.0 - alpha))
     assert bound > 0.3
     best = state.best_level
     for k in range(1, 200):
-        assert supervisor.hold_step(state, 130.0 + k, 1.0, best - 0.3) == 0.0
+        assert supervisor.settled_step(state, 130.0 + k, 1.0, best - 0.3) == 0.0
     taken = next(k for k in range(1, 200)
-                 if supervisor.hold_step(state, 330.0 + k, 1.0, best - 1.0) is None)
+                 if supervisor.settled_step(state, 330.0 + k, 1.0, best - 1.0) is None)
     level_after = best - 0.3 + (-0.7) * (1 - math.exp(-taken / 10.0))  # lag from best - 0.3
     assert best - level_after > bound  # and one sample earlier it was not
     assert best - (best - 0.3 - 0.7 * (1 - math.exp(-(taken - 1) / 10.0))) <= bound

@@ -32,23 +32,17 @@ import numpy as np
 
 from esc_ros.core import EscConfig, SampleRejected, make_controller
 from esc_ros.core.base import EscController
+from esc_ros.core.clock import seconds
+from esc_ros.core.runtime import HOLD, KEEPING_THETA_HAT, RESENT, RESET, RESTORED, SEEK, STARTED
 from esc_ros.params import node_params
 from esc_ros.recording import metadata
 from esc_ros.recording.reader import Run, RunReadError
-from esc_ros.simulation import seconds
 from esc_ros.topics import (
     AMPLITUDE,
     CONFIG,
     EVENT,
-    HOLD,
-    KEEPING_THETA_HAT,
     PHASE,
-    RESENT,
-    RESET,
-    RESTORED,
     SAMPLE,
-    SEEK,
-    STARTED,
     THETA,
     THETA_HAT,
     TRANSITION_EVENT,

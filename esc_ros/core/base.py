@@ -1,7 +1,7 @@
 """What every scheme shares: sample validation, the time origin, the dither, the limits.
 
 A controller takes one sample (t, y) and returns theta = theta_hat + a sin(w (t - t0)). The
-first sample fixes the time origin t0 (the paper's t0), so the dither phase comes from time,
+first sample fixes the time origin t0 (the paper's t0), so the dither angle comes from time,
 not from a step counter, and wall-clock times do not lose precision inside sin(). Every later
 sample integrates the scheme's equations over dt = t - t_previous with y held (see filters.py).
 
@@ -10,12 +10,12 @@ Safety for a real plant: theta is clamped to [theta_min, theta_max] and its rate
 would wind it further and the amplitude does not decay (anti-windup), since the plant is not
 seeing the dither the estimate assumes; theta_hat itself stays within the limits too.
 ``hold()`` sends theta_hat with the dither stopped and freezes the state (stale input,
-disabled); the next sample resumes bumplessly: it starts the dither again at phase 0 instead
+disabled); the next sample resumes bumplessly: it starts the dither again at angle 0 instead
 of integrating over the gap, so theta leaves theta_hat smoothly. A restored checkpoint
 resumes the same way.
 
 With ``settle_amplitude`` > 0 a supervisor (supervisor.py) ends the search once the amplitude
-has decayed, holds theta_hat, and starts a new search when the plant changes; ``seek()``
+has decayed, keeps theta = theta_hat, and starts a new search when the plant changes; ``seek()``
 starts one on request.
 
 Several axes (axes.py): theta, theta_hat, the amplitude, xi, the clamping and the gradient
@@ -60,7 +60,7 @@ class EscState:
     samples: int = 0
     windup: int | np.ndarray = 0  # +1: the last theta was clamped from above, -1: from below
     resuming: bool = False  # the next sample restarts the dither instead of integrating
-    # settle / hold / seek again (supervisor.py); unused while settle_amplitude is 0
+    # settle / keep theta_hat / seek again (supervisor.py); unused while settle_amplitude is 0
     phase: str = SEEKING
     reseeks: int = 0
     last_trigger: str = ""  # what started the last new search: drop, probe or manual
@@ -125,7 +125,11 @@ class EscSignals:
     phase: str = SEEKING
 
 
-AXIS_FIELDS = ("theta_hat", "amplitude", "xi", "theta", "gradient_estimate", "windup")
+# The signals of one value per axis (the rest, eta, filters the one output y); with several
+# axes these and theta go out as std_msgs/Float64MultiArray. The state adds the anti-windup
+# sign, also one per axis.
+AXIS_SIGNALS = ("theta", "theta_hat", "amplitude", "xi", "gradient_estimate")
+AXIS_STATE = (*AXIS_SIGNALS, "windup")
 
 
 class EscController(ABC):
@@ -211,7 +215,7 @@ class EscController(ABC):
             )
         dt = None if t_last is None else t - t_last
         if s.phase != SEEKING:
-            return self._held_step(t, dt, y)
+            return self._settled_step(t, dt, y)
         if s.t_origin is None or s.resuming:
             if s.resuming:
                 self._restart_dither(self._omega * (s.t_last - s.t_origin))
@@ -229,10 +233,10 @@ class EscController(ABC):
         s.samples += 1
         self._send(s.theta_hat + s.amplitude * sine, dt)
         if self._settle_below and self._ops.largest(s.amplitude) < self._settle_below:
-            self._supervisor.settle(s, t, self._sign * y)  # from the next sample on, hold
+            self._supervisor.settle(s, t, self._sign * y)  # from the next sample on, settled
         return s.theta
 
-    def _held_step(self, t: float, dt: float, y: float) -> float:
+    def _settled_step(self, t: float, dt: float, y: float) -> float:
         """A sample while settled or probing: theta_hat frozen, the supervisor watches y."""
         s = self.state
         offset = 0.0
@@ -241,10 +245,10 @@ class EscController(ABC):
             if s.phase in (PROBING, TRACKING):
                 s.phase, s.next_probe_at = SETTLED, t + self._supervisor.probe_interval
         else:
-            offset = self._supervisor.hold_step(s, t, dt, self._sign * y)
+            offset = self._supervisor.settled_step(s, t, dt, self._sign * y)
             if offset is None:
                 # After a drop the level filter still lags far above the new output: started
-                # there, the high-pass would pass y - eta ~ -drop, demodulated from phase 0
+                # there, the high-pass would pass y - eta ~ -drop, demodulated from angle 0
                 # into a theta_hat run toward -theta, the wrong way half the time. The sample
                 # that showed the drop is the best level estimate there is (one noise sigma).
                 drop = s.last_trigger == "drop"
@@ -269,7 +273,7 @@ class EscController(ABC):
 
     def seek(self) -> None:
         """Start a new search from theta_hat now (``~/seek``), in any phase: the amplitude
-        becomes ``reseek_amplitude`` (a0 by default) and the dither restarts at phase 0."""
+        becomes ``reseek_amplitude`` (a0 by default) and the dither restarts at angle 0."""
         s = self.state
         s.last_trigger = "manual"
         self._start_search(s.level if s.phase != SEEKING else None)
@@ -326,8 +330,9 @@ class EscController(ABC):
     def _first_sample(self, y_signed: float) -> None:  # noqa: B027 (a hook)
         """The run's first sample (goal-signed y), from which time counts."""
 
-    def _restart_dither(self, phase: float) -> None:  # noqa: B027 (a hook; most need nothing)
-        """The dither restarts at phase 0 after a hold; schemes with phase state follow."""
+    def _restart_dither(self, angle: float) -> None:  # noqa: B027 (a hook; most need nothing)
+        """The dither restarts at angle 0 (it was at w tau = ``angle``) after a hold; schemes
+        whose state turns with the dither follow."""
 
     def check_reconfigure(self, config: EscConfig) -> None:
         """ValueError if ``config`` changes what may not change while running."""
@@ -344,7 +349,7 @@ class EscController(ABC):
         if config.probe_tracking and changed_probe and self.state.phase != SEEKING:
             self._supervisor.forget_tracking(self.state)  # learnt with the old probe
         if not config.supervised and self.state.phase != SEEKING:
-            self._start_search(self.state.level)  # nothing would end the hold any more
+            self._start_search(self.state.level)  # nothing would end the settled phase any more
 
     def reset(self, keep_theta_hat: bool = False) -> None:
         """Back to the initial state (optionally keeping theta_hat); the dither restarts."""
@@ -357,15 +362,15 @@ class EscController(ABC):
     @abstractmethod
     def _integrate(self, sine: AxisValue, dt: float, y: float) -> None:
         """Advance the state over (tau - dt, tau] with y held; tau is the time since t0 and
-        ``sine`` is sin(w tau), the dither's phase at the sample."""
+        ``sine`` is sin(w tau), at the dither's angle w tau at the sample."""
 
     def get_state(self) -> dict:
         """The state as plain data (lists for the per-axis values of several axes)."""
-        return {name: self._ops.plain(value) if name in AXIS_FIELDS else value
+        return {name: self._ops.plain(value) if name in AXIS_STATE else value
                 for name, value in asdict(self.state).items()}
 
     def set_state(self, state: dict) -> None:
-        state = {name: self._ops.restore(value) if name in AXIS_FIELDS else value
+        state = {name: self._ops.restore(value) if name in AXIS_STATE else value
                  for name, value in state.items()}
         if self.axes > 1:
             state["windup"] = state["windup"].astype(np.int64)

@@ -80,7 +80,7 @@ class BatchEsc:
         self._all_maximize = bool((self._sign == 1.0).all())
         self._everyone = np.ones(len(configs), dtype=bool)
         self._starts_pending = True  # a loop has not started, or a new search will restart
-        self._any_held = False  # a loop is settled
+        self._any_settled = False  # a loop is settled
         period = 2.0 * np.pi / p["omega"].min(axis=1)
         windows = np.array([config.level_window for config in configs])
         self._level_window = np.where(windows > 0, windows, period)
@@ -128,13 +128,13 @@ class BatchEsc:
         """Loop b's sample y[b] measured at time t (s); returns theta, shape (B, n)."""
         y = np.asarray(y, dtype=float)
         dt = None if self.t_last is None else t - self.t_last
-        signed = y if self._all_maximize else self._sign * y
-        if self._starts_pending or self._any_held:
+        y_signed = y if self._all_maximize else self._sign * y
+        if self._starts_pending or self._any_settled:
             seeking = self.phase == SEEKING
             starting = seeking & (np.isnan(self.t_origin) | self.resuming)
             integrating = seeking & ~starting
             if starting.any():
-                self._start_dither(starting, t, signed)
+                self._start_dither(starting, t, y_signed)
         else:  # the common step: every loop seeking and integrating
             seeking = integrating = self._everyone
         sine = 0.0
@@ -145,30 +145,30 @@ class BatchEsc:
                 sine = math.sin(omega * (t - self._common_origin))  # one for every loop
             else:
                 sine = keep(np.sin(self._p["omega"] * (t - self.t_origin)[:, None]), 0.0)
-            self._integrate(keep, sine, dt, signed)
+            self._integrate(keep, sine, dt, y_signed)
             if self._limited:  # the integrator never leaves the range theta may take
                 self.theta_hat = keep(np.clip(self.theta_hat, self._p["theta_min"],
                                               self._p["theta_max"]), self.theta_hat)
-        offset = self._held(~seeking, t, dt, signed) if self._any_held else 0.0
+        offset = self._settled(~seeking, t, dt, y_signed) if self._any_settled else 0.0
         self._send(self.theta_hat + self.amplitude * sine + offset, dt)
         self.t_last = t
         if self._supervised:
             largest = self.amplitude[:, 0] if self.axes == 1 else self.amplitude.max(axis=1)
             settle = seeking & self._settles & (largest < self._p["settle_amplitude"])
             if settle.any():
-                self._settle(settle, t, signed)
+                self._settle(settle, t, y_signed)
         return self.theta
 
     # seeking ------------------------------------------------------------------------------
-    def _start_dither(self, rows: np.ndarray, t: float, signed: np.ndarray) -> None:
+    def _start_dither(self, rows: np.ndarray, t: float, y_signed: np.ndarray) -> None:
         """The first sample (time origin t0) or the first after a new search began: the
-        dither starts at phase 0 (base.py, step)."""
+        dither starts at angle 0 (base.py, step)."""
         resuming = rows & self.resuming
         if resuming.any() and self.kalman is not None:
-            phase = self._p["omega"] * (self.t_last - self.t_origin)[:, None]
-            self.kalman.rotate(resuming, -phase)
+            angle = self._p["omega"] * (self.t_last - self.t_origin)[:, None]
+            self.kalman.rotate(resuming, -angle)
         first = rows & ~self.resuming & self._eta_first_y
-        self.eta = np.where(first, signed, self.eta)
+        self.eta = np.where(first, y_signed, self.eta)
         everyone_at_once = bool(rows.all()) and np.isnan(self.t_origin).all()
         self.t_origin = np.where(rows, t, self.t_origin)
         self._common_origin = t if everyone_at_once else None
@@ -187,18 +187,18 @@ class BatchEsc:
         return self._coefficients_cache
 
     def _integrate(self, keep: _Selection, sine: np.ndarray, dt: float,
-                   signed: np.ndarray) -> None:
+                   y_signed: np.ndarray) -> None:
         hot = self._hot
         if not self._filtered:  # Tan et al.: theta_hat' = w delta y sin(w t) (tan.py)
             # k sign y_raw = k y_signed exactly: a sign flip rounds nothing
-            increment = self._unwound(hot["k"] * signed[:, None] * sine * dt)
+            increment = self._unwound(hot["k"] * y_signed[:, None] * sine * dt)
             self.theta_hat = keep.added(self.theta_hat, increment)
             decayed = self._decay(_column(hot["decay_rate"]), dt)
             self.amplitude = keep(self._unless_clamped(decayed), self.amplitude)
             return
         high, low, old, new = self._coefficients(dt)
-        self.eta = keep.added(self.eta, high * (signed - self.eta), per_loop=True)
-        demodulated = (signed - self.eta)[:, None] * sine
+        self.eta = keep.added(self.eta, high * (y_signed - self.eta), per_loop=True)
+        demodulated = (y_signed - self.eta)[:, None] * sine
         if self.scheme == "classical":
             demodulated = demodulated * self.amplitude
         increment = self._unwound(hot["k"] * (self.xi * old + demodulated * new))
@@ -207,7 +207,7 @@ class BatchEsc:
         if self.scheme == "classical":
             return  # the amplitude stays a0 (classical.py)
         if self.kalman is not None:  # eq. (12): the Kalman |J'_hat|, fed the raw y
-            self.kalman.step(keep, dt, self._sign * signed, self.amplitude)
+            self.kalman.step(keep, dt, self._sign * y_signed, self.amplitude)
             self.gradient_estimate = keep(self.kalman.magnitude(), self.gradient_estimate)
             measure = self.gradient_estimate
         else:  # eq. (13): |xi|
@@ -253,9 +253,9 @@ class BatchEsc:
         self.theta = theta
 
     # supervisor (supervisor.py) -------------------------------------------------------------
-    def _settle(self, rows: np.ndarray, t: float, signed: np.ndarray) -> None:
+    def _settle(self, rows: np.ndarray, t: float, y_signed: np.ndarray) -> None:
         self.phase = np.where(rows, SETTLED, self.phase)
-        self._any_held = True
+        self._any_settled = True
         first_probe = t + np.maximum(self._p["probe_interval"],
                                      BASELINE_WINDOWS * self._level_window)
         self.next_probe_at = np.where(rows, first_probe, self.next_probe_at)
@@ -264,22 +264,22 @@ class BatchEsc:
         self.first_settled_at = np.where(rows & np.isnan(self.first_settled_at), t,
                                          self.first_settled_at)
         self.level_samples = np.where(rows, 1.0, self.level_samples)
-        self.level = np.where(rows, signed, self.level)
+        self.level = np.where(rows, y_signed, self.level)
         self.level_m2 = np.where(rows, 0.0, self.level_m2)
 
-    def _held(self, rows: np.ndarray, t: float, dt: float,
-              signed: np.ndarray) -> np.ndarray | float:
+    def _settled(self, rows: np.ndarray, t: float, dt: float,
+              y_signed: np.ndarray) -> np.ndarray | float:
         """Settled and probing loops: theta_hat frozen, the level watched for a drop, probes
         every probe_interval; returns the probes' dither offsets (0 elsewhere)."""
         probing = rows & (self.phase == PROBING)
         rows = rows & ~probing  # a probe that ends now is settled only from the next sample
-        offset = self._probe(probing, t, signed) if probing.any() else 0.0
+        offset = self._probe(probing, t, y_signed) if probing.any() else 0.0
         baseline = rows & (t - self.settled_at < BASELINE_WINDOWS * self._level_window)
         if baseline.any():  # Welford mean and variance of the settled output
             samples = self.level_samples + 1.0
-            delta = signed - self.level
+            delta = y_signed - self.level
             level = self.level + delta / samples
-            self.level_m2 = np.where(baseline, self.level_m2 + delta * (signed - level),
+            self.level_m2 = np.where(baseline, self.level_m2 + delta * (y_signed - level),
                                      self.level_m2)
             self.level = np.where(baseline, level, self.level)
             self.level_samples = np.where(baseline, samples, self.level_samples)
@@ -295,7 +295,7 @@ class BatchEsc:
             self.best_level = np.where(ending, self.level, self.best_level)
             self.level_samples = np.where(ending, 0.0, self.level_samples)
         alpha = -np.expm1(-dt / self._level_window)
-        self.level = np.where(watching, self.level + alpha * (signed - self.level), self.level)
+        self.level = np.where(watching, self.level + alpha * (y_signed - self.level), self.level)
         self.best_level = np.where(watching, np.maximum(self.best_level, self.level),
                                    self.best_level)
         p = self._p
@@ -304,8 +304,8 @@ class BatchEsc:
                              np.maximum(p["reseek_drop"], p["reseek_sigmas"] * level_std),
                              p["reseek_drop"])
         drop = watching & (p["reseek_drop"] > 0) & (self.best_level - self.level > threshold)
-        if drop.any():  # base.py _held_step: restarted at the sample that showed the drop
-            self._start_search(drop, signed)
+        if drop.any():  # base.py _settled_step: restarted at the sample that showed the drop
+            self._start_search(drop, y_signed)
         start = watching & ~drop & (p["probe_interval"] > 0) & (t >= self.next_probe_at)
         if start.any():
             self.phase = np.where(start, PROBING, self.phase)
@@ -313,7 +313,7 @@ class BatchEsc:
             self.probe_sums[start] = 0.0
         return offset
 
-    def _probe(self, rows: np.ndarray, t: float, signed: np.ndarray) -> np.ndarray:
+    def _probe(self, rows: np.ndarray, t: float, y_signed: np.ndarray) -> np.ndarray:
         """supervisor._probe_step for the probing loops: accumulate the least-squares sums
         over [1, sin w tau, cos w tau, ...], or at the probe's end test its gradient."""
         p = self._p
@@ -327,7 +327,7 @@ class BatchEsc:
         quiet = ending & ~found
         self.phase = np.where(quiet, SETTLED, self.phase)
         self.next_probe_at = np.where(quiet, t + p["probe_interval"], self.next_probe_at)
-        if found.any():  # a new search from the settled level (base.py _held_step)
+        if found.any():  # a new search from the settled level (base.py _settled_step)
             self._start_search(found, self.level)
         going = rows & ~ending
         angle = self._p["omega"] * tau[:, None]
@@ -338,8 +338,8 @@ class BatchEsc:
         sums = self.probe_sums
         outer = (regressors[:, :, None] * regressors[:, None, :]).reshape(self.size, m * m)
         sums[going, :m * m] += outer[going]
-        sums[going, m * m:-1] += signed[going, None] * regressors[going]
-        sums[going, -1] += signed[going] * signed[going]
+        sums[going, m * m:-1] += y_signed[going, None] * regressors[going]
+        sums[going, -1] += y_signed[going] * y_signed[going]
         return np.where(going[:, None], p["probe_amplitude"][:, None] * sines, 0.0)
 
     def _start_search(self, rows: np.ndarray, level: np.ndarray) -> None:
@@ -359,7 +359,7 @@ class BatchEsc:
                                               self.gradient_estimate)
         self.resuming = self.resuming | rows
         self._starts_pending = True
-        self._any_held = bool((self.phase != SEEKING).any())
+        self._any_settled = bool((self.phase != SEEKING).any())
 
 
 def _uniform(values: np.ndarray) -> float | np.ndarray:

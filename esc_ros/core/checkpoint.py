@@ -2,7 +2,7 @@
 
 A checkpoint holds every filter state, scheme-1's Kalman mean and covariance, the amplitude,
 the time origin, and the configuration it was made with. A restored controller resumes like
-after a hold (the dither restarts at phase 0), so theta continues from theta_hat without a
+after a hold (the dither restarts at angle 0), so theta continues from theta_hat without a
 new transient from theta_hat(0).
 """
 

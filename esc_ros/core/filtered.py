@@ -45,16 +45,16 @@ class FilteredEsc(EscController):
 
     def _integrate(self, sine: AxisValue, dt: float, y: float) -> None:
         s = self.state
-        y = self._sign * y
-        s.eta += self._high_pass.coefficients(dt)[0] * (y - s.eta)
-        demodulated = (y - s.eta) * sine
+        y_signed = self._sign * y
+        s.eta += self._high_pass.coefficients(dt)[0] * (y_signed - s.eta)
+        demodulated = (y_signed - s.eta) * sine
         if self.demodulate_with_amplitude:
             demodulated = demodulated * s.amplitude
         gain, weight_old, weight_input = self._low_pass.coefficients(dt)
         increment = self._unwound(self._k * (s.xi * weight_old + demodulated * weight_input))
         s.theta_hat = s.theta_hat + increment
         s.xi = s.xi + gain * (demodulated - s.xi)
-        measure = self._gradient_measure(dt, y)
+        measure = self._gradient_measure(dt, y_signed)
         s.amplitude = self._unless_clamped(self._decayed(dt, measure))
 
     def _first_sample(self, y_signed: float) -> None:
@@ -81,5 +81,6 @@ class FilteredEsc(EscController):
         return measures if self._per_axis else self._ops.norm(measures)
 
     @abstractmethod
-    def _gradient_measure(self, dt: float, y: float) -> AxisValue:
-        """The non-negative gradient measure m driving the amplitude decay."""
+    def _gradient_measure(self, dt: float, y_signed: float) -> AxisValue:
+        """The non-negative gradient measure m driving the amplitude decay (from the goal-
+        signed sample ``y_signed``)."""

@@ -279,8 +279,9 @@ CONTROLLER_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("slew_rate", "float", math.inf, "largest |d theta / dt| sent to the plant, in "
               "1/s (inf: none)", minimum=0.0, exclusive_minimum=True, finite=False,
               per_axis=True),
-    Parameter("settle_amplitude", default=0.0, description="settle and hold once the "
-              "amplitude falls below this (0: never, the paper's law)", schemes=DECAYING,
+    Parameter("settle_amplitude", default=0.0, description="settle (theta kept at "
+              "theta_hat) once the amplitude falls below this (0: never, the paper's law)",
+              schemes=DECAYING,
               **_NON_NEGATIVE),
     Parameter("level_window", default=0.0, description="time constant in s of the settled "
               "output level filter (0: one dither period)", schemes=DECAYING, **_NON_NEGATIVE),

@@ -4,8 +4,9 @@ The controller node takes one step per received ``y`` at its clock's time. Two c
 care, and this class decides them so that they can be tested without a ROS graph:
 
 * On sim time the lockstep plant publishes ``/clock`` = t_k and then y_k; y_k can arrive
-  before the clock tick, at a time not past the previous sample. It is held (the newest one
-  only: a held sample that a newer one replaces is rejected) and taken once the clock moves.
+  before the clock tick, at a time not past the previous sample. It waits (the newest one
+  only: a waiting sample that a newer one replaces is rejected) and is taken once the clock
+  moves.
 * A controller restored from a checkpoint that holds step k may be sent step k again (the
   kill came before the plant got theta_k): a sample at exactly the restored time is answered
   with the restored theta, not integrated a second time.
@@ -18,8 +19,8 @@ from enum import Enum
 
 class Decision(Enum):
     TAKE = "take"  # step the controller with this sample now
-    HOLD = "hold"  # wait for the clock to move past the last sample
-    HOLD_REPLACING = "hold, replacing"  # as HOLD; the sample held before is dropped
+    WAIT = "wait"  # wait for the clock to move past the last sample
+    WAIT_REPLACING = "wait, replacing"  # as WAIT; the sample waiting before is dropped
     ANSWER_RESTORED = "answer restored"  # publish the restored theta again, no step
 
 
@@ -27,16 +28,16 @@ class SampleGate:
     def __init__(self, restored_ns: int | None = None) -> None:
         self.last_ns = restored_ns  # time of the last sample taken
         self._restored_ns = restored_ns
-        self.held: float | None = None
+        self.waiting: float | None = None
 
     def offer(self, now_ns: int, y: float) -> Decision:
         if now_ns == self._restored_ns:
             self._restored_ns = None
             return Decision.ANSWER_RESTORED
         if self.last_ns is not None and now_ns <= self.last_ns:
-            replacing = self.held is not None
-            self.held = y
-            return Decision.HOLD_REPLACING if replacing else Decision.HOLD
+            replacing = self.waiting is not None
+            self.waiting = y
+            return Decision.WAIT_REPLACING if replacing else Decision.WAIT
         self._restored_ns = None
         return Decision.TAKE
 
@@ -45,6 +46,6 @@ class SampleGate:
         self.last_ns = t_ns
 
     def release(self) -> float | None:
-        """The held sample, once the clock has moved (None: nothing held)."""
-        y, self.held = self.held, None
+        """The waiting sample, once the clock has moved (None: nothing waits)."""
+        y, self.waiting = self.waiting, None
         return y

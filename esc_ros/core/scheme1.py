@@ -23,16 +23,16 @@ class Scheme1(FilteredEsc):
         self.estimator = GradientEstimator(config.omega, config.kalman)
         self.state.gradient_estimate = self.estimator.magnitude
 
-    def _gradient_measure(self, dt: float, y: float) -> float:
+    def _gradient_measure(self, dt: float, y_signed: float) -> float:
         # The estimator wants the raw y: its model has J itself, not the goal-signed output.
         self.estimator.predict(dt)
-        self.estimator.update(self._sign * y, self.state.amplitude)
+        self.estimator.update(self._sign * y_signed, self.state.amplitude)
         self.state.gradient_estimate = self.estimator.magnitude
         return self._coupled(self.state.gradient_estimate)
 
-    def _restart_dither(self, phase: float) -> None:
-        # psi = (J' sin wt, J' cos wt): rotate the estimate to the dither's new phase 0
-        self.estimator.rotate(-phase)
+    def _restart_dither(self, angle: float) -> None:
+        # psi = (J' sin wt, J' cos wt): rotate the estimate to the dither's new angle 0
+        self.estimator.rotate(-angle)
 
     def _restart_filters(self, level: float | None) -> None:
         super()._restart_filters(level)

@@ -14,5 +14,5 @@ from esc_ros.core.filtered import FilteredEsc
 class Scheme2(FilteredEsc):
     scheme = "scheme2"
 
-    def _gradient_measure(self, dt: float, y: float):
+    def _gradient_measure(self, dt: float, y_signed: float):
         return self._coupled(abs(self.state.xi))

@@ -1,4 +1,5 @@
-"""Settle, hold and seek again: what a decayed ESC needs on a noisy plant that changes.
+"""Settle, keep theta_hat and seek again: what a decayed ESC needs on a noisy plant that
+changes.
 
 Beyond the paper (its law stays the default; all of this is off until ``settle_amplitude``
 > 0). Once a(t) of eqs. (12)/(13) has decayed, theta_hat' = k xi integrates nothing but the
@@ -7,7 +8,7 @@ and with a ~ 0 nothing can notice that the optimum moved. Phases:
 
 * ``seeking``: the scheme's own equations. When the amplitude falls below
   ``settle_amplitude`` the search is over:
-* ``settled``: the dither stops (amplitude 0), theta = theta_hat is held, and theta_hat, the
+* ``settled``: the dither stops (amplitude 0), theta = theta_hat is kept, and theta_hat, the
   filters and the Kalman estimate are frozen. Over the first ``BASELINE_WINDOWS`` level windows
   the goal-signed output is averaged into the settled level and its noise (standard
   deviation); from then on a first-order lag of time constant ``level_window`` (default one
@@ -20,7 +21,7 @@ and with a ~ 0 nothing can notice that the optimum moved. Phases:
   ``probe_periods`` whole periods, theta_hat still frozen. y is fitted by least squares to
   c0 + c1 sin(w tau) + c2 cos(w tau) (the cosine takes the plant's phase lag); (c1, c2) ~ a J'
   for a small dither. If |(c1, c2)| is more than ``probe_threshold`` standard errors from zero
-  (Wald test with the fit's own residual noise), a new search starts; else the hold goes on.
+  (Wald test with the fit's own residual noise), a new search starts; else theta_hat is kept.
   A probe catches a move that a drop cannot: y rising everywhere while the optimum moves.
   With several axes every axis is dithered at its own frequency (periods of the slowest) and
   the fit has a sine and a cosine per axis; the Wald statistic takes all of them together.
@@ -37,14 +38,14 @@ and with a ~ 0 nothing can notice that the optimum moved. Phases:
   window. Until a drift shows, only a significant estimate acts (a Newton step of theta_hat
   by the offset beyond ``STEP_SIGMAS`` standard errors; a rate beyond ``probe_threshold``
   standard errors switches to following it), so a still plant's theta_hat stays where it
-  settled; once a rate is significant, theta_hat moves at the learnt rate while held and
+  settled; once a rate is significant, theta_hat moves at the learnt rate while settled and
   every window hands its estimate over in full (a type-2 loop: a steady drift is followed
   without a lag). An offset of more than h is a move to search for: a new search starts.
   After a window that acted the next starts ``probe_interval_min`` later; after a quiet one
   the pause doubles, up to ``probe_interval``.
 
 A new search starts from the current theta_hat with amplitude ``reseek_amplitude`` (default
-a0); the dither restarts at phase 0 (bumpless, as after a hold), the high-pass state starts at
+a0); the dither restarts at angle 0 (bumpless, as after a hold), the high-pass state starts at
 the settled level and xi at 0, so the filters add no transient of their own.
 
 Everything here is plain state in ``EscState``, so a checkpoint resumes in the same phase and a
@@ -129,7 +130,7 @@ class Supervisor:
         if state.phase == TRACKING:
             self._pause(state, t, 0.0)
 
-    def hold_step(self, state, t: float, dt: float, y_signed: float) -> float | None:
+    def settled_step(self, state, t: float, dt: float, y_signed: float) -> float | None:
         """One sample while settled or probing; returns the dither offset to add to theta_hat,
         or None when a new search must start."""
         if state.phase == PROBING:

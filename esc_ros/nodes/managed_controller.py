@@ -14,7 +14,7 @@ lifecycle manager drive it as they drive any managed node. What each transition 
   Nothing is sent to the plant yet: ``theta`` and the signals are lifecycle publishers.
 * activate: samples are taken from now on. The newest ``y`` that came while inactive is
   answered at once (a lockstep plant is waiting for that answer); a restored or held state
-  resumes bumplessly (the dither restarts at phase 0 from theta_hat).
+  resumes bumplessly (the dither restarts at angle 0 from theta_hat).
 * deactivate: theta = theta_hat is published once on ``theta``, as the plain controller's hold
   does, and integration stops. Once, not latched: a plant keeps its last input, and a latched
   ``theta`` would hand a plant that starts later a value it did not ask for, which a lockstep
@@ -39,7 +39,6 @@ from rclpy.clock import ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from esc_ros.core import ConfigError
-from esc_ros.core.axes import number_text
 from esc_ros.nodes.common import DATA_QOS, NodeStartupError, run_node
 from esc_ros.nodes.controller import ControllerBehaviour
 
@@ -65,8 +64,6 @@ def _transition(method):
 
 
 class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
-    active = False
-
     def __init__(self) -> None:
         super().__init__(self.NAME)
         self._declare(read_only=False)
@@ -74,14 +71,16 @@ class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
         self.get_logger().info("unconfigured; configure, then activate, to start "
                                f"(services {self.get_fully_qualified_name()}/change_state)")
 
-    def _output_publisher(self, topic: str, message_type):
+    def _publisher(self, message_type, topic: str, qos):
+        if qos is not None:
+            return super()._publisher(message_type, topic, qos)
         return self._own(self.destroy_lifecycle_publisher,
                          self.create_lifecycle_publisher(message_type, topic, DATA_QOS))
 
     @_transition
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
-            self._start(*self._read_parameters())
+            self._start(*self._read_parameters(), active=False)
         except (ConfigError, NodeStartupError) as error:
             self.get_logger().error(f"configure failed: {error}")
             self._release()
@@ -91,17 +90,13 @@ class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
     @_transition
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         result = super().on_activate(state)  # enables the lifecycle publishers
-        self.active = True
-        self._last_valid = time.monotonic()  # the input timeout counts from activation
-        waiting, self._waiting = self._waiting, None
-        if waiting is not None:
-            self._offer(*waiting)
+        self.runtime.activate(time.monotonic())
         self.get_logger().info("active: taking samples")
         return result
 
     @_transition
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._hold_for_inactive()
+        self.runtime.deactivate()
         return super().on_deactivate(state)
 
     @_transition
@@ -112,9 +107,9 @@ class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
 
     @_transition
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        if self.controller is not None:
-            if self.active:
-                self._hold_for_inactive()
+        if self.runtime is not None:
+            if self.runtime.active:
+                self.runtime.deactivate()
             self._checkpoint(final=True)
             self._release()
         self.get_logger().info("finalized; exiting")
@@ -125,21 +120,12 @@ class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.get_logger().error(f"error processing (from {state.label}): releasing "
                                 "everything; back to unconfigured")
-        self.active = False
         try:
             self._release()
         except Exception as error:  # noqa: BLE001 (nothing left to do but finalize)
             self.get_logger().error(f"release failed: {error}; finalizing")
             return FAILURE
         return SUCCESS
-
-    def _hold_for_inactive(self) -> None:
-        """Publish theta = theta_hat once (while the publishers are still enabled), stop."""
-        if self.controller.status.samples:
-            self._hold("inactive")
-        self.active = False
-        s = self.controller.status
-        self.get_logger().info(f"inactive: theta held at theta_hat = {number_text(s.theta_hat)}")
 
     def _exit(self) -> None:
         self.done = True

@@ -49,6 +49,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, Float64MultiArray, String
 
+from esc_ros.core.clock import seconds, to_nanoseconds
 from esc_ros.nodes.common import (
     DATA_QOS,
     LATCHED_QOS,
@@ -66,7 +67,6 @@ from esc_ros.nodes.common import (
     shared_topics,
 )
 from esc_ros.recording import metadata
-from esc_ros.simulation import seconds, to_nanoseconds
 from plant_sim.config import PLANT_PARAMETERS, PlantConfig
 
 CLOCK_RESEND_S = 0.05

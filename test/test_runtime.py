@@ -1,0 +1,288 @@
+"""The controller's operating policy (core/runtime.py), offline: what a sample, a quiet input,
+a service call, an activation and a parameter change do, with the node's outlet replaced by a
+recorder of what would have been published. Times are given, not read from a clock."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from esc_ros.core import ConfigError, EscConfig, make_controller
+from esc_ros.core.checkpoint import CheckpointError
+from esc_ros.core.runtime import (
+    DISABLED,
+    HOLD,
+    INACTIVE,
+    KEEPING_THETA_HAT,
+    RESENT,
+    RESET,
+    SEEK,
+    SETTINGS,
+    STALLED,
+    ControllerRuntime,
+    check_settings,
+)
+
+MS = 1_000_000  # ns
+THETA_HAT0 = 0.3
+A0 = 0.2
+
+
+class Outlet:
+    """What the node would publish and log, in order."""
+
+    def __init__(self) -> None:
+        self.answers: list[tuple[float, tuple[float, float] | None, str | None]] = []
+        self.events: list[tuple[str, str]] = []
+        self.infos: list[str] = []
+        self.warnings: list[str] = []
+        self.waiting_for_clock = False
+
+    def answer(self, theta, sample, phase) -> None:
+        self.answers.append((theta, sample, phase))
+
+    def event(self, kind: str, detail: str = "") -> None:
+        self.events.append((kind, detail))
+
+    def info(self, text: str) -> None:
+        self.infos.append(text)
+
+    def warning(self, text: str) -> None:
+        self.warnings.append(text)
+
+    def wait_for_clock(self, wait: bool) -> None:
+        self.waiting_for_clock = wait
+
+
+def _config(**overrides) -> EscConfig:
+    return EscConfig(**{"scheme": "scheme2", "omega": 10.0, "k": 1.0, "omega_h": 1.0,
+                        "omega_l": 0.5, "decay_rate": 0.5, "a0": A0, "theta_hat0": THETA_HAT0,
+                        **overrides})
+
+
+def _runtime(active: bool = True, config: EscConfig | None = None, **settings):
+    config = config or _config()
+    outlet = Outlet()
+    table = check_settings({name: p.default for name, p in SETTINGS.items()} | settings)
+    runtime = ControllerRuntime(make_controller(config), config.to_params(), table, outlet,
+                                wall=0.0, active=active)
+    return runtime, outlet
+
+
+def _feed(runtime, count: int, start_ms: int = 10, wall: float = 0.0, y: float = 1.0):
+    """``count`` samples 10 ms apart from ``start_ms``, all at wall time ``wall``."""
+    for k in range(count):
+        runtime.receive((start_ms + 10 * k) * MS, y, wall)
+
+
+def test_every_valid_sample_is_one_step_answered_with_its_time_and_value():
+    runtime, outlet = _runtime()
+    _feed(runtime, 3)
+    assert runtime.controller.status.samples == 3
+    assert [sample for _, sample, _ in outlet.answers] == [(0.01, 1.0), (0.02, 1.0), (0.03, 1.0)]
+    assert outlet.answers[-1][0] == runtime.controller.status.theta
+    assert runtime.samples_received == 3 and runtime.samples_rejected == 0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_sample_is_counted_and_changes_nothing(bad):
+    runtime, outlet = _runtime()
+    _feed(runtime, 2)
+    state = runtime.controller.get_state()
+    runtime.receive(50 * MS, bad, 0.0)
+    assert runtime.controller.get_state() == state and len(outlet.answers) == 2
+    assert (runtime.samples_received, runtime.samples_rejected) == (3, 1)
+    assert "not finite" in outlet.warnings[-1]
+
+
+def test_a_flood_of_bad_samples_is_one_warning_per_period():
+    runtime, outlet = _runtime()
+    for k in range(100):
+        runtime.receive(k * MS, math.nan, wall=k * 0.01)  # 1 s of them
+    runtime.receive(200 * MS, math.nan, wall=5.5)
+    assert runtime.samples_rejected == 101
+    assert len(outlet.warnings) == 2 and "(101 so far)" in outlet.warnings[1]
+
+
+def test_no_valid_sample_for_the_input_timeout_holds_theta_at_theta_hat_once():
+    runtime, outlet = _runtime(input_timeout=2.0)
+    runtime.watch_input(100.0)
+    assert not outlet.events, "nothing to hold before the first sample"
+    _feed(runtime, 5, wall=10.0)
+    runtime.watch_input(11.9)
+    assert not runtime.stalled
+    runtime.receive(200 * MS, math.nan, 11.95)  # an invalid sample does not keep it alive
+    runtime.watch_input(12.1)
+    assert runtime.stalled and outlet.events == [(HOLD, STALLED)]
+    theta, sample, _ = outlet.answers[-1]
+    assert sample is None and theta == runtime.controller.status.theta_hat
+    assert not runtime.diagnostics(12.1).ok
+    assert "stale input" in runtime.diagnostics(12.1).message
+    runtime.watch_input(20.0)
+    assert outlet.events == [(HOLD, STALLED)], "held once, not at every check"
+
+
+def test_the_next_sample_after_a_stall_resumes_from_theta_hat():
+    runtime, outlet = _runtime(input_timeout=2.0)
+    _feed(runtime, 5, wall=10.0)
+    runtime.watch_input(13.0)
+    theta_hat = runtime.controller.status.theta_hat
+    runtime.receive(500 * MS, 1.0, 14.0)
+    assert not runtime.stalled and "resuming" in outlet.infos[-1]
+    assert runtime.controller.status.samples == 6
+    assert outlet.answers[-1][0] == pytest.approx(theta_hat, abs=1e-12), \
+        "bumpless: the dither restarts at angle 0"
+    assert runtime.diagnostics(14.0).ok
+
+
+def test_disabled_holds_counts_samples_without_stepping_and_does_not_time_out():
+    runtime, outlet = _runtime(input_timeout=1.0)
+    _feed(runtime, 3)
+    text = runtime.enable(False)
+    assert outlet.events == [(HOLD, DISABLED)] and "disabled; theta held at" in text
+    assert outlet.answers[-1][0] == runtime.controller.status.theta_hat
+    _feed(runtime, 4, start_ms=100)
+    assert runtime.samples_received == 7 and runtime.controller.status.samples == 3
+    runtime.watch_input(50.0)
+    assert outlet.events == [(HOLD, DISABLED)] and not runtime.stalled
+    assert runtime.diagnostics(50.0).message == "disabled: theta held at theta_hat"
+    assert runtime.enable(False) == "disabled" and len(outlet.events) == 1
+    assert runtime.enable(True) == "enabled; resuming from theta_hat"
+    _feed(runtime, 1, start_ms=200)
+    assert runtime.controller.status.samples == 4
+
+
+def test_an_inactive_controller_answers_the_newest_waiting_sample_at_activation():
+    runtime, outlet = _runtime(active=False, input_timeout=1.0)
+    runtime.receive(10 * MS, 1.0, 0.0)
+    runtime.receive(20 * MS, 2.0, 0.5)
+    assert not outlet.answers and runtime.samples_received == 2
+    runtime.watch_input(100.0)
+    assert not outlet.events
+    assert runtime.diagnostics(0.0).message.startswith("inactive")
+    runtime.activate(wall=100.0)
+    assert [sample for _, sample, _ in outlet.answers] == [(0.02, 2.0)]
+    runtime.watch_input(100.9)
+    assert not runtime.stalled, "the timeout counts from the activation"
+    runtime.deactivate()
+    assert outlet.events == [(HOLD, INACTIVE)] and not runtime.active
+    _feed(runtime, 1, start_ms=30)
+    assert len(outlet.answers) == 2, "only the hold's answer after the deactivation"
+
+
+def test_after_a_reactivation_the_input_timeout_counts_from_it():
+    runtime, outlet = _runtime(input_timeout=1.0)
+    _feed(runtime, 3, wall=10.0)
+    runtime.deactivate()
+    runtime.activate(wall=100.0)  # no sample came while inactive
+    runtime.watch_input(100.5)
+    assert not runtime.stalled and outlet.events == [(HOLD, INACTIVE)]
+    runtime.watch_input(101.5)
+    assert runtime.stalled
+
+
+def test_deactivating_before_any_sample_sends_nothing():
+    runtime, outlet = _runtime()
+    runtime.deactivate()
+    assert not outlet.answers and not outlet.events
+
+
+def test_a_sample_before_its_clock_moved_waits_and_the_newest_is_taken_when_it_moves():
+    runtime, outlet = _runtime()
+    _feed(runtime, 1)
+    runtime.receive(10 * MS, 2.0, 0.0)  # the /clock tick of this step is still in flight
+    assert outlet.waiting_for_clock and len(outlet.answers) == 1
+    runtime.receive(10 * MS, 3.0, 0.0)
+    assert runtime.samples_rejected == 1 and "replaced" in outlet.warnings[-1]
+    runtime.clock_advanced(20 * MS, 0.0)
+    assert outlet.answers[-1][1] == (0.02, 3.0)
+    runtime.receive(30 * MS, 1.0, 0.0)
+    assert not outlet.waiting_for_clock
+
+
+def test_a_restored_controller_answers_the_resent_step_without_integrating_it(tmp_path):
+    path = tmp_path / "state.json"
+    first, _ = _runtime()
+    _feed(first, 20)
+    assert first.save(path)
+    runtime, outlet = _runtime()
+    assert runtime.restore(path)
+    restored = runtime.controller.get_state()
+    runtime.receive(200 * MS, 1.0, 0.0)  # the last step the checkpoint holds, sent again
+    assert outlet.events == [(RESENT, "")]
+    # restored as after a hold: theta = theta_hat, the dither restarting from there
+    assert outlet.answers == [(first.controller.status.theta_hat, None, None)]
+    assert runtime.controller.get_state() == restored
+    runtime.receive(210 * MS, 1.0, 0.0)
+    assert runtime.controller.status.samples == 21
+
+
+def test_a_bad_state_file_stops_the_start_unless_told_to_start_fresh(tmp_path):
+    path = tmp_path / "state.json"
+    path.write_text("{not json")
+    runtime, _ = _runtime()
+    with pytest.raises(CheckpointError, match="start_fresh_on_bad_state:=true"):
+        runtime.restore(path)
+    runtime, outlet = _runtime(start_fresh_on_bad_state=True)
+    assert not runtime.restore(path) and "starting from the initial state" in outlet.warnings[0]
+    assert not runtime.save(path), "nothing is saved before the first sample"
+
+
+def test_converged_is_every_axis_amplitude_at_or_below_the_threshold():
+    runtime, _ = _runtime(converged_amplitude=A0)
+    _feed(runtime, 1)
+    assert runtime.diagnostics(0.0).message == "converged"
+    assert runtime.diagnostics(0.0).values["converged"] == "true"
+    runtime, _ = _runtime(converged_amplitude=A0 / 2)
+    _feed(runtime, 1)
+    assert runtime.diagnostics(0.0).message == "seeking"
+    runtime, _ = _runtime(converged_amplitude=A0)
+    assert runtime.diagnostics(0.0).message == "waiting for the first y"
+    axes = _config(omega=[10.0, 13.0], a0=[A0, A0 / 2], theta_hat0=[0.0, 0.0])
+    runtime, _ = _runtime(config=axes, converged_amplitude=A0 / 2)
+    _feed(runtime, 1)
+    assert runtime.diagnostics(0.0).message == "seeking", "one axis above the threshold"
+
+
+def test_reset_and_seek_are_events_and_reset_may_keep_theta_hat():
+    runtime, outlet = _runtime(reset_keeps_theta_hat=True)
+    _feed(runtime, 50, y=5.0)
+    theta_hat = runtime.controller.status.theta_hat
+    assert theta_hat != THETA_HAT0
+    runtime.reset()
+    assert outlet.events[-1] == (RESET, KEEPING_THETA_HAT)
+    assert runtime.controller.status.theta_hat == theta_hat
+    runtime, outlet = _runtime()
+    _feed(runtime, 50, y=5.0)
+    assert runtime.reset() == f"reset; theta_hat = {THETA_HAT0:g}"
+    assert outlet.events[-1] == (RESET, "")
+    assert runtime.seek().startswith("seeking from theta_hat")
+    assert outlet.events[-1] == (SEEK, "")
+
+
+def test_a_phase_change_goes_with_the_step_that_made_it_and_is_said_once():
+    config = _config(settle_amplitude=0.15, decay_rate=5.0)
+    runtime, outlet = _runtime(config=config)
+    assert runtime.new_phase() is None
+    _feed(runtime, 200)
+    phases = [phase for _, _, phase in outlet.answers if phase is not None]
+    assert phases == ["settled"]
+    assert any(text.startswith("phase: seeking -> settled") for text in outlet.infos)
+
+
+def test_a_live_change_is_checked_whole_and_applied_only_when_told():
+    runtime, _ = _runtime()
+    with pytest.raises(ConfigError, match="'k'"):
+        runtime.check_change({"k": -1.0})
+    with pytest.raises(ValueError, match="'scheme' cannot change while running"):
+        runtime.check_change({"scheme": "tan"})
+    with pytest.raises(ValueError, match="'state_file' cannot change while configured"):
+        runtime.check_change({"state_file": "/tmp/elsewhere.json"})
+    with pytest.raises(ValueError, match="input_timeout"):
+        runtime.check_change({"input_timeout": 0.0})
+    change = runtime.check_change({"k": 2.0, "input_timeout": 9.0})
+    assert runtime.config.k == 1.0 and runtime.settings["input_timeout"] == 5.0
+    runtime.apply(change)
+    assert runtime.config.k == 2.0 and runtime.controller.config.k == 2.0
+    assert runtime.settings["input_timeout"] == 9.0
