@@ -118,6 +118,34 @@ def close_the_loop(controller, objective, until, dt: float = 0.1, most: int = 50
     raise AssertionError(f"the condition was not met within {most} samples")
 
 
+def shipped_config(scheme: str = "scheme2", example: int = 1, **overrides):
+    """The controller configuration of a shipped params file, with ``overrides``."""
+    from esc_ros.core import EscConfig
+    from esc_ros.params import node_params, shipped_params_file
+
+    return EscConfig.from_params({**node_params(shipped_params_file(example, scheme),
+                                                "controller"), **overrides})
+
+
+def example1_run(controller, duration: float, start: float = 0.0, dt: float = 0.1,
+                 plant=None) -> dict[str, np.ndarray]:
+    """Every step's t, theta, theta_hat, amplitude, clamping and windup on the Example-1
+    plant (or ``plant``), from plant time ``start``."""
+    from esc_ros.simulation import run, step_times
+    from plant_sim import ExamplePlant, example_objective
+
+    rows = []
+    run(controller, plant or ExamplePlant(example_objective(1)),
+        (round(start * 1e9) + t for t in step_times(dt, duration)),
+        lambda s: rows.append((s.t_ns / 1e9, s.signals.theta, s.signals.theta_hat,
+                               s.signals.amplitude, controller.status.clamped,
+                               controller.state.windup)))
+    names = ("t", "theta", "theta_hat", "amplitude", "clamped", "windup")
+    trace = dict(zip(names, np.array(rows, dtype=float).T, strict=True))
+    trace["clamped"] = trace["clamped"].astype(bool)
+    return trace
+
+
 def after_samples(n: int):
     """``until`` for close_the_loop: n samples taken."""
     return lambda controller: controller.state.samples >= n
@@ -209,6 +237,17 @@ def finish_lockstep(processes: list, timeout: float = 180.0) -> list:
         for process in processes:
             process.stop()
     return processes
+
+
+@pytest.fixture
+def probe(ros_env):
+    """A DDS participant in the test (test/ros_probe.py): publishes y, hears theta and the
+    controller's topics; closed after the test."""
+    from ros_probe import Probe
+
+    probe = Probe(ros_env)
+    yield probe
+    probe.close()
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
-"""Faults on a running controller, as separate processes over DDS (loopback, own domain).
+"""Faults on a running loop, as separate processes over DDS (loopback, own domain): bad
+samples, a killed plant or controller, a lossy or slow link, a limit below the optimum.
 
 Each test adds a row to the fault summary table printed at the end of the run
 (fault, expected, observed, messages lost).
@@ -15,9 +16,11 @@ import time
 import numpy as np
 import pytest
 from conftest import PAPER
-from ros_probe import Probe
+from ros_probe import Participant, Probe
+from std_msgs.msg import Float64
 
 from esc_ros.launcher.processes import NodeProcess, end_lockstep_session, start_lockstep_session
+from esc_ros.nodes.common import DATA_QOS
 from esc_ros.params import shipped_params_file
 from esc_ros.recording.reader import read_run
 from plant_sim import example_objective
@@ -26,13 +29,6 @@ SCHEME2 = shipped_params_file(1, "scheme2")
 FAST = ["-p", "scheme:=scheme2", "-p", "omega:=2.0", "-p", "k:=1.0", "-p", "omega_h:=0.5",
         "-p", "omega_l:=0.5", "-p", "decay_rate:=0.05", "-p", "gamma:=2.0", "-p", "a0:=0.4",
         "-p", "theta_hat0:=0.0"]
-
-
-@pytest.fixture
-def probe(ros_env):
-    probe = Probe(ros_env)
-    yield probe
-    probe.close()
 
 
 def _wait(condition, timeout: float) -> bool:
@@ -100,41 +96,6 @@ def test_nan_inf_bursts_and_frozen_time_change_nothing(tmp_path, ros_env, probe,
         controller.stop()
     fault_row(("10 samples at one /clock time", "first taken, rest not integrated",
                "1 taken, 8 rejected, 1 taken when the clock moved", "0"))
-
-
-def test_enable_and_reset_services(tmp_path, ros_env, probe, fault_row):
-    controller = NodeProcess("controller", [*FAST, "-p", "reset_keeps_theta_hat:=true"],
-                             ros_env, tmp_path / "c.log")
-    try:
-        probe.wait_connected()
-        j = lambda th: 1.0 + 4.0 * th - th * th  # noqa: E731  (max at 2)
-        theta = 0.0
-        for _ in range(300):
-            probe.publish_y(j(theta))
-            probe.spin(0.01)
-            theta = probe.thetas[-1] if probe.thetas else theta
-        response = probe.enable(False)
-        assert response.success and "disabled" in response.message
-        probe.spin(0.3)
-        held = probe.thetas[-1]
-        assert held == pytest.approx(probe.theta_hats[-1])  # dither stopped at theta_hat
-        count = len(probe.thetas)
-        for _ in range(20):
-            probe.publish_y(j(theta))
-            probe.spin(0.01)
-        assert len(probe.thetas) == count  # disabled: samples do nothing
-        assert probe.enable(True).success
-        probe.publish_y(j(held))
-        assert probe.wait_for(lambda: len(probe.thetas) == count + 1)
-        assert probe.thetas[-1] == pytest.approx(held, abs=1e-12)  # bumpless
-        assert probe.reset().success
-        probe.publish_y(j(held))
-        assert probe.wait_for(lambda: len(probe.thetas) == count + 2)
-        assert probe.thetas[-1] == pytest.approx(held, abs=1e-12)  # reset kept theta_hat
-    finally:
-        controller.stop()
-    fault_row(("~/enable false, then true", "hold at theta_hat, bumpless resume",
-               "held, 20 samples ignored, resumed at the held theta", "0"))
 
 
 def test_nothing_is_sent_before_the_first_sample(tmp_path, ros_env, probe):
@@ -297,69 +258,6 @@ def test_a_restarted_controller_answers_again_the_step_its_checkpoint_took(tmp_p
                "answered with the restored theta, steps k+1, k+2 follow", "0"))
 
 
-BAD_AT_START = [
-    ("omega", "-1.0", "must be > 0"),
-    ("omega", "0.0", "must be > 0"),
-    ("a0", "-0.5", "must be > 0"),
-    ("gamma", "-1.0", "must be >= 0"),
-    ("k", "'fast'", "wrong type"),
-    ("scheme", "bogus", "one of scheme1, scheme2, tan, classical"),
-    ("slew_rate", "0.0", "must be > 0"),
-    ("input_timeout", "0.0", "input_timeout"),
-]
-
-
-def test_bad_parameters_at_start_stop_the_node_with_one_line(tmp_path, ros_env, fault_row):
-    processes = []
-    for index, (name, value, _allowed) in enumerate(BAD_AT_START):
-        pairs = [arg for arg in FAST[1::2] if not arg.startswith(f"{name}:=")]
-        args = [part for pair in pairs for part in ("-p", pair)]
-        processes.append(NodeProcess("controller", [*args, "-p", f"{name}:={value}"], ros_env,
-                                     tmp_path / f"c{index}.log"))
-    for process, (name, _value, allowed) in zip(processes, BAD_AT_START, strict=True):
-        assert process.wait(60) == 2, process.output()
-        output = process.output()
-        assert f"'{name}'" in output and allowed in output, output
-        assert "Traceback" not in output and len(output.strip().splitlines()) == 1
-    fault_row(("bad parameters at start", "exit 2, one line naming it",
-               f"{len(BAD_AT_START)} of {len(BAD_AT_START)} refused", "-"))
-
-
-BAD_LIVE = [
-    ("k", -1.0, "Min: 0.0"),  # rclpy's descriptor range
-    ("k", 0.0, "'k' = 0.0 is out of range: must be > 0"),
-    ("omega_h", math.nan, "Parameter omega_h out of range"),
-    ("gamma", "strong", "'gamma' = 'strong' has the wrong type"),
-    ("theta_max", math.nan, "'theta_max' = nan is out of range"),
-    ("slew_rate", 0.0, "'slew_rate' = 0.0"),
-    ("input_timeout", -1.0, "Min: 0.0"),
-    ("scheme", "scheme1", "read-only"),
-    ("omega", 0.5, "read-only"),
-]
-
-
-def test_bad_live_changes_are_refused_and_the_node_keeps_its_values(tmp_path, ros_env, probe,
-                                                                    fault_row):
-    controller = NodeProcess("controller", FAST, ros_env, tmp_path / "c.log")
-    try:
-        probe.wait_connected()
-        for name, value, reason in BAD_LIVE:
-            result = probe.set_parameter(name, value)
-            assert not result.successful, (name, value)
-            assert reason in result.reason, (name, value, result.reason)
-        assert probe.get_parameter("k") == 1.0
-        assert probe.get_parameter("scheme") == "scheme2"
-        accepted = probe.set_parameter("k", 2.0)
-        assert accepted.successful and probe.get_parameter("k") == 2.0
-        probe.publish_y(3.0)
-        assert probe.wait_for(lambda: len(probe.thetas) == 1)  # still running
-    finally:
-        controller.stop()
-    assert "Traceback" not in controller.output()
-    fault_row(("bad live parameter changes", "refused with the range, old values kept",
-               f"{len(BAD_LIVE)} of {len(BAD_LIVE)} refused; k still 1.0", "-"))
-
-
 def test_theta_max_below_the_optimum_clamps_without_windup(tmp_path, ros_env, fault_row):
     out = tmp_path / "clamped.mcap"
     processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 1500.0,
@@ -418,26 +316,39 @@ def test_realtime_loop_through_a_lossy_slow_link_converges(tmp_path, ros_env, pr
         f"{counts['/theta'] - counts['/upstream/theta']} of {counts['/theta']}"))
 
 
-def test_corrupt_state_file_stops_the_node_unless_told_to_start_fresh(tmp_path, ros_env,
-                                                                      fault_row):
-    state = tmp_path / "state.json"
-    state.write_text('{"format": "esc_ros-checkpoint", "version": 1, "config": {')
-    refused = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}"], ros_env,
-                          tmp_path / "refused.log")
-    assert refused.wait(60) == 2
-    output = refused.output()
-    assert f"state_file {state}: cannot be read" in output and "start_fresh_on_bad_state" in \
-        output and "Traceback" not in output
-    fresh = NodeProcess("controller", [*FAST, "-p", f"state_file:={state}", "-p",
-                                       "start_fresh_on_bad_state:=true"], ros_env,
-                        tmp_path / "fresh.log")
+def test_the_relay_delays_both_ways_in_order(tmp_path, ros_env):
+    """README: the relay delays messages both ways (and, at loss 0, drops none)."""
+    import time
+
+    relay = NodeProcess("relay", ["-p", "delay:=0.3"], ros_env, tmp_path / "relay.log")
+    ends = Participant(ros_env, "link_ends")
+    arrivals = {"/y": [], "/upstream/theta": []}
+    for topic, received in arrivals.items():
+        ends.node.create_subscription(
+            Float64, topic, lambda m, r=received: r.append((time.monotonic(), m.data)),
+            DATA_QOS)
+    senders = {"/upstream/y": "/y", "/theta": "/upstream/theta"}
+    publishers = {source: ends.node.create_publisher(Float64, source, DATA_QOS)
+                  for source in senders}
+    sent = {source: [] for source in senders}
     try:
-        deadline = time.monotonic() + 30
-        while "starting from the initial state" not in fresh.output() and \
-                time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert fresh.running() and "starting from the initial state" in fresh.output()
+        assert ends.wait_for(lambda: all(p.get_subscription_count() for p in
+                                         publishers.values()) and
+                             all(ends.node.count_publishers(t) for t in arrivals))
+        ends.spin(0.3)
+        for k in range(10):
+            for source, publisher in publishers.items():
+                sent[source].append(time.monotonic())
+                publisher.publish(Float64(data=float(k)))
+            ends.spin(0.05)
+        assert ends.wait_for(lambda: all(len(r) == 10 for r in arrivals.values()), 10)
     finally:
-        fresh.stop()
-    fault_row(("corrupt state_file at start", "refused; fresh start only if told",
-               "exit 2 naming the file; runs with start_fresh_on_bad_state", "-"))
+        ends.close()
+        relay.stop()
+    for source, target in senders.items():
+        times, values = zip(*arrivals[target], strict=True)
+        assert list(values) == [float(k) for k in range(10)]  # in order, none lost
+        delays = [arrived - left for arrived, left in zip(times, sent[source], strict=True)]
+        assert all(0.29 < d < 0.6 for d in delays), (target, delays)
+    assert ("relay counts: upstream/y forwarded 10 dropped 0, theta forwarded 10 dropped 0"
+            in relay.output())

@@ -39,13 +39,6 @@ REFERENCE_BAG = Path(__file__).resolve().parents[1] / "bags" / "example1_scheme2
 READY = "unconfigured; configure, then activate"
 
 
-@pytest.fixture
-def probe(ros_env):
-    probe = Probe(ros_env)
-    yield probe
-    probe.close()
-
-
 def _drive(probe: Probe, steps: int, objective) -> None:
     """A plant in the test: y = J(latest theta), one sample per 10 ms."""
     for _ in range(steps):

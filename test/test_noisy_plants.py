@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import PAPER, after_samples, close_the_loop, simulate
+from conftest import PAPER, after_samples, close_the_loop, shipped_config, simulate
 
 from esc_ros.core import EscConfig, make_controller
 from esc_ros.core.checkpoint import load_checkpoint, save_checkpoint
@@ -152,8 +152,7 @@ def test_static_map_plant_with_lag_settles_and_holds():
 
 
 def test_checkpoint_resumes_in_the_same_phase(tmp_path):
-    config = EscConfig.from_params({**node_params(shipped_params_file(1, "scheme2"),
-                                                  "controller"), **SETTLE, **PROBE})
+    config = shipped_config(**SETTLE, **PROBE)
     j = example_objective(1)
     rng = np.random.default_rng(1)
     controller = make_controller(config)

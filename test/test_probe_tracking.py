@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 import yaml
-from conftest import PAPER, simulate
+from conftest import PAPER, shipped_config, simulate
 
 from esc_ros.core import ConfigError, EscConfig, EscState, make_controller
 from esc_ros.core.batch import BatchError, BatchEsc
@@ -261,8 +261,7 @@ def test_a_new_probe_amplitude_while_tracking_learns_everything_again():
     probe_periods) ends the tracking probe and starts learning again; other changes keep it."""
     from dataclasses import replace
 
-    config = EscConfig.from_params({**node_params(shipped_params_file(1, "scheme2"),
-                                                  "controller"), **TRACK})
+    config = shipped_config(**TRACK)
     controller = make_controller(config)
     s = controller.state
     s.phase, s.track_stage, s.track_drift_rate, s.t_last = "tracking", "drift", 1e-5, 9000.0

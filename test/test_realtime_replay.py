@@ -15,11 +15,14 @@ from pathlib import Path
 
 import pytest
 from conftest import copy_recording
+from ros_probe import Participant
+from std_msgs.msg import Float64
 
 from esc_ros.analysis.plot import plot_runs
 from esc_ros.analysis.replay import APPROXIMATE, EXACT, controller_config, replay
 from esc_ros.analysis.verify import VerifyOptions, build_report, parse_theta_star_at
 from esc_ros.launcher.processes import NodeProcess
+from esc_ros.nodes.common import DATA_QOS
 from esc_ros.recording.reader import read_run
 from esc_ros.topics import CONFIG, EVENT, SAMPLE
 
@@ -157,3 +160,45 @@ def test_a_controller_killed_and_restarted_from_its_state_file_replays_exactly(t
     events = [text.split(":")[0] for _, text in run.events["/controller/event"]]
     assert events[:2] == ["started", "restored"], events
     _replays_exactly(out, ros_env)
+
+
+def test_replay_publish_at_a_rate_keeps_the_recorded_timing_scaled(tmp_path, ros_env):
+    """README: ``esc_ros replay --publish --rate R`` plays y (and /clock) at the recorded
+    times, R times as fast."""
+    import subprocess
+    import sys
+    import time
+
+    from rosgraph_msgs.msg import Clock
+
+    from esc_ros.cli import main as cli
+    from esc_ros.recording.reader import read_run
+
+    recording = tmp_path / "short.mcap"
+    assert cli(["simulate", "--duration", "4", "--out", str(recording)]) == 0
+    recorded = read_run(recording)["/y"]
+    ends = Participant(ros_env, "replay_listener")
+    ys, clocks = [], []
+    ends.node.create_subscription(Float64, "/y", lambda m: ys.append((time.monotonic(),
+                                                                       m.data)), DATA_QOS)
+    ends.node.create_subscription(
+        Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec),
+        DATA_QOS)
+    ends.node.create_publisher(Float64, "/theta", DATA_QOS)  # a controller is there
+    player = subprocess.Popen([sys.executable, "-m", "esc_ros.cli", "replay", str(recording),
+                               "--publish", "--rate", "4"], env=ros_env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert ends.wait_for(lambda: len(ys) == len(recorded.values), 60)
+        output, _ = player.communicate(timeout=30)
+    finally:
+        player.kill()
+        ends.close()
+    assert player.returncode == 0, output
+    assert [y for _, y in ys] == recorded.values.tolist()
+    # the recorded times on /clock, in order (another topic, another reader: its last tick
+    # may still be on its way when the last y has come, and we stop listening then)
+    assert set(clocks) <= set(recorded.t_ns.tolist()) and clocks == sorted(clocks)
+    assert len(clocks) >= len(ys) - 2
+    span = ys[-1][0] - ys[0][0]
+    assert 0.8 < span < 1.6, span  # 4 s recorded, played 4x as fast

@@ -8,30 +8,16 @@ knowledge of who publishes ``y``; irregular sample intervals are integrated exac
 A fixed-rate timer on the latest sample would instead either drop samples (timer slower than
 the plant) or integrate the same sample twice (timer faster), and add up to one period of delay.
 
-With ``use_sim_time`` the time is the ``/clock`` time. A sample that arrives before the clock
-has moved past the previous sample (its ``/clock`` tick is still in flight) is held, the newest
-one only, and taken as soon as the clock advances; a held sample that a newer one replaces is
-counted as rejected.
+With ``use_sim_time`` the time is the ``/clock`` time; a sample that arrives before its
+``/clock`` tick waits for the clock to move (core/sample_gate.py).
 
-Running on a real plant (the rules are core/runtime.py's; this node wires them to ROS):
-* NaN/Inf samples change nothing; they are counted and logged at a throttled rate.
-* No valid sample for ``input_timeout`` wall seconds (once one came): theta is held at
-  theta_hat, the state frozen, WARN on /diagnostics; the next sample resumes bumplessly.
-* ``~/enable`` (std_srvs/SetBool): disabled holds theta at theta_hat the same way.
-* ``~/reset`` (std_srvs/Trigger): back to the initial state (``reset_keeps_theta_hat``).
-* ``~/seek`` (std_srvs/Trigger): start a new search from theta_hat now (core ``seek()``).
-* ``~/phase`` (std_msgs/String, latched): the supervisor's phase, published when it changes,
-  before the theta of the same step (see core/supervisor.py).
-* Parameters are validated by the core when set live; a refused change names the parameter
-  and its range, and the node keeps its old values. Accepted gains apply at the next sample.
-* ``state_file``: the whole state is saved atomically every ``checkpoint_interval`` s and at
-  shutdown, and restored at start; a bad file stops the node unless ``start_fresh_on_bad_state``.
-* /diagnostics (diagnostic_msgs/DiagnosticArray) about once a second.
-
-For replay (analysis/replay.py), which must recompute every step exactly from a recording of
-any run, lockstep or on a real plant's wall clock: ``~/sample`` gives each sample taken (its
-time as stepped and y), ``~/event`` what else changed the state (start or restore, hold, seek,
-reset, a resent answer) and ``~/config`` each configuration; all are recorded by default.
+What it does with samples, a quiet input, ``~/enable`` (std_srvs/SetBool), ``~/reset`` and
+``~/seek`` (std_srvs/Trigger), live parameter changes and ``state_file`` checkpoints is
+core/runtime.py's (tested there offline); this node wires topics, services, timers and
+parameters to it. A refused parameter change names the parameter and its range and keeps the
+old values; accepted gains apply at the next sample. For exact replay of any run, lockstep or
+on a real plant's wall clock, ``~/sample``, ``~/event`` and ``~/config`` say what was taken,
+what else changed the state and each configuration (analysis/replay.py).
 """
 
 from __future__ import annotations

@@ -31,7 +31,6 @@ it records are not affected.
 from __future__ import annotations
 
 import heapq
-import importlib
 import itertools
 import time
 from collections.abc import Callable
@@ -45,8 +44,6 @@ from std_msgs.msg import String
 
 from esc_ros.core.parameters import Parameter
 from esc_ros.nodes.common import (
-    DATA_QOS,
-    EVENT_QOS,
     LATCHED_QOS,
     PROGRESS_QOS,
     ClockCheck,
@@ -56,15 +53,10 @@ from esc_ros.nodes.common import (
     log_final,
     run_node,
 )
+from esc_ros.nodes.raw_topics import DEFAULT_TOPICS, RawTopics, ignore
 from esc_ros.recording import metadata
 from esc_ros.recording.reader import METADATA_NAME
 from esc_ros.recording.schemas import (
-    CLOCK,
-    DIAGNOSTIC_ARRAY,
-    FLOAT64,
-    FLOAT64_ARRAY,
-    STRING,
-    TRANSITION_EVENT,
     decode_clock,
 )
 from esc_ros.recording.sequence import SequenceGaps
@@ -78,20 +70,6 @@ from esc_ros.recording.writer import (
     split_folder,
 )
 
-DEFAULT_TOPICS = [  # both forms of the controller's signals (its signal_topics setting)
-    "/clock", "y", "theta", "plant/u", "controller/state", "controller/theta_hat",
-    "controller/amplitude", "controller/xi", "controller/eta", "controller/gradient_estimate",
-    "controller/phase", "controller/transition_event", "/diagnostics",
-    # what replay needs on any clock (topics.SAMPLE, EVENT, CONFIG)
-    "controller/sample", "controller/event", "controller/config",
-]
-KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/phase": STRING,
-               "controller/state": FLOAT64_ARRAY, "controller/sample": FLOAT64_ARRAY,
-               "controller/event": STRING, "controller/config": STRING,
-               "controller/transition_event": TRANSITION_EVENT}
-# published latched (with a history): subscribed the same way, so a recorder that starts
-# after the controller still gets its phase, its start event and its configuration
-EVENT_TOPICS = {"controller/phase", "controller/event", "controller/config"}
 PARAMETERS = (
     Parameter("output", "str", None, "path of the .mcap file to write (required)"),
     Parameter("topics", "strs", None, "topics to record (a list); 'name' for our known topics "
@@ -133,11 +111,6 @@ def _qos_dict(qos: QoSProfile) -> dict:
     }
 
 
-def _message_class(type_name: str):
-    package, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
-
-
 def _take(subscription):
     """(data, message info) of the next message, or None: the executors' own take."""
     with subscription.handle:
@@ -171,20 +144,16 @@ class RecorderNode(Node):
         except (OSError, ValueError) as error:
             raise NodeStartupError(f"parameter 'output' = {values['output']!r}: {error}") from None
         self._clock_topic = self.resolve_topic_name("/clock")
-        self._types: dict[str, str] = {}
-        self._recorded: list[tuple[str, object]] = []
-        self._guessed: dict[str, str] = {}  # topic: entry name, subscribed as Float64 by guess
-        for entry in values["topics"]:
-            self._subscribe(entry)
+        self._topics = RawTopics(self, values["topics"])
         self._config_sources = [
-            (source, self.create_subscription(String, f"{source}/config", _ignore, LATCHED_QOS))
+            (source, self.create_subscription(String, f"{source}/config", ignore, LATCHED_QOS))
             for source in ("controller", "plant")
         ]
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._clock_check = ClockCheck(self, timer=False)  # no executor: see spin()
-        self._clock_from_topic = self._sim_time and self._clock_topic in self._types
+        self._clock_from_topic = self._sim_time and self._clock_topic in self._topics.types
         self._progress_pub = (self.create_publisher(Clock, "~/recorded", PROGRESS_QOS)
-                              if self._clock_topic in self._types else None)
+                              if self._clock_topic in self._topics.types else None)
         self._taken_clock_ns = self._told_clock_ns = -1
         self._told_at = 0.0
         # a heap in publication order; a tick before what it stamps, then arrival order; a
@@ -201,56 +170,6 @@ class RecorderNode(Node):
             f"recording {len(values['topics'])} topics to {values['output']} "
             f"({'sim' if self._clock_from_topic else 'wall'} time)"
         )
-
-    def _subscribe(self, entry: str) -> None:
-        """Subscribe with the given type, else with the one our topics have (a fixed type, or
-        Float64 for the rest), so nothing is missed while the graph forms; ``_discover``
-        replaces a guessed Float64 by what the publisher offers (theta is Float64MultiArray
-        with several axes; a user's plant may publish y as it likes)."""
-        name, _, type_name = entry.partition(":")
-        topic = self.resolve_topic_name(name)
-        if not type_name:
-            type_name = KNOWN_TYPES.get(name, FLOAT64)
-            if name not in KNOWN_TYPES:
-                self._guessed[topic] = name
-        try:
-            message_class = _message_class(type_name)
-        except (ValueError, ImportError, AttributeError):
-            raise NodeStartupError(
-                f"parameter 'topics': entry {entry!r} has unknown type {type_name!r} "
-                "(expected pkg/msg/Type of an installed package)"
-            ) from None
-        self._types[topic] = type_name
-        qos = EVENT_QOS if name in EVENT_TOPICS else DATA_QOS
-        self._recorded.append(
-            (topic, self.create_subscription(message_class, topic, _ignore, qos, raw=True))
-        )
-
-    def _discover(self) -> None:
-        """A topic subscribed as Float64 by guess whose publisher offers another type is
-        subscribed again with that type (before any of its messages could match)."""
-        for topic, name in list(self._guessed.items()):
-            # the graph's count first (of any type, unlike the subscription's matched count):
-            # the info query costs more, and most guesses never get a publisher (the form of
-            # the controller's signals it does not use)
-            if self.count_publishers(topic) == 0:
-                continue
-            publishers = self.get_publishers_info_by_topic(topic)
-            if not publishers:
-                continue
-            del self._guessed[topic]
-            type_name = publishers[0].topic_type
-            if type_name == FLOAT64:
-                continue
-            try:
-                _message_class(type_name)
-            except (ValueError, ImportError, AttributeError):
-                self.get_logger().warning(f"{topic}: type {type_name} is not installed here; "
-                                          "not recorded")
-                continue
-            index = next(i for i, (t, _) in enumerate(self._recorded) if t == topic)
-            self.destroy_subscription(self._recorded.pop(index)[1])
-            self._subscribe(f"{name}:{type_name}")
 
     def spin(self, stop_requested: Callable[[], bool]) -> None:
         """Take every waiting message, write those past the reorder window, repeat."""
@@ -277,7 +196,7 @@ class RecorderNode(Node):
 
     def _take_all(self) -> bool:
         took = False
-        for topic, subscription in self._recorded:
+        for topic, subscription in self._topics.subscriptions:
             while (taken := _take(subscription)) is not None:
                 data, info = taken
                 self.gaps.add(topic, info["publication_sequence_number"])
@@ -348,9 +267,9 @@ class RecorderNode(Node):
         if now < self._next_match_check:
             return
         self._next_match_check = now + MATCH_CHECK_S
-        if self._guessed:
-            self._discover()
-        for topic, subscription in self._recorded:
+        if self._topics.guessing:
+            self._topics.discover()
+        for topic, subscription in self._topics.subscriptions:
             if topic not in self._matched and subscription.get_publisher_count() > 0:
                 self._matched.add(topic)
                 self.get_logger().info(f"matched {topic}")
@@ -365,7 +284,7 @@ class RecorderNode(Node):
     def _add_channel(self, topic: str) -> None:
         profiles = [_qos_dict(info.qos_profile)
                     for info in self.get_publishers_info_by_topic(topic)]
-        self.writer.add_topic(topic, self._types[topic], qos_profiles_yaml(profiles))
+        self.writer.add_topic(topic, self._topics.types[topic], qos_profiles_yaml(profiles))
 
     def close(self) -> None:
         """Take what DDS still holds for us, write it and what is held, then the summary and
@@ -387,10 +306,6 @@ class RecorderNode(Node):
         counts = ", ".join(f"{t} {n}" for t, n in sorted(self.writer.message_counts.items()))
         log_final(self, f"closed {self.writer.path}: {counts or 'no messages'}; "
                         f"{self.gaps.summary()}")
-
-
-def _ignore(_message) -> None:
-    """Subscriptions here are polled; an executor never runs this."""
 
 
 def main(args: list[str] | None = None) -> int:

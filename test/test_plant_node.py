@@ -1,0 +1,98 @@
+"""The plant node (nodes/plant.py) over DDS: the lockstep plant's warning while it waits, how it
+stops (waiting for acknowledgements, a second Ctrl-C cutting that short), and the realtime
+statistics it prints."""
+
+from __future__ import annotations
+
+import re
+import signal
+import time
+
+import pytest
+from ros_probe import Participant
+from std_msgs.msg import Float64
+from test_faults import FAST
+
+from esc_ros.launcher.processes import NodeProcess
+from esc_ros.nodes.common import DATA_QOS
+from esc_ros.nodes.plant import percentiles_ms, percentiles_text
+
+
+def test_the_lockstep_plant_warns_every_response_timeout_while_it_waits(tmp_path, ros_env):
+    """README: the lockstep plant waits for a controller that went away, warning every
+    response_timeout s (and never hangs silently)."""
+    plant = NodeProcess("plant", ["-p", "response_timeout:=0.5", "-p", "start_delay:=0.2"],
+                        ros_env, tmp_path / "plant.log")
+    silent = Participant(ros_env, "silent_controller")
+    ys = []
+    silent.node.create_subscription(Float64, "/y", lambda m: ys.append(m.data), DATA_QOS)
+    theta = silent.node.create_publisher(Float64, "/theta", DATA_QOS)  # there, never answering
+    warning = re.compile(r"\[WARN\] \[(\d+\.\d+)\] \[plant\]: no theta for step 0 ")
+    try:
+        silent.wait_for(lambda: len(warning.findall(plant.output())) >= 4)
+        stamps = [float(t) for t in warning.findall(plant.output())]
+        assert len(stamps) >= 4 and len(ys) == 1, plant.output()
+        assert all(0.45 < b - a < 1.5 for a, b in zip(stamps, stamps[1:], strict=False))
+        theta.publish(Float64(data=0.0))  # answered: step 1 comes, the warnings stop
+        assert silent.wait_for(lambda: len(ys) == 2, 10)
+    finally:
+        silent.close()
+        plant.stop()
+
+
+UNACKED = "not acknowledged by every subscriber within 3.0 s"
+
+
+def _plant_with_a_frozen_subscriber(tmp_path, ros_env) -> tuple[NodeProcess, NodeProcess]:
+    """A realtime plant publishing y, and a controller subscribed to it, then stopped
+    (SIGSTOP): a reliable reader that can acknowledge nothing any more."""
+    controller = NodeProcess("controller", FAST, ros_env, tmp_path / "c.log")
+    plant = NodeProcess("plant", ["-p", "model:=static_map", "-p", "mode:=realtime",
+                                  "-p", "polynomial:=[1.0, 4.0, -1.0]", "-p", "dt:=0.01"],
+                        ros_env, tmp_path / "p.log")
+    controller.wait_for_output("one step per sample", timeout=60.0)
+    watcher = Participant(ros_env, "watcher")
+    thetas = []
+    watcher.node.create_subscription(Float64, "/theta", lambda m: thetas.append(m.data),
+                                     DATA_QOS)
+    try:  # the controller answers: it is matched with the plant both ways
+        assert watcher.wait_for(lambda: len(thetas) > 20, 60.0)
+    finally:
+        watcher.close()
+    controller.process.send_signal(signal.SIGSTOP)
+    return plant, controller
+
+
+@pytest.mark.wallclock
+@pytest.mark.parametrize("second_stop", [False, True], ids=["one Ctrl-C", "two Ctrl-C"])
+def test_stopping_waits_for_acknowledgements_and_a_second_ctrl_c_skips_it(tmp_path, ros_env,
+                                                                        second_stop):
+    plant, controller = _plant_with_a_frozen_subscriber(tmp_path, ros_env)
+    try:
+        time.sleep(0.2)  # samples the frozen controller cannot acknowledge
+        plant.process.send_signal(signal.SIGINT)
+        started = time.monotonic()
+        if second_stop:
+            time.sleep(0.5)
+            plant.process.send_signal(signal.SIGINT)
+        status = plant.wait(30.0)
+        waited = time.monotonic() - started
+    finally:
+        controller.process.send_signal(signal.SIGCONT)
+        controller.stop()
+        plant.stop()
+    assert status == 0, plant.output()
+    if second_stop:  # the wait was cut short, so nothing could be reported as unacknowledged
+        assert UNACKED not in plant.output() and waited < 2.5, (waited, plant.output())
+    else:  # the whole flush timeout, then the topics named
+        assert waited >= 2.9, waited
+        assert UNACKED in plant.output() and "/y" in plant.output().split(UNACKED)[1]
+
+
+def test_the_realtime_statistics_take_the_kth_smallest_at_k_int_q_n():
+    """One rule for the realtime plant's p50/p99 and the benchmarks' floors beside them: of
+    100 durations 1..100 ms, p50 is the 51st smallest and p99 the largest."""
+    durations = [k * 1e-3 for k in range(100, 0, -1)]  # unsorted on purpose
+    assert percentiles_ms(durations) == pytest.approx((51.0, 100.0))
+    assert percentiles_text(durations[:3]) == "p50 99.000 ms, p99 100.000 ms"
+    assert percentiles_text([]) == "no samples"
