@@ -11,16 +11,18 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["esc_ros", "esc_ros.*", "plant_sim", "plant_sim.*"]),
-    package_data={PACKAGE: ["config/*.yaml", "config/*.xml", "config/sweeps/*.yaml"]},
+    package_data={PACKAGE: ["config/*.yaml", "config/*.xml", "config/sweeps/*.yaml",
+                           "config/foxglove/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("esc_ros/config/*.yaml") + glob("esc_ros/config/*.xml")),
         (f"share/{PACKAGE}/config/sweeps", glob("esc_ros/config/sweeps/*.yaml")),
+        (f"share/{PACKAGE}/foxglove", glob("esc_ros/config/foxglove/*.json")),
     ],
     python_requires=">=3.10",
     install_requires=["numpy", "scipy", "filterpy", "mcap", "mcap-ros2-support", "pyyaml",
-                      "zstandard"],
+                      "zstandard", "foxglove-sdk"],
     extras_require={"dask": ["distributed"]},  # esc_ros sweep --dask
     zip_safe=False,
     maintainer="esc_ros maintainers",
@@ -35,6 +37,7 @@ setup(
             "recorder = esc_ros.nodes.recorder:main",
             "pair = esc_ros.nodes.pair:main",
             "tune = esc_ros.nodes.tune:main",
+            "bridge = esc_ros.nodes.bridge:main",
         ],
     },
 )

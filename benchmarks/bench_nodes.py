@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -27,6 +28,7 @@ from esc_ros.launcher.processes import (
     NodeProcess,
     end_lockstep_session,
     local_ros_environment,
+    start_bridge,
     start_lockstep_session,
 )
 from esc_ros.nodes.plant import percentiles_ms
@@ -151,6 +153,28 @@ def realtime(env, logs: Path, rate_hz: float, seconds: float = 10.0,
     controller.stop()
     match = REALTIME.search(plant.output())
     return tuple(float(v) for v in match.groups()) if match else (float("nan"),) * 4
+
+
+def stuck_client_latency(env, logs: Path, rate_hz: float = 100.0,
+                         seconds: float = 14.0) -> tuple[float, float] | str:
+    """The realtime y->theta latency p99 (ms) without the bridge, and with the bridge serving
+    a Foxglove client (test/interop/watch_bridge.mjs) that stops reading for 10 s; or why
+    it could not be measured."""
+    interop = HERE.parent / "test" / "interop"
+    node = shutil.which("node")
+    if node is None or not (interop / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
+        return "skipped: node or test/interop's node_modules missing (make test installs them)"
+    alone = realtime(env, logs, rate_hz, seconds)[3]
+    bridge, url = start_bridge(env, logs / "bridge.log", "-p", "port:=0", "-p", "backlog:=64")
+    client = subprocess.Popen([node, str(interop / "watch_bridge.mjs"), url, str(seconds + 4),
+                               "--stall-at", "2", "--stall-for", "10"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        served = realtime(env, logs, rate_hz, seconds)[3]
+    finally:
+        client.kill()
+        bridge.stop()
+    return alone, served
 
 
 def paced_floor(env, rate_hz: float, seconds: float = 10.0) -> tuple[float, float, float, float]:
@@ -280,6 +304,13 @@ def collect() -> list[tuple[str, str, str, str]]:
                          "", "flat"))
         rows += _realtime_rows("one host", [(rate, realtime(env, logs, rate))
                                             for rate in (100, 1000)])
+        stuck = stuck_client_latency(env, logs)
+        label = "realtime 100 Hz y->theta latency p99, bridge + a client stuck 10 s"
+        if isinstance(stuck, str):
+            rows.append((label, stuck, "", ""))
+        else:
+            rows.append((label, f"{stuck[1]:.3f} ms vs {stuck[0]:.3f} ms without the bridge",
+                         f"{stuck[1] - stuck[0]:+.3f} ms", "within 1 ms"))
         for rate in (100, 1000):
             j50, j99, l50, l99 = paced_floor(env, rate)
             rows.append((f"realtime floor {rate} Hz: rclpy timer + ping-pong, no computation",

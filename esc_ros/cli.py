@@ -1,6 +1,6 @@
 """The ``esc_ros`` command: the nodes (``esc_ros NODE --ros-args ...`` for each of ``NODES``),
 the lockstep ``demo``, offline ``simulate``, ``verify``, ``replay``, ``plot``, ``salvage``,
-``sweep`` and ``tune --from``.
+``sweep``, ``layout`` and ``tune --from``.
 
 Every error a user can cause (a bad parameter, a missing file) ends in one line on stderr that
 names the parameter or file, and exit status 2; a recording the disk stopped, exit 3; never a
@@ -292,6 +292,23 @@ def plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def layout(args: argparse.Namespace) -> int:
+    import json
+
+    from esc_ros.analysis.layout import foxglove_layout
+
+    config = EscConfig.from_params(node_params(args.params or shipped_params_file(
+        1, "scheme2"), "controller"))
+    text = json.dumps(foxglove_layout(config), indent=2) + "\n"
+    if args.output is None:
+        sys.stdout.write(text)
+        return 0
+    Path(args.output).write_text(text)
+    print(f"wrote {args.output}: open it in Foxglove (Layouts, Import from file), then connect "
+          "to the bridge (ws://127.0.0.1:8765) or open a recording")
+    return 0
+
+
 def salvage(args: argparse.Namespace) -> int:
     from esc_ros.recording.salvage import salvage as salvage_file
     from esc_ros.recording.salvage import salvage_recording
@@ -380,6 +397,12 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--processes", action="store_true",
                       help="the controller and the plant as two processes (default: one "
                       "process with both nodes, esc_ros pair, about twice as fast)")
+    live.add_argument("--bridge", action="store_true", help="also serve the run to Foxglove "
+                      "(esc_ros bridge on /clock) and print the address to open")
+    live.add_argument("--bridge-port", type=int, default=8765, help="--bridge's port "
+                      "(default 8765; 0: any free port)")
+    live.add_argument("--bridge-wait", type=float, default=10.0, help="s to wait after "
+                      "starting the bridge, to connect before the run starts (default 10)")
     live.set_defaults(handler=demo)
     check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
     check.add_argument("run", help="the .mcap file, or a split recording's folder")
@@ -437,6 +460,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "drawn over each other")
     figure.add_argument("-o", "--output", required=True, help="output image (.png)")
     figure.set_defaults(handler=plot)
+    view = commands.add_parser("layout", help="a Foxglove layout of the paper's panels, for "
+                               "the bridge or a recording")
+    view.add_argument("-o", "--output", help="the layout file to write (default: stdout)")
+    view.add_argument("--params", help="the controller's params file (its axes and scheme "
+                      "pick the message paths; default: one axis, as the shipped ones)")
+    view.set_defaults(handler=layout)
     fix = commands.add_parser("salvage", help="recover a killed writer's file")
     fix.add_argument("broken", help="the cut .mcap file, or a split recording's folder")
     fix.add_argument("-o", "--output", required=True, help="the recovered, indexed file (a "
@@ -471,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 NODES = ("plant", "controller", "managed_controller", "recorder", "player", "relay", "pair",
-         "tune")
+         "bridge", "tune")
 
 
 def run_node_command(node: str, ros_argv: list[str]) -> int:

@@ -20,6 +20,7 @@ from esc_ros.core.parameters import (
     TUNE_PARAMETERS,
     Parameter,
 )
+from esc_ros.nodes.bridge import PARAMETERS as BRIDGE_PARAMETERS
 from esc_ros.nodes.player import PARAMETERS as PLAYER_PARAMETERS
 from esc_ros.nodes.recorder import PARAMETERS as RECORDER_PARAMETERS
 from esc_ros.nodes.relay import PARAMETERS as RELAY_PARAMETERS
@@ -32,6 +33,7 @@ SECTIONS = [
     ("recorder", RECORDER_PARAMETERS, True),
     ("player", PLAYER_PARAMETERS, True),
     ("relay", RELAY_PARAMETERS, True),
+    ("bridge", BRIDGE_PARAMETERS, True),
     ("tune", TUNE_PARAMETERS, True),
 ]
 

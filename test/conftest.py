@@ -239,6 +239,32 @@ def finish_lockstep(processes: list, timeout: float = 180.0) -> list:
     return processes
 
 
+@dataclass(frozen=True)
+class NodeModules:
+    node: str  # the node executable
+    folder: object  # test/interop: its scripts and node_modules
+
+
+@pytest.fixture(scope="session")
+def node_modules() -> NodeModules:
+    """Foxglove's TypeScript packages (test/interop, pinned by its package-lock.json),
+    installed with ``npm ci`` when one of them is missing; skipped without node and npm."""
+    import json
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent / "interop"
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip("node and npm are not installed: the Foxglove TypeScript packages need them")
+    wanted = json.loads((folder / "package.json").read_text())["dependencies"]
+    if not all((folder / "node_modules" / name).is_dir() for name in wanted):
+        subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=folder, check=True,
+                       capture_output=True, timeout=600)
+    return NodeModules(node, folder)
+
+
 @pytest.fixture
 def probe(ros_env):
     """A DDS participant in the test (test/ros_probe.py): publishes y, hears theta and the

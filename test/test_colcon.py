@@ -45,8 +45,9 @@ def test_install_has_the_ament_layout(colcon_install):
     assert (package / "share/ament_index/resource_index/packages/esc_ros").is_file()
     assert (package / "share/esc_ros/package.xml").is_file()
     assert (package / "share/esc_ros/config/example1_scheme2.yaml").is_file()
+    assert (package / "share/esc_ros/foxglove/esc_ros.json").is_file()
     for exe in ("plant", "controller", "managed_controller", "recorder", "pair", "tune",
-                "esc_ros"):
+                "bridge", "esc_ros"):
         assert (package / "lib/esc_ros" / exe).stat().st_mode & 0o111, exe
 
 

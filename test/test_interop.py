@@ -2,8 +2,8 @@
 
 Readers: rosbags, mcap_ros2 (Python) and Foxglove's TypeScript stack (@mcap/core,
 @foxglove/rosmsg with ros2: true, @foxglove/rosmsg2-serialization; pinned in
-test/interop/package-lock.json, installed here with ``npm ci`` when missing). Each decodes
-every message of every channel; per topic the count must equal the file's summary statistics
+test/interop/package-lock.json, installed by conftest's node_modules). Each decodes every
+message of every channel; per topic the count must equal the file's summary statistics
 and the digest of the decoded values (numbers as their IEEE bytes) must agree across readers.
 """
 
@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import shutil
 import struct
 import subprocess
 from pathlib import Path
@@ -34,14 +33,8 @@ BAGS = sorted((Path(__file__).resolve().parents[1] / "bags").glob("*.mcap"))
 
 
 @pytest.fixture(scope="module")
-def foxglove_reader() -> list[str]:
-    node, npm = shutil.which("node"), shutil.which("npm")
-    if node is None or npm is None:
-        pytest.skip("node and npm are not installed: the Foxglove TypeScript readers need them")
-    if not (INTEROP / "node_modules" / "@mcap" / "core").is_dir():
-        subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=INTEROP, check=True,
-                       capture_output=True, timeout=600)
-    return [node, str(INTEROP / "read_mcap.mjs")]
+def foxglove_reader(node_modules) -> list[str]:
+    return [node_modules.node, str(node_modules.folder / "read_mcap.mjs")]
 
 
 def _canonical(value):

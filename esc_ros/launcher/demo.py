@@ -15,6 +15,7 @@ import re
 import sys
 import tempfile
 import time
+from importlib import resources
 from pathlib import Path
 
 from esc_ros.core.axes import number_text, relative_error
@@ -23,6 +24,7 @@ from esc_ros.launcher.processes import (
     end_lockstep_session,
     local_ros_environment,
     lockstep_counts,
+    start_bridge,
     start_lockstep_session,
 )
 from esc_ros.params import node_params, shipped_params_file
@@ -64,6 +66,7 @@ def run_demo(args: argparse.Namespace) -> int:
         (" in one process" if paired else " as two processes")
     print(f"demo: {what}, {shape}, {plant_config.duration:.0f} s simulated, lockstep over DDS "
           f"(domain {env['ROS_DOMAIN_ID']}, localhost only) -> {out}")
+    bridge = _start_bridge(args, env, logs) if args.bridge else None
     started = time.monotonic()
     try:
         processes = start_lockstep_session(params_file, out, env, logs, plant_config.duration,
@@ -73,6 +76,8 @@ def run_demo(args: argparse.Namespace) -> int:
                                            managed=args.managed, paired=paired)
     except (TimeoutError, RuntimeError) as error:
         print(f"esc_ros demo: error: the nodes did not connect: {error}", file=sys.stderr)
+        if bridge is not None:
+            bridge.stop()
         return 1
     recorder, controller, plant = processes
     try:
@@ -94,9 +99,21 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"esc_ros demo: error: {error}", file=sys.stderr)
         return 1
     finally:
-        for process in processes:
+        for process in [*processes, *([bridge] if bridge else [])]:
             process.stop()
     return summarize(out, plant_config, wall, logs)
+
+
+def _start_bridge(args: argparse.Namespace, env: dict[str, str], logs: Path) -> NodeProcess:
+    """The Foxglove bridge on the run's /clock, its address printed, then a pause for the
+    user to connect (a lockstep run is over in seconds)."""
+    bridge, url = start_bridge(env, logs / "bridge.log", "-p", "use_sim_time:=true",
+                               "-p", f"port:={args.bridge_port}")
+    layout = resources.files("esc_ros") / "config" / "foxglove" / "esc_ros.json"
+    print(f"demo: live view: open {url} in Foxglove (Open connection, Foxglove WebSocket) "
+          f"with the layout {layout}; the run starts in {args.bridge_wait:g} s", flush=True)
+    time.sleep(args.bridge_wait)
+    return bridge
 
 
 def _recording_stopped(recorder: NodeProcess) -> int:

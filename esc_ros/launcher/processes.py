@@ -8,6 +8,7 @@ loopback-only discovery range and domain id reach every process.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -226,3 +227,21 @@ def lifecycle(node: str, transitions: list[str], env: dict[str, str],
         raise RuntimeError(f"esc_ros lifecycle {node} {' '.join(transitions)} exited "
                            f"{result.returncode}:\n{result.stdout}{result.stderr}")
     return result.stdout
+
+
+BRIDGE_SERVING = re.compile(r"serving \d+ topics on (ws://\S+)")
+
+
+def start_bridge(env: dict[str, str], log: Path, *args: str,
+                 timeout: float = 30.0) -> tuple[NodeProcess, str]:
+    """The Foxglove bridge (nodes/bridge.py) as a process, and the address it serves on once
+    it does (RuntimeError with its output if it stops first or takes longer)."""
+    bridge = NodeProcess("bridge", list(args), env, log)
+    deadline = time.monotonic() + timeout
+    while not (found := BRIDGE_SERVING.search(bridge.output())):
+        if not bridge.running() or time.monotonic() > deadline:
+            bridge.stop()
+            raise RuntimeError(f"the bridge did not start:\n{bridge.output()}")
+        time.sleep(0.1)
+    return bridge, found.group(1)
+

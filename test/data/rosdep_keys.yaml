@@ -25,6 +25,7 @@ ros_packages:
 no_key:
   mcap: "no rosdep key; pip install -r requirements.txt (a pure-Python wheel)"
   mcap-ros2-support: "no rosdep key; pip install -r requirements.txt (pure Python)"
+  foxglove-sdk: "no rosdep key; pip install -r requirements.txt (the bridge's Foxglove SDK, a wheel with its Rust core; on a full ROS 2 install foxglove_bridge serves the same)"
   zstandard: "no rosdep key; a pip dependency of mcap, so it comes with it"
   rosbags: "test only, no rosdep key; pip install -r requirements-dev.txt"
   distributed: "an extra for esc_ros sweep --dask (pip install 'esc_ros[dask]'), tested on a LocalCluster; pip install -r requirements-dev.txt"
