@@ -169,3 +169,24 @@ def test_the_demo_serves_its_run_and_says_where_to_connect(tmp_path, ros_env):
                      r"\S+esc_ros\.json", demo.stdout), demo.stdout
     assert "(expected 1001 each)" in demo.stdout and out.is_file()
 
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["-p", "port:=70000"], "parameter 'port' = 70000 is out of range: must be an integer >= 0"),
+    (["-p", "topics:=['y:nope/msg/X']"], "parameter 'topics': entry 'y:nope/msg/X' has unknown "
+                                         "type"),
+    (["-p", "port:={taken}"], "parameter 'address' / 'port' = 127.0.0.1:{taken}: cannot serve "
+                              "there"),
+], ids=["port out of range", "unknown type", "port taken"])
+def test_a_bridge_that_cannot_serve_says_why_in_one_line(tmp_path, ros_env, args, message):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        args = [arg.replace("{taken}", str(port)) for arg in args]
+        bridge = NodeProcess("bridge", args, ros_env, tmp_path / "bridge.log")
+        assert bridge.wait(30) == 2, bridge.output()
+    output = bridge.output()
+    assert message.replace("{taken}", str(port)) in output and "Traceback" not in output
+

@@ -1,6 +1,6 @@
 """The plant node (nodes/plant.py) over DDS: the lockstep plant's warning while it waits, how it
-stops (waiting for acknowledgements, a second Ctrl-C cutting that short), and the realtime
-statistics it prints."""
+stops (waiting for acknowledgements, a second Ctrl-C cutting that short). Its realtime
+statistics' rule is tested offline in test_plant_sim.py."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from test_faults import FAST
 
 from esc_ros.launcher.processes import NodeProcess
 from esc_ros.nodes.common import DATA_QOS
-from esc_ros.nodes.plant import percentiles_ms, percentiles_text
 
 
 def test_the_lockstep_plant_warns_every_response_timeout_while_it_waits(tmp_path, ros_env):
@@ -87,12 +86,3 @@ def test_stopping_waits_for_acknowledgements_and_a_second_ctrl_c_skips_it(tmp_pa
     else:  # the whole flush timeout, then the topics named
         assert waited >= 2.9, waited
         assert UNACKED in plant.output() and "/y" in plant.output().split(UNACKED)[1]
-
-
-def test_the_realtime_statistics_take_the_kth_smallest_at_k_int_q_n():
-    """One rule for the realtime plant's p50/p99 and the benchmarks' floors beside them: of
-    100 durations 1..100 ms, p50 is the 51st smallest and p99 the largest."""
-    durations = [k * 1e-3 for k in range(100, 0, -1)]  # unsorted on purpose
-    assert percentiles_ms(durations) == pytest.approx((51.0, 100.0))
-    assert percentiles_text(durations[:3]) == "p50 99.000 ms, p99 100.000 ms"
-    assert percentiles_text([]) == "no samples"

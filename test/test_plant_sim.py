@@ -1,5 +1,5 @@
-"""plant_sim on its own: the maps J(theta), the plants' checks, noise and changes, and the
-plant configuration's build, against hand-derived values.
+"""plant_sim on its own: the maps J(theta), the plants' checks, noise and changes, the plant
+configuration's build, and the realtime statistics' rule, against hand-derived values.
 
 Every reference here is worked out from the formula in the docstring of the test (roots of J'
 by the quadratic formula, J'' signs, the Rosenbrock-like sum written term by term, numpy's
@@ -14,6 +14,7 @@ import re
 import numpy as np
 import pytest
 
+from esc_ros.nodes.plant import percentiles_ms, percentiles_text
 from plant_sim import ExamplePlant, PlantChange, StaticMapPlant, example_objective
 from plant_sim.config import PlantConfig
 from plant_sim.objectives import CurvedValleyMap, PolynomialObjective, QuadraticMap
@@ -326,3 +327,12 @@ def test_the_plant_changes_as_configured():
     assert out.y == pytest.approx(j(0.8 - 0.4) + 0.5, abs=1e-9)  # t = 30 s: drifted 0.1
     static = StaticMapPlant(j, change=change)
     assert static.step(0.8, 10.0).y == pytest.approx(j(0.5) + 0.5)
+
+
+def test_the_realtime_statistics_take_the_kth_smallest_at_k_int_q_n():
+    """One rule for the realtime plant's p50/p99 and the benchmarks' floors beside them: of
+    100 durations 1..100 ms, p50 is the 51st smallest and p99 the largest."""
+    durations = [k * 1e-3 for k in range(100, 0, -1)]  # unsorted on purpose
+    assert percentiles_ms(durations) == pytest.approx((51.0, 100.0))
+    assert percentiles_text(durations[:3]) == "p50 99.000 ms, p99 100.000 ms"
+    assert percentiles_text([]) == "no samples"

@@ -115,6 +115,10 @@ class BridgeNode(Node):
         logging.getLogger().setLevel(logging.INFO)
         foxglove.set_log_level(logging.INFO)
         self._listener = _Subscriptions(self._resend)
+        # a bad entry stops the start before anything is served; no callback runs before
+        # the node spins, and the channels are open by then
+        self._topics = RawTopics(self, values["topics"] or DEFAULT_TOPICS,
+                                 callback=lambda topic: partial(self._forward, topic))
         try:
             self._server = foxglove.start_server(
                 name="esc_ros", host=address, port=port, capabilities=[Capability.Time],
@@ -123,8 +127,6 @@ class BridgeNode(Node):
         except Exception as error:  # noqa: BLE001 (the SDK raises its own error types)
             raise NodeStartupError(f"parameter 'address' / 'port' = {address}:{port}: cannot "
                                    f"serve there ({error})") from None
-        self._topics = RawTopics(self, values["topics"] or DEFAULT_TOPICS,
-                                 callback=lambda topic: partial(self._forward, topic))
         for topic in self._topics.types:
             self._open(topic)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
