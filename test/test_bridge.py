@@ -32,14 +32,6 @@ def _client(node_modules, url: str, seconds: float, *args: str) -> subprocess.Po
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _lockstep_plant(tmp_path, env, duration: float) -> NodeProcess:
-    """The lockstep plant, a second after the client connected; it waits for the controller
-    and the bridge to subscribe y."""
-    time.sleep(1.0)
-    return NodeProcess("plant", ["--params-file", PARAMS, "-p", f"duration:={duration}", "-p",
-                                 "wait_for_subscribers:=2"], env, tmp_path / "plant.log")
-
-
 def _seen(client: subprocess.Popen) -> dict:
     out, err = client.communicate(timeout=120)
     assert client.returncode == 0, err
@@ -107,7 +99,10 @@ def test_a_lockstep_run_plays_in_simulated_seconds(tmp_path, ros_env, node_modul
     processes = [controller, bridge]
     try:
         watch = _client(node_modules, url, 8, "--topics", "/clock,/y")
-        plant = _lockstep_plant(tmp_path, ros_env, 100.0)
+        time.sleep(1.0)  # the client subscribed
+        plant = NodeProcess("plant", ["--params-file", PARAMS, "-p", "duration:=100.0", "-p",
+                                      "wait_for_subscribers:=2"], ros_env,
+                            tmp_path / "plant.log")
         processes.append(plant)
         assert plant.wait(60) == 0, plant.output()
         seen = _seen(watch)
@@ -123,12 +118,15 @@ def test_a_lockstep_run_plays_in_simulated_seconds(tmp_path, ros_env, node_modul
     assert set(times.tolist()) <= set(clocks) and clocks[-1] == times[-1]
 
 
+PROGRESS = re.compile(r"progress: t = ([0-9.]+) s")
+
+
 @pytest.mark.wallclock
 def test_a_client_that_stops_reading_loses_messages_not_the_loop(
         tmp_path, ros_env, node_modules):
-    """A client that stops reading while a lockstep run floods it (six messages a step,
-    thousands of steps a second: more than the socket buffers hold): the run goes on to its
-    end, the client's backlog overflows and the bridge's /diagnostics says so."""
+    """A client that stops reading while a lockstep run floods it (six messages a step, as
+    fast as the loop goes, until more than the socket buffers hold): its backlog overflows
+    and the bridge's /diagnostics says so, and the loop keeps stepping all the while."""
     from diagnostic_msgs.msg import DiagnosticArray
     from ros_probe import Participant
 
@@ -141,19 +139,32 @@ def test_a_client_that_stops_reading_loses_messages_not_the_loop(
         DiagnosticArray, "/diagnostics", lambda message: overflows.extend(
             int(value.value) for status in message.status if status.name.endswith(": bridge")
             for value in status.values if value.key == "backlog_overflows"), 10)
-    stuck = _client(node_modules, url, 120, "--stall-at", "1.5", "--stall-for", "120")
+    stuck = _client(node_modules, url, 300, "--stall-at", "1.5", "--stall-for", "300")
     processes = [controller, bridge]
+
+    def plant_time() -> float:
+        found = PROGRESS.findall(plant.output())
+        return float(found[-1]) if found else 0.0
+
     try:
-        plant = _lockstep_plant(tmp_path, ros_env, 3000.0)
+        time.sleep(1.0)  # the client subscribed, and stops reading before the first step
+        plant = NodeProcess("plant", ["--params-file", PARAMS, "-p", "duration:=0.0", "-p",
+                                      "wait_for_subscribers:=2", "-p",
+                                      "progress_interval:=0.5"], ros_env,
+                            tmp_path / "plant.log")
         processes.append(plant)
-        assert plant.wait(180) == 0, plant.output()
-        assert listener.wait_for(lambda: overflows and overflows[-1] >= 1, 10), overflows
+        # however fast this machine is: until the socket buffers are full
+        assert listener.wait_for(lambda: overflows and overflows[-1] >= 1, 180), \
+            (overflows[-3:], plant.output()[-300:], bridge.output())
+        at_overflow = plant_time()
+        listener.spin(3.0)
+        assert plant_time() > at_overflow + 10.0, plant.output()[-300:]  # >= 100 steps more
+        assert plant.stop() == 0, plant.output()
     finally:
         stuck.kill()
         listener.close()
         for process in processes:
             process.stop()
-    assert "done: 30001 steps" in plant.output()
     assert "a client fell behind 0 time(s)" not in bridge.output(), bridge.output()
 
 
