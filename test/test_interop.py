@@ -28,7 +28,6 @@ from esc_ros.recording.reader import read_run
 from esc_ros.recording.salvage import salvage
 from esc_ros.recording.schemas import message_definition
 
-INTEROP = Path(__file__).resolve().parent / "interop"
 BAGS = sorted((Path(__file__).resolve().parents[1] / "bags").glob("*.mcap"))
 
 

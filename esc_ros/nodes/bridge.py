@@ -133,7 +133,7 @@ class BridgeNode(Node):
         wall = RosClock(clock_type=ClockType.STEADY_TIME)  # not sim time: it races
         self.create_timer(DIAGNOSTIC_PERIOD_S, self._publish_diagnostics, clock=wall)
         self.create_timer(DISCOVER_PERIOD_S, self._discover, clock=wall)
-        url = f"ws://{address}:{self._server.port}"
+        url = self.url
         if address not in LOOPBACK:
             self.get_logger().warning(f"serving on {url}: other machines can connect (read "
                                       "only); give address:=127.0.0.1 to keep it local")
