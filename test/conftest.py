@@ -249,6 +249,7 @@ class NodeModules:
 def node_modules() -> NodeModules:
     """Foxglove's TypeScript packages (test/interop, pinned by its package-lock.json),
     installed with ``npm ci`` when one of them is missing; skipped without node and npm."""
+    import fcntl
     import json
     import shutil
     import subprocess
@@ -259,9 +260,13 @@ def node_modules() -> NodeModules:
     if node is None or npm is None:
         pytest.skip("node and npm are not installed: the Foxglove TypeScript packages need them")
     wanted = json.loads((folder / "package.json").read_text())["dependencies"]
-    if not all((folder / "node_modules" / name).is_dir() for name in wanted):
-        subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=folder, check=True,
-                       capture_output=True, timeout=600)
+    # one install for all xdist workers: npm ci empties node_modules first, so a second
+    # worker's install beside it fails; the lock makes the others wait, then find it done
+    with open(folder / ".install.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not all((folder / "node_modules" / name).is_dir() for name in wanted):
+            subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=folder, check=True,
+                           capture_output=True, timeout=600)
     return NodeModules(node, folder)
 
 
