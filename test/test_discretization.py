@@ -13,13 +13,8 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from esc_ros.core import EscConfig, SampleRejected, make_controller
-from esc_ros.core.filters import FirstOrderLag, decay_amplitude
-from esc_ros.core.kalman import (
-    axes_process_noise,
-    axes_transition,
-    discrete_process_noise,
-    rotation_transition,
-)
+from esc_ros.core.filters import decay_amplitude, lag_coefficients
+from esc_ros.core.kalman import axes_process_noise, axes_transition
 from plant_sim import ExamplePlant, StaticMapPlant, example_objective
 from plant_sim.objectives import PolynomialObjective, QuadraticMap
 
@@ -31,8 +26,8 @@ def test_kalman_transition_and_process_noise_match_van_loan(dt):
     f = np.array([[0.0, OMEGA, 0.0], [-OMEGA, 0.0, 0.0], [0.0, 0.0, 0.0]])
     q = (0.01, 0.03, 0.02)
     phi, qd = van_loan_discretization(f, np.diag(np.sqrt(q)), dt)
-    np.testing.assert_allclose(rotation_transition(OMEGA, dt), phi, atol=1e-12)
-    np.testing.assert_allclose(discrete_process_noise(q, OMEGA, dt), qd, atol=1e-12)
+    np.testing.assert_allclose(axes_transition((OMEGA,), dt), phi, atol=1e-12)
+    np.testing.assert_allclose(axes_process_noise(q, (OMEGA,), dt), qd, atol=1e-12)
 
 
 @pytest.mark.parametrize("dt", [0.01, 0.1, 0.73])
@@ -48,11 +43,10 @@ def test_the_several_axes_kalman_model_matches_van_loan(dt):
 
 
 def test_first_order_lag_and_its_integral_are_exact():
-    lag = FirstOrderLag(0.7)
     x0, u, dt = 2.0, -1.0, 0.3
     solution = solve_ivp(lambda t, s: [-0.7 * s[0] + 0.7 * u, s[0]], (0, dt), [x0, 0.0],
                          rtol=1e-12, atol=1e-12)
-    gain, weight_old, weight_input = lag.coefficients(dt)
+    gain, weight_old, weight_input = lag_coefficients(0.7, dt)
     assert x0 * weight_old + u * weight_input == pytest.approx(solution.y[1, -1], abs=1e-10)
     assert x0 + gain * (u - x0) == pytest.approx(solution.y[0, -1], abs=1e-10)
 

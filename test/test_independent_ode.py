@@ -6,6 +6,7 @@ this is what says they are right.
                         y = J(x1 + 3 x2),  theta = theta_hat + a sin(w t)
     scheme-2 (Fig. 2, eq. 13):  eta' = w_h (y - eta),  xi' = w_l ((y - eta) sin(w t) - xi),
                                 theta_hat' = k xi,  a' = -lambda_2 a exp(-gamma_2 |xi|)
+    classical (Section 2):  the same filters, xi' = w_l (a (y - eta) sin(w t) - xi),  a = a0
     Tan et al. (the paper's Remark):  theta_hat' = w delta y sin(w t),  a' = -w delta eps a
 with k = w delta K', w_h = w delta w'_H, w_l = w delta w'_L, lambda = w delta eps lambda'.
 The core holds theta over each 0.1 s sample (zero-order hold); the ODE does not, so the two
@@ -18,7 +19,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import PAPER, paper_run
+from conftest import PAPER, example1_run, paper_run, shipped_config
 from scipy.integrate import solve_ivp
 
 from esc_ros.core import EscConfig, make_controller
@@ -94,6 +95,32 @@ def test_tan_matches_its_ode():
     assert ours.theta_hat[-1] == pytest.approx(ode.y[2][-1], abs=5e-3)
     assert np.ptp(ours.theta_hat[ours.last(2000.0)]) == pytest.approx(
         np.ptp(ode.y[2][window]), rel=0.02)
+
+
+def test_classical_esc_below_unit_amplitude_matches_its_ode():
+    """Classical ESC demodulates with the amplitude, c(a) = a (Section 2, step (c)); the
+    paper's a0 = 1 cannot show that, so a0 = 0.5 here, the rest as Example-1's."""
+    delta, a0, duration = 0.02, 0.5, 3000.0
+    k, w_h, w_l = W * delta * 15.0, W * delta * 15.0, W * delta * 5.0
+    j = _objective(1)
+
+    def rates(t, s):
+        x1, x2, eta, xi, theta_hat = s
+        dither = math.sin(W * t)
+        y = j(x1 + 3.0 * x2)
+        return [-x1 + x2, -x1 - 3.0 * x2 + theta_hat + a0 * dither, w_h * (y - eta),
+                w_l * (a0 * (y - eta) * dither - xi), k * xi]
+
+    ode = solve_ivp(rates, (0.0, duration), [0.0, 0.0, 0.0, 0.0, -1.0], method="RK45",
+                    rtol=1e-9, atol=1e-11, max_step=0.5,
+                    t_eval=np.arange(0.0, duration + 1e-9, 1.0))
+    ours = example1_run(make_controller(shipped_config("classical", a0=a0)), duration)
+    whole_seconds = np.isclose(ours["t"], np.round(ours["t"]))
+    path = ours["theta_hat"][whole_seconds]
+    assert path == pytest.approx(ode.y[4][np.round(ours["t"][whole_seconds]).astype(int)],
+                                 abs=2e-3)
+    assert path[-1] == pytest.approx(ode.y[4][-1], abs=1e-4)
+    assert np.all(ours["amplitude"] == a0)
 
 
 def _kalman_bucy_halfway_time(a: float, slope_before: float, slope_after: float,

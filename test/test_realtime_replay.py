@@ -94,7 +94,11 @@ def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(t
     # times from the first y: the run's 22 s, not epoch seconds
     assert DURATION - 1.0 < report["final"]["t"] < DURATION + 1.0
     changes = report["phases"]["changes"]
-    assert changes[0] == {"t": pytest.approx(0.0, abs=0.1), "phase": "seeking"}
+    # the phase at start is dated from the controller's first answer, which comes after the
+    # first y by the time the controller took to match the plant (0.1 s or more when loaded)
+    first_answer = run[SAMPLE].t_ns[0] / 1e9 - report["start"]
+    assert changes[0] == {"t": pytest.approx(first_answer, abs=1e-6), "phase": "seeking"}
+    assert 0.0 <= changes[0]["t"] < 1.0
     assert report["phases"]["reseeks"] == 1
     # after the move at 11 s of plant time; the plant's first samples were sent before the
     # controller and the recorder were connected (the time origin is the first y received)
@@ -105,7 +109,7 @@ def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(t
                              "--theta-star-at", OPTIMA], capture_output=True, text=True,
                             env=ros_env)
     assert "new searches: 1" in verify.stdout, verify.stdout + verify.stderr
-    # verify prints the phases the report has (the first within 0.1 s of the first y)
+    # verify prints the phases the report has
     assert f"phases: seeking at {changes[0]['t']:.1f} s, settled at" in verify.stdout
     figure = tmp_path / "realtime.png"
     shown = plot_runs([run], figure)

@@ -15,8 +15,9 @@ the axes apart; what breaks it is a frequency of y's other components landing on
 then >= 2 base and every double >= 2 base, above the whole set, so only the spacing matters.
 
 The controller's state is a float per signal for one axis (exactly the scalar arithmetic the
-schemes always had) and a numpy array for several; ``SCALAR`` and ``VECTOR`` are the few
-operations whose spelling differs between the two.
+schemes always had) and a numpy array for several, and a batch's (B, n) arrays (batch.py);
+``SCALAR``, ``VECTOR`` and ``BATCH`` are the few operations whose spelling differs between
+them, so the equations (equations.py) are written once.
 """
 
 from __future__ import annotations
@@ -102,6 +103,9 @@ class ScalarOps:
     """One axis: Python floats and the math module (the arithmetic of the scalar schemes)."""
 
     sin = staticmethod(math.sin)
+    exp = staticmethod(math.exp)
+    sqrt = staticmethod(math.sqrt)
+    maximum = staticmethod(max)
 
     @staticmethod
     def clip(x: float, low: float, high: float) -> float:
@@ -149,6 +153,11 @@ class VectorOps:
     where = staticmethod(np.where)
 
     @staticmethod
+    def exp(x: float | np.ndarray) -> float | np.ndarray:
+        """A measure shared by the axes is one number: math's exp is the cheaper there."""
+        return math.exp(x) if isinstance(x, float) else np.exp(x)
+
+    @staticmethod
     def any(x: np.ndarray) -> bool:
         return bool(x.any())
 
@@ -178,7 +187,27 @@ class VectorOps:
         return np.asarray(x, dtype=float) if isinstance(x, list) else x
 
 
-SCALAR, VECTOR = ScalarOps(), VectorOps()
+class BatchOps:
+    """B loops of n axes: numpy arrays of shape (B, n), and (B, 1) columns of one value per
+    loop; a norm is over each loop's axes."""
+
+    sin = staticmethod(np.sin)
+    exp = staticmethod(np.exp)
+    sqrt = staticmethod(np.sqrt)
+    clip = staticmethod(np.clip)
+    where = staticmethod(np.where)
+    maximum = staticmethod(np.maximum)
+
+    @staticmethod
+    def norm(x: np.ndarray) -> np.ndarray:
+        return np.sqrt((x * x).sum(axis=1, keepdims=True))
+
+    @staticmethod
+    def windup(raw: np.ndarray, sent: np.ndarray) -> np.ndarray:
+        return np.sign(raw - sent)
+
+
+SCALAR, VECTOR, BATCH = ScalarOps(), VectorOps(), BatchOps()
 
 
 def ops_for(n: int):

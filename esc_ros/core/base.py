@@ -29,13 +29,13 @@ in the signals is never changed afterwards.
 from __future__ import annotations
 
 import math
-from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from esc_ros.core.axes import ops_for
 from esc_ros.core.config import FIXED_WHILE_RUNNING, EscConfig
+from esc_ros.core.equations import LAWS, Gains, limited, seeking_step
 from esc_ros.core.supervisor import PROBING, SEEKING, SETTLED, TRACKING, Supervisor
 
 AxisValue = float | np.ndarray  # a float for one axis, an array of one entry per axis
@@ -132,7 +132,7 @@ AXIS_SIGNALS = ("theta", "theta_hat", "amplitude", "xi", "gradient_estimate")
 AXIS_STATE = (*AXIS_SIGNALS, "windup")
 
 
-class EscController(ABC):
+class EscController:
     scheme: str
     # the internal signals this scheme has (published and recorded as controller/<name>)
     signal_names: tuple[str, ...] = ("theta_hat", "amplitude", "xi", "eta")
@@ -149,6 +149,11 @@ class EscController(ABC):
         self.axes = config.axes
         self._ops = ops_for(config.axes)
         self._sign = config.sign
+        self._law = LAWS[config.scheme]
+        self._gains = Gains(
+            k=self._axis_value(config.k), decay_rate=config.decay_rate, gamma=config.gamma,
+            decay_power=config.decay_power,
+            per_axis_measure=config.decay_coupling == "per_axis" or config.axes == 1)
         self._supervisor = Supervisor(config) if config.supervised else None
         self._settle_below = config.settle_amplitude
         self._theta_min = self._axis_value(config.theta_min)
@@ -260,13 +265,32 @@ class EscController(ABC):
         s.samples += 1
         return self._send(s.theta_hat + offset, dt)
 
+    def _integrate(self, sine: AxisValue, dt: float, y: float) -> None:
+        """Advance the state over (tau - dt, tau] with y held (equations.py); tau is the time
+        since t0 and ``sine`` is sin(w tau), at the dither's angle w tau at the sample."""
+        s = self.state
+        y_signed = self._sign * y
+        clamped = self._limited and self._ops.any(s.windup)
+        s.eta, s.xi, step, s.amplitude = seeking_step(
+            self._law, self._ops, self._gains, s, sine, dt, y_signed, self._lags(dt),
+            self._gradient(dt, y_signed), s.windup if clamped else None)
+        s.theta_hat = s.theta_hat + step
+
+    def _lags(self, dt: float) -> tuple | None:
+        """The high-pass's and the low-pass's coefficients at dt (None: no filters)."""
+        return None
+
+    def _gradient(self, dt: float, y_signed: float) -> AxisValue | None:
+        """Scheme-1's gradient estimate after this sample (None: the scheme has none)."""
+        return None
+
     def _send(self, raw: float, dt: float | None) -> float:
         """theta from the unlimited value: clamped to the limits, the clamping remembered for
         anti-windup (most runs have no limits and skip it)."""
         s = self.state
         if self._limited:
-            s.theta = self._limit(raw, dt)
-            s.windup = self._ops.windup(raw, s.theta)
+            s.theta, s.windup = limited(self._ops, raw, s.theta, dt, self._slew_rate,
+                                        self._theta_min, self._theta_max, self._slew_limited)
         else:
             s.theta = raw
         return s.theta
@@ -297,26 +321,6 @@ class EscController(ABC):
 
     def _within_range(self, theta: AxisValue) -> AxisValue:
         return self._ops.clip(theta, self._theta_min, self._theta_max)
-
-    def _limit(self, theta: AxisValue, dt: float | None) -> AxisValue:
-        if dt is not None and self._slew_limited:
-            step = self._slew_rate * dt
-            theta = self._ops.clip(theta, self.state.theta - step, self.state.theta + step)
-        return self._within_range(theta)
-
-    def _unwound(self, increment: AxisValue) -> AxisValue:
-        """Anti-windup: no theta_hat increment that pushes further into a clamped limit."""
-        if not (self._limited and self._ops.any(self.state.windup)):
-            return increment
-        return self._ops.where(increment * self.state.windup > 0, 0.0, increment)
-
-    def _unless_clamped(self, amplitude: AxisValue) -> AxisValue:
-        """The new amplitude, except on a clamped axis: a plant that is not seeing the dither
-        the estimate assumes must not shrink it."""
-        windup = self.state.windup
-        if not (self._limited and self._ops.any(windup)):
-            return amplitude
-        return self._ops.where(windup != 0, self.state.amplitude, amplitude)
 
     def hold(self) -> float:
         """Stop the dither and freeze the state; returns theta = theta_hat (within limits)."""
@@ -358,11 +362,6 @@ class EscController(ABC):
         self.state.t_last = t_last  # time still only goes forward
         if keep_theta_hat:
             self.state.theta_hat = self.state.theta = theta_hat
-
-    @abstractmethod
-    def _integrate(self, sine: AxisValue, dt: float, y: float) -> None:
-        """Advance the state over (tau - dt, tau] with y held; tau is the time since t0 and
-        ``sine`` is sin(w tau), at the dither's angle w tau at the sample."""
 
     def get_state(self) -> dict:
         """The state as plain data (lists for the per-axis values of several axes)."""

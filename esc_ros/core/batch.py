@@ -2,11 +2,16 @@
 
 For sweeps and Monte-Carlo runs (``esc_ros sweep``) and the tuner's verification, where one
 Python loop per run costs hours. Loop b of a batch computes what ``make_controller`` computes
-for configuration b, to rounding: the same zero-order-hold equations (filters.py, the
-schemes' modules, eqs. (12)-(15)), the same limits and anti-windup, the same supervisor
-rules (supervisor.py) and scheme-1's Kalman filter of eq. (5) as batched array operations
+for configuration b, to rounding: the seeking step, the limits and anti-windup are the same
+functions (equations.py) on (B, n) arrays, the supervisor's rules (supervisor.py) are applied
+loop-wise with masks, and scheme-1's Kalman filter of eq. (5) is kalman.py's batched form
 (filterpy's Joseph-form update, the reference it is tested against). Every state field is an
-array of shape (B, n), or (B,) where it is one per loop.
+array of shape (B, n), or (B,) where it is one per loop (eta a (B, 1) column, as it meets
+the axes).
+
+Why the live controller is not a batch of one: a (1, n) array operation costs about a
+microsecond, and a step has some thirty; the batch's step for B = 1 takes about 25 us
+(scheme-2), the per-loop one about 2 us on floats, and the node's budget is 10 us.
 
 All loops take their samples at the same times. Any numeric parameter may differ from loop
 to loop; the scheme, the number of axes and ``decay_coupling`` are the batch's. Not here:
@@ -20,7 +25,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from esc_ros.core.axes import BATCH
 from esc_ros.core.config import EscConfig
+from esc_ros.core.equations import (
+    KALMAN_GRADIENT,
+    LAWS,
+    Gains,
+    drop_threshold,
+    limited,
+    probe_regressors,
+    seeking_step,
+    welford,
+)
+from esc_ros.core.filters import lag_coefficients
+from esc_ros.core.kalman import BatchGradientEstimator
 from esc_ros.core.supervisor import BASELINE_WINDOWS, Supervisor
 
 SEEKING, SETTLED, PROBING = 0, 1, 2  # phase codes (supervisor.SEEKING, SETTLED, PROBING)
@@ -55,8 +73,7 @@ class BatchEsc:
                              "(esc_ros simulate)")
         self.scheme = _same(configs, "scheme")
         self.axes = _same(configs, "axes")
-        self._per_axis_measure = _same(configs, "decay_coupling") == "per_axis" and \
-            self.axes > 1
+        coupling = _same(configs, "decay_coupling")
         self.size = len(configs)
         p = {name: np.array([config.per_axis(name) for config in configs], dtype=float)
              for name in PER_AXIS}
@@ -68,8 +85,13 @@ class BatchEsc:
         self._hot = {name: _uniform(p[name]) for name in ("omega", "k", "omega_h", "omega_l",
                                                           "decay_rate", "gamma")}
         self._sign = np.array([config.sign for config in configs])
-        self._power = np.array([config.decay_power for config in configs])[:, None]
-        self._linear_decay = bool((self._power == 1.0).all())
+        power = np.array([config.decay_power for config in configs])[:, None]
+        self._law = LAWS[self.scheme]
+        self._gains = Gains(
+            k=self._hot["k"], decay_rate=_column(self._hot["decay_rate"]),
+            gamma=_column(self._hot["gamma"]),
+            decay_power=1.0 if (power == 1.0).all() else power,
+            per_axis_measure=coupling == "per_axis" or self.axes == 1)
         self._eta_first_y = np.array([config.eta0_first_y for config in configs])
         self._limited = bool(np.isfinite(p["theta_min"]).any() or
                              np.isfinite(p["theta_max"]).any() or
@@ -89,13 +111,12 @@ class BatchEsc:
         # few loops whose probe ends at a step
         self._supervisors = [Supervisor(config) if config.supervised else None
                              for config in configs]
-        self._filtered = self.scheme != "tan"
         b, n = self.size, self.axes
         self.theta_hat = p["theta_hat0"].copy()
         self.theta = p["theta_hat0"].copy()
         self.amplitude = p["a0"].copy()
         self.xi = p["xi0"].copy()
-        self.eta = p["eta0"].copy()
+        self.eta = p["eta0"][:, None].copy()  # one per loop, as a column against (B, n)
         self.windup = np.zeros((b, n))
         self.t_origin = np.full(b, math.nan)
         self._common_origin: float | None = None  # t0 while every loop's is the same
@@ -114,8 +135,9 @@ class BatchEsc:
         self.probe_start = np.zeros(b)
         self.probe_sums = np.zeros((b, (2 * n + 1) * (2 * n + 2) + 1))
         self.probe_statistic = np.zeros(b)
-        self._coefficients_dt = None
-        self.kalman = _BatchKalman(configs, p["omega"]) if self.scheme == "scheme1" else None
+        self._lags_dt = None
+        self.kalman = BatchGradientEstimator(configs, p["omega"]) \
+            if self._law.amplitude == KALMAN_GRADIENT else None
         self.gradient_estimate = self.kalman.magnitude() if self.kalman else \
             np.full((b, n), math.nan)
 
@@ -168,89 +190,47 @@ class BatchEsc:
             angle = self._p["omega"] * (self.t_last - self.t_origin)[:, None]
             self.kalman.rotate(resuming, -angle)
         first = rows & ~self.resuming & self._eta_first_y
-        self.eta = np.where(first, y_signed, self.eta)
+        self.eta = np.where(first[:, None], y_signed[:, None], self.eta)
         everyone_at_once = bool(rows.all()) and np.isnan(self.t_origin).all()
         self.t_origin = np.where(rows, t, self.t_origin)
         self._common_origin = t if everyone_at_once else None
         self.resuming = self.resuming & ~rows
         self._starts_pending = bool(np.isnan(self.t_origin).any() or self.resuming.any())
 
-    def _coefficients(self, dt: float):
-        """(high-pass gain, low-pass gain, w_old, w_input) of FirstOrderLag, per loop."""
-        if self._coefficients_dt != dt:
+    def _lags(self, dt: float) -> tuple | None:
+        """The high-pass's and the low-pass's filters.lag_coefficients at dt, per loop as
+        (B, 1) columns (None: Tan et al., no filters)."""
+        if not self._law.filtered:
+            return None
+        if self._lags_dt != dt:
             hot = self._hot
-            high = -np.expm1(-hot["omega_h"] * dt)
-            low = -np.expm1(-hot["omega_l"] * dt)
-            old = low / hot["omega_l"]  # only filtered schemes ask: omega_l > 0 there
-            self._coefficients_cache = (high, _column(low), _column(old), _column(dt - old))
-            self._coefficients_dt = dt
-        return self._coefficients_cache
+            self._lags_at_dt = tuple(
+                tuple(map(_column, lag_coefficients(hot[name], dt)))
+                for name in ("omega_h", "omega_l"))
+            self._lags_dt = dt
+        return self._lags_at_dt
 
     def _integrate(self, keep: _Selection, sine: np.ndarray, dt: float,
                    y_signed: np.ndarray) -> None:
-        hot = self._hot
-        if not self._filtered:  # Tan et al.: theta_hat' = w delta y sin(w t) (tan.py)
-            # k sign y_raw = k y_signed exactly: a sign flip rounds nothing
-            increment = self._unwound(hot["k"] * y_signed[:, None] * sine * dt)
-            self.theta_hat = keep.added(self.theta_hat, increment)
-            decayed = self._decay(_column(hot["decay_rate"]), dt)
-            self.amplitude = keep(self._unless_clamped(decayed), self.amplitude)
-            return
-        high, low, old, new = self._coefficients(dt)
-        self.eta = keep.added(self.eta, high * (y_signed - self.eta), per_loop=True)
-        demodulated = (y_signed - self.eta)[:, None] * sine
-        if self.scheme == "classical":
-            demodulated = demodulated * self.amplitude
-        increment = self._unwound(hot["k"] * (self.xi * old + demodulated * new))
-        self.theta_hat = keep.added(self.theta_hat, increment)
-        self.xi = keep.added(self.xi, low * (demodulated - self.xi))
-        if self.scheme == "classical":
-            return  # the amplitude stays a0 (classical.py)
+        gradient = None
         if self.kalman is not None:  # eq. (12): the Kalman |J'_hat|, fed the raw y
             self.kalman.step(keep, dt, self._sign * y_signed, self.amplitude)
-            self.gradient_estimate = keep(self.kalman.magnitude(), self.gradient_estimate)
-            measure = self.gradient_estimate
-        else:  # eq. (13): |xi|
-            measure = np.abs(self.xi)
-        if not self._per_axis_measure and self.axes > 1:
-            measure = np.sqrt((measure * measure).sum(axis=1))[:, None]
-        # -gamma m and -rate dt as m (-gamma) and rate (-dt): a sign flip rounds nothing
-        rate = _column(hot["decay_rate"]) * np.exp(measure * -_column(hot["gamma"]))
-        self.amplitude = keep(self._unless_clamped(self._decay(rate, dt)), self.amplitude)
-
-    def _decay(self, rate: np.ndarray, dt: float) -> np.ndarray:
-        """filters.decay_amplitude: a exp(-rate dt) for g(a) = a, the power law otherwise."""
-        a = self.amplitude
-        linear = a * np.exp(rate * -dt)
-        if self._linear_decay:
-            return linear
-        power = 1.0 - self._power
-        with np.errstate(divide="ignore", invalid="ignore"):
-            law = np.where(a > 0.0, (a ** power - power * rate * dt) ** (1.0 / power), 0.0)
-        return np.where(self._power == 1.0, linear, law)
-
-    def _unwound(self, increment: np.ndarray) -> np.ndarray:
-        """No theta_hat increment that pushes further into a clamped limit (base.py)."""
-        if not self._limited:
-            return increment
-        return np.where(increment * self.windup > 0, 0.0, increment)
-
-    def _unless_clamped(self, amplitude: np.ndarray) -> np.ndarray:
-        if not self._limited:
-            return amplitude
-        return np.where(self.windup != 0, self.amplitude, amplitude)
+            self.gradient_estimate = gradient = keep(self.kalman.magnitude(),
+                                                     self.gradient_estimate)
+        eta, xi, step, amplitude = seeking_step(
+            self._law, BATCH, self._gains, self, sine, dt, y_signed[:, None], self._lags(dt),
+            gradient, self.windup if self._limited else None)
+        self.eta, self.xi = keep(eta, self.eta), keep(xi, self.xi)
+        self.theta_hat = keep.added(self.theta_hat, step)
+        self.amplitude = keep(amplitude, self.amplitude)
 
     def _send(self, raw: np.ndarray, dt: float | None) -> None:
         if not self._limited:
             self.theta = raw
             return
-        theta = raw
-        if dt is not None and self._slew_limited:
-            step = self._p["slew_rate"] * dt
-            theta = np.clip(theta, self.theta - step, self.theta + step)
-        theta = np.clip(theta, self._p["theta_min"], self._p["theta_max"])
-        self.windup = np.sign(raw - theta)
-        self.theta = theta
+        p = self._p
+        self.theta, self.windup = limited(BATCH, raw, self.theta, dt, p["slew_rate"],
+                                          p["theta_min"], p["theta_max"], self._slew_limited)
 
     # supervisor (supervisor.py) -------------------------------------------------------------
     def _settle(self, rows: np.ndarray, t: float, y_signed: np.ndarray) -> None:
@@ -277,10 +257,8 @@ class BatchEsc:
         baseline = rows & (t - self.settled_at < BASELINE_WINDOWS * self._level_window)
         if baseline.any():  # Welford mean and variance of the settled output
             samples = self.level_samples + 1.0
-            delta = y_signed - self.level
-            level = self.level + delta / samples
-            self.level_m2 = np.where(baseline, self.level_m2 + delta * (y_signed - level),
-                                     self.level_m2)
+            level, m2 = welford(self.level, self.level_m2, samples, y_signed)
+            self.level_m2 = np.where(baseline, m2, self.level_m2)
             self.level = np.where(baseline, level, self.level)
             self.level_samples = np.where(baseline, samples, self.level_samples)
         watching = rows & ~baseline
@@ -299,10 +277,8 @@ class BatchEsc:
         self.best_level = np.where(watching, np.maximum(self.best_level, self.level),
                                    self.best_level)
         p = self._p
-        level_std = self.noise_std * np.sqrt(alpha / (2.0 - alpha))
-        threshold = np.where(p["reseek_sigmas"] > 0,
-                             np.maximum(p["reseek_drop"], p["reseek_sigmas"] * level_std),
-                             p["reseek_drop"])
+        threshold = drop_threshold(BATCH, self.noise_std, alpha, p["reseek_drop"],
+                                   p["reseek_sigmas"])
         drop = watching & (p["reseek_drop"] > 0) & (self.best_level - self.level > threshold)
         if drop.any():  # base.py _settled_step: restarted at the sample that showed the drop
             self._start_search(drop, y_signed)
@@ -330,10 +306,7 @@ class BatchEsc:
         if found.any():  # a new search from the settled level (base.py _settled_step)
             self._start_search(found, self.level)
         going = rows & ~ending
-        angle = self._p["omega"] * tau[:, None]
-        sines, cosines = np.sin(angle), np.cos(angle)
-        regressors = np.empty((self.size, 2 * self.axes + 1))
-        regressors[:, 0], regressors[:, 1::2], regressors[:, 2::2] = 1.0, sines, cosines
+        regressors, sines = probe_regressors(self._p["omega"] * tau[:, None])
         m = regressors.shape[1]
         sums = self.probe_sums
         outer = (regressors[:, :, None] * regressors[:, None, :]).reshape(self.size, m * m)
@@ -350,8 +323,8 @@ class BatchEsc:
                              p["a0"])
         self.amplitude = np.where(column, amplitude, self.amplitude)
         self.reseeks = self.reseeks + rows
-        if self._filtered:  # filtered.py: y - eta starts at the level's noise, xi at 0
-            self.eta = np.where(rows, level, self.eta)
+        if self._law.filtered:  # filtered.py: y - eta starts at the level's noise, xi at 0
+            self.eta = np.where(column, level[:, None], self.eta)
             self.xi = np.where(column, 0.0, self.xi)
         if self.kalman is not None:
             self.kalman.restart(rows, self._sign * level)
@@ -397,87 +370,3 @@ class _Selection:
     def matrices(self, new, old):
         """Per-loop matrices, (B, m, m)."""
         return new if self.everyone else np.where(self._rows[:, None, None], new, old)
-
-
-class _BatchKalman:
-    """Scheme-1's gradient estimator (kalman.py) for B loops: psi (B, m), P (B, m, m) with
-    m = 2 n + 1, the continuous-discrete filter of eq. (5) with filterpy's Joseph-form update."""
-
-    def __init__(self, configs: Sequence[EscConfig], omega: np.ndarray) -> None:
-        b, n = omega.shape
-        self._omega = omega
-        self._q = np.array([config.kalman.q for config in configs])
-        self._r = np.array([config.kalman.r for config in configs])
-        self._p0 = np.array([config.kalman.p0 for config in configs])
-        self.size = 2 * n + 1
-        self.mean = np.zeros((b, self.size))
-        self.covariance = np.eye(self.size) * self._p0[:, None, None]
-        self._dt = None
-
-    def magnitude(self) -> np.ndarray:
-        return np.hypot(self.mean[:, 0:-1:2], self.mean[:, 1:-1:2])
-
-    def _rotations(self, angles: np.ndarray) -> np.ndarray:
-        """Block-diagonal rotations by angle (B, n) (kalman.axes_transition), (B, m, m)."""
-        b, n = angles.shape
-        c, s = np.cos(angles), np.sin(angles)
-        matrix = np.zeros((b, self.size, self.size))
-        for i in range(n):
-            matrix[:, 2 * i, 2 * i], matrix[:, 2 * i, 2 * i + 1] = c[:, i], s[:, i]
-            matrix[:, 2 * i + 1, 2 * i], matrix[:, 2 * i + 1, 2 * i + 1] = -s[:, i], c[:, i]
-        matrix[:, -1, -1] = 1.0
-        return matrix
-
-    def _noise(self, dt: float) -> np.ndarray:
-        """Qd of kalman.discrete_process_noise per pair, q3 dt for J."""
-        w = self._omega
-        q1, q2, q3 = (self._q[:, i:i + 1] for i in range(3))
-        cos_sq = 0.5 * dt + np.sin(2.0 * w * dt) / (4.0 * w)
-        sin_sq = dt - cos_sq
-        off = (q2 - q1) * (np.sin(w * dt) ** 2 / (2.0 * w))
-        noise = np.zeros((len(w), self.size, self.size))
-        for i in range(w.shape[1]):
-            noise[:, 2 * i, 2 * i] = q1[:, 0] * cos_sq[:, i] + q2[:, 0] * sin_sq[:, i]
-            noise[:, 2 * i, 2 * i + 1] = noise[:, 2 * i + 1, 2 * i] = off[:, i]
-            noise[:, 2 * i + 1, 2 * i + 1] = q1[:, 0] * sin_sq[:, i] + q2[:, 0] * cos_sq[:, i]
-        noise[:, -1, -1] = q3[:, 0] * dt
-        return noise
-
-    def step(self, keep: _Selection, dt: float, y: np.ndarray, amplitude: np.ndarray) -> None:
-        """predict(dt) then update(y) with H = [a_1, 0, ..., a_n, 0, 1], for the loops
-        ``keep`` selects."""
-        if self._dt != dt:
-            self._transition = self._rotations(self._omega * dt)
-            self._process = self._noise(dt)
-            self._measurement_noise = self._r / dt
-            self._dt = dt
-        f = self._transition
-        mean = np.einsum("bij,bj->bi", f, self.mean)
-        covariance = f @ self.covariance @ np.swapaxes(f, 1, 2) + self._process
-        h = np.zeros((len(y), self.size))
-        h[:, 0:-1:2], h[:, -1] = amplitude, 1.0
-        residual = y - np.einsum("bi,bi->b", h, mean)
-        pht = np.einsum("bij,bj->bi", covariance, h)
-        s = np.einsum("bi,bi->b", h, pht) + self._measurement_noise
-        gain = pht * (1.0 / s)[:, None]
-        mean = mean + gain * residual[:, None]
-        i_kh = np.eye(self.size) - gain[:, :, None] * h[:, None, :]
-        weighted = gain * self._measurement_noise[:, None]  # K R, then (K R) K^T
-        covariance = (i_kh @ covariance @ np.swapaxes(i_kh, 1, 2) +
-                      weighted[:, :, None] * gain[:, None, :])
-        self.mean = keep(mean, self.mean)
-        self.covariance = keep.matrices(covariance, self.covariance)
-
-    def rotate(self, rows: np.ndarray, angles: np.ndarray) -> None:
-        rotation = self._rotations(angles)
-        mean = np.einsum("bij,bj->bi", rotation, self.mean)
-        covariance = rotation @ self.covariance @ np.swapaxes(rotation, 1, 2)
-        self.mean = np.where(rows[:, None], mean, self.mean)
-        self.covariance = np.where(rows[:, None, None], covariance, self.covariance)
-
-    def restart(self, rows: np.ndarray, level: np.ndarray) -> None:
-        mean = np.zeros_like(self.mean)
-        mean[:, -1] = level
-        self.mean = np.where(rows[:, None], mean, self.mean)
-        self.covariance = np.where(rows[:, None, None],
-                                   np.eye(self.size) * self._p0[:, None, None], self.covariance)

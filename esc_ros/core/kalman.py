@@ -14,60 +14,61 @@ as dt -> 0 and keeps its gain independent of the sampling rate:
 Several axes: the truth model extended block-diagonally, psi = (J'_1 sin w_1 t, J'_1 cos w_1 t,
 ..., J'_n sin w_n t, J'_n cos w_n t, J), each pair rotating at its own w_i (process noise q1,
 q2 per pair), y = [a_1, 0, ..., a_n, 0, 1] psi + v; |J'_i| = hypot of pair i. With one axis
-the matrices are exactly the 3 x 3 ones above.
+the matrices are exactly the 3 x 3 ones above. ``BatchGradientEstimator`` is the same filter
+for a batch of loops (batch.py), in batched array operations; the discretization is one for
+both.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
-from esc_ros.core.config import KalmanConfig
+from esc_ros.core.config import EscConfig, KalmanConfig
 
 
-def rotation_transition(omega: float, dt: float) -> np.ndarray:
-    c, s = math.cos(omega * dt), math.sin(omega * dt)
-    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _block_diagonal(blocks: list[np.ndarray], last: float) -> np.ndarray:
-    """The 2 x 2 (psi_2i-1, psi_2i) blocks of every axis, then ``last`` for J."""
-    size = 2 * len(blocks) + 1
-    matrix = np.zeros((size, size))
-    for i, block in enumerate(blocks):
-        matrix[2 * i:2 * i + 2, 2 * i:2 * i + 2] = block
-    matrix[-1, -1] = last
+def rotations(angles: np.ndarray) -> np.ndarray:
+    """Phi of every loop's pairs turned by their angle, J held: (B, n) angles -> (B, m, m)
+    block-diagonal matrices, m = 2 n + 1 (the angle w_i dt gives the transition Phi(dt))."""
+    b, n = angles.shape
+    c, s = np.cos(angles), np.sin(angles)
+    matrix = np.zeros((b, 2 * n + 1, 2 * n + 1))
+    for i in range(n):
+        matrix[:, 2 * i, 2 * i], matrix[:, 2 * i, 2 * i + 1] = c[:, i], s[:, i]
+        matrix[:, 2 * i + 1, 2 * i], matrix[:, 2 * i + 1, 2 * i + 1] = -s[:, i], c[:, i]
+    matrix[:, -1, -1] = 1.0
     return matrix
 
 
+def process_noise(q: np.ndarray, omegas: np.ndarray, dt: float) -> np.ndarray:
+    """Qd = int_0^dt Phi(s) diag(q) Phi(s)^T ds of every loop, q (B, 3) and omegas (B, n):
+    the pairs do not mix, so it is block diagonal, in closed form per pair."""
+    w = omegas
+    q1, q2, q3 = q[:, 0:1], q[:, 1:2], q[:, 2]
+    cos_sq = 0.5 * dt + np.sin(2.0 * w * dt) / (4.0 * w)  # int cos^2(ws) ds
+    sin_sq = dt - cos_sq  # int sin^2(ws) ds
+    off = (q2 - q1) * (np.sin(w * dt) ** 2 / (2.0 * w))  # (q2 - q1) int cos(ws) sin(ws) ds
+    first, second = q1 * cos_sq + q2 * sin_sq, q1 * sin_sq + q2 * cos_sq
+    b, n = w.shape
+    noise = np.zeros((b, 2 * n + 1, 2 * n + 1))
+    for i in range(n):
+        noise[:, 2 * i, 2 * i], noise[:, 2 * i + 1, 2 * i + 1] = first[:, i], second[:, i]
+        noise[:, 2 * i, 2 * i + 1] = noise[:, 2 * i + 1, 2 * i] = off[:, i]
+    noise[:, -1, -1] = q3 * dt
+    return noise
+
+
 def axes_transition(omegas: tuple[float, ...], dt: float) -> np.ndarray:
-    """Phi(dt) of the n-axis model: each pair rotated by its w_i dt, J held."""
-    if len(omegas) == 1:
-        return rotation_transition(omegas[0], dt)
-    return _block_diagonal([rotation_transition(w, dt)[:2, :2] for w in omegas], 1.0)
+    """Phi(dt) of one loop's n-axis model: each pair rotated by its w_i dt, J held."""
+    return rotations(np.array([omegas]) * dt)[0]
 
 
 def axes_process_noise(q: tuple[float, float, float], omegas: tuple[float, ...],
                        dt: float) -> np.ndarray:
-    """Qd of the n-axis model: the pairs do not mix, so it is block diagonal too."""
-    if len(omegas) == 1:
-        return discrete_process_noise(q, omegas[0], dt)
-    return _block_diagonal([discrete_process_noise(q, w, dt)[:2, :2] for w in omegas],
-                           q[2] * dt)
-
-
-def discrete_process_noise(q: tuple[float, float, float], omega: float, dt: float) -> np.ndarray:
-    """Qd = int_0^dt Phi(s) diag(q) Phi(s)^T ds for the rotation Phi of eq. (5)."""
-    q1, q2, q3 = q
-    cos_sq = 0.5 * dt + math.sin(2.0 * omega * dt) / (4.0 * omega)  # int cos^2(ws) ds
-    sin_sq = dt - cos_sq  # int sin^2(ws) ds
-    cross = math.sin(omega * dt) ** 2 / (2.0 * omega)  # int cos(ws) sin(ws) ds
-    off = (q2 - q1) * cross
-    return np.array(
-        [[q1 * cos_sq + q2 * sin_sq, off, 0.0], [off, q1 * sin_sq + q2 * cos_sq, 0.0],
-         [0.0, 0.0, q3 * dt]]
-    )
+    """Qd of one loop's n-axis model."""
+    return process_noise(np.array([q]), np.array([omegas]), dt)[0]
 
 
 class GradientEstimator:
@@ -112,8 +113,7 @@ class GradientEstimator:
 
     def rotate(self, angle: float | np.ndarray) -> None:
         """Turn each (psi_2i-1, psi_2i) estimate and its covariance by its ``angle`` (rad)."""
-        angles = np.atleast_1d(angle)
-        rotation = axes_transition(tuple(angles.tolist()), 1.0)
+        rotation = rotations(np.atleast_1d(angle)[None, :])[0]
         self._filter.x = rotation @ self._filter.x
         self._filter.P = rotation @ self._filter.P @ rotation.T
 
@@ -138,3 +138,62 @@ class GradientEstimator:
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(covariance))):
             raise ValueError("Kalman filter state is not finite")
         self._filter.x, self._filter.P = mean, covariance
+
+
+class BatchGradientEstimator:
+    """``GradientEstimator`` for B loops: psi (B, m), P (B, m, m) with m = 2 n + 1, the
+    continuous-discrete filter of eq. (5) with filterpy's Joseph-form update as batched array
+    operations (filterpy's KalmanFilter is the reference it is tested against)."""
+
+    def __init__(self, configs: Sequence[EscConfig], omega: np.ndarray) -> None:
+        b, n = omega.shape
+        self._omega = omega
+        self._q = np.array([config.kalman.q for config in configs])
+        self._r = np.array([config.kalman.r for config in configs])
+        self._p0 = np.array([config.kalman.p0 for config in configs])
+        self.size = 2 * n + 1
+        self.mean = np.zeros((b, self.size))
+        self.covariance = np.eye(self.size) * self._p0[:, None, None]
+        self._dt = None
+
+    def magnitude(self) -> np.ndarray:
+        return np.hypot(self.mean[:, 0:-1:2], self.mean[:, 1:-1:2])
+
+    def step(self, keep, dt: float, y: np.ndarray, amplitude: np.ndarray) -> None:
+        """predict(dt) then update(y) with H = [a_1, 0, ..., a_n, 0, 1], for the loops
+        ``keep`` (batch.py's selection of loops) takes."""
+        if self._dt != dt:
+            self._transition = rotations(self._omega * dt)
+            self._process = process_noise(self._q, self._omega, dt)
+            self._measurement_noise = self._r / dt
+            self._dt = dt
+        f = self._transition
+        mean = np.einsum("bij,bj->bi", f, self.mean)
+        covariance = f @ self.covariance @ np.swapaxes(f, 1, 2) + self._process
+        h = np.zeros((len(y), self.size))
+        h[:, 0:-1:2], h[:, -1] = amplitude, 1.0
+        residual = y - np.einsum("bi,bi->b", h, mean)
+        pht = np.einsum("bij,bj->bi", covariance, h)
+        s = np.einsum("bi,bi->b", h, pht) + self._measurement_noise
+        gain = pht * (1.0 / s)[:, None]
+        mean = mean + gain * residual[:, None]
+        i_kh = np.eye(self.size) - gain[:, :, None] * h[:, None, :]
+        weighted = gain * self._measurement_noise[:, None]  # K R, then (K R) K^T
+        covariance = (i_kh @ covariance @ np.swapaxes(i_kh, 1, 2) +
+                      weighted[:, :, None] * gain[:, None, :])
+        self.mean = keep(mean, self.mean)
+        self.covariance = keep.matrices(covariance, self.covariance)
+
+    def rotate(self, rows: np.ndarray, angles: np.ndarray) -> None:
+        rotation = rotations(angles)
+        mean = np.einsum("bij,bj->bi", rotation, self.mean)
+        covariance = rotation @ self.covariance @ np.swapaxes(rotation, 1, 2)
+        self.mean = np.where(rows[:, None], mean, self.mean)
+        self.covariance = np.where(rows[:, None, None], covariance, self.covariance)
+
+    def restart(self, rows: np.ndarray, level: np.ndarray) -> None:
+        mean = np.zeros_like(self.mean)
+        mean[:, -1] = level
+        self.mean = np.where(rows[:, None], mean, self.mean)
+        self.covariance = np.where(rows[:, None, None],
+                                   np.eye(self.size) * self._p0[:, None, None], self.covariance)

@@ -23,12 +23,12 @@ class Scheme1(FilteredEsc):
         self.estimator = GradientEstimator(config.omega, config.kalman)
         self.state.gradient_estimate = self.estimator.magnitude
 
-    def _gradient_measure(self, dt: float, y_signed: float) -> float:
+    def _gradient(self, dt: float, y_signed: float):
         # The estimator wants the raw y: its model has J itself, not the goal-signed output.
         self.estimator.predict(dt)
         self.estimator.update(self._sign * y_signed, self.state.amplitude)
         self.state.gradient_estimate = self.estimator.magnitude
-        return self._coupled(self.state.gradient_estimate)
+        return self.state.gradient_estimate
 
     def _restart_dither(self, angle: float) -> None:
         # psi = (J' sin wt, J' cos wt): rotate the estimate to the dither's new angle 0

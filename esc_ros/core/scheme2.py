@@ -3,7 +3,7 @@
     a' = -lambda_2 g_2(a) exp(-gamma_2 |xi|)
 
 xi is a scaled gradient of J at theta_hat (Krstic and Wang, Section 3), so no estimator is
-needed: scheme-2 costs the same per sample as classical ESC.
+needed: scheme-2 costs the same per sample as classical ESC (equations.py).
 """
 
 from __future__ import annotations
@@ -13,6 +13,3 @@ from esc_ros.core.filtered import FilteredEsc
 
 class Scheme2(FilteredEsc):
     scheme = "scheme2"
-
-    def _gradient_measure(self, dt: float, y_signed: float):
-        return self._coupled(abs(self.state.xi))

@@ -58,7 +58,9 @@ import math
 
 import numpy as np
 
+from esc_ros.core.axes import SCALAR
 from esc_ros.core.config import EscConfig
+from esc_ros.core.equations import drop_threshold, probe_regressors, welford
 
 SEEKING, SETTLED, PROBING, TRACKING = "seeking", "settled", "probing", "tracking"
 BASELINE_WINDOWS = 3.0
@@ -160,9 +162,8 @@ class Supervisor:
     def _baseline(self, state, y_signed: float) -> None:
         """Welford mean and variance of the settled output."""
         state.level_samples += 1
-        delta = y_signed - state.level
-        state.level += delta / state.level_samples
-        state.level_m2 += delta * (y_signed - state.level)
+        state.level, state.level_m2 = welford(state.level, state.level_m2,
+                                              state.level_samples, y_signed)
 
     def _end_baseline(self, state) -> None:
         n = state.level_samples
@@ -171,13 +172,9 @@ class Supervisor:
         state.level_samples = 0
 
     def _drop_threshold(self, state, dt: float) -> float:
-        """reseek_drop, or the noise-relative bound: a first-order lag of white noise of
-        standard deviation s has the standard deviation s sqrt(alpha / (2 - alpha))."""
-        if not self.reseek_sigmas:
-            return self.reseek_drop
         alpha = -math.expm1(-dt / self.level_window)
-        level_std = state.noise_std * math.sqrt(alpha / (2.0 - alpha))
-        return max(self.reseek_drop, self.reseek_sigmas * level_std)
+        return drop_threshold(SCALAR, state.noise_std, alpha, self.reseek_drop,
+                              self.reseek_sigmas)
 
     def _probe_step(self, state, t: float, y_signed: float) -> float | None:
         tau = t - state.probe_start
@@ -189,9 +186,7 @@ class Supervisor:
             state.phase = SETTLED
             state.next_probe_at = t + self.probe_interval
             return 0.0
-        sines, cosines = np.sin(self._omega * tau), np.cos(self._omega * tau)
-        regressors = np.empty(self._regressors)
-        regressors[0], regressors[1::2], regressors[2::2] = 1.0, sines, cosines
+        regressors, sines = probe_regressors(self._omega * tau)
         _accumulate(state, regressors.tolist(), y_signed)
         offset = self.probe_amplitude * sines
         return float(offset[0]) if self._axes == 1 else offset

@@ -29,7 +29,7 @@ import threading
 from functools import partial
 
 import foxglove
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from foxglove import Channel, Schema
 from foxglove.websocket import Capability, ServerListener
 from rclpy.clock import Clock as RosClock
@@ -37,7 +37,13 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 
 from esc_ros.core.parameters import Parameter
-from esc_ros.nodes.common import NodeStartupError, declare_settings, log_final, run_node
+from esc_ros.nodes.common import (
+    NodeStartupError,
+    declare_settings,
+    diagnostics_message,
+    log_final,
+    run_node,
+)
 from esc_ros.nodes.raw_topics import DEFAULT_TOPICS, RawTopics
 from esc_ros.recording.schemas import decode_clock, message_definition
 
@@ -176,7 +182,6 @@ class BridgeNode(Node):
 
     def _publish_diagnostics(self) -> None:
         overflows = self._overflows.overflows
-        level = DiagnosticStatus.WARN if overflows else DiagnosticStatus.OK
         clients = len(self._listener.clients)
         text = f"{clients} client(s)"
         if overflows:
@@ -184,12 +189,9 @@ class BridgeNode(Node):
                      "dropped")
         values = {"url": self.url, "clients": str(clients), "forwarded": str(self._forwarded),
                   "backlog_overflows": str(overflows), "topics": str(len(self._channels))}
-        status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: bridge",
-                                  message=text, hardware_id="foxglove",
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
-        message = DiagnosticArray(status=[status])
-        message.header.stamp = self.get_clock().now().to_msg()
-        self._diagnostics.publish(message)
+        self._diagnostics.publish(diagnostics_message(
+            f"{self.get_fully_qualified_name()}: bridge", not overflows, text, "foxglove",
+            values, self.get_clock().now().to_msg()))
 
     def close(self) -> None:
         self._server.stop()

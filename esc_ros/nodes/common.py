@@ -25,13 +25,14 @@ import re
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, MutableMapping
+from collections.abc import Callable, Iterable, Mapping, MutableMapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
@@ -91,6 +92,17 @@ def _labelled_array_message(label: str, size: int) -> Float64MultiArray:
 def axis_array_message(names: tuple[str, ...], axes: int) -> Float64MultiArray:
     """A value per axis: layout.dim[0] labelled with the axis names (topics.axis_label)."""
     return _labelled_array_message(axis_label(names), axes)
+
+
+def diagnostics_message(name: str, ok: bool, text: str, hardware_id: str,
+                        values: Mapping[str, str], stamp) -> DiagnosticArray:
+    """The /diagnostics message of one node: one status, OK or WARN, with its key values."""
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN, name=name, message=text,
+        hardware_id=hardware_id, values=[KeyValue(key=k, value=v) for k, v in values.items()])
+    message = DiagnosticArray(status=[status])
+    message.header.stamp = stamp
+    return message
 
 
 def state_message(entries: tuple[str, ...]) -> Float64MultiArray:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from operator import attrgetter
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from esc_ros.core.base import EscController
@@ -25,6 +25,7 @@ from esc_ros.nodes.common import (
     EVENT_QOS,
     LATCHED_QOS,
     axis_array_message,
+    diagnostics_message,
     set_data,
     state_message,
 )
@@ -118,10 +119,5 @@ class ControllerOutputs:
         self._config_pub.publish(String(data=metadata.dumps(config.to_params())))
 
     def diagnostics(self, d: Diagnostics, name: str, stamp) -> None:
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.OK if d.ok else DiagnosticStatus.WARN, name=name,
-            message=d.message, hardware_id=self._controller.config.scheme,
-            values=[KeyValue(key=k, value=v) for k, v in d.values.items()])
-        message = DiagnosticArray(status=[status])
-        message.header.stamp = stamp
-        self._diagnostics_pub.publish(message)
+        self._diagnostics_pub.publish(diagnostics_message(
+            name, d.ok, d.message, self._controller.config.scheme, d.values, stamp))
