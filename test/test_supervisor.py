@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from esc_ros.core import ConfigError, EscConfig, EscState
+from esc_ros.core.axes import BATCH, SCALAR
+from esc_ros.core.equations import drop_threshold
 from esc_ros.core.supervisor import Supervisor
 from esc_ros.params import node_params, shipped_params_file
 
@@ -212,9 +214,6 @@ def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread()
     """reseek_sigmas: the drop must exceed that many standard deviations of the level
     estimate, a first-order lag (time constant level_window) of the output noise: measured
     here on 200 000 samples of white noise through that lag, independent of the formula."""
-    config = _supervised(0.1, reseek_drop=0.01, reseek_sigmas=4.0, level_window=0.5)
-    supervisor = Supervisor(config)
-    state = EscState(theta_hat=0.0, amplitude=0.0, eta=0.0, xi=0.0, theta=0.0, noise_std=0.5)
     dt = 0.1
     rng = np.random.default_rng(5)
     noise = rng.normal(0.0, 0.5, 200_000)
@@ -224,12 +223,15 @@ def test_the_noise_relative_drop_bound_is_the_settled_level_filters_own_spread()
         level += alpha * (value - level)
         levels[i] = level
     spread = float(np.std(levels[10_000:]))
-    assert supervisor._drop_threshold(state, dt) == pytest.approx(4.0 * spread, rel=0.03)
-    state.noise_std = 0.001  # quieter than the fixed drop: the fixed drop holds
-    assert supervisor._drop_threshold(state, dt) == 0.01
-    fixed_only = Supervisor(_supervised(0.1, reseek_drop=0.01, level_window=0.5))
-    state.noise_std = 0.5
-    assert fixed_only._drop_threshold(state, dt) == 0.01
+    # (the settled rule's threshold, of one loop or of a batch: equations.py)
+    assert drop_threshold(SCALAR, 0.5, alpha, 0.01, 4.0) == pytest.approx(4.0 * spread,
+                                                                          rel=0.03)
+    batch = drop_threshold(BATCH, np.array([0.5, 0.001, 0.5]), alpha, np.full(3, 0.01),
+                           np.array([4.0, 4.0, 0.0]))
+    assert batch[0] == pytest.approx(4.0 * spread, rel=0.03)
+    # quieter than the fixed drop, or no reseek_sigmas: the fixed drop holds
+    assert drop_threshold(SCALAR, 0.001, alpha, 0.01, 4.0) == 0.01 == batch[1] == batch[2]
+    assert drop_threshold(SCALAR, 0.5, alpha, 0.01, 0.0) == 0.01
 
 
 @pytest.mark.parametrize(("overrides", "message"), [

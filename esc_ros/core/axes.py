@@ -137,6 +137,23 @@ class ScalarOps:
         return type(x)(0)
 
     @staticmethod
+    def full(value: float, axes: int) -> float:
+        return float(value)
+
+    @staticmethod
+    def no_windup(axes: int) -> int:
+        return 0
+
+    @staticmethod
+    def restore_windup(x: int) -> int:
+        return x
+
+    @staticmethod
+    def of_axes(x: np.ndarray) -> float:
+        """An array of one entry per axis (numpy's arithmetic) as the state holds it."""
+        return float(x[0])
+
+    @staticmethod
     def plain(x: float) -> float:
         return x
 
@@ -176,6 +193,22 @@ class VectorOps:
     @staticmethod
     def zeros_like(x: np.ndarray) -> np.ndarray:
         return np.zeros_like(x)
+
+    @staticmethod
+    def full(value: float, axes: int) -> np.ndarray:
+        return np.full(axes, value, dtype=float)
+
+    @staticmethod
+    def no_windup(axes: int) -> np.ndarray:
+        return np.zeros(axes, dtype=np.int64)
+
+    @staticmethod
+    def restore_windup(x) -> np.ndarray:
+        return np.asarray(x, dtype=np.int64)
+
+    @staticmethod
+    def of_axes(x: np.ndarray) -> np.ndarray:
+        return x
 
     @staticmethod
     def plain(x: np.ndarray) -> list:

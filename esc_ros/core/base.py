@@ -173,10 +173,8 @@ class EscController:
             theta_hat=self._axis_value(config.theta_hat0),
             amplitude=self._axis_value(config.a0), eta=config.eta0,
             xi=self._axis_value(config.xi0), theta=self._axis_value(config.theta_hat0),
-            gradient_estimate=self._axis_value((math.nan,) * config.axes
-                                               if config.axes > 1 else math.nan),
-            windup=self._ops.zeros_like(self._axis_value(config.a0)).astype(np.int64)
-            if config.axes > 1 else 0,
+            gradient_estimate=self._ops.full(math.nan, config.axes),
+            windup=self._ops.no_windup(config.axes),
         )
 
     @property
@@ -306,10 +304,7 @@ class EscController:
         s = self.state
         s.phase = SEEKING
         # reseek_amplitude also serves a manual ~/seek when settling is off
-        s.amplitude = self.config.reseek_amplitude or self.config.a0
-        if self.axes > 1:
-            s.amplitude = np.broadcast_to(np.asarray(s.amplitude, dtype=float),
-                                          (self.axes,)).copy()
+        s.amplitude = self._ops.full(self.config.reseek_amplitude or self.config.a0, self.axes)
         s.reseeks += 1
         self._restart_filters(level)
         if s.t_origin is not None:
@@ -369,8 +364,7 @@ class EscController:
                 for name, value in asdict(self.state).items()}
 
     def set_state(self, state: dict) -> None:
-        state = {name: self._ops.restore(value) if name in AXIS_STATE else value
+        state = {name: self._ops.restore(value) if name in AXIS_SIGNALS else value
                  for name, value in state.items()}
-        if self.axes > 1:
-            state["windup"] = state["windup"].astype(np.int64)
+        state["windup"] = self._ops.restore_windup(state["windup"])
         self.state = EscState(**state)

@@ -31,10 +31,10 @@ from esc_ros.core.equations import (
     KALMAN_GRADIENT,
     LAWS,
     Gains,
-    drop_threshold,
     limited,
     probe_regressors,
     seeking_step,
+    watch_level,
     welford,
 )
 from esc_ros.core.filters import lag_coefficients
@@ -272,14 +272,13 @@ class BatchEsc:
             self.noise_std = np.where(ending, std, self.noise_std)
             self.best_level = np.where(ending, self.level, self.best_level)
             self.level_samples = np.where(ending, 0.0, self.level_samples)
-        alpha = -np.expm1(-dt / self._level_window)
-        self.level = np.where(watching, self.level + alpha * (y_signed - self.level), self.level)
-        self.best_level = np.where(watching, np.maximum(self.best_level, self.level),
-                                   self.best_level)
         p = self._p
-        threshold = drop_threshold(BATCH, self.noise_std, alpha, p["reseek_drop"],
-                                   p["reseek_sigmas"])
-        drop = watching & (p["reseek_drop"] > 0) & (self.best_level - self.level > threshold)
+        level, best_level, dropped = watch_level(
+            BATCH, self.level, self.best_level, y_signed, -np.expm1(-dt / self._level_window),
+            self.noise_std, p["reseek_drop"], p["reseek_sigmas"])
+        self.level = np.where(watching, level, self.level)
+        self.best_level = np.where(watching, best_level, self.best_level)
+        drop = watching & dropped
         if drop.any():  # base.py _settled_step: restarted at the sample that showed the drop
             self._start_search(drop, y_signed)
         start = watching & ~drop & (p["probe_interval"] > 0) & (t >= self.next_probe_at)

@@ -68,12 +68,12 @@ class Gains(NamedTuple):
 
 
 def seeking_step(law: Law, ops, gains: Gains, state, sine, dt: float, y_signed,
-                 lags: tuple, gradient=None, windup=None) -> tuple:
+                 lags: tuple | None, gradient=None, windup=None) -> tuple:
     """One sample interval of the scheme's equations (above) from ``state``'s eta, xi and
     amplitude: the new (eta, xi, theta_hat increment, amplitude). ``lags`` are the high-pass's
-    and the low-pass's filters.lag_coefficients at this dt, ``gradient`` scheme-1's |J'_hat|
-    (per axis) after this sample, ``windup`` the last theta's clamping where a limit clamped
-    it (None: nothing clamped, no anti-windup to apply)."""
+    and the low-pass's filters.lag_coefficients at this dt (None without filters),
+    ``gradient`` scheme-1's |J'_hat| (per axis) after this sample, ``windup`` the last
+    theta's clamping where a limit clamped it (None: nothing clamped, no anti-windup)."""
     eta, xi, amplitude = state.eta, state.xi, state.amplitude
     if law.filtered:
         high_pass, (gain, weight_old, weight_input) = lags
@@ -127,9 +127,21 @@ def welford(level, m2, samples, y_signed):
     return level, m2 + delta * (y_signed - level)
 
 
+def watch_level(ops, level, best_level, y_signed, alpha, noise_std, reseek_drop,
+                reseek_sigmas) -> tuple:
+    """(level, best level, dropped) after the sample y: the first-order lag of gain ``alpha``
+    that follows the settled output, the best it has been, and whether it now lies more than
+    ``drop_threshold`` below that (only with reseek_drop > 0)."""
+    level = level + alpha * (y_signed - level)
+    best_level = ops.maximum(best_level, level)
+    threshold = drop_threshold(ops, noise_std, alpha, reseek_drop, reseek_sigmas)
+    return level, best_level, (reseek_drop > 0) & (best_level - level > threshold)
+
+
 def drop_threshold(ops, noise_std, alpha, reseek_drop, reseek_sigmas):
-    """reseek_drop, or the noise-relative bound: a first-order lag (gain ``alpha``) of white
-    noise of standard deviation s has the standard deviation s sqrt(alpha / (2 - alpha))."""
+    """reseek_drop, or the noise-relative bound if more: ``reseek_sigmas`` standard deviations
+    of the level; a first-order lag (gain ``alpha``) of white noise of standard deviation s
+    has the standard deviation s sqrt(alpha / (2 - alpha))."""
     level_std = noise_std * ops.sqrt(alpha / (2.0 - alpha))
     return ops.where(reseek_sigmas > 0, ops.maximum(reseek_drop, reseek_sigmas * level_std),
                      reseek_drop)

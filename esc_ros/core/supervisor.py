@@ -58,9 +58,9 @@ import math
 
 import numpy as np
 
-from esc_ros.core.axes import SCALAR
+from esc_ros.core.axes import SCALAR, ops_for
 from esc_ros.core.config import EscConfig
-from esc_ros.core.equations import drop_threshold, probe_regressors, welford
+from esc_ros.core.equations import probe_regressors, watch_level, welford
 
 SEEKING, SETTLED, PROBING, TRACKING = "seeking", "settled", "probing", "tracking"
 BASELINE_WINDOWS = 3.0
@@ -92,6 +92,7 @@ class Supervisor:
         self.probe_threshold = config.probe_threshold
         self._omega = np.array(config.per_axis("omega"))
         self._axes = config.axes
+        self._ops = ops_for(config.axes)
         # least-squares sums of a probe over r = [1, sin w_1 tau, cos w_1 tau, ...]: the Gram
         # matrix sum r r^T (flat), sum y r, and sum y^2
         self._regressors = 2 * config.axes + 1
@@ -108,7 +109,7 @@ class Supervisor:
     def settle(self, state, t: float, y_signed: float) -> None:
         """Seeking -> settled at the sample (t, y): stop the dither, start the baseline."""
         state.phase = SETTLED
-        state.amplitude = 0.0 if self._axes == 1 else np.zeros(self._axes)
+        state.amplitude = self._ops.full(0.0, self._axes)
         state.settled_at = t
         state.level_samples = 1
         state.level, state.level_m2 = y_signed, 0.0
@@ -145,9 +146,11 @@ class Supervisor:
         if state.level_samples:  # the baseline just ended
             self._end_baseline(state)
         self._follow_drift(state, dt)
-        state.level += -math.expm1(-dt / self.level_window) * (y_signed - state.level)
-        state.best_level = max(state.best_level, state.level)
-        if self.reseek_drop and state.best_level - state.level > self._drop_threshold(state, dt):
+        state.level, state.best_level, dropped = watch_level(
+            SCALAR, state.level, state.best_level, y_signed,
+            -math.expm1(-dt / self.level_window), state.noise_std, self.reseek_drop,
+            self.reseek_sigmas)
+        if dropped:
             state.last_trigger = "drop"
             return None
         if self.probe_interval and t >= state.next_probe_at:
@@ -171,11 +174,6 @@ class Supervisor:
         state.best_level = state.level
         state.level_samples = 0
 
-    def _drop_threshold(self, state, dt: float) -> float:
-        alpha = -math.expm1(-dt / self.level_window)
-        return drop_threshold(SCALAR, state.noise_std, alpha, self.reseek_drop,
-                              self.reseek_sigmas)
-
     def _probe_step(self, state, t: float, y_signed: float) -> float | None:
         tau = t - state.probe_start
         if tau >= self.probe_length:
@@ -188,8 +186,7 @@ class Supervisor:
             return 0.0
         regressors, sines = probe_regressors(self._omega * tau)
         _accumulate(state, regressors.tolist(), y_signed)
-        offset = self.probe_amplitude * sines
-        return float(offset[0]) if self._axes == 1 else offset
+        return self._ops.of_axes(self.probe_amplitude * sines)
 
     def probe_result(self, sums: list[float]) -> tuple[float, float]:
         """(Wald statistic of the sine and cosine terms in standard errors, |J'| estimate:
