@@ -103,6 +103,7 @@ class ScalarOps:
     """One axis: Python floats and the math module (the arithmetic of the scalar schemes)."""
 
     sin = staticmethod(math.sin)
+    cos = staticmethod(math.cos)
     exp = staticmethod(math.exp)
     sqrt = staticmethod(math.sqrt)
     maximum = staticmethod(max)
@@ -225,6 +226,7 @@ class BatchOps:
     loop; a norm is over each loop's axes."""
 
     sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
     exp = staticmethod(np.exp)
     sqrt = staticmethod(np.sqrt)
     clip = staticmethod(np.clip)

@@ -26,49 +26,63 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from esc_ros.core.axes import BATCH, SCALAR
 from esc_ros.core.config import EscConfig, KalmanConfig
 
 
-def rotations(angles: np.ndarray) -> np.ndarray:
-    """Phi of every loop's pairs turned by their angle, J held: (B, n) angles -> (B, m, m)
-    block-diagonal matrices, m = 2 n + 1 (the angle w_i dt gives the transition Phi(dt))."""
-    b, n = angles.shape
-    c, s = np.cos(angles), np.sin(angles)
-    matrix = np.zeros((b, 2 * n + 1, 2 * n + 1))
-    for i in range(n):
-        matrix[:, 2 * i, 2 * i], matrix[:, 2 * i, 2 * i + 1] = c[:, i], s[:, i]
-        matrix[:, 2 * i + 1, 2 * i], matrix[:, 2 * i + 1, 2 * i + 1] = -s[:, i], c[:, i]
-    matrix[:, -1, -1] = 1.0
+def rotations(ops, angles: list, held) -> np.ndarray:
+    """Phi of the pairs each turned by its angle (w_i dt gives the transition Phi(dt)), J
+    held (``held`` is 1): the block-diagonal matrix of one loop (angles and ``held`` floats)
+    or of a batch (each a (B,) array: (B, m, m)), m = 2 n + 1."""
+    pairs = []
+    for angle in angles:
+        c, s = ops.cos(angle), ops.sin(angle)
+        pairs.append((c, s, -s, c))
+    return _block_diagonal(pairs, held)
+
+
+def process_noise(ops, q: tuple, omegas: list, dt: float) -> np.ndarray:
+    """Qd = int_0^dt Phi(s) diag(q) Phi(s)^T ds: the pairs do not mix, so it is block
+    diagonal, in closed form per pair; q = (q1, q2, q3) and each w_i floats for one loop or
+    (B,) arrays for a batch."""
+    q1, q2, q3 = q
+    pairs = []
+    for w in omegas:
+        cos_sq = 0.5 * dt + ops.sin(2.0 * w * dt) / (4.0 * w)  # int cos^2(ws) ds
+        sin_sq = dt - cos_sq  # int sin^2(ws) ds
+        off = (q2 - q1) * (ops.sin(w * dt) ** 2 / (2.0 * w))  # (q2 - q1) int cos sin ds
+        pairs.append((q1 * cos_sq + q2 * sin_sq, off, off, q1 * sin_sq + q2 * cos_sq))
+    return _block_diagonal(pairs, q3 * dt)
+
+
+def _block_diagonal(pairs: list[tuple], last) -> np.ndarray:
+    """The 2 x 2 blocks (upper left, upper right, lower left, lower right) of every axis, then
+    ``last`` for J; entries floats (one matrix) or (B,) arrays (a batch of them)."""
+    size = 2 * len(pairs) + 1
+    if isinstance(last, float):  # one loop, often each sample: a nested list is the cheapest
+        rows = [[0.0] * size for _ in range(size)]
+        for i, (upper_left, upper_right, lower_left, lower_right) in enumerate(pairs):
+            rows[2 * i][2 * i], rows[2 * i][2 * i + 1] = upper_left, upper_right
+            rows[2 * i + 1][2 * i], rows[2 * i + 1][2 * i + 1] = lower_left, lower_right
+        rows[-1][-1] = last
+        return np.array(rows)
+    matrix = np.zeros((len(last), size, size))
+    for i, (upper_left, upper_right, lower_left, lower_right) in enumerate(pairs):
+        matrix[:, 2 * i, 2 * i], matrix[:, 2 * i, 2 * i + 1] = upper_left, upper_right
+        matrix[:, 2 * i + 1, 2 * i], matrix[:, 2 * i + 1, 2 * i + 1] = lower_left, lower_right
+    matrix[:, -1, -1] = last
     return matrix
-
-
-def process_noise(q: np.ndarray, omegas: np.ndarray, dt: float) -> np.ndarray:
-    """Qd = int_0^dt Phi(s) diag(q) Phi(s)^T ds of every loop, q (B, 3) and omegas (B, n):
-    the pairs do not mix, so it is block diagonal, in closed form per pair."""
-    w = omegas
-    q1, q2, q3 = q[:, 0:1], q[:, 1:2], q[:, 2]
-    cos_sq = 0.5 * dt + np.sin(2.0 * w * dt) / (4.0 * w)  # int cos^2(ws) ds
-    sin_sq = dt - cos_sq  # int sin^2(ws) ds
-    off = (q2 - q1) * (np.sin(w * dt) ** 2 / (2.0 * w))  # (q2 - q1) int cos(ws) sin(ws) ds
-    first, second = q1 * cos_sq + q2 * sin_sq, q1 * sin_sq + q2 * cos_sq
-    b, n = w.shape
-    noise = np.zeros((b, 2 * n + 1, 2 * n + 1))
-    for i in range(n):
-        noise[:, 2 * i, 2 * i], noise[:, 2 * i + 1, 2 * i + 1] = first[:, i], second[:, i]
-        noise[:, 2 * i, 2 * i + 1] = noise[:, 2 * i + 1, 2 * i] = off[:, i]
-    noise[:, -1, -1] = q3 * dt
-    return noise
 
 
 def axes_transition(omegas: tuple[float, ...], dt: float) -> np.ndarray:
     """Phi(dt) of one loop's n-axis model: each pair rotated by its w_i dt, J held."""
-    return rotations(np.array([omegas]) * dt)[0]
+    return rotations(SCALAR, [w * dt for w in omegas], 1.0)
 
 
 def axes_process_noise(q: tuple[float, float, float], omegas: tuple[float, ...],
                        dt: float) -> np.ndarray:
     """Qd of one loop's n-axis model."""
-    return process_noise(np.array([q]), np.array([omegas]), dt)[0]
+    return process_noise(SCALAR, q, omegas, dt)
 
 
 class GradientEstimator:
@@ -113,7 +127,7 @@ class GradientEstimator:
 
     def rotate(self, angle: float | np.ndarray) -> None:
         """Turn each (psi_2i-1, psi_2i) estimate and its covariance by its ``angle`` (rad)."""
-        rotation = rotations(np.atleast_1d(angle)[None, :])[0]
+        rotation = rotations(SCALAR, np.atleast_1d(angle).tolist(), 1.0)
         self._filter.x = rotation @ self._filter.x
         self._filter.P = rotation @ self._filter.P @ rotation.T
 
@@ -159,12 +173,16 @@ class BatchGradientEstimator:
     def magnitude(self) -> np.ndarray:
         return np.hypot(self.mean[:, 0:-1:2], self.mean[:, 1:-1:2])
 
+    def _rotations(self, angles: np.ndarray) -> np.ndarray:
+        """Every loop's pairs turned by its angles (B, n): (B, m, m)."""
+        return rotations(BATCH, list(angles.T), np.ones(len(angles)))
+
     def step(self, keep, dt: float, y: np.ndarray, amplitude: np.ndarray) -> None:
         """predict(dt) then update(y) with H = [a_1, 0, ..., a_n, 0, 1], for the loops
         ``keep`` (batch.py's selection of loops) takes."""
         if self._dt != dt:
-            self._transition = rotations(self._omega * dt)
-            self._process = process_noise(self._q, self._omega, dt)
+            self._transition = self._rotations(self._omega * dt)
+            self._process = process_noise(BATCH, tuple(self._q.T), list(self._omega.T), dt)
             self._measurement_noise = self._r / dt
             self._dt = dt
         f = self._transition
@@ -185,7 +203,7 @@ class BatchGradientEstimator:
         self.covariance = keep.matrices(covariance, self.covariance)
 
     def rotate(self, rows: np.ndarray, angles: np.ndarray) -> None:
-        rotation = rotations(angles)
+        rotation = self._rotations(angles)
         mean = np.einsum("bij,bj->bi", rotation, self.mean)
         covariance = rotation @ self.covariance @ np.swapaxes(rotation, 1, 2)
         self.mean = np.where(rows[:, None], mean, self.mean)
