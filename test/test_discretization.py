@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from esc_ros.core import EscConfig, SampleRejected, make_controller
-from esc_ros.core.filters import decay_amplitude, lag_coefficients
+from esc_ros.core.filters import IntervalCache, decay_amplitude, lag_coefficients
 from esc_ros.core.kalman import axes_process_noise, axes_transition
 from plant_sim import ExamplePlant, StaticMapPlant, example_objective
 from plant_sim.objectives import PolynomialObjective, QuadraticMap
@@ -49,6 +49,19 @@ def test_first_order_lag_and_its_integral_are_exact():
     gain, weight_old, weight_input = lag_coefficients(0.7, dt)
     assert x0 * weight_old + u * weight_input == pytest.approx(solution.y[1, -1], abs=1e-10)
     assert x0 + gain * (u - x0) == pytest.approx(solution.y[0, -1], abs=1e-10)
+
+
+def test_a_steady_sample_rate_computes_each_interval_once():
+    """t_k - t_(k-1) at 10 Hz over 1 000 s is a handful of floats, not one: each is
+    discretized once (the per-sample cost of scheme-1's matrices), and each value is the one
+    of its own dt."""
+    times = [0.1 * k for k in range(10_000)]
+    intervals = [later - earlier for earlier, later in zip(times, times[1:], strict=False)]
+    computed = []
+    cache = IntervalCache(lambda dt: computed.append(dt) or (dt, 2.0 * dt))
+    assert all(cache(dt) == (dt, 2.0 * dt) for dt in intervals)
+    assert 1 < len(set(intervals)) <= 16
+    assert sorted(computed) == sorted(set(intervals))
 
 
 @pytest.mark.parametrize("exponent", [1.0, 2.0, 3.5])

@@ -37,7 +37,7 @@ from esc_ros.core.equations import (
     watch_level,
     welford,
 )
-from esc_ros.core.filters import lag_coefficients
+from esc_ros.core.filters import IntervalCache, lag_coefficients
 from esc_ros.core.kalman import BatchGradientEstimator
 from esc_ros.core.supervisor import BASELINE_WINDOWS, Supervisor
 
@@ -135,7 +135,7 @@ class BatchEsc:
         self.probe_start = np.zeros(b)
         self.probe_sums = np.zeros((b, (2 * n + 1) * (2 * n + 2) + 1))
         self.probe_statistic = np.zeros(b)
-        self._lags_dt = None
+        self._lags_at = IntervalCache(self._lag_columns)
         self.kalman = BatchGradientEstimator(configs, p["omega"]) \
             if self._law.amplitude == KALMAN_GRADIENT else None
         self.gradient_estimate = self.kalman.magnitude() if self.kalman else \
@@ -200,15 +200,11 @@ class BatchEsc:
     def _lags(self, dt: float) -> tuple | None:
         """The high-pass's and the low-pass's filters.lag_coefficients at dt, per loop as
         (B, 1) columns (None: Tan et al., no filters)."""
-        if not self._law.filtered:
-            return None
-        if self._lags_dt != dt:
-            hot = self._hot
-            self._lags_at_dt = tuple(
-                tuple(map(_column, lag_coefficients(hot[name], dt)))
-                for name in ("omega_h", "omega_l"))
-            self._lags_dt = dt
-        return self._lags_at_dt
+        return self._lags_at(dt) if self._law.filtered else None
+
+    def _lag_columns(self, dt: float) -> tuple:
+        return tuple(tuple(map(_column, lag_coefficients(self._hot[name], dt)))
+                     for name in ("omega_h", "omega_l"))
 
     def _integrate(self, keep: _Selection, sine: np.ndarray, dt: float,
                    y_signed: np.ndarray) -> None:

@@ -23,21 +23,17 @@ from __future__ import annotations
 
 from esc_ros.core.base import EscController
 from esc_ros.core.config import EscConfig
-from esc_ros.core.filters import lag_coefficients
+from esc_ros.core.filters import IntervalCache, lag_coefficients
 
 
 class FilteredEsc(EscController):
     def _set_config(self, config: EscConfig) -> None:
         super()._set_config(config)
-        self._lags_dt, self._lags_at_dt = None, None
+        self._lags_at = IntervalCache(lambda dt: (lag_coefficients(config.omega_h, dt),
+                                                  lag_coefficients(config.omega_l, dt)))
 
     def _lags(self, dt: float) -> tuple:
-        # cached for the last dt, the common case of a steady sample rate
-        if dt != self._lags_dt:
-            self._lags_at_dt = (lag_coefficients(self.config.omega_h, dt),
-                                lag_coefficients(self.config.omega_l, dt))
-            self._lags_dt = dt
-        return self._lags_at_dt
+        return self._lags_at(dt)
 
     def _first_sample(self, y_signed: float) -> None:
         if self.config.eta0_first_y:  # eta(t0) = y(t0): y - eta starts at 0

@@ -25,6 +25,27 @@ def lag_coefficients(omega, dt: float) -> tuple:
     return gain, weight_old, dt - weight_old
 
 
+class IntervalCache:
+    """What depends on the sample interval dt only (filter coefficients, the Kalman model's
+    matrices), kept for the last few distinct dts. At a steady sample rate dt = t_k - t_(k-1)
+    is not one float but rounds to one of a few (their last bits depend on t), so keeping only
+    the last recomputes at a third to two thirds of the samples; keeping ``size`` of them
+    computes each about once. Exact keys: a cached value is the value at that dt."""
+
+    __slots__ = ("_compute", "_size", "_values")
+
+    def __init__(self, compute, size: int = 16) -> None:
+        self._compute, self._size, self._values = compute, size, {}
+
+    def __call__(self, dt: float):
+        value = self._values.get(dt)
+        if value is None:
+            if len(self._values) >= self._size:  # a changing rate: start again
+                self._values.clear()
+            value = self._values[dt] = self._compute(dt)
+        return value
+
+
 def decay_amplitude(a, rate, dt: float, exponent):
     """Exact solution over dt of a' = -rate g(a), g(a) = a**exponent, rate held.
 

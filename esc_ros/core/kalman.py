@@ -28,6 +28,7 @@ import numpy as np
 
 from esc_ros.core.axes import BATCH, SCALAR
 from esc_ros.core.config import EscConfig, KalmanConfig
+from esc_ros.core.filters import IntervalCache
 
 
 def rotations(ops, angles: list, held) -> np.ndarray:
@@ -98,10 +99,9 @@ class GradientEstimator:
 
         self._filter = KalmanFilter(dim_x=self._size, dim_z=1)
         self._filter.P = np.eye(self._size) * config.p0
-        self._cached_dt = -1.0
+        self._model = IntervalCache(self._discretized)
         self._measurement = np.zeros((1, self._size))
         self._measurement[0, -1] = 1.0
-        self._noise = np.zeros((1, 1))
 
     @property
     def magnitude(self) -> float | np.ndarray:
@@ -111,12 +111,14 @@ class GradientEstimator:
             return math.hypot(x[0, 0], x[1, 0])
         return np.hypot(x[0:-1:2, 0], x[1:-1:2, 0])
 
+    def _discretized(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Phi(dt), Qd(dt) and the measurement noise variance r / dt."""
+        return (axes_transition(self._omegas, dt),
+                axes_process_noise(self._config.q, self._omegas, dt),
+                np.array([[self._config.r / dt]]))
+
     def predict(self, dt: float) -> None:
-        if dt != self._cached_dt:
-            self._filter.F = axes_transition(self._omegas, dt)
-            self._filter.Q = axes_process_noise(self._config.q, self._omegas, dt)
-            self._noise[0, 0] = self._config.r / dt
-            self._cached_dt = dt
+        self._filter.F, self._filter.Q, self._noise = self._model(dt)
         self._filter.predict()
 
     def update(self, y: float, amplitude: float | np.ndarray) -> None:
@@ -140,7 +142,7 @@ class GradientEstimator:
     def reconfigure(self, config: KalmanConfig) -> None:
         """New noise densities from the next sample on; the estimate is kept."""
         self._config = config
-        self._cached_dt = -1.0
+        self._model = IntervalCache(self._discretized)
 
     def get_state(self) -> dict[str, list]:
         return {"mean": self._filter.x.ravel().tolist(), "covariance": self._filter.P.tolist()}
@@ -168,10 +170,15 @@ class BatchGradientEstimator:
         self.size = 2 * n + 1
         self.mean = np.zeros((b, self.size))
         self.covariance = np.eye(self.size) * self._p0[:, None, None]
-        self._dt = None
+        self._model = IntervalCache(self._discretized)
 
     def magnitude(self) -> np.ndarray:
         return np.hypot(self.mean[:, 0:-1:2], self.mean[:, 1:-1:2])
+
+    def _discretized(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Phi(dt), Qd(dt) and r / dt of every loop."""
+        return (self._rotations(self._omega * dt),
+                process_noise(BATCH, tuple(self._q.T), list(self._omega.T), dt), self._r / dt)
 
     def _rotations(self, angles: np.ndarray) -> np.ndarray:
         """Every loop's pairs turned by its angles (B, n): (B, m, m)."""
@@ -180,23 +187,18 @@ class BatchGradientEstimator:
     def step(self, keep, dt: float, y: np.ndarray, amplitude: np.ndarray) -> None:
         """predict(dt) then update(y) with H = [a_1, 0, ..., a_n, 0, 1], for the loops
         ``keep`` (batch.py's selection of loops) takes."""
-        if self._dt != dt:
-            self._transition = self._rotations(self._omega * dt)
-            self._process = process_noise(BATCH, tuple(self._q.T), list(self._omega.T), dt)
-            self._measurement_noise = self._r / dt
-            self._dt = dt
-        f = self._transition
+        f, process, measurement_noise = self._model(dt)
         mean = np.einsum("bij,bj->bi", f, self.mean)
-        covariance = f @ self.covariance @ np.swapaxes(f, 1, 2) + self._process
+        covariance = f @ self.covariance @ np.swapaxes(f, 1, 2) + process
         h = np.zeros((len(y), self.size))
         h[:, 0:-1:2], h[:, -1] = amplitude, 1.0
         residual = y - np.einsum("bi,bi->b", h, mean)
         pht = np.einsum("bij,bj->bi", covariance, h)
-        s = np.einsum("bi,bi->b", h, pht) + self._measurement_noise
+        s = np.einsum("bi,bi->b", h, pht) + measurement_noise
         gain = pht * (1.0 / s)[:, None]
         mean = mean + gain * residual[:, None]
         i_kh = np.eye(self.size) - gain[:, :, None] * h[:, None, :]
-        weighted = gain * self._measurement_noise[:, None]  # K R, then (K R) K^T
+        weighted = gain * measurement_noise[:, None]  # K R, then (K R) K^T
         covariance = (i_kh @ covariance @ np.swapaxes(i_kh, 1, 2) +
                       weighted[:, :, None] * gain[:, None, :])
         self.mean = keep(mean, self.mean)
