@@ -134,10 +134,6 @@ class ScalarOps:
         return int(sent < raw) - int(sent > raw)  # ints: numpy's bools do not subtract
 
     @staticmethod
-    def zeros_like(x: float | int) -> float | int:
-        return type(x)(0)
-
-    @staticmethod
     def full(value: float, axes: int) -> float:
         return float(value)
 
@@ -190,10 +186,6 @@ class VectorOps:
     @staticmethod
     def windup(raw: np.ndarray, sent: np.ndarray) -> np.ndarray:
         return np.sign(raw - sent).astype(np.int64)
-
-    @staticmethod
-    def zeros_like(x: np.ndarray) -> np.ndarray:
-        return np.zeros_like(x)
 
     @staticmethod
     def full(value: float, axes: int) -> np.ndarray:

@@ -310,7 +310,7 @@ class EscController:
         if s.t_origin is not None:
             s.resuming = True
 
-    def _restart_filters(self, level: float | None) -> None:  # noqa: B027 (a hook)
+    def _restart_filters(self, level: float | None) -> None:
         """A new search begins; schemes with filters start them at the settled ``level``
         (goal-signed y; None: unknown, keep them)."""
 
@@ -321,15 +321,15 @@ class EscController:
         """Stop the dither and freeze the state; returns theta = theta_hat (within limits)."""
         s = self.state
         s.theta = self._within_range(s.theta_hat)
-        s.windup = self._ops.zeros_like(s.windup)
+        s.windup = self._ops.no_windup(self.axes)
         if s.t_origin is not None:
             s.resuming = True
         return s.theta
 
-    def _first_sample(self, y_signed: float) -> None:  # noqa: B027 (a hook)
+    def _first_sample(self, y_signed: float) -> None:
         """The run's first sample (goal-signed y), from which time counts."""
 
-    def _restart_dither(self, angle: float) -> None:  # noqa: B027 (a hook; most need nothing)
+    def _restart_dither(self, angle: float) -> None:  # most schemes need nothing
         """The dither restarts at angle 0 (it was at w tau = ``angle``) after a hold; schemes
         whose state turns with the dither follow."""
 
