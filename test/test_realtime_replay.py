@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import copy_recording
 from ros_probe import Participant
@@ -28,7 +29,7 @@ from esc_ros.topics import CONFIG, EVENT, SAMPLE
 
 PARAMS = Path(__file__).parent / "data" / "realtime_reseek.yaml"
 OPTIMA = "0:2.0,11:2.8"
-DURATION, MOVED_AT = 22.0, 11.0  # realtime_reseek.yaml's plant
+DURATION = 22.0  # realtime_reseek.yaml's plant
 
 
 def _record_realtime(tmp_path: Path, env: dict, relay: bool = False,
@@ -100,10 +101,11 @@ def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(t
     assert changes[0] == {"t": pytest.approx(first_answer, abs=1e-6), "phase": "seeking"}
     assert 0.0 <= changes[0]["t"] < 1.0
     assert report["phases"]["reseeks"] == 1
-    # after the move at 11 s of plant time; the plant's first samples were sent before the
-    # controller and the recorder were connected (the time origin is the first y received)
-    moved_at = MOVED_AT - (DURATION / 0.02 - run.counts["/y"]) * 0.02
-    assert moved_at < report["phases"]["searches"][0]["t"] < moved_at + 2.0
+    # after the move, found in the recorded y: the plant's clock started before the recorder's
+    # first y, by a number of ticks that a loaded machine's timer skips, so 11 s of plant
+    # time is no fixed time of the recording
+    moved_at = _moved_at(run, report["start"])
+    assert moved_at <= report["phases"]["searches"][0]["t"] < moved_at + 2.0
     assert report["theta_star"] == 2.8
     verify = subprocess.run([sys.executable, "-m", "esc_ros.cli", "verify", str(out),
                              "--theta-star-at", OPTIMA], capture_output=True, text=True,
@@ -117,6 +119,16 @@ def test_a_realtime_run_with_a_new_search_replays_verifies_and_plots_from_zero(t
     assert shown == ["/y", "/controller/amplitude", "/controller/theta_hat", "/theta",
                      "xi_magnitude"]
     _older_recordings_replay_approximately_and_say_so(out, tmp_path, ros_env)
+
+
+def _moved_at(run, start: float) -> float:
+    """The time of the first y that the optimum's move (2.0 -> 2.8) made drop: near the
+    optimum J falls from 5 to 4.36 at once, while the dither changes y by at most 0.04 a
+    sample (a 0.4 amplitude at 6 rad/s, 0.02 s apart) and the noise by about 0.01."""
+    y = run["/y"].values
+    drops = np.flatnonzero(np.diff(y) < -0.3)
+    assert drops.size >= 1, "the move is not in the recorded y"
+    return run["/y"].t_ns[drops[0] + 1] / 1e9 - start
 
 
 def _older_recordings_replay_approximately_and_say_so(out: Path, tmp_path: Path, env) -> None:

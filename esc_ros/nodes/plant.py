@@ -18,8 +18,10 @@ the step ``RECORDER_LEAD_STEPS`` before it (its ``~/recorded``): the plant waits
 controller, not for the recorder, so without this a recorder stalled for longer than the
 topics' DDS history lasts (0.4 s at 2 500 steps/s) would lose messages.
 
-``RealtimeLoop``: a wall-clock timer every dt integrates with the latest theta received and
-publishes y; no ``/clock``.
+``RealtimeLoop``: a wall-clock timer every dt integrates the interval it measured with the
+latest theta received and publishes y; no ``/clock``. Its time is the wall time since it
+started, so ``duration`` and ``shift_at`` are wall seconds: a loaded machine's timer skips
+ticks (rcl does not call a late timer twice), which makes fewer samples, not a longer run.
 
 A plant with several inputs (``model: quadratic`` or ``rosenbrock``) takes ``theta`` as a
 std_msgs/Float64MultiArray of one entry per input; ``y`` stays one Float64.
@@ -454,7 +456,7 @@ class RealtimeLoop:
         self._y_sent_at = time.monotonic()
         node.publish_u(output.u)
         node.step += 1
-        node.t_ns = node.step * node.dt_ns
+        node.t_ns = round((now - node.started) * 1e9)  # the time the model has integrated
         node.log_progress(now)
         if node.end_ns and node.t_ns >= node.end_ns:
             node.get_logger().info(self._statistics())
