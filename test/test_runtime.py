@@ -245,6 +245,15 @@ def test_converged_is_every_axis_amplitude_at_or_below_the_threshold():
     assert runtime.diagnostics(0.0).message == "seeking", "one axis above the threshold"
 
 
+def test_the_samples_answered_with_a_clamped_theta_are_counted():
+    theta_max = THETA_HAT0 + A0 / 2  # the dither's upper third is cut off
+    runtime, outlet = _runtime(config=_config(theta_max=theta_max))
+    _feed(runtime, 200)
+    at_the_limit = sum(1 for theta, _, _ in outlet.answers if theta == theta_max)
+    assert 0 < at_the_limit < 200
+    assert runtime.diagnostics(0.0).values["clamped_samples"] == str(at_the_limit)
+
+
 def test_reset_and_seek_are_events_and_reset_may_keep_theta_hat():
     runtime, outlet = _runtime(reset_keeps_theta_hat=True)
     _feed(runtime, 50, y=5.0)
