@@ -34,8 +34,9 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
               "instead of example", live=False),
     Parameter("dt", default=0.1, description="plant step in s: the lockstep step, or the "
               "realtime publishing period", kind="float", minimum=1e-6, live=False),
-    Parameter("duration", default=0.0, description="seconds of plant time before the plant stops "
-              "(lockstep: simulated, realtime: wall seconds since it started; 0: until stopped)", **_SECONDS),
+    Parameter("duration", default=0.0, description="seconds of plant time before the plant "
+              "stops (lockstep: simulated, realtime: wall seconds since it started; 0: until "
+              "stopped)", **_SECONDS),
     Parameter("x0", "floats", [0.0, 0.0], "initial state: (x1, x2) for example, (z) for "
               "static_map, z (1 value, or 1 per input) for quadratic and rosenbrock",
               live=False),

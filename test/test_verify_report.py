@@ -99,7 +99,8 @@ def test_the_report_holds_the_numbers_the_design_gives(report):
     assert report["settle_time_mean"] == {"5%": 457.0, "1%": 788.0, "0.1%": None,
                                           "0.035%": None}
     assert report["peak_to_peak"] == pytest.approx(
-        {"window": 200.0, "theta": 0.023, "theta_hat": 0.003, "y": 0.006}, rel=1e-9)
+        {"window": 200.0, "whole_run": False, "theta": 0.023, "theta_hat": 0.003, "y": 0.006},
+        rel=1e-9)
     assert report["global_max_reached"] is True
     assert report["phases"] == {
         "changes": [{"t": t, "phase": phase} for t, phase in
@@ -124,6 +125,16 @@ def test_the_report_holds_the_numbers_the_design_gives(report):
         ("settle_time.0.1%", None, False), ("final.amplitude", 0.002, True),
         ("global_max_reached", True, True), ("phases.reseeks", 2, False)]
     assert report["ok"] is False
+
+
+def test_a_run_shorter_than_the_window_is_measured_whole_and_said_so():
+    whole = build_report(_designed_run(), VerifyOptions(theta_star=STAR, window=5000.0))
+    # theta from 0.4 - 0.01 to 0.82 + 0.01; y = 2 theta_hat
+    assert whole["peak_to_peak"] == pytest.approx(
+        {"window": 999.0, "whole_run": True, "theta": 0.44, "theta_hat": 0.42, "y": 0.84},
+        rel=1e-9)
+    assert "  peak-to-peak over the whole run (999 s): theta 4.400e-01, theta_hat 4.200e-01, " \
+        "y 8.400e-01" in format_report(whole).splitlines()
 
 
 def test_the_text_report_says_it_line_by_line(report):

@@ -36,6 +36,7 @@ from plant_sim import PolynomialObjective, example_objective
 from plant_sim.config import PlantConfig
 
 BANDS = (0.05, 0.01, 0.001, 0.00035)
+PEAK_TO_PEAK_SERIES = ("theta", "theta_hat", "y")  # peak-to-peak over the last --window s
 
 
 class VerifyError(ValueError):
@@ -277,10 +278,12 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
             band_label(b): settle_time(mean_t, mean, target(mean_t), b) if len(mean) else None
             for b in options.bands
         },
-        "peak_to_peak": {"window": options.window, **{
+        # the seconds it covers: a run shorter than --window is measured whole
+        "peak_to_peak": {"window": min(options.window, float(t[-1] - t[0])),
+                         "whole_run": bool(options.window >= t[-1] - t[0]), **{
             name: peak_to_peak(series.t, series.values, options.window)
             if series is not None else None
-            for name, series in (("theta", theta), ("theta_hat", theta_hat), ("y", y))
+            for name, series in zip(PEAK_TO_PEAK_SERIES, (theta, theta_hat, y), strict=True)
         }},
         "global_max_reached": _reached_global(settled, theta_star, objective,
                                               theta_star - initial_star)
@@ -394,6 +397,11 @@ def _gaps(series) -> dict:
     }
 
 
+def _window_text(peaks: dict) -> str:
+    window = peaks["window"]
+    return f"the whole run ({window:g} s)" if peaks["whole_run"] else f"the last {window:g} s"
+
+
 def format_report(report: dict) -> str:
     final = report["final"]
     lines = [
@@ -411,9 +419,9 @@ def format_report(report: dict) -> str:
         "  stays within: " + ", ".join(
             f"{band} from {_time(value)} (mean {_time(report['settle_time_mean'][band])})"
             for band, value in report["settle_time"].items()),
-        f"  peak-to-peak over the last {report['peak_to_peak']['window']:g} s: " + ", ".join(
+        f"  peak-to-peak over {_window_text(report['peak_to_peak'])}: " + ", ".join(
             f"{name} {value:.3e}" for name, value in report["peak_to_peak"].items()
-            if name != "window" and value is not None),
+            if name in PEAK_TO_PEAK_SERIES and value is not None),
         f"  global maximum reached: {'yes' if report['global_max_reached'] else 'NO'}",
         *_phase_lines(report["phases"]),
         *_lifecycle_lines(report["lifecycle"]),
