@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from esc_ros.core.base import AXIS_SIGNALS
-from esc_ros.core.runtime import HOLD, RESENT, RESET, RESTORED, SEEK, STARTED
+from esc_ros.core.runtime import DIVERGED, HOLD, RESENT, RESET, RESTORED, SEEK, STARTED
 
 Y = "/y"
 THETA = "/theta"
@@ -29,7 +29,7 @@ EVENT = "/controller/event"
 # std_msgs/String (latched): the configuration as JSON, at start and after each live change.
 CONFIG = "/controller/config"
 # The event kinds (EVENT_KINDS) and their details are the runtime's (core/runtime.py).
-EVENT_KINDS = (STARTED, RESTORED, HOLD, SEEK, RESET, RESENT)
+EVENT_KINDS = (STARTED, RESTORED, HOLD, SEEK, RESET, RESENT, DIVERGED)
 
 def event_text(kind: str, detail: str = "") -> str:
     return f"{kind}: {detail}" if detail else kind

@@ -15,7 +15,9 @@ from pathlib import Path
 import pytest
 
 from esc_ros.analysis.replay import EXACT, controller_config, replay
+from esc_ros.analysis.verify import VerifyOptions, build_report, format_report
 from esc_ros.core import EscConfig, make_controller
+from esc_ros.core.runtime import DIVERGED, SETTINGS, ControllerRuntime, check_settings
 from esc_ros.params import node_params
 from esc_ros.recording import metadata
 from esc_ros.recording.reader import read_run
@@ -37,6 +39,7 @@ from esc_ros.topics import (
     THETA,
     THETA_HAT,
     Y,
+    event_text,
 )
 
 PARAMS = Path(__file__).parent / "data" / "realtime_reseek.yaml"
@@ -176,3 +179,67 @@ def test_an_approximate_replay_skips_a_sample_as_the_node_would(tmp_path):
     result = replay(run, controller_config(run, None))
     assert result.mode == "approximate" and result.matches(1e-9)
     assert result.differences["theta"].compared == len(y.values) - 1  # that one skipped
+
+
+class _RuntimeOutlet:
+    """The runtime's decisions written as the node publishes them (nodes/controller.py)."""
+
+    def __init__(self, node: _NodeStandIn, theta: float) -> None:
+        self.node, self.sent = node, theta  # the plant's theta: the last one sent
+
+    def answer(self, theta, sample, phase) -> None:
+        self.sent = theta
+        if sample is not None:
+            self.node._write(SAMPLE, encode_float64_array(list(sample), "t,y"))
+        self.node.outputs()
+
+    def event(self, kind: str, detail: str = "") -> None:
+        self.node.event(event_text(kind, detail))
+
+    def info(self, text: str) -> None:
+        pass
+
+    def warning(self, text: str) -> None:
+        pass
+
+    def wait_for_clock(self, wait: bool) -> None:
+        pass
+
+
+def test_a_run_that_diverged_and_was_reset_replays_exactly(tmp_path):
+    """The runtime itself (core/runtime.py) decides: 300 samples, a sensor's overflow value
+    whose theta is not sent, 100 samples that are not taken, ~/reset (keep theta_hat asked,
+    not done: it diverged), 300 samples more. Replay needs no more than the record."""
+    path = tmp_path / "diverged.mcap"
+    base = node_params(PARAMS, "controller")
+    config = EscConfig.from_params(base)
+    settings = check_settings({name: p.default for name, p in SETTINGS.items()}
+                              | {"reset_keeps_theta_hat": True})
+    with BagWriter(path) as writer:
+        node = _NodeStandIn(writer, config)
+        outlet = _RuntimeOutlet(node, config.theta_hat0)
+        runtime = ControllerRuntime(node.controller, base, settings, outlet, 0.0)
+        t = EPOCH
+        for k in range(701):
+            t += 0.02
+            theta = outlet.sent
+            y = 1e308 if k == 300 else 1.0 + 4.0 * theta - theta ** 2
+            node.now_ns = max(node.now_ns, round(t * 1e9))
+            node._write(Y, f64(y))
+            runtime.receive(round(t * 1e9), y, k * 0.02)
+            if k == 400:
+                runtime.reset()
+    run = read_run(path)
+    events = [text for _, text in run.events[EVENT]]
+    assert events[1].startswith(f"{DIVERGED}: theta = ") and events[2:] == ["reset"]
+    assert run.counts[THETA] == 300 + 300
+    result = replay(run, controller_config(run, None))
+    assert result.mode == EXACT and result.largest == 0.0, result.differences
+    assert result.differences["theta"].compared == 600
+    # verify says so, and says the run is not ok whatever else it meets
+    report = build_report(run, VerifyOptions(theta_star=2.0))
+    (diverged,) = report["diverged"]
+    assert diverged["detail"] == events[1].removeprefix(f"{DIVERGED}: ")
+    # the times from the first y (k = 0): sample 300 is 6 s in
+    assert diverged["t"] == pytest.approx(300 * 0.02, abs=0.01) and not report["ok"]
+    assert f"  DIVERGED at {diverged['t']:.1f} s: theta = " in format_report(report)

@@ -12,11 +12,13 @@ from esc_ros.core import ConfigError, EscConfig, make_controller
 from esc_ros.core.checkpoint import CheckpointError
 from esc_ros.core.runtime import (
     DISABLED,
+    DIVERGED,
     HOLD,
     INACTIVE,
     KEEPING_THETA_HAT,
     RESENT,
     RESET,
+    RUNAWAY_AMPLITUDES,
     SEEK,
     SETTINGS,
     STALLED,
@@ -295,3 +297,80 @@ def test_a_live_change_is_checked_whole_and_applied_only_when_told():
     runtime.apply(change)
     assert runtime.config.k == 2.0 and runtime.controller.config.k == 2.0
     assert runtime.settings["input_timeout"] == 9.0
+
+
+# the realtime test plant's controller (test/data/realtime_reseek.yaml), sampled at 50 Hz
+LOOP = _config(omega=6.0, k=2.0, omega_h=1.0, omega_l=1.0, decay_rate=0.6, gamma=8.0, a0=0.4,
+               theta_hat0=0.5)
+
+
+def _closed_loop(runtime, outlet, rise: float, samples: int, first: int = 1) -> None:
+    """The runtime with y = rise + 5 - (theta - 2)^2 (the realtime test plant's map raised by
+    ``rise``) closed over the thetas it answers, 20 ms apart from sample ``first``."""
+    theta = LOOP.theta_hat0
+    for k in range(first, first + samples):
+        runtime.receive(k * 20 * MS, rise + 5.0 - (theta - 2.0) * (theta - 2.0), k * 0.02)
+        theta = outlet.answers[-1][0] if outlet.answers else theta
+
+
+def test_a_loop_that_runs_away_sends_nothing_more_until_reset(tmp_path):
+    """eta0 = 0 under a y of about 101: the high-pass's start transient throws theta_hat far
+    off, where the map's slope makes the loop unstable: without the rule theta reaches 1e22
+    in 2 s and overflows later."""
+    runtime, outlet = _runtime(config=LOOP, reset_keeps_theta_hat=True)
+    _closed_loop(runtime, outlet, rise=96.0, samples=500)
+    sent = [theta for theta, _, _ in outlet.answers]
+    assert all(abs(theta - 0.5) <= RUNAWAY_AMPLITUDES * 0.4 for theta in sent)
+    assert runtime.diverged and [kind for kind, _ in outlet.events] == [DIVERGED]
+    assert outlet.warnings[0].startswith("diverged: theta = ")
+    assert f"at sample {len(sent) + 1}, not sent" in outlet.warnings[0]
+    assert "~/reset" in outlet.warnings[0]
+    taken = len(sent) + 1  # the one that diverged was stepped, not sent
+    assert runtime.controller.status.samples == taken
+    assert runtime.samples_rejected == 500 - taken
+    diagnostics = runtime.diagnostics(10.0)
+    assert not diagnostics.ok and diagnostics.message.startswith("diverged")
+    assert not runtime.save(tmp_path / "state.json"), "the last good checkpoint stays"
+    runtime.watch_input(100.0)
+    runtime.enable(False)
+    assert len(outlet.answers) == len(sent) and outlet.events[-1][0] == DIVERGED, "no hold"
+    assert not runtime.stalled and not any("no valid y" in text for text in outlet.warnings)
+    runtime.enable(True)
+    assert runtime.seek() == "diverged: ~/reset first"
+    runtime.reset()
+    assert outlet.events[-1] == (RESET, ""), "a diverged theta_hat is not kept"
+    assert runtime.controller.status.theta_hat == 0.5
+    _closed_loop(runtime, outlet, rise=0.0, samples=1, first=501)
+    assert len(outlet.answers) == len(sent) + 1 and runtime.diagnostics(10.0).ok
+
+
+def test_the_same_loop_under_its_own_map_converges_without_a_warning():
+    runtime, outlet = _runtime(config=LOOP)
+    _closed_loop(runtime, outlet, rise=0.0, samples=3000)
+    assert not runtime.diverged and not outlet.warnings
+    assert outlet.answers[-1][0] == pytest.approx(2.0, abs=0.2)
+
+
+def test_the_reach_follows_a_live_change_of_the_start():
+    """An operator moves the start far off (theta_hat0 live, then ~/reset): the controller
+    starts there, it has not run away."""
+    runtime, outlet = _runtime()
+    _feed(runtime, 5)
+    far = THETA_HAT0 + 10 * RUNAWAY_AMPLITUDES * A0
+    runtime.apply(runtime.check_change({"theta_hat0": far}))
+    runtime.reset()
+    _feed(runtime, 5, start_ms=100)
+    assert not runtime.diverged and outlet.answers[-1][0] == pytest.approx(far, abs=1.0)
+
+
+@pytest.mark.filterwarnings("ignore:overflow")  # numpy's, on the way to the absurd theta
+@pytest.mark.parametrize("glitch", [1e308, -1e308])
+def test_a_theta_that_is_not_finite_or_wild_is_never_sent(glitch):
+    """A wild sample (a sensor's overflow value) makes the next theta absurd."""
+    runtime, outlet = _runtime(config=_config(omega=[10.0, 13.0], a0=[A0, A0],
+                                              theta_hat0=[0.0, 0.0]))
+    _feed(runtime, 20)
+    runtime.receive(300 * MS, glitch, 0.0)
+    _feed(runtime, 5, start_ms=310)
+    assert len(outlet.answers) == 20 and runtime.diverged
+    assert runtime.samples_rejected == 5

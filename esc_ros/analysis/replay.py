@@ -184,6 +184,8 @@ class _Recomputed:
             self.controller.reset(detail == KEEPING_THETA_HAT)
         elif kind == RESENT:
             self.publish()
+        # DIVERGED: the step that diverged was not answered, so its sample is not in the
+        # record, and nothing is taken until a RESET (of the initial state): nothing to do
 
     @classmethod
     def from_log_times(cls, run: Run, config: EscConfig, y_topic: str) -> _Recomputed:

@@ -29,6 +29,7 @@ from esc_ros.analysis.metrics import (
     time_gaps,
 )
 from esc_ros.core.axes import number_text, relative_error
+from esc_ros.core.runtime import DIVERGED
 from esc_ros.core.supervisor import SEEKING, TRACKING
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.recording.sequence import describe_missing
@@ -51,6 +52,7 @@ class Topics:
     amplitude: str = topics.AMPLITUDE
     phase: str = topics.PHASE
     transitions: str = topics.TRANSITION_EVENT
+    event: str = topics.EVENT
 
 
 @dataclass
@@ -290,6 +292,7 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         if axes == 1 else relative_error(settled, theta_star) <= 0.05,
         "phases": _phases(run.events.get(names.phase), t, values, target, options.bands),
         "lifecycle": _lifecycle(run.events.get(names.transitions)),
+        "diverged": _diverged(run.events.get(names.event, ())),
         "counts": dict(sorted(run.counts.items())),
         "missing": _missing(run),
         "gaps": _gaps(y or theta_hat),
@@ -297,7 +300,8 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         "files": {"names": [file.name for file in run.files], "joins": run.join_problems},
     }
     report["checks"] = [check.evaluate(report) for check in options.checks]
-    report["ok"] = all(check["ok"] for check in report["checks"]) and not run.join_problems
+    report["ok"] = (all(check["ok"] for check in report["checks"]) and not run.join_problems
+                    and not report["diverged"])
     return report
 
 
@@ -425,6 +429,8 @@ def format_report(report: dict) -> str:
         f"  global maximum reached: {'yes' if report['global_max_reached'] else 'NO'}",
         *_phase_lines(report["phases"]),
         *_lifecycle_lines(report["lifecycle"]),
+        *(f"  DIVERGED at {d['t']:.1f} s: {d['detail']}, not sent; nothing sent until a reset"
+          for d in report["diverged"]),
         "  messages: " + ", ".join(f"{topic} {n}" for topic, n in report["counts"].items()),
         "  missing by publication sequence number: " + _missing_text(report["missing"]),
         f"  time axis: {report['gaps']['count']} gap(s)"
@@ -461,6 +467,16 @@ def _phase_lines(phases: dict | None) -> list[str]:
                      + (f" (largest step {largest:.3g}, the last at {steps[-1]['t']:.1f} s)"
                         if steps else ""))
     return lines
+
+
+def _diverged(events) -> list[dict]:
+    """The controller's DIVERGED events (core/runtime.py): a theta it would not send."""
+    found = []
+    for t_ns, text in events:
+        kind, detail = topics.parse_event(text)
+        if kind == DIVERGED:
+            found.append({"t": t_ns / 1e9, "detail": detail})
+    return found
 
 
 def _lifecycle_lines(transitions: list[dict] | None) -> list[str]:

@@ -12,7 +12,12 @@ So every rule of running on a real plant is tested here without DDS (test/test_r
   at theta_hat (the scheme's ``hold()``) until the next sample, which resumes bumplessly;
 * **disabled** (``~/enable`` false): held the same way, samples counted but not taken;
 * **inactive** (a managed controller not active): the newest sample waits, taken at activation;
-* ``~/reset`` and ``~/seek``; the converged rule and the diagnostics' level and message.
+* ``~/reset`` and ``~/seek``; the converged rule and the diagnostics' level and message;
+* **diverged**: a theta that is not a finite number, or more than ``RUNAWAY_AMPLITUDES``
+  initial dither amplitudes from theta_hat0 (no search goes there: a gain too high for the
+  plant, y far from eta0 at the start, a wild sample), is never sent. The state it came from
+  is no use, so nothing more is sent or taken (the samples counted as rejected) until
+  ``~/reset``; no hold is sent and no checkpoint overwritten.
 
 "Hold" means one thing throughout: theta = theta_hat, the dither stopped, the state frozen
 (``EscController.hold``, the recorded ``hold`` event). A stall, a disable and a deactivation
@@ -43,6 +48,9 @@ from esc_ros.core.supervisor import SEEKING
 SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
 FIXED_SETTINGS = tuple(name for name, p in SETTINGS.items() if not p.live)
 REJECT_LOG_PERIOD_S = 5.0  # a flood of bad samples is one warning per this many wall seconds
+# A search explores a few dither amplitudes around theta_hat and walks to an optimum some way
+# off; a million amplitudes from the start is a loop running away on any plant.
+RUNAWAY_AMPLITUDES = 1e6
 
 # What changes the state besides a sample (recorded on ~/event as "kind" or "kind: detail",
 # and replayed by analysis/replay.py):
@@ -52,6 +60,7 @@ HOLD = "hold"  # theta held at theta_hat; the detail says why (STALLED, DISABLED
 SEEK = "seek"  # ~/seek
 RESET = "reset"  # ~/reset; detail KEEPING_THETA_HAT with reset_keeps_theta_hat
 RESENT = "resent"  # the restored theta sent again for the step the state file holds
+DIVERGED = "diverged"  # a theta not sent (not finite, or ran away); the detail says which
 KEEPING_THETA_HAT = "keeping theta_hat"
 STALLED, DISABLED, INACTIVE = "input timeout", "disabled", "inactive"
 
@@ -108,7 +117,8 @@ class ControllerRuntime:
         self.core_params, self.settings = core, settings
         self._out = outlet
         self.active = active
-        self.enabled, self.stalled = True, False
+        self.enabled, self.stalled, self.diverged = True, False, False
+        self._reach = _Reach(self.config)
         self.samples_received = self.samples_rejected = self.clamped_samples = 0
         self._last_valid = wall
         self._taken_any = False
@@ -145,8 +155,9 @@ class ControllerRuntime:
         return SampleGate(None if t_last is None else round(t_last * 1e9))
 
     def save(self, path) -> bool:
-        """Save the state to ``path`` (nothing before the first sample); OSError if it fails."""
-        if not self.controller.status.samples:
+        """Save the state to ``path`` (nothing before the first sample, nor a diverged state:
+        the last good checkpoint stays); OSError if it fails."""
+        if not self.controller.status.samples or self.diverged:
             return False
         save_checkpoint(path, self.controller)
         return True
@@ -157,6 +168,8 @@ class ControllerRuntime:
         self.samples_received += 1
         if not math.isfinite(y):
             self._reject(f"y = {y!r} is not finite", wall)
+        elif self.diverged:
+            self._reject("the controller diverged; ~/reset starts it again", wall)
         elif not self.active:  # taken at activation: a lockstep plant waits for its answer
             self._waiting = (now_ns, y)
         else:
@@ -203,8 +216,22 @@ class ControllerRuntime:
             self._reject(str(error), wall)
             return
         self._gate.taken(t_ns)
+        if not self._reach.holds(theta):
+            self._diverge(theta)
+            return
         self.clamped_samples += self.controller.clamped
         self._out.answer(theta, (t, y), self.new_phase())
+
+    def _diverge(self, theta: AxisValue) -> None:
+        self.diverged = True
+        detail = f"theta = {number_text(theta)} at sample {self.controller.status.samples}"
+        self._out.event(DIVERGED, detail)
+        self._out.warning(
+            f"diverged: {detail}, not sent (not finite, or more than {RUNAWAY_AMPLITUDES:g} "
+            f"dither amplitudes a0 = {number_text(self.config.a0)} from theta_hat0 = "
+            f"{number_text(self.config.theta_hat0)}). Nothing is sent or taken until ~/reset. "
+            "A gain too high for this plant, or y far from eta0 at the start "
+            "(eta0_first_y:=true); theta_min/theta_max bound what is sent")
 
     def _reject(self, reason: str, wall: float) -> None:
         self.samples_rejected += 1
@@ -233,13 +260,15 @@ class ControllerRuntime:
         to a sample nobody published."""
         timeout = self.settings["input_timeout"]
         if (wall - self._last_valid > timeout and self._taken_any and not self.stalled
-                and self.enabled and self.active):
+                and self.enabled and self.active and not self.diverged):
             self.stalled = True
             self._out.warning(f"no valid y for {timeout} s: holding theta at "
                               f"theta_hat = {number_text(self.controller.status.theta_hat)}")
             self._hold(STALLED)
 
     def _hold(self, reason: str) -> None:
+        if self.diverged:  # theta_hat is no use either: nothing to hold at
+            return
         self._out.event(HOLD, reason)
         self._out.answer(self.controller.hold(), None, self.new_phase())
 
@@ -274,7 +303,9 @@ class ControllerRuntime:
                        f"{number_text(self.controller.status.theta_hat)}")
 
     def reset(self) -> str:
-        keep = self.settings["reset_keeps_theta_hat"]
+        # a diverged theta_hat is not kept: the reset is the way back from it
+        keep = self.settings["reset_keeps_theta_hat"] and not self.diverged
+        self.diverged = False
         self.controller.reset(keep)
         self._out.event(RESET, KEEPING_THETA_HAT if keep else "")
         text = f"reset; theta_hat = {number_text(self.controller.status.theta_hat)}"
@@ -282,6 +313,10 @@ class ControllerRuntime:
         return text
 
     def seek(self) -> str:
+        if self.diverged:
+            text = "diverged: ~/reset first"
+            self._out.info(text)
+            return text
         self.controller.seek()
         self._out.event(SEEK)
         s = self.controller.status
@@ -313,6 +348,7 @@ class ControllerRuntime:
         self.config, self.core_params, self.settings = (change.config, change.core,
                                                          change.settings)
         self.controller.reconfigure(self.config)
+        self._reach = _Reach(self.config)
 
     # diagnostics ----------------------------------------------------------------------------
     def diagnostics(self, wall: float) -> Diagnostics:
@@ -324,6 +360,8 @@ class ControllerRuntime:
             text = "inactive (lifecycle): theta held at theta_hat"
         elif not self.enabled:
             text = "disabled: theta held at theta_hat"
+        elif self.diverged:
+            text = "diverged: nothing sent until ~/reset (see the log)"
         elif self.stalled:
             text = f"stale input: no valid y for {stale_s:.1f} s"
         elif self.samples_received == 0:
@@ -339,7 +377,7 @@ class ControllerRuntime:
             "stale_seconds": f"{stale_s:.2f}", "clamped": str(s.clamped).lower(),
             "clamped_samples": str(self.clamped_samples),
             "converged": str(converged).lower(), "enabled": str(self.enabled).lower(),
-            "active": str(self.active).lower(),
+            "active": str(self.active).lower(), "diverged": str(self.diverged).lower(),
             "phase": s.phase, "reseeks": str(s.reseeks),
         }
         if s.phase != SEEKING:
@@ -351,4 +389,21 @@ class ControllerRuntime:
                           drift_rate=f"{s.drift_rate:.6g}", last_step=f"{s.last_step:.6g}",
                           probe_pause=f"{s.probe_pause:.6g}")
         return Diagnostics(ok, text, values)
+
+
+class _Reach:
+    """Where a theta may be sent: finite, and within ``RUNAWAY_AMPLITUDES`` initial dither
+    amplitudes of theta_hat0 on every axis (checked at every step: floats for one axis)."""
+
+    def __init__(self, config: EscConfig) -> None:
+        self._centre = np.array(config.per_axis("theta_hat0"))
+        self._radius = RUNAWAY_AMPLITUDES * np.array(config.per_axis("a0"))
+        self._scalar = (float(self._centre[0]), float(self._radius[0])) \
+            if config.axes == 1 else None
+
+    def holds(self, theta: AxisValue) -> bool:
+        if self._scalar is not None:
+            centre, radius = self._scalar
+            return abs(theta - centre) <= radius  # False for NaN too
+        return bool(np.all(np.abs(theta - self._centre) <= self._radius))
 
