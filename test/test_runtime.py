@@ -5,6 +5,7 @@ recorder of what would have been published. Times are given, not read from a clo
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -25,6 +26,7 @@ from esc_ros.core.runtime import (
     ControllerRuntime,
     check_settings,
 )
+from esc_ros.params import node_params
 
 MS = 1_000_000  # ns
 THETA_HAT0 = 0.3
@@ -299,9 +301,9 @@ def test_a_live_change_is_checked_whole_and_applied_only_when_told():
     assert runtime.settings["input_timeout"] == 9.0
 
 
-# the realtime test plant's controller (test/data/realtime_reseek.yaml), sampled at 50 Hz
-LOOP = _config(omega=6.0, k=2.0, omega_h=1.0, omega_l=1.0, decay_rate=0.6, gamma=8.0, a0=0.4,
-               theta_hat0=0.5)
+# the realtime test plant's controller, sampled at 50 Hz (it settles and watches for drops)
+LOOP = EscConfig.from_params(node_params(Path(__file__).parent / "data" / "realtime_reseek.yaml",
+                                         "controller"))
 
 
 def _closed_loop(runtime, outlet, rise: float, samples: int, first: int = 1) -> None:
@@ -320,7 +322,7 @@ def test_a_loop_that_runs_away_sends_nothing_more_until_reset(tmp_path):
     runtime, outlet = _runtime(config=LOOP, reset_keeps_theta_hat=True)
     _closed_loop(runtime, outlet, rise=96.0, samples=500)
     sent = [theta for theta, _, _ in outlet.answers]
-    assert all(abs(theta - 0.5) <= RUNAWAY_AMPLITUDES * 0.4 for theta in sent)
+    assert all(abs(theta - LOOP.theta_hat0) <= RUNAWAY_AMPLITUDES * LOOP.a0 for theta in sent)
     assert runtime.diverged and [kind for kind, _ in outlet.events] == [DIVERGED]
     assert outlet.warnings[0].startswith("diverged: theta = ")
     assert f"at sample {len(sent) + 1}, not sent" in outlet.warnings[0]
@@ -339,7 +341,7 @@ def test_a_loop_that_runs_away_sends_nothing_more_until_reset(tmp_path):
     assert runtime.seek() == "diverged: ~/reset first"
     runtime.reset()
     assert outlet.events[-1] == (RESET, ""), "a diverged theta_hat is not kept"
-    assert runtime.controller.status.theta_hat == 0.5
+    assert runtime.controller.status.theta_hat == LOOP.theta_hat0
     _closed_loop(runtime, outlet, rise=0.0, samples=1, first=501)
     assert len(outlet.answers) == len(sent) + 1 and runtime.diagnostics(10.0).ok
 

@@ -251,6 +251,7 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         return initial_star + shift(times) if shift is not None else theta_star
 
     settled = final_mean if final_mean is not None else _plain(values[-1])
+    span = float(t[-1] - t[0])
     report = {
         "file": str(run.path),
         # epoch seconds of t = 0 on a wall-clock run (Run.from_first_sample), else None
@@ -281,8 +282,8 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
             for b in options.bands
         },
         # the seconds it covers: a run shorter than --window is measured whole
-        "peak_to_peak": {"window": min(options.window, float(t[-1] - t[0])),
-                         "whole_run": bool(options.window >= t[-1] - t[0]), **{
+        "peak_to_peak": {"window": min(options.window, span),
+                         "whole_run": options.window >= span, **{
             name: peak_to_peak(series.t, series.values, options.window)
             if series is not None else None
             for name, series in zip(PEAK_TO_PEAK_SERIES, (theta, theta_hat, y), strict=True)

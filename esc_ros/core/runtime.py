@@ -393,17 +393,14 @@ class ControllerRuntime:
 
 class _Reach:
     """Where a theta may be sent: finite, and within ``RUNAWAY_AMPLITUDES`` initial dither
-    amplitudes of theta_hat0 on every axis (checked at every step: floats for one axis)."""
+    amplitudes of theta_hat0 on every axis. Checked at every step, so floats for one axis
+    and arrays for several, as the state holds theta."""
 
     def __init__(self, config: EscConfig) -> None:
-        self._centre = np.array(config.per_axis("theta_hat0"))
-        self._radius = RUNAWAY_AMPLITUDES * np.array(config.per_axis("a0"))
-        self._scalar = (float(self._centre[0]), float(self._radius[0])) \
-            if config.axes == 1 else None
+        radius = RUNAWAY_AMPLITUDES * np.array(config.per_axis("a0"))
+        self._centre, self._radius = ((config.theta_hat0, float(radius[0])) if config.axes == 1
+                                      else (np.array(config.theta_hat0), radius))
 
     def holds(self, theta: AxisValue) -> bool:
-        if self._scalar is not None:
-            centre, radius = self._scalar
-            return abs(theta - centre) <= radius  # False for NaN too
-        return bool(np.all(np.abs(theta - self._centre) <= self._radius))
-
+        within = abs(theta - self._centre) <= self._radius  # False for NaN too
+        return within if isinstance(within, bool) else bool(within.all())
