@@ -86,3 +86,26 @@ def test_stopping_waits_for_acknowledgements_and_a_second_ctrl_c_skips_it(tmp_pa
     else:  # the whole flush timeout, then the topics named
         assert waited >= 2.9, waited
         assert UNACKED in plant.output() and "/y" in plant.output().split(UNACKED)[1]
+
+
+@pytest.mark.wallclock
+def test_a_realtime_plant_runs_its_duration_of_wall_time_even_when_ticks_are_lost(tmp_path,
+                                                                                ros_env):
+    """Frozen (SIGSTOP) for 1.5 s of its 3 s: the timer's lost ticks make fewer samples, not a
+    longer run, as the model's time (and shift_at) is wall time too."""
+    plant = NodeProcess("plant", ["-p", "model:=static_map", "-p", "mode:=realtime", "-p",
+                                  "polynomial:=[1.0, 4.0, -1.0]", "-p", "dt:=0.02", "-p",
+                                  "duration:=3.0"], ros_env, tmp_path / "plant.log")
+    try:
+        plant.wait_for_output("realtime, dt = 0.02 s", timeout=60.0)
+        time.sleep(0.5)
+        plant.process.send_signal(signal.SIGSTOP)
+        time.sleep(1.5)
+        plant.process.send_signal(signal.SIGCONT)
+        assert plant.wait(30) == 0, plant.output()
+    finally:
+        plant.stop()
+    done = re.search(r"done: (\d+) steps to t = ([0-9.]+) s", plant.output())
+    assert done, plant.output()
+    assert float(done.group(2)) == 3.0
+    assert int(done.group(1)) < 0.75 * 3.0 / 0.02, "the 75 ticks it was frozen for are lost"
