@@ -233,7 +233,10 @@ def sweep(args: argparse.Namespace) -> int:
     spec, runs = load_spec(args.spec, None if args.yes else MAX_RUNS)
     if args.run is not None:
         return _sweep_row(spec, runs, args)
-    output = Path(args.output) if args.output else Path(args.spec).with_suffix(".csv")
+    # beside the spec, or here for a shipped one (not inside the installed package)
+    given = Path(args.spec)
+    output = Path(args.output) if args.output else (
+        given if given.is_file() else Path(given.name)).with_suffix(".csv")
     client = None
     if args.dask:
         try:
@@ -368,10 +371,58 @@ def _add_min_free_space(parser: argparse.ArgumentParser) -> None:
                         f"default {DEFAULT_MIN_FREE_SPACE})")
 
 
+# Options that act only together with another (or only without it): given where they would
+# be ignored, they are refused, naming what they are for. (option, used, what it is for)
+ONLY_WITH = {
+    "simulate": (("seed", lambda a: a.jitter > 0, "seeds --jitter's draws: give --jitter"),),
+    "demo": (("bridge_port", lambda a: a.bridge, "is --bridge's port: give --bridge"),
+             ("bridge_wait", lambda a: a.bridge, "is --bridge's wait: give --bridge")),
+    "replay": (
+        ("rate", lambda a: a.publish and not a.lockstep,
+         "is --publish's playback speed (not with --lockstep, which waits for each theta)"),
+        ("lockstep", lambda a: a.publish, "is a --publish mode: give --publish"),
+        ("ros_args", lambda a: a.publish, "are the --publish player's: give --publish"),
+        ("params", lambda a: not a.publish, "configures the replay, which --publish does not "
+         "run"),
+        ("tolerance", lambda a: not a.publish, "is the replay's check, which --publish does "
+         "not run"),
+    ),
+    "sweep": (
+        ("out", lambda a: a.run is not None, "names --run's recording; the sweep's CSV is "
+         "named by -o/--output"),
+        ("output", lambda a: a.run is None, "names the sweep's CSV; --run ROW records one row "
+         "to --out"),
+        ("workers", lambda a: a.run is None, "spreads a sweep; --run records one row"),
+        ("dask", lambda a: a.run is None, "spreads a sweep; --run records one row"),
+        ("chunk", lambda a: a.run is None, "sizes a sweep's batches; --run records one row"),
+        ("resume", lambda a: a.run is None, "goes on with a sweep's CSV; --run records one "
+         "row"),
+    ),
+}
+
+
+def _refuse_unused(parser: argparse.ArgumentParser, command: str) -> None:
+    """Remember the defaults of ``command``'s ONLY_WITH options, to tell a given one."""
+    parser.set_defaults(only_with_defaults={name: parser.get_default(name)
+                                            for name, _used, _why in ONLY_WITH[command]})
+
+
+def refuse_unused_options(args: argparse.Namespace) -> None:
+    """ValueError for an option given where it would be ignored (ONLY_WITH)."""
+    defaults = getattr(args, "only_with_defaults", {})
+    for name, used, why in ONLY_WITH.get(args.command, ()):
+        if getattr(args, name) != defaults[name] and not used(args):
+            flag = "--" + name.replace("_", "-")
+            raise ValueError(f"{flag} {why}; here it would be ignored")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from esc_ros.analysis.verify import Topics
 
-    parser = argparse.ArgumentParser(prog="esc_ros", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="esc_ros", description="Extremum seeking control for ROS 2: the nodes (esc_ros "
+        "NODE --ros-args ...; esc_ros NODE --help lists its parameters) and the offline "
+        "commands.")
     commands = parser.add_subparsers(dest="command", required=True)
     sim = commands.add_parser("simulate", help="plant + controller in one process, to MCAP")
     _add_run_options(sim)
@@ -385,6 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="one topic per controller signal, as a controller with "
                           "signal_topics:=true publishes (default: one ~/state per step)")
     sim.set_defaults(handler=simulate)
+    _refuse_unused(sim, "simulate")
     live = commands.add_parser(
         "demo", help="plant, controller and recorder in lockstep over DDS, recorded, checked")
     _add_run_options(live)
@@ -404,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--bridge-wait", type=float, default=10.0, help="s to wait after "
                       "starting the bridge, to connect before the run starts (default 10)")
     live.set_defaults(handler=demo)
+    _refuse_unused(live, "demo")
     check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
     check.add_argument("run", help="the .mcap file, or a split recording's folder")
     star = check.add_mutually_exclusive_group()
@@ -437,10 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     again.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[],
                        help="ROS arguments for the player node (remaps, domain)")
     again.set_defaults(handler=replay)
+    _refuse_unused(again, "replay")
     sweeping = commands.add_parser("sweep", help="many offline runs at once: a grid, random "
                                    "draws and seeds, to CSV with a summary and a figure")
     sweeping.add_argument("spec", help="the sweep spec (YAML; see esc_ros/sweep/spec.py)")
-    sweeping.add_argument("-o", "--output", help="the rows' CSV (default: SPEC.csv)")
+    sweeping.add_argument("-o", "--output", help="the rows' CSV (default: SPEC.csv beside "
+                          "the spec; here for a shipped spec)")
     sweeping.add_argument("--workers", type=int, default=1, help="local processes (1)")
     sweeping.add_argument("--dask", metavar="ADDRESS", help="a Dask scheduler to run on")
     sweeping.add_argument("--chunk", type=int, help="runs per batch (default: spread over "
@@ -455,6 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "normal run (simulate) instead of sweeping")
     sweeping.add_argument("--out", help="--run's recording (default sweep_run_ROW.mcap)")
     sweeping.set_defaults(handler=sweep)
+    _refuse_unused(sweeping, "sweep")
     figure = commands.add_parser("plot", help="the paper's figure panels from runs")
     figure.add_argument("runs", nargs="+", help=".mcap files (or split recordings' folders), "
                         "drawn over each other")
@@ -529,6 +585,7 @@ def main(argv: list[str] | None = None) -> int:
         args.scheme_given = args.scheme is not None
         args.scheme = args.scheme or "scheme2"
     try:
+        refuse_unused_options(args)
         return args.handler(args)
     except RecordingStopped as stopped:
         print(f"esc_ros {args.command}: error: {stopped}", file=sys.stderr)

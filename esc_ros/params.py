@@ -30,12 +30,27 @@ def shipped_params_file(example: int, scheme: str) -> Path:
     return shipped_file(f"example{example}_{scheme}")
 
 
-def shipped_file(name: str) -> Path:
-    """A params file that comes with the package (``esc_ros/config/<name>.yaml``)."""
-    path = Path(str(resources.files("esc_ros") / "config" / f"{name}.yaml"))
+def shipped_file(name: str, folder: str = "") -> Path:
+    """A file that comes with the package (``esc_ros/config/[folder/]<name>.yaml``)."""
+    path = Path(str(resources.files("esc_ros") / "config" / folder / f"{name}.yaml"))
     if not path.is_file():
         raise ValueError(f"no shipped params file {name!r}")
     return path
+
+
+def existing_or_shipped(path: Path, folder: str = "") -> Path | None:
+    """``path`` if it is a file; else, when it is spelled as a shipped file's place in the
+    checkout (``esc_ros/config/[folder/]NAME.yaml``, as the README writes them), the
+    installed package's copy, so the README's commands work from any folder after a pip
+    install; else None."""
+    if path.is_file():
+        return path
+    if path.parent.as_posix().endswith("/".join(("esc_ros/config", folder)).rstrip("/")):
+        try:
+            return shipped_file(path.stem, folder)
+        except ValueError:
+            return None
+    return None
 
 
 def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:

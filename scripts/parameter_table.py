@@ -8,7 +8,6 @@ markdown; ``--update README.md`` rewrites it between the README's ``parameters``
 
 from __future__ import annotations
 
-import math
 import sys
 
 from readme import script_main
@@ -38,27 +37,13 @@ SECTIONS = [
 ]
 
 
-def _default(parameter: Parameter) -> str:
-    value = parameter.default
-    if value is None:
-        return "unset"
-    if isinstance(value, float) and math.isinf(value):
-        return "inf" if value > 0 else "-inf"
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, str):
-        return f"'{value}'" if value == "" else value
-    return str(value)
-
-
 def _row(parameter: Parameter, read_only: bool | None) -> str:
     fixed = (not parameter.live) if read_only is None else read_only
     schemes = ", ".join(parameter.schemes) if parameter.schemes and \
         set(parameter.schemes) != set(SCHEMES) else "all"
     required = f"; required for {', '.join(parameter.required_for)}" \
         if parameter.required_for and parameter.default is None else ""
-    kind = f"{parameter.kind} or list (per axis)" if parameter.per_axis else parameter.kind
-    return (f"| `{parameter.name}` | {kind} | {_default(parameter)} | "
+    return (f"| `{parameter.name}` | {parameter.kind_text} | {parameter.default_text} | "
             f"{parameter.allowed}{required} | {'read-only' if fixed else 'live'} | "
             f"{schemes} | {parameter.description} |")
 

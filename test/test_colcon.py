@@ -93,3 +93,28 @@ def test_the_installed_managed_controller_is_driven_by_lifecycle_calls(colcon_in
     assert result.returncode == 0, output
     assert "/controller: activate: inactive -> active" in output
     assert "done: 201 steps to t = 20.0 s" in output
+
+
+def test_every_executable_answers_help_and_the_share_files_are_where_ros2_looks(
+        colcon_install, ros_env, tmp_path):
+    """``ros2 run esc_ros X --help`` for each executable, from the install space (not the
+    checkout); ``ros2 param load`` and users' launch files take params files from
+    share/esc_ros/config; and the sweep, a subpackage, runs from the install space too."""
+    lib = _lib(colcon_install, ros_env)
+    executables = sorted(path.name for path in lib.iterdir())
+    assert {"plant", "controller", "recorder", "tune", "esc_ros"} <= set(executables)
+    for exe in executables:
+        result = _sourced(colcon_install, ros_env, f"{lib / exe} --help")
+        assert result.returncode == 0, (exe, result.stdout + result.stderr)
+        assert result.stdout.startswith("usage:"), (exe, result.stdout)
+    share = colcon_install / "esc_ros" / "share" / "esc_ros"
+    config = REPO / "esc_ros" / "config"
+    for path in config.rglob("*.yaml"):
+        assert (share / "config" / path.relative_to(config)).is_file(), path
+    spec = tmp_path / "small.yaml"
+    spec.write_text(f"base: {share / 'config' / 'example1_scheme2.yaml'}\nduration: 100\n"
+                    "dt: 0.5\ngrid:\n  controller.gamma: [4.0, 8.0]\n")
+    result = _sourced(colcon_install, ros_env,
+                      f"{lib / 'esc_ros'} sweep {spec} -o {tmp_path / 'rows.csv'}")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert len((tmp_path / "rows.csv").read_text().splitlines()) == 3

@@ -12,6 +12,7 @@ from __future__ import annotations
 import errno
 import io
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -159,9 +160,17 @@ def test_simulate_into_a_full_disk_says_so_in_one_line_and_exits_3(tmp_path, sma
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
     assert lines[0].startswith(f"esc_ros simulate: error: {STOPPED}{FULL}; {out} is cut")
-    fixed = tmp_path / "fixed.mcap"
-    salvage(out, fixed)
-    _every_sequence_from_zero(_messages(fixed))
+    # the suggested salvage writes where there is room: not on the full disk
+    suggested = re.search(r"`esc_ros salvage (\S+) -o (\S+)`", lines[0])
+    assert suggested and suggested.group(1) == str(out), lines[0]
+    fixed = Path(suggested.group(2))
+    assert fixed.parent.stat().st_dev != disk.stat().st_dev, lines[0]
+    try:
+        assert subprocess.run([sys.executable, "-m", "esc_ros.cli", "salvage", str(out), "-o",
+                               str(fixed)], capture_output=True, timeout=120).returncode == 0
+        _every_sequence_from_zero(_messages(fixed))
+    finally:
+        fixed.unlink(missing_ok=True)
 
 
 def test_simulate_refuses_to_start_below_min_free_space(tmp_path, small_disk):

@@ -42,4 +42,4 @@ class FilteredEsc(EscController):
     def _restart_filters(self, level: float | None) -> None:
         if level is not None:
             self.state.eta = level  # y - eta starts at the settled level's noise
-        self.state.xi = 0.0
+        self.state.xi = self._ops.full(0.0, self.axes)  # one zero per axis

@@ -62,6 +62,24 @@ class Parameter:
         return " ".join([self._number_text(), self._bounds_text()]).strip()
 
     @property
+    def default_text(self) -> str:
+        """The default as a params file would spell it ('unset' for none)."""
+        value = self.default
+        if value is None:
+            return "unset"
+        if isinstance(value, float) and math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        if isinstance(value, bool):
+            return str(value).lower()
+        if isinstance(value, str):
+            return f"'{value}'" if value == "" else value
+        return str(value)
+
+    @property
+    def kind_text(self) -> str:
+        return f"{self.kind} or list (per axis)" if self.per_axis else self.kind
+
+    @property
     def range_text(self) -> str:
         """Just the bounds ('> 0'), what a value of the right type and out of range breaks."""
         return self._bounds_text() or self.allowed

@@ -104,6 +104,7 @@ class _Subscriptions(ServerListener):
 
 class BridgeNode(Node):
     NAME = "bridge"
+    PARAMETER_TABLES = (("", PARAMETERS, True),)  # start-up settings (declare_settings)
 
     def __init__(self) -> None:
         super().__init__(self.NAME)

@@ -43,6 +43,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -303,9 +304,19 @@ def run_nodes(make_nodes: tuple[Callable[[], Node], ...], args: list[str] | None
     sets ``done``, and the status is the first non-zero ``exit_status``. Every node gets the
     process's ROS arguments: ``-p node:name:=value`` addresses one of them."""
     names = [_node_name(make_node) for make_node in make_nodes]
+    argv = list(sys.argv if args is None else args)
+    own = _own_arguments(argv)
+    if {"-h", "--help"} & set(own):
+        print(node_help(argv[0], make_nodes))
+        return 0
+    if own:
+        print(f"[{names[0]}] error: unknown argument(s) {' '.join(own)}: a node takes its "
+              "parameters after --ros-args (-p NAME:=VALUE, --params-file FILE); --help "
+              "lists them", file=sys.stderr)
+        return 2
     use_fastdds_profile()
     try:
-        rclpy.init(args=sys.argv if args is None else args,
+        rclpy.init(args=argv,
                    signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # noqa: BLE001 (rcl's own error type is not public API)
         # a ROS argument rcl cannot take, a params file it cannot parse: say it in one line
@@ -315,7 +326,7 @@ def run_nodes(make_nodes: tuple[Callable[[], Node], ...], args: list[str] | None
     nodes: list[Node] = []
     status = 0
     global COMMAND_LINE, COMPOSED_WITH
-    COMMAND_LINE = list(sys.argv if args is None else args)
+    COMMAND_LINE = argv
     COMPOSED_WITH = tuple(names) if len(names) > 1 else ()
     try:
         for make_node in make_nodes:
@@ -351,6 +362,39 @@ def run_nodes(make_nodes: tuple[Callable[[], Node], ...], args: list[str] | None
     # full at its last write)
     return status or next((s for s in (getattr(node, "exit_status", 0) for node in nodes) if s),
                           0)
+
+
+def _own_arguments(argv: list[str]) -> list[str]:
+    """The arguments outside ``--ros-args ... [--]``: none of them is a node's. ROS arguments
+    that rcl cannot parse give none here; rclpy.init then says what is wrong with them."""
+    try:
+        return list(remove_ros_args(argv)[1:])
+    except Exception:  # noqa: BLE001 (rcl's own error type is not public API)
+        return []
+
+
+def node_help(program: str, make_nodes: tuple[Callable[[], Node], ...]) -> str:
+    """``--help`` of a node executable: what it is, how to give parameters, and every
+    parameter of its table(s), one line each (name, type, default, allowed, live or not)."""
+    names = [_node_name(make_node) for make_node in make_nodes]
+    doc = (sys.modules[make_nodes[0].__module__].__doc__ or "").strip().split("\n\n")[0]
+    lines = [f"usage: {Path(program).name} [--ros-args [-p NAME:=VALUE ...] "
+             "[--params-file FILE] [-r FROM:=TO ...]]", "", " ".join(doc.split()), ""]
+    if see_also := getattr(make_nodes[0], "SEE_ALSO", ""):
+        lines += [see_also, ""]
+    for name, make_node in zip(names, make_nodes, strict=True):
+        prefix = f"{name}:" if len(names) > 1 else ""
+        for title, table, read_only in getattr(make_node, "PARAMETER_TABLES", ()):
+            lines.append(f"parameters of the {name} node{title}:")
+            table = tuple(table)
+            width = max(len(prefix + p.name) for p in table)
+            for p in table:
+                fixed = (not p.live) if read_only is None else read_only
+                lines.append(f"  {prefix + p.name:<{width}}  {p.kind_text}, default "
+                             f"{p.default_text}, {p.allowed}, "
+                             f"{'read-only' if fixed else 'live'}: {p.description}")
+            lines.append("")
+    return "\n".join(lines).rstrip()
 
 
 def refuse_undeclared_overrides(node: Node) -> None:

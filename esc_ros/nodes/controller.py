@@ -61,14 +61,17 @@ class ControllerBehaviour:
     releases it at cleanup."""
 
     NAME = "controller"
+    # (title, table, read_only: None for each entry's own live flag), for --help and _declare
+    PARAMETER_TABLES = ((" (the ESC core)", CONTROLLER_PARAMETERS, None),
+                        (" (the node)", CONTROLLER_NODE_PARAMETERS, None))
     runtime: ControllerRuntime | None = None
     _clock_jump = None
 
-    def _declare(self, read_only: bool | None = None) -> None:
+    def _declare(self) -> None:
         """Declare every parameter; validated on set, applied once accepted (as ros2/demos
         set_parameters_callback.py)."""
-        declare_table(self, CONTROLLER_PARAMETERS, read_only)
-        declare_table(self, CONTROLLER_NODE_PARAMETERS, read_only)
+        for _title, table, read_only in self.PARAMETER_TABLES:
+            declare_table(self, table, read_only)
         refuse_undeclared_overrides(self)
         self._pending = None
         self.add_on_set_parameters_callback(self._validate_parameters)

@@ -64,9 +64,13 @@ def _transition(method):
 
 
 class ManagedControllerNode(ControllerBehaviour, LifecycleNode):
+    # every parameter may change while unconfigured: the runtime is built at configure
+    PARAMETER_TABLES = tuple((title, table, False)
+                             for title, table, _ in ControllerBehaviour.PARAMETER_TABLES)
+
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        self._declare(read_only=False)
+        self._declare()
         self.done = False
         self.get_logger().info("unconfigured; configure, then activate, to start "
                                f"(services {self.get_fully_qualified_name()}/change_state)")

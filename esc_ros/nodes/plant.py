@@ -81,6 +81,7 @@ OTHER_SOURCE_GRACE_S = 5.0
 
 class PlantNode(Node):
     NAME = "plant"
+    PARAMETER_TABLES = (("", PLANT_PARAMETERS, None),)
 
     def __init__(self) -> None:
         super().__init__(self.NAME)

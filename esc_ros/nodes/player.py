@@ -40,6 +40,7 @@ PARAMETERS = (
 
 class PlayerNode(Node):
     NAME = "player"
+    PARAMETER_TABLES = (("", PARAMETERS, True),)  # start-up settings (declare_settings)
 
     def __init__(self) -> None:
         super().__init__(self.NAME)

@@ -119,6 +119,7 @@ def _take(subscription):
 
 class RecorderNode(Node):
     NAME = "recorder"
+    PARAMETER_TABLES = (("", PARAMETERS, True),)  # start-up settings (declare_settings)
 
     def __init__(self) -> None:
         super().__init__(self.NAME)

@@ -38,6 +38,7 @@ ROUTES = (("upstream/y", "y"), ("theta", "upstream/theta"))
 
 class RelayNode(Node):
     NAME = "relay"
+    PARAMETER_TABLES = (("", PARAMETERS, True),)  # start-up settings (declare_settings)
 
     def __init__(self) -> None:
         super().__init__(self.NAME)

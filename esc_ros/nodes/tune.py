@@ -61,6 +61,9 @@ def _settings(values: dict) -> ExperimentSettings:
 
 class TuneNode(Node):
     NAME = "tune"
+    PARAMETER_TABLES = (("", TUNE_PARAMETERS, True),)  # start-up settings (declare_settings)
+    SEE_ALSO = ("offline, from a recording: esc_ros tune --from RECORDING --theta-min A "
+                "--theta-max B -o FILE (esc_ros tune --from RECORDING --help lists its options)")
 
     def __init__(self) -> None:
         super().__init__(self.NAME)

@@ -29,6 +29,7 @@ import importlib.util
 import os
 import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -150,13 +151,38 @@ class RecordingStopped(OSError):
             kept = (f"{path} is complete with {messages} messages{upto} ({size} bytes); "
                     "free some space and record to a new file to continue")
         else:
-            fixed = path.with_name(f"{path.stem}.salvaged{path.suffix}")
             kept = (f"{path} is cut after {messages} messages{upto} ({size} bytes on disk): "
-                    f"recover them with `esc_ros salvage {path} -o {fixed}`")
+                    f"recover them with {salvage_advice(path, size)}")
         super().__init__(errno.ENOSPC, f"{STOPPED} {reason}; {kept}")
 
     def __str__(self) -> str:
         return self.strerror
+
+
+def salvage_advice(path: Path, size: int) -> str:
+    """The salvage command for a cut file, with an output where there is room for its copy:
+    beside it when its own disk has room (a stop below min_free_space), else in the first of
+    the home and temporary folders on another filesystem that has; else it says the output
+    must go to a disk with that much room."""
+    name = f"{path.stem}.salvaged{path.suffix}"
+    need = size + 1024 * 1024  # the copy and its index
+
+    def room(folder: Path) -> bool:
+        try:
+            return shutil.disk_usage(folder).free >= need
+        except OSError:
+            return False
+
+    folder = path.parent
+    if room(folder):
+        return f"`esc_ros salvage {path} -o {folder / name}`"
+    own_disk = folder.stat().st_dev if folder.exists() else None
+    for other in (Path.home(), Path(tempfile.gettempdir())):
+        if other.exists() and other.stat().st_dev != own_disk and room(other):
+            return (f"`esc_ros salvage {path} -o {other / name}` (not beside it: that disk "
+                    "is full)")
+    return (f"`esc_ros salvage {path} -o DIR/{name}`, DIR on a disk with at least {need} "
+            "bytes free (not this one: it is full)")
 
 
 def _short_of_space(folder: Path, min_free_space: int) -> str | None:

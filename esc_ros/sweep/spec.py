@@ -33,7 +33,7 @@ import yaml
 
 from esc_ros.core import ConfigError, EscConfig
 from esc_ros.core.parameters import CONTROLLER_PARAMETERS, closest_name
-from esc_ros.params import node_params, shipped_file
+from esc_ros.params import existing_or_shipped, node_params
 from plant_sim.config import PLANT_PARAMETERS, PlantConfig
 
 KEYS = ("base", "duration", "dt", "set", "grid", "random", "seeds")
@@ -142,15 +142,12 @@ def _base_path(text: Any, spec_path: Path) -> Path:
         raise SpecError(f"{spec_path}: 'base' must name a params file with plant and "
                         "controller sections")
     path = Path(text)
-    for candidate in ([path] if path.is_absolute() else [spec_path.parent / path, path]):
-        if candidate.is_file():
-            return candidate
-    if path.parent.as_posix().endswith("esc_ros/config"):  # a shipped one, pip-installed
-        try:
-            return shipped_file(path.stem)
-        except ValueError:
-            pass
-    raise SpecError(f"{spec_path}: base = {text!r}: no such file")
+    if not path.is_absolute() and (spec_path.parent / path).is_file():
+        return spec_path.parent / path
+    found = existing_or_shipped(path)
+    if found is None:
+        raise SpecError(f"{spec_path}: base = {text!r}: no such file")
+    return found
 
 
 def _name(name: Any, where: str) -> str:
@@ -175,7 +172,7 @@ def _number(value: Any, where: str) -> float:
 def load_spec(path: str | Path, max_runs: int | None = MAX_RUNS) -> tuple[Spec, list[Run]]:
     """The spec and its runs, every run's configuration checked; SpecError names what is
     wrong. ``max_runs`` None: no limit (``--yes``)."""
-    path = Path(path)
+    path = existing_or_shipped(Path(path), "sweeps") or Path(path)
     try:
         document = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as error:

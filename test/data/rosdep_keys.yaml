@@ -32,6 +32,7 @@ no_key:
   dask: "comes with distributed (pinned beside it)"
   ruff: "lint only (not a test of the package), no rosdep key"
   py-spy: "profiling only (benchmarks/profile_lockstep.py), no rosdep key"
+  build: "builds the sdist and the wheel for the install test (test/test_install.py) only"
   colcon-core: "the build tool itself (on a ROS machine it is already there)"
   colcon-ros: "the build tool itself"
   colcon-python-setup-py: "the build tool itself"
