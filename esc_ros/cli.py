@@ -130,6 +130,7 @@ def verify(args: argparse.Namespace) -> int:
         build_report,
         format_report,
         parse_fraction,
+        parse_theta_star,
         parse_theta_star_at,
     )
     from esc_ros.recording.reader import read_run
@@ -164,7 +165,7 @@ def verify(args: argparse.Namespace) -> int:
         name: getattr(args, f"{name}_topic") for name in vars(Topics())
         if getattr(args, f"{name}_topic")}})
     options = VerifyOptions(
-        theta_star=option("theta_star", float), example=option("example", int),
+        theta_star=option("theta_star", parse_theta_star), example=option("example", int),
         theta_star_at=option("theta_star_at", parse_theta_star_at) or (),
         omega=option("omega", float), window=option("window", float) or 1000.0,
         bands=tuple(sorted(set(BANDS) | {band}, reverse=True)), topics=topics, checks=checks,
@@ -197,8 +198,9 @@ def replay(args: argparse.Namespace) -> int:
     if origin:
         print(f"wall-clock run: times from the first y, at {start_time_text(origin)}")
     for d in result.differences.values():
-        print(f"{d.signal:12s} largest |recorded - recomputed| = {d.largest:.3e} "
-              f"at t = {d.at_t - origin:.3f} s ({d.compared} samples)")
+        where = "at start" if d.at_t is None else f"at t = {d.at_t - origin:.3f} s"
+        print(f"{d.signal:12s} largest |recorded - recomputed| = {d.largest:.3e} {where} "
+              f"({d.compared} samples)")
     if result.mode == APPROXIMATE:
         agreement = (f"median |recorded - recomputed| theta_hat {result.approximate_median:.3e}"
                      f" {'within' if result.approximately_within else 'beyond'} the "
@@ -460,7 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     check = commands.add_parser("verify", help="what a recorded run achieved; thresholds")
     check.add_argument("run", help="the .mcap file, or a split recording's folder")
     star = check.add_mutually_exclusive_group()
-    star.add_argument("--theta-star", type=float, help="the optimum theta*")
+    star.add_argument("--theta-star", help="the optimum theta* (several axes: one number per "
+                      "axis, separated by spaces or commas)")
     star.add_argument("--example", type=int, choices=(1, 2), help="theta* of Section 4's")
     star.add_argument("--theta-star-at", help="a piecewise-known optimum: T1:X1,T2:X2 (theta* "
                       "X1 from T1 s, X2 from T2 s; a vector X as numbers separated by spaces)")

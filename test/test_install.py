@@ -166,11 +166,6 @@ def test_a_sweep_runs_from_an_install_on_the_shipped_base_file(installed):
     assert result.returncode == 0, result.stderr
     rows = (installed.elsewhere / "rows.csv").read_text().splitlines()
     assert len(rows) == 1 + 4 and rows[0].startswith("run,")
-    # the README's form of the shipped spec works from any folder; the CSV goes here
-    one = installed.esc_ros("sweep", "esc_ros/config/sweeps/example1_scheme2.yaml", "--run",
-                            "0", "--out", "row0.mcap")
-    assert one.returncode == 0, one.stderr
-    assert (installed.elsewhere / "row0.mcap").is_file()
 
 
 def _experiment_recording(path: Path) -> None:

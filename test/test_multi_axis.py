@@ -308,3 +308,25 @@ def test_a_two_axis_recording_is_plotted_per_axis_and_as_a_path(tmp_path):
     shown = plot_runs([read_run(out)], tmp_path / "axes.png")
     assert shown == ["axis x1", "axis x2", "/y", "/controller/amplitude", "path"]
     assert (tmp_path / "axes.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("text", ["0.5 -0.3", "0.5,-0.3", "0.5, -0.3"])
+def test_verify_takes_a_vector_theta_star_and_judges_the_run_as_the_plant_s_own(tmp_path,
+                                                                                 text, capsys):
+    """--theta-star with one number per axis (spaces or commas) gives the same report as
+    the optimum the recording's plant metadata names (0.5, -0.3 for quadratic2)."""
+    import json
+
+    from esc_ros.cli import main as cli
+
+    out = tmp_path / "axes.mcap"
+    assert cli(["simulate", "--params", str(shipped_file("quadratic2_scheme2")),
+                "--duration", "200", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert cli(["verify", str(out), "--json"]) == 0
+    own = json.loads(capsys.readouterr().out)
+    assert cli(["verify", str(out), "--json", "--theta-star", text]) == 0
+    given = json.loads(capsys.readouterr().out)
+    assert given["theta_star"] == [0.5, -0.3]
+    assert given["final"]["error"] == own["final"]["error"]
+    assert cli(["verify", str(out), "--theta-star", "0.5 -0.3 0.1"]) == 2  # 3 for 2 axes

@@ -114,3 +114,88 @@ def test_named_axes_are_also_published_one_float64_each(tmp_path, ros_env):
     assert [m.layout.dim[0].label for m in arrays] == ["x1,x2"] * 20
     for i, name in enumerate(("x1", "x2")):
         assert axes[name] == [m.data[i] for m in arrays]  # the same theta, one axis each
+
+
+def _axes_params(tmp_path, axes: int, signal_topics: bool):
+    """A coupled quadratic map of ``axes`` inputs (H negative definite, off-diagonals 0.3)
+    behind a 0.3 s lag, with noise, stepped at 0.4 s (8 samples in the fastest dither's
+    period); its optimum moves by 0.2 on every axis at 1350 s, once the controller has
+    settled (about 1250-1310 s). Probes every 120 s while settled."""
+    import numpy as np
+    import yaml
+
+    from esc_ros.core.axes import propose_frequencies
+
+    hessian = -np.diag([2.0, 1.5, 1.0, 0.8][:axes]) + 0.3 * (1.0 - np.eye(axes))
+    path = tmp_path / f"axes{axes}.yaml"
+    path.write_text(yaml.safe_dump({
+        "/**/plant": {"ros__parameters": {
+            "model": "quadratic", "centre": [0.5, -0.3, 0.2, -0.1][:axes], "peak": 1.0,
+            "hessian": hessian.ravel().tolist(), "lag_tau": 0.3, "noise_std": 0.0005,
+            "x0": [0.0], "dt": 0.4, "shift_at": 1350.0, "shift": 0.2}},
+        "/**/controller": {"ros__parameters": {
+            "scheme": "scheme2", "axis_names": [f"x{i + 1}" for i in range(axes)],
+            "omega": propose_frequencies(axes, 1.0), "a0": 0.1, "k": 1.0, "omega_h": 0.2,
+            "omega_l": 0.1, "decay_rate": 0.002, "gamma": 200.0, "settle_amplitude": 0.01,
+            "reseek_drop": 0.01, "probe_interval": 120.0, "probe_amplitude": 0.05,
+            "signal_topics": signal_topics, "state_file": str(tmp_path / "state.json"),
+            "checkpoint_interval": 0.2}}}))
+    return path
+
+
+def _trigger(participant: Participant, service: str):
+    from std_srvs.srv import Trigger
+
+    client = participant.node.create_client(Trigger, service)
+    assert client.wait_for_service(timeout_sec=20.0), f"no service {service}"
+    future = client.call_async(Trigger.Request())
+    participant.executor.spin_until_future_complete(future, timeout_sec=20.0)
+    participant.node.destroy_client(client)
+    assert future.done() and future.result().success, service
+    return future.result()
+
+
+@pytest.mark.parametrize("signal_topics", [False, True], ids=["state", "signal_topics"])
+@pytest.mark.parametrize("axes", [2, 4])
+def test_every_supervisor_path_with_several_axes_live_verifies_plots_and_replays(
+        tmp_path, ros_env, axes, signal_topics):
+    """Settle, a new search after a drop, probes, ~/seek, ~/reset and a restart from the
+    state file, with 2 and 4 axes, through the live nodes in lockstep: the recording
+    verifies, plots and replays exactly."""
+    from esc_ros.launcher.processes import end_lockstep_session, start_lockstep_session
+
+    params = _axes_params(tmp_path, axes, signal_topics)
+    out = tmp_path / "axes.mcap"
+    processes = start_lockstep_session(params, out, ros_env, tmp_path, 3200.0,
+                                       plant_args=("-p", "response_timeout:=1.0"))
+    recorder, controller, plant = processes
+    caller = Participant(ros_env, "axes_caller")
+    try:
+        controller.wait_for_output("phase: settled -> seeking (drop)", timeout=120.0)
+        assert "seeking from theta_hat" in _trigger(caller, "/controller/seek").message
+        _trigger(caller, "/controller/reset")
+        assert controller.stop() == 0, controller.output()  # its last checkpoint at shutdown
+        plant.wait_for_output("no theta for step", timeout=60.0)
+        controller = NodeProcess("controller", ["--params-file", str(params), "-p",
+                                                "use_sim_time:=true"], ros_env,
+                                 tmp_path / "controller_restarted.log")
+        processes.append(controller)
+        assert plant.wait(240) == 0, plant.output()
+        assert end_lockstep_session([recorder, controller, plant]) == (0, 0), \
+            controller.output()
+    finally:
+        caller.close()
+        for process in processes:
+            process.stop()
+    assert "restored" in controller.output() and "Traceback" not in controller.output()
+    run = read_run(out)
+    events = [text.split(":")[0] for _, text in run.events["/controller/event"]]
+    assert {"seek", "reset", "restored"} <= set(events), events
+    phases = {phase for _, phase in run.events["/controller/phase"]}
+    assert {"seeking", "settled", "probing"} <= phases, phases
+    differences = replay(run, controller_config(run, None)).differences
+    assert max(d.largest for d in differences.values()) < 1e-9, differences
+    from esc_ros.cli import main
+
+    assert main(["verify", str(out)]) == 0
+    assert main(["plot", str(out), "-o", str(tmp_path / "figure.png")]) == 0

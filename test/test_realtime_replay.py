@@ -11,6 +11,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +82,7 @@ def _replays_exactly(out: Path, env: dict) -> None:
                              capture_output=True, text=True, env=env)
     assert command.returncode == 0, command.stdout + command.stderr
     assert "replay matches to 1e-09" in command.stdout
+    assert "at t = -" not in command.stdout  # times from the first y, never before it
     assert "wall-clock run: times from the first y, at 20" in command.stdout
 
 
@@ -176,6 +178,41 @@ def test_a_controller_killed_and_restarted_from_its_state_file_replays_exactly(t
     events = [text.split(":")[0] for _, text in run.events["/controller/event"]]
     assert events[:2] == ["started", "restored"], events
     _replays_exactly(out, ros_env)
+
+
+@pytest.mark.wallclock
+def test_a_recorder_started_after_the_controller_s_first_samples_says_so_and_replays(
+        tmp_path, ros_env):
+    """The README's recipe the other way round: plant and controller first, the recorder 3 s
+    later. The controller's record (~/sample, kept for a late reader) still arrives whole, so
+    the replay is exact; what the recorder did miss (y, theta, the state) is named by
+    verify, from the writers' sequence numbers, and compared from where it starts."""
+    out = tmp_path / "late.mcap"
+    controller = NodeProcess("controller", ["--params-file", str(PARAMS)], ros_env,
+                             tmp_path / "controller.log")
+    plant = NodeProcess("plant", ["--params-file", str(PARAMS)], ros_env, tmp_path / "p.log")
+    processes = [controller, plant]
+    try:
+        time.sleep(3.0)  # the controller answers the plant from its first y on
+        recorder = NodeProcess("recorder", ["-p", f"output:={out}"], ros_env,
+                               tmp_path / "rec.log")
+        processes.append(recorder)
+        assert plant.wait(120) == 0, plant.output()
+        assert controller.stop() == 0, controller.output()
+        assert recorder.stop(30) == 0, recorder.output()
+    finally:
+        for process in reversed(processes):
+            process.stop()
+    run = read_run(out)
+    late = {topic: starts[0][1] for topic, starts in run.metadata["recorder"]["writers"].items()
+            if starts[0][0] == 0}
+    assert late.get("/y", 0) > 50 and late.get("/theta", 0) > 50, late  # 3 s at 50 Hz
+    assert SAMPLE not in late  # the record's history reached the late recorder
+    _replays_exactly(out, ros_env)
+    verify = subprocess.run([sys.executable, "-m", "esc_ros.cli", "verify", str(out)],
+                            capture_output=True, text=True, env=ros_env)
+    assert "published before the recorder matched" in verify.stdout, verify.stdout
+    assert f"/theta {late['/theta']}" in verify.stdout
 
 
 def test_replay_publish_at_a_rate_keeps_the_recorded_timing_scaled(tmp_path, ros_env):

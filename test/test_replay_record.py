@@ -181,6 +181,49 @@ def test_an_approximate_replay_skips_a_sample_as_the_node_would(tmp_path):
     assert result.differences["theta"].compared == len(y.values) - 1  # that one skipped
 
 
+def _joined_late(run, topics: dict[str, int]) -> None:
+    """The run as a recorder that matched each of ``topics``' writers after its first n
+    messages has it: those left out, and the recorder's metadata saying how many."""
+    from dataclasses import replace
+
+    for topic, n in topics.items():
+        run.series[topic] = replace(run.series[topic], t_ns=run.series[topic].t_ns[n:],
+                                    values=run.series[topic].values[n:])
+        run.published[topic] = run.published[topic][n:]
+    run.metadata["recorder"] = {"missing": {}, "uncounted": [],
+                                "writers": {topic: [[0, n]] for topic, n in topics.items()}}
+
+
+def test_a_recorder_that_missed_the_outputs_first_messages_still_replays_exactly(tmp_path):
+    """The record (~/sample, kept for a late reader) is whole; /theta and the signals lost
+    their first messages to the recorder's late match: compared from where they start."""
+    path = tmp_path / "record.mcap"
+    _record(path)
+    run = read_run(path)
+    _joined_late(run, {THETA: 5, THETA_HAT: 5, AMPLITUDE: 4})
+    result = replay(run, controller_config(run, None))
+    assert result.mode == EXACT and result.largest < 1e-9, result.differences
+    assert result.differences["theta"].compared == len(run.series[THETA].values)
+    report = format_report(build_report(run, VerifyOptions(theta_star=2.0)))
+    assert "published before the recorder matched, so not in this recording (the run's " \
+           "start is missing): /controller/amplitude 4, /controller/theta_hat 5, /theta 5" \
+           in report
+
+
+def test_a_record_without_its_first_samples_replays_approximately_and_says_why(tmp_path):
+    """Joined later than the record's history: the state the first samples led to is
+    unknown, so the replay cannot be exact; it says so and does not fail."""
+    path = tmp_path / "record.mcap"
+    _record(path)
+    run = read_run(path)
+    _joined_late(run, {SAMPLE: 40, THETA: 40, THETA_HAT: 40, AMPLITUDE: 40})
+    result = replay(run, controller_config(run, None))
+    assert result.mode == "approximate" and result.matches(1e-9)
+    assert "the recorder joined after the controller's first 40 samples" in result.basis
+    report = format_report(build_report(run, VerifyOptions(theta_star=2.0)))
+    assert "without the controller's first 40 samples replay is approximate" in report
+
+
 class _RuntimeOutlet:
     """The runtime's decisions written as the node publishes them (nodes/controller.py)."""
 

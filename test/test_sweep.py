@@ -214,3 +214,14 @@ def test_the_meta_file_ties_the_rows_to_their_spec(tmp_path):
     spec.write_text(spec.read_text().replace("seeds: 3", "seeds: 2"))
     result = _sweep(spec, "-o", out, "--resume")
     assert result.returncode == 2 and "made by another spec" in result.stderr
+
+
+
+def test_the_readme_s_shipped_spec_is_found_from_any_folder(tmp_path, monkeypatch):
+    """After a pip install there is no esc_ros/config folder where the user stands: the
+    shipped spec, as the README spells it, and its shipped base come from the package."""
+    monkeypatch.chdir(tmp_path)
+    spec, runs = load_spec("esc_ros/config/sweeps/example1_scheme2.yaml")
+    assert len(runs) == 3 * 3 * 32  # its grid of 3 x 3 over 32 seeds
+    shipped = Path(__file__).resolve().parents[1] / "esc_ros" / "config"
+    assert spec.base.read_bytes() == (shipped / "example1_scheme2.yaml").read_bytes()

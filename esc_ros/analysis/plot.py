@@ -122,13 +122,8 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
     filled = [panel for panel in filled if any(series is not None for series in panel[2])]
     rows = (len(filled) + 1) // 2
     fig, axes = plt.subplots(rows, 2, figsize=(13, 3.4 * rows), sharex=True, squeeze=False)
-    shaded = [(seeking_periods(runs[0]), SEEKING, "orange"),
-              (phase_periods(runs[0], TRACKING), TRACKING, "green")] if runs else []
     for ax, (key, title, per_run) in zip(axes.ravel(), filled, strict=False):
-        for periods, name, colour in shaded:
-            for index, (start, end) in enumerate(periods):
-                ax.axvspan(start, end, color=colour, alpha=0.12, linewidth=0,
-                           label=name if index == 0 else None)
+        _shade_phases(ax, runs[0])
         for run, objective, series in zip(runs, objectives, per_run, strict=True):
             if series is None:
                 continue
@@ -152,6 +147,15 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
     fig.savefig(output, dpi=110)
     plt.close(fig)
     return [key for key, _, _ in filled]
+
+
+def _shade_phases(ax, run: Run) -> None:
+    """The run's seeking (and tracking) periods behind a time panel."""
+    for periods, name, colour in ((seeking_periods(run), SEEKING, "orange"),
+                                  (phase_periods(run, TRACKING), TRACKING, "green")):
+        for index, (start, end) in enumerate(periods):
+            ax.axvspan(start, end, color=colour, alpha=0.12, linewidth=0,
+                       label=name if index == 0 else None)
 
 
 def _title_start(fig, runs: list[Run]) -> None:
@@ -186,12 +190,14 @@ def _plot_axes(run: Run, output: Path, max_points: int) -> list[str]:
     plant = recorded_plant(run)
     star = plant.optimum(float(theta_hat.t[-1])) if plant is not None else None
     contour = axes_count == 2 and plant is not None
-    fig = plt.figure(figsize=(13 if contour else 9, 2.4 * (axes_count + 1)))
-    grid = fig.add_gridspec(axes_count + 1, 2 if contour else 1)
+    rows = axes_count + 2  # an axis each, then y (linear: 95 % vs 99 % must show), amplitude
+    fig = plt.figure(figsize=(13 if contour else 9, 2.4 * rows))
+    grid = fig.add_gridspec(rows, 2 if contour else 1)
     step = max(1, len(theta_hat.t) // max_points)
     shown = []
     for i, name in enumerate(names):
         ax = fig.add_subplot(grid[i, 0])
+        _shade_phases(ax, run)
         if theta is not None:
             ax.plot(theta.t[::step], theta.values[::step, i], linewidth=0.5, alpha=0.6,
                     label="theta")
@@ -204,17 +210,19 @@ def _plot_axes(run: Run, output: Path, max_points: int) -> list[str]:
         if i == 0:
             ax.legend(loc="best", fontsize=8)
         shown.append(f"axis {name}")
-    ax = fig.add_subplot(grid[axes_count, 0])
-    for key, label in (("/y", "y"), ("/controller/amplitude", "amplitude")):
+    for row, (key, title, scale) in enumerate((("/y", "y", "linear"), (
+            "/controller/amplitude", "amplitude (largest axis)", "symlog")), axes_count):
+        ax = fig.add_subplot(grid[row, 0])
+        _shade_phases(ax, run)
         if key in run.series:
             series = run.series[key]
             values = series.values if series.values.ndim == 1 else series.values.max(axis=1)
-            ax.plot(series.t[::step], values[::step], linewidth=0.8, label=label)
+            ax.plot(series.t[::step], values[::step], linewidth=0.8)
             shown.append(key)
+        ax.set_yscale(scale, **({"linthresh": 1e-3} if scale == "symlog" else {}))
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
     ax.set_xlabel("t [s] from the first y" if run.origin_ns else "t [s]")
-    ax.set_yscale("symlog", linthresh=1e-3)
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(True, alpha=0.3)
     if contour:
         ax = fig.add_subplot(grid[:, 1])
         path = theta_hat.values[::step]

@@ -37,12 +37,14 @@ from esc_ros.core.runtime import HOLD, KEEPING_THETA_HAT, RESENT, RESET, RESTORE
 from esc_ros.params import node_params
 from esc_ros.recording import metadata
 from esc_ros.recording.reader import Run, RunReadError
+from esc_ros.recording.sequence import writer_starts
 from esc_ros.topics import (
     AMPLITUDE,
     CONFIG,
     EVENT,
     PHASE,
     SAMPLE,
+    STATE,
     THETA,
     THETA_HAT,
     TRANSITION_EVENT,
@@ -61,7 +63,9 @@ EXACT, EXACT_LOG_TIMES, APPROXIMATE = "exact", "exact (log times)", "approximate
 class Difference:
     signal: str
     largest: float
-    at_t: float  # s, the sample time of the step (absolute: as the controller stepped it)
+    # s, the sample time of the step (absolute: as the controller stepped it); None: no
+    # sample's (the phase at start, or nothing compared)
+    at_t: float | None
     compared: int
 
 
@@ -109,8 +113,18 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y",
     ``follow_config``: apply the configuration changes the controller published (off when the
     caller gives a configuration of its own)."""
     if SAMPLE in run.series:
-        return _compare(run, _Recomputed.from_record(run, config, follow_config), EXACT,
-                        f"the controller's record ({SAMPLE}, {EVENT}, {CONFIG})")
+        record = f"the controller's record ({SAMPLE}, {EVENT}, {CONFIG})"
+        recomputed = _Recomputed.from_record(run, config, follow_config)
+        missed = sum(lost for _, lost in
+                     writer_starts(run.metadata.get("recorder")).get(SAMPLE, ()))
+        if not missed:
+            return _compare(run, recomputed, EXACT, record)
+        result = _compare(run, recomputed, APPROXIMATE,
+                          f"{record}, which lacks {missed} samples: the recorder joined after "
+                          f"the controller's first {missed} samples (of a writer), so the state "
+                          "they led to is unknown")
+        _check_approximately(run, recomputed, result)
+        return result
     recomputed = _Recomputed.from_log_times(run, config, y_topic)
     if not run.wall_clock:
         return _compare(run, recomputed, EXACT_LOG_TIMES,
@@ -248,27 +262,41 @@ def _controller_record(run: Run) -> list[tuple[int, str, object]]:
     return entries
 
 
+def _recorded_part(run: Run, topic: str, recomputed: list) -> list:
+    """The recomputed publications of ``topic`` that the recording has: all but those each
+    of its writers published before the recorder matched it (the live recorder's sequence
+    numbers tell: writer_starts), a signal of ``~/state`` by the state's."""
+    starts = writer_starts(run.metadata.get("recorder"))
+    writers = starts.get(topic) or starts.get(topic.rsplit("/", 1)[0] + f"/{STATE}") or ()
+    lost: set[int] = set()
+    for taken, count in writers:  # a writer's lost ones come just before its first taken
+        first = taken + len(lost)
+        lost.update(range(first, first + count))
+    return [value for index, value in enumerate(recomputed) if index not in lost]
+
+
 def _compare(run: Run, recomputed: _Recomputed, mode: str, basis: str) -> Replay:
     result = Replay(mode, basis)
     differences = result.differences
     if PHASE in run.events:
         differences["phase changes"] = _phase_difference(
             _recorded_phases(run, mode), recomputed.phases, mode)
-    times = recomputed.times
     for name, topic in SIGNALS.items():
         if topic not in run.series:
             continue
-        recorded, mine = run.series[topic].values, recomputed.signals[name]
+        recorded = run.series[topic].values
+        mine = _recorded_part(run, topic, recomputed.signals[name])
+        times = _recorded_part(run, topic, recomputed.times)
         n = min(len(recorded), len(mine))
         if len(recorded) != len(mine):
             differences[f"{name} count"] = Difference(
-                f"{name} count", float(abs(len(recorded) - len(mine))), 0.0, n)
+                f"{name} count", float(abs(len(recorded) - len(mine))), None, n)
         error = np.abs(recorded[:n] - np.asarray(mine[:n]))
         if error.ndim == 2:  # several axes: the worst axis of each sample
             error = error.max(axis=1)
         worst = int(np.nanargmax(error)) if n else 0
         differences[name] = Difference(name, float(error[worst]) if n else 0.0,
-                                       times[worst] if n else 0.0, n)
+                                       times[worst] if n else None, n)
     return result
 
 
@@ -296,21 +324,21 @@ def _phase_difference(recorded: list[tuple[str, float | None]],
     if mode != EXACT:
         recorded, recomputed = recorded[1:], recomputed[1:]
     if [p for p, _ in recorded] != [p for p, _ in recomputed]:
-        return Difference("phase changes", math.inf, 0.0, len(recorded))
+        return Difference("phase changes", math.inf, None, len(recorded))
     def gap(a: float | None, b: float | None) -> float:
         """Seconds between two change times; a change at start (None) matches only another."""
         if a is None or b is None:
             return 0.0 if a is b else math.inf
         return abs(a - b)
 
-    gaps = [(gap(a, b), a or 0.0) for (_, a), (_, b) in zip(recorded, recomputed, strict=True)]
-    largest, at_t = max(gaps, default=(0.0, 0.0))
+    gaps = [(gap(a, b), a) for (_, a), (_, b) in zip(recorded, recomputed, strict=True)]
+    largest, at_t = max(gaps, key=lambda entry: entry[0], default=(0.0, None))
     return Difference("phase changes", largest, at_t, len(recorded))
 
 
 def _check_approximately(run: Run, recomputed: _Recomputed, result: Replay) -> None:
     recorded = run.series[THETA_HAT].values if THETA_HAT in run.series else np.array([])
-    mine = np.asarray(recomputed.signals["theta_hat"])
+    mine = np.asarray(_recorded_part(run, THETA_HAT, recomputed.signals["theta_hat"]))
     n = min(len(recorded), len(mine))
     if n == 0:
         raise RunReadError(f"{run.path}: nothing to compare ({THETA_HAT} not recorded)")

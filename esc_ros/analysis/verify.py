@@ -32,7 +32,7 @@ from esc_ros.core.axes import number_text, relative_error
 from esc_ros.core.runtime import DIVERGED
 from esc_ros.core.supervisor import SEEKING, TRACKING
 from esc_ros.recording.reader import Run, RunReadError
-from esc_ros.recording.sequence import describe_missing
+from esc_ros.recording.sequence import describe_missing, lost_before_first, writer_starts
 from plant_sim import PolynomialObjective, example_objective
 from plant_sim.config import PlantConfig
 
@@ -79,7 +79,7 @@ class Check:
 
 @dataclass
 class VerifyOptions:
-    theta_star: float | None = None
+    theta_star: float | tuple[float, ...] | None = None
     # piecewise theta*: (from t, theta*) in increasing t (parse_theta_star_at)
     theta_star_at: tuple[tuple[float, float | tuple[float, ...]], ...] = ()
     example: int | None = None
@@ -104,6 +104,21 @@ def parse_fraction(text: str | float, name: str) -> float:
     if not math.isfinite(value) or value < 0:
         raise VerifyError(f"{name} = {text!r}: must be finite and >= 0")
     return value
+
+
+def parse_theta_star(value: Any) -> float | tuple[float, ...]:
+    """``--theta-star``: a number, or one per axis separated by spaces or commas (a number or
+    a list in a spec file)."""
+    items = value if isinstance(value, list) else \
+        value.replace(",", " ").split() if isinstance(value, str) else [value]
+    try:
+        numbers = tuple(float(item) for item in items)
+    except (TypeError, ValueError):
+        numbers = ()
+    if not numbers or not all(math.isfinite(number) for number in numbers):
+        raise VerifyError(f"theta_star = {value!r}: expected a number, or one per axis "
+                          "separated by spaces or commas (\"1.3 -2.1\", \"1.3,-2.1\")")
+    return numbers[0] if len(numbers) == 1 else numbers
 
 
 def parse_theta_star_at(value: str | list) -> tuple[tuple[float, Any], ...]:
@@ -497,7 +512,15 @@ def _lifecycle_lines(transitions: list[dict] | None) -> list[str]:
 def _missing_text(missing: dict | None) -> str:
     if missing is None:
         return "not known (not recorded by the live recorder)"
-    return describe_missing(missing["missing"], missing.get("uncounted", ()))
+    text = describe_missing(missing["missing"], missing.get("uncounted", ()))
+    late = lost_before_first(writer_starts(missing))
+    if late:
+        text += ("; published before the recorder matched, so not in this recording (the "
+                 f"run's start is missing): {describe_missing(late, ())}")
+        if topics.SAMPLE in late:
+            text += (f" (without the controller's first {late[topics.SAMPLE]} samples replay is "
+                     "approximate)")
+    return text
 
 
 def _time(value: float | None) -> str:

@@ -67,6 +67,13 @@ EVENT_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+# The controller's record of the samples it took (~/sample, what replay steps by): kept for
+# a reader that matches late, as a recorder does whose discovery of a new controller takes
+# longer than the controller's first samples (a plant already running answers at once).
+RECORD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_SETTINGS["depth"],
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 # The recorder's progress (the newest /clock it has taken): only the latest matters, and a
 # lockstep plant held on it must get it, so reliable with a history of one.
 PROGRESS_QOS = QoSProfile(

@@ -24,6 +24,7 @@ from esc_ros.core.runtime import Diagnostics
 from esc_ros.nodes.common import (
     EVENT_QOS,
     LATCHED_QOS,
+    RECORD_QOS,
     axis_array_message,
     diagnostics_message,
     set_data,
@@ -63,7 +64,7 @@ class ControllerOutputs:
                            for i, name in enumerate(config.axis_names)]
         self._phase_pub = publisher(String, "~/phase", EVENT_QOS)
         self._config_pub = publisher(String, "~/config", LATCHED_QOS)
-        self._sample_pub = publisher(Float64MultiArray, "~/sample", None)
+        self._sample_pub = publisher(Float64MultiArray, "~/sample", RECORD_QOS)
         self._sample_message = state_message(SAMPLE_ENTRIES)
         self._event_pub = publisher(String, "~/event", EVENT_QOS)
         self._diagnostics_pub = publisher(DiagnosticArray, "/diagnostics", 10)

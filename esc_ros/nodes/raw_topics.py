@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 from rclpy.node import Node
 
-from esc_ros.nodes.common import DATA_QOS, EVENT_QOS, NodeStartupError
+from esc_ros.nodes.common import DATA_QOS, EVENT_QOS, RECORD_QOS, NodeStartupError
 from esc_ros.recording.schemas import (
     CLOCK,
     DIAGNOSTIC_ARRAY,
@@ -33,6 +33,8 @@ KNOWN_TYPES = {"/clock": CLOCK, "/diagnostics": DIAGNOSTIC_ARRAY, "controller/ph
 # published latched (with a history): subscribed the same way, so a recorder or a bridge that
 # starts after the controller still gets its phase, its start event and its configuration
 EVENT_TOPICS = {"controller/phase", "controller/event", "controller/config"}
+# the controller's record of its samples, kept for a late reader (common.RECORD_QOS)
+RECORD_TOPICS = {"controller/sample"}
 
 
 def ignore(_message) -> None:
@@ -86,7 +88,8 @@ class RawTopics:
         if name in EVENT_TOPICS:
             self.latched.add(topic)
         callback = self._callback(topic) if self._callback else ignore
-        qos = EVENT_QOS if name in EVENT_TOPICS else DATA_QOS
+        qos = EVENT_QOS if name in EVENT_TOPICS else RECORD_QOS if name in RECORD_TOPICS \
+            else DATA_QOS
         self.subscriptions.append(
             (topic, self._node.create_subscription(kind, topic, callback, qos, raw=True)))
 

@@ -298,7 +298,8 @@ class RecorderNode(Node):
                 self._take_all()
             self._write_ready(None)
             self._run_config["recorder"] = {"missing": self.gaps.missing,
-                                            "uncounted": sorted(self.gaps.uncounted)}
+                                            "uncounted": sorted(self.gaps.uncounted),
+                                            "writers": self.gaps.writers}
             self._write_metadata()
             self.writer.close()
         except RecordingStopped as stopped:
