@@ -25,7 +25,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("esc_ros", "plant_sim")
-pytestmark = pytest.mark.xdist_group("install")  # one venv for the module, on one worker
+pytestmark = pytest.mark.xdist_group("install")  # one venv, on one worker
 
 
 def source_modules() -> list[str]:
@@ -71,7 +71,7 @@ def _contents(wheel: Path) -> dict[str, bytes]:
                 if not name.endswith((".dist-info/RECORD", ".dist-info/WHEEL"))}
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # built once: other modules' tests may run between these
 def installed(tmp_path_factory) -> Installed:
     base = tmp_path_factory.mktemp("install")
     sdist_folder = base / "sdist"
