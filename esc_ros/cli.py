@@ -345,6 +345,10 @@ def tune_from(args: argparse.Namespace) -> int:
         print(f"esc_ros tune: no params file written: {error}", file=sys.stderr)
         return 3
     paths = report.write(result, output, args.overwrite, args.use_sim_time)
+    if result.refused:
+        print(f"esc_ros tune: not tuned, no params file written: {result.refused}; the "
+              f"report: {paths[0]}", file=sys.stderr)
+        return 4
     if args.json:
         print(paths[2].read_text(), end="")
     else:

@@ -79,7 +79,8 @@ def test_lockstep_run_is_recorded_once_per_step_and_equals_offline(tmp_path, ros
         times, _ = recorded[topic]
         assert times == expected_times, f"{topic}: {len(times)} messages"
     # the recorder found no publication sequence number skipped, and says so in the file
-    assert read_run(out).metadata["recorder"] == {"missing": {}, "uncounted": []}
+    assert read_run(out).metadata["recorder"] == {"missing": {}, "uncounted": [],
+                                                 "writers": {}}
     offline = simulate(1, "scheme2", duration=duration)
     theta_hat = recorded["/controller/theta_hat"][1]
     assert abs(theta_hat[-1] - offline.theta_hat[-1]) < 1e-9
@@ -104,7 +105,8 @@ def test_the_pair_in_one_process_records_the_same_messages_as_two_processes(tmp_
         if paired:
             assert processes[1] is processes[2] and processes[1].node == "pair"
         _finish(processes)
-        assert read_run(out).metadata["recorder"] == {"missing": {}, "uncounted": []}
+        assert read_run(out).metadata["recorder"] == {"missing": {}, "uncounted": [],
+                                                 "writers": {}}
         with open(out, "rb") as stream:
             messages = [(channel.topic, message.log_time, message.data)
                         for _schema, channel, message in NonSeekingReader(stream).iter_messages()

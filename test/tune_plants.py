@@ -16,6 +16,7 @@ check, and the best gains found by hand (``HAND``, see there).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,20 +79,28 @@ PLANTS = {
 
 def run_experiment(plant: TunePlant, **settings):
     """The experiment on the plant in lockstep (each y answered before the plant steps)."""
-    from esc_ros.tuning.experiment import Experiment, ExperimentSettings
+    from esc_ros.tuning.experiment import ExperimentSettings
     from plant_sim.config import PlantConfig
 
     config = PlantConfig.from_params({**plant.plant, "x0": [plant.theta_start]})
-    experiment = Experiment(ExperimentSettings(
+    experiment_settings = ExperimentSettings(
         settings.pop("theta_min", plant.theta_min), settings.pop("theta_max", plant.theta_max),
         settings.pop("theta_start", plant.theta_start), settings.pop("goal", "maximize"),
-        settings.pop("max_duration", plant.max_duration), settings.pop("y_floor", None)))
+        settings.pop("max_duration", plant.max_duration), settings.pop("y_floor", None))
     assert not settings, settings
-    model = config.build()
+    return experiment_on(config.build(), config.dt, experiment_settings)
+
+
+def experiment_on(model, dt: float, settings):
+    """The experiment with ``settings`` on ``model`` (``output()``, ``step(theta, dt)``,
+    each with ``.y``), stepped every dt s in lockstep."""
+    from esc_ros.tuning.experiment import Experiment
+
+    experiment = Experiment(settings)
     y, k = model.output().y, 0
     while not experiment.done:
-        theta = experiment.step(k * config.dt, y)
-        y = model.step(theta, config.dt).y
+        theta = experiment.step(k * dt, y)
+        y = model.step(theta, dt).y
         k += 1
     return experiment
 
@@ -140,3 +149,62 @@ def run_controller(plant: TunePlant, params: dict, moved_at: float,
                                s.plant.y, s.signals.phase != "seeking")))
     t, theta_hat, theta, y, settled = np.array(rows).T
     return ControllerRun(t, theta_hat, theta, y, settled.astype(bool), moved_at)
+
+
+@dataclass
+class _Output:
+    y: float
+
+
+class Chemostat:
+    """A continuous culture (a chemostat with Monod kinetics; e.g. Bailey & Ollis,
+    *Biochemical Engineering Fundamentals*, ch. 9): theta is the dilution rate D (1/h), y
+    the biomass productivity D X (g/L/h), measured with 1 % noise. Per hour
+
+        X' = (mu(S) - D) X,   S' = D (S_in - S) - mu(S) X / Y,   mu(S) = mu_max S / (K + S)
+
+    with mu_max 0.5 1/h, K 0.2 g/L, S_in 10 g/L, Y 0.5. A step up in D raises y at once (X
+    has not changed yet), then X washes out toward its new steady state over hours, so y
+    sinks: the fast gain and the steady gain differ in sign past the optimum. The steady
+    productivity peaks at D* = 0.4300 1/h (1.886 g/L/h); past D_crit = mu_max S_in / (K +
+    S_in) = 0.4902 1/h the culture washes out (X -> 0, y -> 0) and recovers at the slow
+    rate mu - D once D is lowered. Time in s (the tune's), state from the steady state at
+    ``theta0``."""
+
+    MU_MAX, K, S_IN, YIELD = 0.5, 0.2, 10.0, 0.5
+    D_STAR, D_CRIT = 0.42998, 0.5 * 10.0 / 10.2
+
+    def __init__(self, theta0: float, noise: float = 0.01, seed: int = 3) -> None:
+        self.s = self.K * theta0 / (self.MU_MAX - theta0)
+        self.x = self.YIELD * (self.S_IN - self.s)
+        self.d = theta0
+        self.noise = noise
+        self.random = np.random.default_rng(seed)
+
+    def steady_productivity(self, d: float) -> float:
+        s = self.K * d / (self.MU_MAX - d)
+        return max(d * self.YIELD * (self.S_IN - s), 0.0) if d < self.D_CRIT else 0.0
+
+    def _rates(self, x: float, s: float, d: float) -> tuple[float, float]:
+        mu = self.MU_MAX * s / (self.K + s)
+        return (mu - d) * x, d * (self.S_IN - s) - mu * x / self.YIELD
+
+    def output(self) -> _Output:
+        y = self.d * self.x
+        return _Output(y * (1.0 + self.noise * float(self.random.standard_normal())))
+
+    def step(self, theta: float, dt: float) -> _Output:
+        """theta held for dt s (RK4 in steps of at most 0.05 h)."""
+        self.d = float(theta)
+        hours = dt / 3600.0
+        n = max(1, math.ceil(hours / 0.05))
+        h = hours / n
+        for _ in range(n):
+            x, s = self.x, self.s
+            k1 = self._rates(x, s, self.d)
+            k2 = self._rates(x + h / 2 * k1[0], s + h / 2 * k1[1], self.d)
+            k3 = self._rates(x + h / 2 * k2[0], s + h / 2 * k2[1], self.d)
+            k4 = self._rates(x + h * k3[0], s + h * k3[1], self.d)
+            self.x = max(x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), 0.0)
+            self.s = max(s + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]), 0.0)
+        return self.output()

@@ -9,8 +9,11 @@ clock it is answered with it; a lockstep plant's clock waits), then publishes th
 theta_hat0, writes OUTPUT (the controller's section), OUTPUT.md, .json and .png,
 and exits 0; the controller started next begins where the plant is. When the map has no
 optimum to seek (flat, or best on a limit) it says so in one line and exits 3 with no
-params file; bad parameters, a plant that does not answer and a y that is not a number end
-in one line and exit 2.
+params file; when it will not promise the design (the map not measured within max_duration,
+or the design's own verification never within 1 %: pipeline.refusal) it says why and what
+to change in one line, writes the report only and exits 4, theta left where the experiment
+ended (its best level); bad parameters, a plant that does not answer and a y that is not a
+number end in one line and exit 2.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from esc_ros.tuning.identify import IdentifyError, NoOptimum
 from esc_ros.tuning.pipeline import METADATA_KEY, Samples, tune
 
 NO_OPTIMUM_STATUS = 3
+NOT_TUNED_STATUS = 4  # a design the tune will not promise: the report only
 PROGRESS_INTERVAL_S = 2.0
 
 
@@ -148,6 +152,12 @@ class TuneNode(Node):
             result = tune(samples, self.scheme, self.get_logger().info)
             self._answer = float(result.params["theta_hat0"])
             paths = report.write(result, self.output, self.overwrite, self.use_sim_time)
+            if result.refused:
+                self._answer = self.experiment.theta[-1]  # where the experiment left it
+                self._fail(NOT_TUNED_STATUS, f"not tuned, no params file written: "
+                           f"{result.refused}; the report: {paths[0]}")
+                self._theta_pub.publish(Float64(data=self._answer))
+                return
         except NoOptimum as error:
             self._fail(NO_OPTIMUM_STATUS, f"no params file written: {error}")
             return

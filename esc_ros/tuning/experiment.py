@@ -49,6 +49,12 @@ FINE_OFFSETS = (-0.5, -0.25, 0.25, 0.5)  # in coarse spacings around the best co
 COARSE_SHARE = 0.6  # of what is left after the step: the rest is the fine scan and return
 MIN_SAMPLES = 25  # per hold, whatever the lag: a level's mean against the noise
 MAX_BAD_SAMPLES = 20  # NaN or infinite y in a row before the experiment gives up
+# A hold is steady when the mean of its last third differs from that of its middle third by
+# no more than STEADY_SIGMAS standard errors, or by less than STEADY_SHARE of the change that
+# entered it (a first-order tail that small does not move a map level that matters).
+STEADY_SIGMAS = 3.0
+STEADY_SHARE = 0.05
+STEADY_CAP = 4.0  # a level is held at most this many times its planned hold for steadiness
 
 
 class ExperimentError(ValueError):
@@ -110,6 +116,8 @@ class Hold:
     start: float = math.nan
     began: float = math.nan  # plant time the ramp began
     samples: list[tuple[float, float]] = field(default_factory=list)  # (t, y) of the hold
+    steady_since: float = math.nan  # the step: when it first looked steady
+    levelled: bool = False  # the step: its response's fit has levelled off
 
     @property
     def ends(self) -> float:
@@ -124,11 +132,14 @@ class Hold:
 
 @dataclass(frozen=True)
 class Level:
-    """A held level: its theta, the mean y of its settled part, and how many samples that is."""
+    """A held level: its theta, the mean y of its settled part, how many samples that is,
+    whether y had stopped moving when it ended (``steady``), and how long it was held (s)."""
 
     theta: float
     y: float
     count: int
+    steady: bool = True
+    held: float = 0.0
 
 
 STAGES = ("rest", "step", "coarse", "fine", "return")
@@ -146,8 +157,12 @@ class Experiment:
         self.levels: list[Level] = []
         self.tau: float | None = None  # the first lag estimate (step stage)
         self.dead_time = 0.0
+        # how long the step's response took to become steady, when that is much longer than
+        # the first-order fit says (a jump, then a slow drift): the slow time scale
+        self.slow_settle = 0.0
         self.noise = math.nan  # the rest stage's standard deviation of y about its trend
         self.floor_at: list[float] = []
+        self._floor_sides: list[float] = []  # +1: what is past a floor lies above it
         self.notes: list[str] = []
         self.done = False
         self.stage = "rest"
@@ -180,9 +195,13 @@ class Experiment:
         return max(0.0, self.settings.max_duration - self.elapsed)
 
     def best_level(self) -> Level | None:
-        """The held level with the best mean y (goal-signed), levels at one theta pooled."""
+        """The held level with the best mean y (goal-signed), levels at one theta pooled; of
+        the steady levels when there are any (a level still moving when it ended is no map
+        point: its mean has the fast response in it)."""
         pooled: dict[float, list[Level]] = {}
-        for level in self.levels:
+        usable = [level for level in self.levels if self._allowed(level.theta)]
+        steady = [level for level in usable if level.steady]
+        for level in steady or usable:
             pooled.setdefault(level.theta, []).append(level)
         means = [Level(theta, sum(lv.y * lv.count for lv in group) /
                        sum(lv.count for lv in group), sum(lv.count for lv in group))
@@ -237,10 +256,62 @@ class Experiment:
         return floor is not None and self.settings.sign * (y - floor) < 0.0
 
     def _finished(self, hold: Hold, t: float) -> bool:
-        if hold.phase != "step":
+        """A hold ends once its planned time is over and y has stopped moving (steady), or
+        at its cap; the step's response must also have levelled off by its fit."""
+        if hold.phase in ("rest", "back"):
             return True
-        return self._levelled(hold, t) or t - hold.began >= STEP_CAP_SHARE * \
-            self.settings.max_duration
+        if hold.phase == "step":
+            if t - hold.began >= STEP_CAP_SHARE * self.settings.max_duration:
+                return True
+            hold.levelled = hold.levelled or self._levelled(hold, t)
+            if not (hold.levelled and self._steady(hold)):
+                hold.steady_since = math.nan
+                return False
+            # a slow drift hides in the noise of a short window: steady again after twice
+            # as long is steady on the longer time scale too
+            if math.isnan(hold.steady_since):
+                hold.steady_since = t
+            return t - hold.began >= 2.0 * (hold.steady_since - hold.began)
+        capped = t - hold.began >= hold.ramp + STEADY_CAP * max(hold.hold, self._sample_period)
+        return capped or self._steady(hold)
+
+    @property
+    def _sample_period(self) -> float:
+        return (self.t[-1] - self.t[0]) / (len(self.t) - 1) if len(self.t) > 1 else 0.0
+
+    def _thirds(self, hold: Hold) -> tuple[float, float, float] | None:
+        """(mean of the hold's middle third, mean of its last third, the standard error of
+        their difference); None with too few samples."""
+        values = [y for _, y in hold.samples]
+        third = len(values) // 3
+        if third < 3:
+            return None
+        middle, last = values[third:2 * third], values[2 * third:]
+        noise = self.noise if math.isfinite(self.noise) else float(np.std(last))
+        error = noise * math.sqrt(1.0 / len(middle) + 1.0 / len(last))
+        return float(np.mean(middle)), float(np.mean(last)), error
+
+    def _steady(self, hold: Hold) -> bool:
+        """y has stopped moving: the last third's mean is within STEADY_SIGMAS standard errors
+        of the middle third's, or within STEADY_SHARE of the change that entered the hold."""
+        thirds = self._thirds(hold)
+        if thirds is None:
+            return False
+        middle, last, error = thirds
+        before = self.levels[-1].y if self.levels else self._rest_level
+        entered = abs(last - before) if math.isfinite(before) else 0.0
+        return abs(last - middle) <= max(STEADY_SIGMAS * error, STEADY_SHARE * entered)
+
+    def _fell(self, hold: Hold) -> bool:
+        """y was still falling (goal-signed) when the hold ended, after longer than the
+        plant's measured lag takes to settle (a shorter hold's fall is the lag's own
+        approach to the new level): a washout, a stall."""
+        settled = max(self.dead_time + SETTLE_TAUS * (self.tau or 0.0), self.slow_settle)
+        if not hold.samples or hold.samples[-1][0] - hold.began - hold.ramp < settled:
+            return False
+        thirds = self._thirds(hold)
+        return thirds is not None and not self._steady(hold) and \
+            self.settings.sign * (thirds[1] - thirds[0]) < 0.0
 
     def _levelled(self, hold: Hold, t: float) -> bool:
         """The step response has had D + LEVELLED_TAUS tau of a first-order-plus-dead-time fit
@@ -279,16 +350,23 @@ class Experiment:
 
     def _close(self, hold: Hold) -> None:
         """Keep the settled part of a finished hold as a level."""
-        settle = self.dead_time + 3.0 * (self.tau or 0.0)
+        settle = max(self.dead_time + 3.0 * (self.tau or 0.0), 0.6 * self.slow_settle)
         settled = [y for t, y in hold.samples if t >= hold.began + hold.ramp + settle]
         if len(settled) < 3:
             settled = [y for _, y in hold.samples[len(hold.samples) // 2:]]
         if settled:
-            self.levels.append(Level(hold.target, float(np.mean(settled)), len(settled)))
+            held = hold.samples[-1][0] - hold.began if hold.samples else 0.0
+            self.levels.append(Level(hold.target, float(np.mean(settled)), len(settled),
+                                     self._steady(hold), held))
 
     def _next(self, t: float) -> None:
         finished = self._hold
-        self._close(finished)
+        fell = finished.phase in ("coarse", "fine", "return") and self._fell(finished)
+        self._close(finished)  # (after _fell: both judge by the level before this one)
+        if fell:
+            self._floor(t, f"y was still falling after {t - finished.began:.4g} s at theta = "
+                        f"{finished.target:.6g} (a washout or a stall)")
+            return
         if finished.phase == "rest":
             self._learn_noise(finished)
         elif finished.phase == "step" and not self._learn_lag(finished):
@@ -351,20 +429,28 @@ class Experiment:
                               f"/ {LEVELLED_TAUS:g} = {tau:.3g} s")
             dead_time = 0.0
         self.tau, self.dead_time = tau, dead_time
+        took = hold.samples[-1][0] - hold.began
+        first_steady = hold.steady_since - hold.began  # NaN when the step hit its cap
+        if not first_steady <= 2.0 * max(dead_time + LEVELLED_TAUS * tau,
+                                         MIN_SAMPLES * self._sample_period):
+            self.slow_settle = took
+            self.notes.append(f"two time scales: the step's response fits a lag of {tau:.4g} "
+                              f"s, but y kept moving until {took:.4g} s: the slow one sets "
+                              "the holds and the loop's time scale")
         return True
 
     def _return_time(self) -> float:
-        return self.dead_time + 3.0 * (self.tau or 0.0)
+        return max(self.dead_time + 3.0 * (self.tau or 0.0), self.slow_settle)
 
     def _coarse_holds(self, t: float) -> list[Hold]:
         s = self.settings
         budget = COARSE_SHARE * (s.max_duration - (t - self._t0) - self._return_time())
-        hold = self.dead_time + SETTLE_TAUS * self.tau
+        hold = max(self.dead_time + SETTLE_TAUS * self.tau, self.slow_settle)
         visits = 1.5  # levels are visited 1.5 times on average: toward one end, then across
         count = int(min(MAX_COARSE, max(MIN_COARSE, budget / (visits * (hold + self.tau)))))
         if count * visits * (hold + self.tau) > budget:
             hold = max(budget / (visits * count) - self.tau, 0.0)
-            settled = self.dead_time + SETTLE_TAUS * self.tau
+            settled = max(self.dead_time + SETTLE_TAUS * self.tau, self.slow_settle)
             self.notes.append(f"max_duration leaves {hold:.3g} s per map level, less than D + "
                               f"{SETTLE_TAUS:g} tau = {settled:.3g} s: the map points are "
                               "taken before the lag has settled (the fit takes the lag into "
@@ -398,16 +484,20 @@ class Experiment:
         return Hold("return", target, min(self._return_time(), self.time_left))
 
     def _allowed(self, theta: float) -> bool:
-        """Not at or beyond a point where y fell past y_floor, seen from the best level."""
-        best = self.best_level()
-        centre = best.theta if best is not None else self.settings.theta_start
-        return all((theta - floor) * (floor - centre) < 0.0 for floor in self.floor_at)
+        """Not at or beyond a point where y fell past the floor or kept falling, seen from
+        where the experiment stood when it found it."""
+        return all((theta - floor) * side < 0.0
+                   for floor, side in zip(self.floor_at, self._floor_sides, strict=True))
 
-    def _floor(self, t: float) -> None:
+    def _floor(self, t: float, why: str = "") -> None:
         here, hold = self._theta, self._hold
+        best = self.best_level()
+        centre = best.theta if best is not None and best.theta != here else \
+            self.settings.theta_start
         self.floor_at.append(here)
-        self.notes.append(f"y fell past y_floor = {self.settings.y_floor:g} at theta = "
-                          f"{here:.6g} (t = {t - self._t0:.3g} s): straight back to the best "
+        self._floor_sides.append(1.0 if here >= centre else -1.0)
+        why = why or f"y fell past y_floor = {self.settings.y_floor:g} at theta = {here:.6g}"
+        self.notes.append(f"{why} (t = {t - self._t0:.3g} s): straight back to the best "
                           "level, nothing at or beyond that theta is tried")
         # the interrupted hold is no level: its end is below the floor
         if hold.phase == "step":
@@ -417,5 +507,5 @@ class Experiment:
         best = self.best_level()
         target = best.theta if best is not None else self.settings.theta_start
         # no ramp: past the floor the plant is where it must not stay
-        self._start(Hold("back", target, self.dead_time + SETTLE_TAUS * (self.tau or 0.0)), t,
-                     ramp=False)
+        self._start(Hold("back", target, max(self.dead_time + SETTLE_TAUS * (self.tau or 0.0),
+                                             self.slow_settle)), t, ramp=False)

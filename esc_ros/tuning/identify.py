@@ -145,10 +145,11 @@ def _fit_map(z: np.ndarray, y: np.ndarray, degree: int, domain: tuple[float, flo
 
 def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None,
              first_dead_time: float = 0.0, floors: tuple[float, ...] = (),
-             best_seen: float | None = None) -> PlantModel:
+             best_seen: float | None = None, steady: tuple[float, ...] = ()) -> PlantModel:
     """Fit the model to the samples; ``first_tau``/``first_dead_time`` centre the search
-    (the experiment's estimates). ``floors`` are thetas where y fell past the floor: the
-    model's range ends short of them, on the side of ``best_seen``."""
+    (the experiment's estimates). ``floors`` are thetas where y fell past the floor or kept
+    falling: the model's range ends short of them, on the side of ``best_seen``, at the last
+    of the ``steady`` levels' thetas before each (a level seen to hold), never past it."""
     t, theta, y = (np.asarray(a, dtype=float) for a in (t, theta, y))
     good = np.isfinite(t) & np.isfinite(theta) & np.isfinite(y)
     t, theta, y = t[good], theta[good], y[good]
@@ -235,7 +236,10 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
     allowed = np.ones_like(grid, dtype=bool)
     values = sign * polynomial(grid)
     for floor in floors:
-        allowed &= np.sign(grid - floor) == np.sign(best_seen - floor)
+        side = np.sign(best_seen - floor)
+        before = [x for x in steady if np.sign(x - floor) == side]
+        edge = min(before, key=lambda x: abs(x - floor)) if before else floor
+        allowed &= (grid - edge) * side >= 0.0 if before else np.sign(grid - floor) == side
     best = int(np.argmax(np.where(allowed, values, -np.inf)))
     theta_best = _refined(polynomial, float(grid[best]), grid[1] - grid[0])
     return PlantModel(
@@ -265,8 +269,10 @@ class NoOptimum(ValueError):
     """The fitted map has no optimum worth seeking inside the range (flat, or on a limit)."""
 
 
-def check_optimum(model: PlantModel) -> None:
-    """NoOptimum with a one-line statement when ESC has nothing to find in the range."""
+def check_optimum(model: PlantModel, floors: tuple[float, ...] = ()) -> None:
+    """NoOptimum with a one-line statement when ESC has nothing to find in the range.
+    ``floors``: where the experiment saw y fall past its floor or keep falling; a limit they
+    set is not to be widened."""
     grid = np.linspace(model.theta_min, model.theta_max, GRID_POINTS)
     values = model.sign * model.map(grid)
     spread = float(values.max() - values.min())
@@ -283,6 +289,14 @@ def check_optimum(model: PlantModel) -> None:
                                  ("theta_max", model.theta_max, 1.0)):
         if abs(model.theta_best - value) <= edge and \
                 model.sign * outward * float(model.slope(value)) > 0.0:
+            guard = [f for f in floors if (f - value) * outward >= 0.0]
+            if guard:
+                raise NoOptimum(
+                    f"the best point is on the limit {name} = {value:g}, the last level held "
+                    f"steady before theta = {min(guard, key=lambda f: abs(f - value)):g}, "
+                    "where y kept falling or fell past the floor: do not widen the range. "
+                    f"Hold theta at {value:g}, or tune again with a longer max_duration so "
+                    "that the levels near it are held until y stops moving")
             raise NoOptimum(
                 f"the best point is on the limit {name} = {value:g} (y = {model.y_best:.6g} "
                 f"and still {'rising' if model.sign > 0 else 'falling'} past it): widen the "

@@ -17,7 +17,7 @@ import numpy as np
 from esc_ros import topics
 from esc_ros.tuning.design import Design, design
 from esc_ros.tuning.experiment import Experiment, ExperimentSettings
-from esc_ros.tuning.identify import PlantModel, check_optimum, identify, lagged
+from esc_ros.tuning.identify import NoOptimum, PlantModel, check_optimum, identify, lagged
 from esc_ros.tuning.predict import VARIANTS, Prediction, refine, theta_hat_band
 
 METADATA_KEY = "tune"  # the tune node's record in a recording's esc_ros metadata
@@ -36,7 +36,8 @@ class Samples:
     first_dead_time: float = 0.0
     floors: tuple[float, ...] = ()
     best_seen: float | None = None
-    levels: tuple[tuple[float, float], ...] = ()  # (theta, mean y) of the held levels
+    # (theta, mean y, steady: 1.0 if y had stopped moving, else 0.0) of the held levels
+    levels: tuple[tuple[float, ...], ...] = ()
     notes: tuple[str, ...] = ()
 
     @classmethod
@@ -46,7 +47,8 @@ class Samples:
         return cls(t - t[0], theta, y, experiment.settings, experiment.tau,
                    experiment.dead_time, tuple(experiment.floor_at),
                    None if best is None else best.theta,
-                   tuple((level.theta, level.y) for level in experiment.levels),
+                   tuple((level.theta, level.y, float(level.steady))
+                         for level in experiment.levels),
                    tuple(experiment.notes))
 
     def estimates(self) -> dict:
@@ -91,6 +93,12 @@ class Samples:
                    tuple(tuple(level) for level in known.get("levels", ())),
                    tuple(known.get("notes", ())))
 
+    @property
+    def steady_thetas(self) -> tuple[float, ...]:
+        """The thetas of the levels held until y stopped moving (a recording of an older
+        tune has no flag: every level counts as steady)."""
+        return tuple(level[0] for level in self.levels if len(level) < 3 or level[2])
+
 
 @dataclass
 class TuneResult:
@@ -101,6 +109,8 @@ class TuneResult:
     prediction: Prediction
     band: dict[str, np.ndarray]
     progress_lines: list[str] = field(default_factory=list)
+    # why no params file is written (the report still is); None: tuned
+    refused: str | None = None
 
     def model_y(self) -> np.ndarray:
         """The fitted model's y at every sample (the figure's fit panel)."""
@@ -119,12 +129,19 @@ def tune(samples: Samples, scheme: str = "scheme2",
     settings = samples.settings
     progress(f"identifying from {len(samples.t)} samples over {samples.t[-1]:.4g} s")
     model = identify(samples.t, samples.theta, samples.y, settings.goal, samples.first_tau,
-                     samples.first_dead_time, samples.floors, samples.best_seen)
+                     samples.first_dead_time, samples.floors, samples.best_seen,
+                     samples.steady_thetas)
     progress(f"model: lag tau = {model.tau:.4g} s{_second_lag(model)}, dead time "
              f"{model.dead_time:.4g} s, map of "
              f"degree {model.degree} (R^2 {model.fit_r2:.4f}), noise {model.noise_std:.3g}; "
              f"theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}")
-    check_optimum(model)
+    try:
+        check_optimum(model, samples.floors)
+    except NoOptimum as error:
+        if ran_out := _ran_out(samples):
+            raise NoOptimum(f"{ran_out}, before the map was measured: give a longer "
+                            f"max_duration (on what was measured: {error})") from None
+        raise
     designed = design(model, scheme)
     lines: list[str] = []
 
@@ -137,7 +154,26 @@ def tune(samples: Samples, scheme: str = "scheme2",
     shown = min(prediction.move_at, 3.0 * max(nominal if math.isfinite(nominal) else 0.0,
                                               1.0 / designed.rate))
     band = theta_hat_band(params, designed, model, shown)
+    return TuneResult(samples, model, designed, params, prediction, band, lines,
+                      refusal(samples, prediction))
+
+
+def _ran_out(samples: Samples) -> str | None:
+    """The experiment's note that max_duration ended it before the map was measured."""
+    return next((note for note in samples.notes if note.startswith("max_duration (") and
+                 note.endswith(("in the step phase", "in the coarse phase"))), None)
+
+
+def refusal(samples: Samples, prediction: Prediction) -> str | None:
+    """Why the design must not be written as tuned, with what to change; None when it may.
+    A file the controller takes is a promise: not made when the experiment did not measure
+    the map, or when the design's own verification says it never holds the optimum."""
+    if ran_out := _ran_out(samples):
+        return (f"{ran_out}, before the map was measured: give a longer max_duration "
+                "(each level is held until y stops moving)")
     if not math.isfinite(prediction.score):
-        designed.notes.append("some predicted runs never stay within 1 % (the noise against "
-                              "the map's curvature): see the percentiles")
-    return TuneResult(samples, model, designed, params, prediction, band, lines)
+        return ("the design's verification on the fitted model never holds theta_hat within "
+                "1 % of theta* (95th percentile of its runs): the noise against the map's "
+                "curvature, or a model that does not fit; give a longer max_duration or a "
+                "narrower range around the optimum")
+    return None

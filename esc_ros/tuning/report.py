@@ -85,6 +85,7 @@ def report_record(result: TuneResult) -> dict:
                            "notes": list(result.samples.notes)},
             "model": result.model.as_dict(),
             "params": result.params,
+            "refused": result.refused,
             "rules": {name: rule for name, _, rule in _rules(result)},
             "loop": {"rate": result.design.rate, "loop_gain": result.design.loop_gain},
             "prediction": prediction_record(result),
@@ -101,6 +102,8 @@ def markdown(result: TuneResult, figure: str) -> str:
     record = prediction_record(result)
     whiteness = "white" if model.noise_white else "not white"
     lines = [f"# Tuned {result.design.scheme} controller", "",
+             *([f"**Not tuned: no params file was written.** {result.refused}.", ""]
+               if result.refused else []),
              f"Experiment: theta in [{s.theta_min:g}, {s.theta_max:g}], {s.goal}, "
              f"{len(result.samples.t)} samples over {result.samples.t[-1]:.4g} s "
              f"(max_duration {s.max_duration:g} s).", "",
@@ -188,9 +191,21 @@ def draw(result: TuneResult, path: Path) -> None:
 
 
 def write(result: TuneResult, output: Path, overwrite: bool, use_sim_time: bool) -> list[Path]:
-    """The params file at ``output`` and beside it OUTPUT.md, .json and .png."""
+    """The params file at ``output`` and beside it OUTPUT.md, .json and .png; a refused
+    design (``result.refused``) writes the report only: no file a controller would take."""
     paths = [output, output.with_suffix(".md"), output.with_suffix(".json"),
              output.with_suffix(".png")]
+    if result.refused:
+        texts = (markdown(result, paths[3].name), dumps(report_record(result)) + "\n")
+        paths = paths[1:]
+        if not overwrite:
+            for path in paths:
+                if path.exists():
+                    raise FileExistsError(f"{path} exists (set overwrite to replace it)")
+        for path, text in zip(paths, texts, strict=False):
+            write_atomically(path, lambda stream, text=text: stream.write(text))
+        draw(result, paths[2])
+        return paths
     if not overwrite:
         for path in paths:
             if path.exists():
