@@ -119,20 +119,23 @@ def replay(run: Run, config: EscConfig, y_topic: str = "/y",
                      writer_starts(run.metadata.get("recorder")).get(SAMPLE, ()))
         if not missed:
             return _compare(run, recomputed, EXACT, record)
-        result = _compare(run, recomputed, APPROXIMATE,
-                          f"{record}, which lacks {missed} samples: the recorder joined after "
-                          f"the controller's first {missed} samples (of a writer), so the state "
-                          "they led to is unknown")
-        _check_approximately(run, recomputed, result)
-        return result
+        return _approximately(run, recomputed,
+                              f"{record}, which lacks {missed} samples: the recorder joined "
+                              f"after the controller's first {missed} samples (of a writer), "
+                              "so the state they led to is unknown")
     recomputed = _Recomputed.from_log_times(run, config, y_topic)
     if not run.wall_clock:
         return _compare(run, recomputed, EXACT_LOG_TIMES,
                         f"{y_topic} at its log times (the /clock times the controller took it)")
-    result = _compare(run, recomputed, APPROXIMATE,
-                      f"{y_topic} at the recorder's receive times: this recording has no "
-                      f"{SAMPLE} (an older controller, or another recorder's default topics), "
-                      "so the controller's own sample times are unknown")
+    return _approximately(run, recomputed,
+                          f"{y_topic} at the recorder's receive times: this recording has no "
+                          f"{SAMPLE} (an older controller, or another recorder's default "
+                          "topics), so the controller's own sample times are unknown")
+
+
+def _approximately(run: Run, recomputed: _Recomputed, basis: str) -> Replay:
+    """An approximate replay: compared, and how far it agrees (never a failure)."""
+    result = _compare(run, recomputed, APPROXIMATE, basis)
     _check_approximately(run, recomputed, result)
     return result
 
