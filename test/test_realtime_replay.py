@@ -34,13 +34,21 @@ DURATION = 22.0  # realtime_reseek.yaml's plant
 
 
 def _record_realtime(tmp_path: Path, env: dict, relay: bool = False,
-                     controller_args: tuple[str, ...] = (), during=None) -> Path:
+                     controller_args: tuple[str, ...] = (), during=None,
+                     recorder_after: float | None = None) -> Path:
     """Recorder, controller (and a lossy relay), then the plant until its 22 s are over;
     ``during(controller, logs)`` may act on the run while it goes on and return the
-    controller process that runs at the end."""
+    controller process that runs at the end. ``recorder_after``: the recorder starts that
+    many seconds after the plant instead of first."""
     out = tmp_path / "realtime.mcap"
-    recorder = NodeProcess("recorder", ["-p", f"output:={out}"], env, tmp_path / "rec.log")
-    processes = [recorder]
+    processes = []
+
+    def start_recorder() -> NodeProcess:
+        processes.append(NodeProcess("recorder", ["-p", f"output:={out}"], env,
+                                     tmp_path / "rec.log"))
+        return processes[-1]
+
+    recorder = start_recorder() if recorder_after is None else None
     if relay:
         processes.append(NodeProcess("relay", ["-p", "loss:=0.05", "-p", "delay:=0.02", "-p",
                                                "seed:=5"], env, tmp_path / "relay.log"))
@@ -49,11 +57,15 @@ def _record_realtime(tmp_path: Path, env: dict, relay: bool = False,
     processes.append(controller)
     links = ["-r", "y:=upstream/y", "-r", "theta:=upstream/theta"] if relay else []
     try:
-        recorder.wait_for_output(f"matched {SAMPLE}\n", "matched /controller/event\n",
-                                 timeout=60.0)
+        if recorder is not None:
+            recorder.wait_for_output(f"matched {SAMPLE}\n", "matched /controller/event\n",
+                                     timeout=60.0)
         plant = NodeProcess("plant", ["--params-file", str(PARAMS), *links], env,
                             tmp_path / "plant.log")
         processes.append(plant)
+        if recorder is None:
+            time.sleep(recorder_after)  # the controller answers the plant from its first y
+            recorder = start_recorder()
         if during is not None:
             controller = during(controller, tmp_path)
             processes.append(controller)
@@ -187,22 +199,7 @@ def test_a_recorder_started_after_the_controller_s_first_samples_says_so_and_rep
     later. The controller's record (~/sample, kept for a late reader) still arrives whole, so
     the replay is exact; what the recorder did miss (y, theta, the state) is named by
     verify, from the writers' sequence numbers, and compared from where it starts."""
-    out = tmp_path / "late.mcap"
-    controller = NodeProcess("controller", ["--params-file", str(PARAMS)], ros_env,
-                             tmp_path / "controller.log")
-    plant = NodeProcess("plant", ["--params-file", str(PARAMS)], ros_env, tmp_path / "p.log")
-    processes = [controller, plant]
-    try:
-        time.sleep(3.0)  # the controller answers the plant from its first y on
-        recorder = NodeProcess("recorder", ["-p", f"output:={out}"], ros_env,
-                               tmp_path / "rec.log")
-        processes.append(recorder)
-        assert plant.wait(120) == 0, plant.output()
-        assert controller.stop() == 0, controller.output()
-        assert recorder.stop(30) == 0, recorder.output()
-    finally:
-        for process in reversed(processes):
-            process.stop()
+    out = _record_realtime(tmp_path, ros_env, recorder_after=3.0)
     run = read_run(out)
     late = {topic: starts[0][1] for topic, starts in run.metadata["recorder"]["writers"].items()
             if starts[0][0] == 0}
