@@ -290,9 +290,14 @@ def _sweep_row(spec, runs, args: argparse.Namespace) -> int:
 
 def plot(args: argparse.Namespace) -> int:
     from esc_ros.analysis.plot import plot_runs
+    from esc_ros.analysis.verify import parse_theta_star
     from esc_ros.recording.reader import read_run
+    from plant_sim import example_objective
 
-    shown = plot_runs([read_run(path) for path in args.runs], Path(args.output))
+    theta_star = parse_theta_star(args.theta_star) if args.theta_star is not None else \
+        example_objective(args.example).global_maximizer() if args.example else None
+    shown = plot_runs([read_run(path) for path in args.runs], Path(args.output),
+                      theta_star=theta_star)
     print(f"wrote {args.output} ({len(shown)} panels with data)")
     return 0
 
@@ -522,6 +527,10 @@ def build_parser() -> argparse.ArgumentParser:
     figure.add_argument("runs", nargs="+", help=".mcap files (or split recordings' folders), "
                         "drawn over each other")
     figure.add_argument("-o", "--output", required=True, help="output image (.png)")
+    known = figure.add_mutually_exclusive_group()
+    known.add_argument("--theta-star", help="theta* to draw where the runs' plant metadata "
+                       "does not give it (several axes: one per axis, spaces or commas)")
+    known.add_argument("--example", type=int, choices=(1, 2), help="theta* of Section 4's")
     figure.set_defaults(handler=plot)
     view = commands.add_parser("layout", help="a Foxglove layout of the paper's panels, for "
                                "the bridge or a recording")

@@ -330,3 +330,27 @@ def test_verify_takes_a_vector_theta_star_and_judges_the_run_as_the_plant_s_own(
     assert given["theta_star"] == [0.5, -0.3]
     assert given["final"]["error"] == own["final"]["error"]
     assert cli(["verify", str(out), "--theta-star", "0.5 -0.3 0.1"]) == 2  # 3 for 2 axes
+
+
+def test_plot_draws_a_given_theta_star_on_each_axis_of_a_run_without_plant_metadata(
+        tmp_path, monkeypatch):
+    """A user's own plant records no metadata of ours: --theta-star gives the optimum the
+    axis panels mark (here as the recorded plant's, 0.5 and -0.3)."""
+    from matplotlib.axes import Axes
+
+    from esc_ros.analysis.plot import plot_runs
+    from esc_ros.cli import main as cli
+
+    out = tmp_path / "axes.mcap"
+    assert cli(["simulate", "--params", str(shipped_file("quadratic2_scheme2")),
+                "--duration", "50", "--out", str(out)]) == 0
+    run = read_run(out)
+    run.metadata.pop("plant")
+    drawn = []
+    original = Axes.axhline
+    monkeypatch.setattr(Axes, "axhline", lambda ax, y=0, *a, **k: (
+        drawn.append((y, k.get("label"))), original(ax, y, *a, **k))[1])
+    plot_runs([run], tmp_path / "none.png")
+    assert not [y for y, label in drawn if label == "theta*"]
+    plot_runs([run], tmp_path / "given.png", theta_star=(0.5, -0.3))
+    assert [y for y, label in drawn if label == "theta*"] == [0.5, -0.3]

@@ -107,14 +107,16 @@ def _panel_series(run: Run, key: str, objective):
     return None if series is None else (series.t, series.values)
 
 
-def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[str]:
-    """Write the figure; returns the panels that had data."""
+def plot_runs(runs: list[Run], output: Path, max_points: int = 20000,
+              theta_star=None) -> list[str]:
+    """Write the figure; returns the panels that had data. ``theta_star`` (a number, or one
+    per axis) is drawn where the runs' own plant metadata does not say it."""
     runs = [run.from_first_sample() for run in runs]
     vector = [run for run in runs if run["/controller/theta_hat"].values.ndim == 2]
     if vector:
         if len(runs) > 1:
             raise ValueError("a run with several axes is plotted on its own: give one file")
-        return _plot_axes(vector[0], output, max_points)
+        return _plot_axes(vector[0], output, max_points, theta_star)
     objectives = [_objective(run) for run in runs]
     filled = [(key, title, [_panel_series(run, key, objective)
                             for run, objective in zip(runs, objectives, strict=True)])
@@ -132,6 +134,9 @@ def plot_runs(runs: list[Run], output: Path, max_points: int = 20000) -> list[st
             ax.plot(t[::step], values[::step], linewidth=0.8, label=_label(run))
             if key in ("/controller/theta_hat", "/theta") and objective is not None:
                 _mark_extrema(ax, objective, recorded_plant(run), t)
+            elif key in ("/controller/theta_hat", "/theta") and theta_star is not None:
+                ax.axhline(float(theta_star), linestyle="--", color="green", linewidth=0.8,
+                           label="theta*")
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
     for ax in axes.ravel()[len(filled):]:
@@ -181,14 +186,16 @@ def _mark_extrema(ax, objective, plant: PlantConfig | None, t: np.ndarray) -> No
                     fontsize=7, color="green" if is_global else "grey")
 
 
-def _plot_axes(run: Run, output: Path, max_points: int) -> list[str]:
+def _plot_axes(run: Run, output: Path, max_points: int, theta_star=None) -> list[str]:
     """Panels of a run with several axes (see the module docstring)."""
     theta_hat, theta = run["/controller/theta_hat"], run.series.get("/theta")
     axes_count = theta_hat.values.shape[1]
     names = theta_hat.label.split(",") if theta_hat.label and theta_hat.label != "axis" \
         else [f"theta_{i + 1}" for i in range(axes_count)]
     plant = recorded_plant(run)
-    star = plant.optimum(float(theta_hat.t[-1])) if plant is not None else None
+    star = plant.optimum(float(theta_hat.t[-1])) if plant is not None else \
+        None if theta_star is None else np.broadcast_to(np.asarray(theta_star, float),
+                                                        (axes_count,))
     contour = axes_count == 2 and plant is not None
     rows = axes_count + 2  # an axis each, then y (linear: 95 % vs 99 % must show), amplitude
     fig = plt.figure(figsize=(13 if contour else 9, 2.4 * rows))
