@@ -16,6 +16,7 @@ from pathlib import Path
 
 from esc_ros.core import ConfigError, EscConfig, make_controller
 from esc_ros.core.axes import number_text, relative_error
+from esc_ros.errors import EscRosError
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.recording.samples import SampleRecorder, write_run_metadata
 from esc_ros.recording.writer import (
@@ -606,7 +607,7 @@ def main(argv: list[str] | None = None) -> int:
     except RecordingStopped as stopped:
         print(f"esc_ros {args.command}: error: {stopped}", file=sys.stderr)
         return DISK_STOP_STATUS
-    except (ValueError, OSError) as error:
+    except (EscRosError, ValueError, OSError) as error:
         print(f"esc_ros {args.command}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -31,6 +31,7 @@ from esc_ros.analysis.metrics import (
 from esc_ros.core.axes import number_text, relative_error
 from esc_ros.core.runtime import DIVERGED
 from esc_ros.core.supervisor import SEEKING, TRACKING
+from esc_ros.errors import EscRosError
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.recording.sequence import describe_missing, lost_before_first, writer_starts
 from plant_sim import PolynomialObjective, example_objective
@@ -40,7 +41,7 @@ BANDS = (0.05, 0.01, 0.001, 0.00035)
 PEAK_TO_PEAK_SERIES = ("theta", "theta_hat", "y")  # peak-to-peak over the last --window s
 
 
-class VerifyError(ValueError):
+class VerifyError(EscRosError, ValueError):
     """The run cannot be verified (missing topic, no theta*, non-finite values, ...)."""
 
 

@@ -40,6 +40,7 @@ from esc_ros.core.equations import (
 from esc_ros.core.filters import IntervalCache, lag_coefficients
 from esc_ros.core.kalman import BatchGradientEstimator
 from esc_ros.core.supervisor import BASELINE_WINDOWS, Supervisor
+from esc_ros.errors import EscRosError
 
 SEEKING, SETTLED, PROBING = 0, 1, 2  # phase codes (supervisor.SEEKING, SETTLED, PROBING)
 PER_AXIS = ("omega", "k", "a0", "theta_hat0", "xi0", "theta_min", "theta_max", "slew_rate")
@@ -48,7 +49,7 @@ PER_LOOP = ("omega_h", "omega_l", "decay_rate", "gamma", "eta0", "settle_amplitu
             "probe_amplitude", "probe_threshold")
 
 
-class BatchError(ValueError):
+class BatchError(EscRosError, ValueError):
     """The configurations cannot run as one batch (the message names the parameter)."""
 
 

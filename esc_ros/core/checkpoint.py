@@ -17,6 +17,7 @@ import numpy as np
 from esc_ros.core.base import EscController
 from esc_ros.core.config import FIXED_WHILE_RUNNING
 from esc_ros.core.parameters import CONTROLLER
+from esc_ros.errors import EscRosError
 from esc_ros.files import write_atomically
 
 FORMAT = "esc_ros-checkpoint"
@@ -24,7 +25,7 @@ VERSION = 1
 MUST_MATCH = FIXED_WHILE_RUNNING  # what shapes the state and its meaning
 
 
-class CheckpointError(ValueError):
+class CheckpointError(EscRosError, ValueError):
     """The checkpoint is unreadable or belongs to a different controller."""
 
 

@@ -15,8 +15,10 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import MISSING, dataclass, field, make_dataclass
 from typing import Any
 
+from esc_ros.errors import EscRosError
 
-class ConfigError(ValueError):
+
+class ConfigError(EscRosError, ValueError):
     """A parameter is missing, of the wrong type, or out of its allowed range."""
 
 

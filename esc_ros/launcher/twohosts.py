@@ -19,6 +19,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from esc_ros.errors import EscRosError
 from esc_ros.launcher.processes import (
     end_lockstep_session,
     local_ros_environment,
@@ -30,11 +31,11 @@ from esc_ros.params import shipped_params_file
 PLANT_ADDRESS, CONTROLLER_ADDRESS = "10.213.7.1", "10.213.7.2"
 
 
-class NamespaceUnavailable(RuntimeError):
+class NamespaceUnavailable(EscRosError, RuntimeError):
     """Network namespaces cannot be made here (not root, no iproute2, no permission)."""
 
 
-class NamespaceSetupError(RuntimeError):
+class NamespaceSetupError(EscRosError, RuntimeError):
     """Namespaces can be made here, but setting up the two hosts failed part-way: a bug or a
     broken machine, not a reason to skip."""
 

@@ -48,6 +48,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from esc_ros.core.parameters import ConfigError, Parameter
+from esc_ros.errors import EscRosError
 from esc_ros.params import closest_name, command_line_overrides
 from esc_ros.topics import DATA_QOS_SETTINGS, axis_label
 
@@ -135,7 +136,7 @@ def clock_ns(message: Clock) -> int:
     return message.clock.sec * 1_000_000_000 + message.clock.nanosec
 
 
-class NodeStartupError(Exception):
+class NodeStartupError(EscRosError):
     """The node cannot start with the parameters it was given; the message says why."""
 
 

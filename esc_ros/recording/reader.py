@@ -26,6 +26,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from esc_ros import topics
+from esc_ros.errors import EscRosError
 from esc_ros.recording.metadata import loads
 from esc_ros.recording.schemas import (
     CLOCK,
@@ -44,7 +45,7 @@ METADATA_NAME = "esc_ros"
 MAGIC = b"\x89MCAP0\r\n"
 
 
-class RunReadError(ValueError):
+class RunReadError(EscRosError, ValueError):
     """The file cannot be read as a run (not MCAP, truncated, wrong types, ...)."""
 
 

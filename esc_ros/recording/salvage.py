@@ -20,6 +20,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from esc_ros.errors import EscRosError
 from esc_ros.recording.reader import MAGIC, recording_files
 from esc_ros.recording.writer import file_summary, write_split_index
 
@@ -27,7 +28,7 @@ _RECORD_HEAD = struct.Struct("<BQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")
 
 
-class SalvageError(ValueError):
+class SalvageError(EscRosError, ValueError):
     """Not an MCAP file, or nothing in it can be recovered."""
 
 

@@ -40,6 +40,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from esc_ros.errors import EscRosError
 from esc_ros.files import write_atomically
 from esc_ros.recording.schemas import message_definition, type_hash
 from esc_ros.topics import DATA_QOS_SETTINGS
@@ -135,7 +136,7 @@ def bag_metadata(files: list[FileSummary]) -> dict:
     }
 
 
-class RecordingStopped(OSError):
+class RecordingStopped(EscRosError, OSError):
     """The recording ended early: the disk is full or failing, or below ``min_free_space``.
 
     ``clean``: the file was finished (readable as it is); else it is cut after its last

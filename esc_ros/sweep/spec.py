@@ -33,6 +33,7 @@ import yaml
 
 from esc_ros.core import ConfigError, EscConfig
 from esc_ros.core.parameters import CONTROLLER_PARAMETERS, closest_name
+from esc_ros.errors import EscRosError
 from esc_ros.params import existing_or_shipped, node_params
 from plant_sim.config import PLANT_PARAMETERS, PlantConfig
 
@@ -42,7 +43,7 @@ NODES = {"controller": {p.name for p in CONTROLLER_PARAMETERS},
 MAX_RUNS = 100_000  # more only with --yes
 
 
-class SpecError(ValueError):
+class SpecError(EscRosError, ValueError):
     """The spec is not usable; the message names the entry and what is allowed."""
 
 

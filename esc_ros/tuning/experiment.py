@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from esc_ros.core.parameters import out_of_range
+from esc_ros.errors import EscRosError
 
 REST_SHARE = 0.05
 STEP_SHARE = 0.1
@@ -57,7 +58,7 @@ STEADY_SHARE = 0.05
 STEADY_CAP = 4.0  # a level is held at most this many times its planned hold for steadiness
 
 
-class ExperimentError(ValueError):
+class ExperimentError(EscRosError, ValueError):
     """The experiment cannot go on (the message says why, naming the parameter or topic)."""
 
 

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from esc_ros.errors import EscRosError
 from plant_sim.plants import second_lag
 
 MAX_DEGREE = 6
@@ -38,7 +39,7 @@ SECOND_LAG_SHARES = (0.1, 0.3, 0.6, 1.0)  # tau2 / tau1 tried for a lag of order
 REFINE_ROUNDS = 10
 
 
-class IdentifyError(ValueError):
+class IdentifyError(EscRosError, ValueError):
     """The samples do not determine a model (the message says what is missing)."""
 
 
@@ -265,7 +266,7 @@ def _refined(polynomial, theta: float, spacing: float) -> float:
     return float(x) if abs(x - theta) <= spacing else theta
 
 
-class NoOptimum(ValueError):
+class NoOptimum(EscRosError, ValueError):
     """The fitted map has no optimum worth seeking inside the range (flat, or on a limit)."""
 
 
