@@ -185,6 +185,7 @@ def replay(args: argparse.Namespace) -> int:
     from esc_ros.analysis.metrics import start_time_text
     from esc_ros.analysis.replay import APPROXIMATE, controller_config, replay
     from esc_ros.recording.reader import read_run
+    from esc_ros.topics import SAMPLE
 
     if args.publish:
         mode = "lockstep" if args.lockstep else "rate"
@@ -210,9 +211,12 @@ def replay(args: argparse.Namespace) -> int:
         if not result.approximately_within:
             agreement += ("; expected when the recorder missed samples the controller took "
                           "(it matched the plant later) or the other way round")
+        lacks = ("the start of it: start the recorder before the controller (it keeps its "
+                 "last 1000 samples for a recorder that matches late)") if SAMPLE in run.series \
+            else "it"
         print(f"replay is approximate, not checked to {args.tolerance:g}: {agreement}. An "
-              "exact replay needs the controller's record (controller/sample, event, config), "
-              "which this recording does not have")
+              "exact replay needs the controller's whole record (controller/sample, event, "
+              f"config); this recording lacks {lacks}")
         return 0
     if not result.matches(args.tolerance):
         print(f"esc_ros replay: FAILED: difference {result.largest:.3e} > {args.tolerance:g}",
