@@ -351,6 +351,8 @@ class Experiment:
 
     def _close(self, hold: Hold) -> None:
         """Keep the settled part of a finished hold as a level."""
+        # the settled part: after D + 3 tau of the lag's D + 5 tau hold, or the same 3/5 of
+        # the slow time scale's hold
         settle = max(self.dead_time + 3.0 * (self.tau or 0.0), 0.6 * self.slow_settle)
         settled = [y for t, y in hold.samples if t >= hold.began + hold.ramp + settle]
         if len(settled) < 3:
