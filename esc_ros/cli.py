@@ -211,12 +211,12 @@ def replay(args: argparse.Namespace) -> int:
         if not result.approximately_within:
             agreement += ("; expected when the recorder missed samples the controller took "
                           "(it matched the plant later) or the other way round")
-        lacks = ("the start of it: start the recorder before the controller (it keeps its "
-                 "last 1000 samples for a recorder that matches late)") if SAMPLE in run.series \
-            else "it"
-        print(f"replay is approximate, not checked to {args.tolerance:g}: {agreement}. An "
-              "exact replay needs the controller's whole record (controller/sample, event, "
-              f"config); this recording lacks {lacks}")
+        needs = ("An exact replay needs the controller's whole record; this recording lacks "
+                 "its start: start the recorder before the controller (it keeps its last "
+                 "1000 samples for a recorder that matches late)") if SAMPLE in run.series \
+            else ("An exact replay needs the controller's record (controller/sample, event, "
+                  "config), which this recording does not have")
+        print(f"replay is approximate, not checked to {args.tolerance:g}: {agreement}. {needs}")
         return 0
     if not result.matches(args.tolerance):
         print(f"esc_ros replay: FAILED: difference {result.largest:.3e} > {args.tolerance:g}",
