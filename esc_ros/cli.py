@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from esc_ros.analysis.replay import EXACT_TOLERANCE
 from esc_ros.core import ConfigError, EscConfig, make_controller
 from esc_ros.core.axes import number_text, relative_error
 from esc_ros.errors import EscRosError
@@ -203,6 +204,9 @@ def replay(args: argparse.Namespace) -> int:
         where = "at start" if d.at_t is None else f"at t = {d.at_t - origin:.3f} s"
         print(f"{d.signal:12s} largest |recorded - recomputed| = {d.largest:.3e} {where} "
               f"({d.compared} samples)")
+        if d.cut_short:
+            print(f"{'':12s} {d.cut_short} answer(s) of a controller killed mid-answer before "
+                  "its restart are in the recording in part only, and not compared")
     if result.mode == APPROXIMATE:
         agreement = (f"median |recorded - recomputed| theta_hat {result.approximate_median:.3e}"
                      f" {'within' if result.approximately_within else 'beyond'} the "
@@ -499,7 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
     again.add_argument("run", help="the .mcap file, or a split recording's folder")
     again.add_argument("--params", type=Path, help="params file instead of the configurations "
                        "the controller published (its live changes are then not followed)")
-    again.add_argument("--tolerance", type=float, default=1e-9)
+    again.add_argument("--tolerance", type=float, default=EXACT_TOLERANCE)
     again.add_argument("--y-topic", default="/y")
     again.add_argument("--publish", action="store_true", help="play y onto the ROS graph")
     again.add_argument("--rate", type=float, default=1.0, help="playback speed (--publish)")

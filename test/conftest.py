@@ -174,6 +174,7 @@ def fault_row(request):
     return lambda row: request.node.user_properties.append((FAULT, tuple(row)))
 
 
+@pytest.hookimpl(tryfirst=True)  # before xdist's, which reads the xdist_group markers
 def pytest_collection_modifyitems(items):
     """Tests with ROS processes (the ros_env fixture) are marked ``ros``: ``-m "not ros"``
     runs the offline ones (what ``make mutate`` runs each mutant against). Under pytest-xdist

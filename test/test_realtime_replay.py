@@ -23,6 +23,7 @@ from std_msgs.msg import Float64
 from esc_ros.analysis.plot import plot_runs
 from esc_ros.analysis.replay import APPROXIMATE, EXACT, controller_config, replay
 from esc_ros.analysis.verify import VerifyOptions, build_report, parse_theta_star_at
+from esc_ros.core.runtime import RESTORED
 from esc_ros.launcher.processes import NodeProcess
 from esc_ros.nodes.common import DATA_QOS
 from esc_ros.recording.reader import read_run
@@ -84,7 +85,11 @@ def _replays_exactly(out: Path, env: dict) -> None:
     assert result.mode == EXACT
     assert result.largest < 1e-9, result.differences
     # every theta the controller sent was recorded and recomputed, and the phase changes too
-    assert result.differences["theta"].compared == run.counts["/theta"]
+    # (but for an answer a kill cut short: replay._cut_short)
+    theta = result.differences["theta"]
+    restarts = sum(text.startswith(RESTORED) for _, text in run.events.get(EVENT, ()))
+    assert theta.cut_short <= restarts, result.differences
+    assert theta.compared >= run.counts["/theta"] - theta.cut_short
     # (a restarted controller publishes its phase again at start)
     phases = [p for _, p in run.events["/controller/phase"]]
     changes = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import random
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from esc_ros.analysis.replay import EXACT, controller_config, replay
@@ -20,7 +21,7 @@ from esc_ros.core import EscConfig, make_controller
 from esc_ros.core.runtime import DIVERGED, SETTINGS, ControllerRuntime, check_settings
 from esc_ros.params import node_params
 from esc_ros.recording import metadata
-from esc_ros.recording.reader import read_run
+from esc_ros.recording.reader import Series, read_run
 from esc_ros.recording.schemas import (
     FLOAT64,
     FLOAT64_ARRAY,
@@ -91,18 +92,23 @@ class _NodeStandIn:
         self._phase()
         self._write(THETA, f64(signals.theta))
 
-    def sample(self, t: float, y: float) -> None:
+    def sample(self, t: float, y: float, killed: str = "") -> None:
+        """One answer; ``killed`` after its "sample" or before it (its outputs sent, its
+        sample not): a SIGKILL between two of its publications."""
         self.now_ns = max(self.now_ns, round(t * 1e9))  # the node's clock at arrival
         self._write(Y, f64(y))
         self.controller.step(t, y)
-        self._write(SAMPLE, encode_float64_array([t, y], "t,y"))
-        self.outputs()
+        if killed != "before the sample":
+            self._write(SAMPLE, encode_float64_array([t, y], "t,y"))
+        if killed != "after the sample":
+            self.outputs()
 
 
-def _record(path: Path, leave_out: str = "") -> None:
+def _record(path: Path, leave_out: str = "", killed: str = "") -> None:
     """A 30 s run at a jittered 50 Hz on J = 1 + 4 theta - theta^2 with every event; the
     ``leave_out`` one ("seek", or "config": the live gain change) is not written, as if the
-    recording had lost it."""
+    recording had lost it; ``killed``: how the answer just before the restart was cut short
+    (_NodeStandIn.sample)."""
     base = node_params(PARAMS, "controller")
     config = EscConfig.from_params(base)
     with BagWriter(path) as writer:
@@ -112,7 +118,7 @@ def _record(path: Path, leave_out: str = "") -> None:
         for k in range(1500):
             t += 0.02 * (1 + 0.3 * (jitter.random() - 0.5))
             node.sample(t, 1.0 + 4.0 * node.controller.state.theta -
-                        node.controller.state.theta ** 2)
+                        node.controller.state.theta ** 2, killed if k == 1100 else "")
             if k == 300:  # a live gain change
                 config = EscConfig.from_params({**base, "k": 3.0})
                 node.controller.reconfigure(config)
@@ -148,6 +154,38 @@ def test_every_event_of_a_wall_clock_run_replays_exactly(tmp_path):
     assert result.mode == EXACT
     assert result.largest == 0.0, result.differences  # the same arithmetic, step for step
     assert result.differences["theta"].compared == run.counts[THETA] == 1500 + 2
+
+
+@pytest.mark.parametrize("killed", ["after the sample", "before the sample"])
+def test_an_answer_cut_short_by_a_kill_before_a_restart_is_left_out_and_the_rest_exact(
+        tmp_path, killed):
+    """SIGKILL can fall between two publications of one answer; the restarted controller's
+    record is still exact, and the one incomplete answer is named, not a difference."""
+    path = tmp_path / "record.mcap"
+    _record(path, killed=killed)
+    run = read_run(path)
+    result = replay(run, controller_config(run, None))
+    assert result.mode == EXACT
+    assert result.largest == 0.0, result.differences
+    for signal in ("theta", "theta_hat", "amplitude"):
+        assert result.differences[signal].cut_short == 1, result.differences
+    assert result.differences["theta"].compared == 1500 + 2 - 1
+    assert run.counts[THETA] == 1500 + 2 - (killed == "after the sample")
+
+
+def test_a_difference_of_one_answer_away_from_a_restart_is_still_a_difference(tmp_path):
+    """Only a controller's last answer before a restart may be incomplete."""
+    path = tmp_path / "record.mcap"
+    _record(path)
+    run = read_run(path)
+    keep = np.arange(len(run.series[THETA].values)) != 400
+    run.series[THETA] = Series(run.series[THETA].t_ns[keep], run.series[THETA].values[keep],
+                               "")
+    run.published[THETA] = run.published[THETA][keep]
+    result = replay(run, controller_config(run, None))
+    assert result.differences["theta"].cut_short == 0
+    assert result.differences["theta count"].largest == 1.0
+    assert result.differences["theta"].largest > 1e-3
 
 
 def test_the_log_times_alone_do_not_replay_a_wall_clock_run(tmp_path):

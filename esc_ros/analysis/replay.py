@@ -57,6 +57,8 @@ SIGNALS = {"theta": THETA, "theta_hat": THETA_HAT, "amplitude": AMPLITUDE}
 # samples differ by a whole dither amplitude; theta_hat itself only moves a little)
 APPROXIMATE_TOLERANCE = 0.01
 EXACT, EXACT_LOG_TIMES, APPROXIMATE = "exact", "exact (log times)", "approximate"
+# an exact replay of our recordings agrees to within this (the CLI's default --tolerance)
+EXACT_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -67,6 +69,8 @@ class Difference:
     # sample's (the phase at start, or nothing compared)
     at_t: float | None
     compared: int
+    # answers of a controller killed mid-answer before a restart, left out (_cut_short)
+    cut_short: int = 0
 
 
 @dataclass
@@ -149,12 +153,15 @@ class _Recomputed:
         self.signals: dict[str, list] = {name: [] for name in SIGNALS}
         self.times: list[float] = []
         self.phases: list[tuple[str, float | None]] = []
+        # the publication count at each start of a controller process (STARTED, RESTORED)
+        self.starts: list[int] = []
         self._phase = ""
         self._t: float | None = None
 
     def started(self, controller: EscController) -> None:
         """A node publishes its phase at start (nodes/controller.py ``_start``)."""
         self.controller = controller
+        self.starts.append(len(self.times))
         self._phase = controller.phase
         self.phases.append((self._phase, self._t))
 
@@ -290,6 +297,10 @@ def _compare(run: Run, recomputed: _Recomputed, mode: str, basis: str) -> Replay
         recorded = run.series[topic].values
         mine = _recorded_part(run, topic, recomputed.signals[name])
         times = _recorded_part(run, topic, recomputed.times)
+        cut = 0
+        if mode == EXACT and len(mine) == len(recomputed.times):
+            recorded, mine, times, cut = _cut_short(run, topic, recorded, mine, times,
+                                                    recomputed.starts)
         n = min(len(recorded), len(mine))
         if len(recorded) != len(mine):
             differences[f"{name} count"] = Difference(
@@ -299,8 +310,44 @@ def _compare(run: Run, recomputed: _Recomputed, mode: str, basis: str) -> Replay
             error = error.max(axis=1)
         worst = int(np.nanargmax(error)) if n else 0
         differences[name] = Difference(name, float(error[worst]) if n else 0.0,
-                                       times[worst] if n else None, n)
+                                       times[worst] if n else None, n, cut)
     return result
+
+
+def _cut_short(run: Run, topic: str, recorded: np.ndarray, mine: list, times: list,
+               starts: list[int]) -> tuple[np.ndarray, list, list, int]:
+    """A controller killed between the publications of one answer (SIGKILL: nothing can make
+    messages on several topics atomic) leaves that answer in part: a theta whose sample was
+    never sent, or a sample whose theta was not. Each controller process's publications are
+    told apart by its start event's publication time; where one that a restart followed has
+    one message more or fewer than its recomputation and agrees with it up to there, that
+    last message is left out of the comparison (counted in the result). Any other
+    difference stays a difference."""
+    start_ns = [published for (_, text), published in
+                zip(run.events.get(EVENT, ()), run.published.get(EVENT, ()), strict=True)
+                if parse_event(text)[0] in (STARTED, RESTORED)]
+    if len(start_ns) < 2 or len(start_ns) != len(starts) or starts[0] != 0:
+        return recorded, mine, times, 0
+    recorded_ends = np.searchsorted(run.published[topic], start_ns[1:]).tolist()
+    kept_recorded, kept_mine, cut = [], [], 0
+    segments = zip([0, *recorded_ends], [*recorded_ends, len(recorded)],
+                   [0, *starts[1:]], [*starts[1:], len(mine)], strict=True)
+    for index, (r0, r1, m0, m1) in enumerate(segments):
+        both = min(r1 - r0, m1 - m0)
+        if (index < len(recorded_ends) and max(r1 - r0, m1 - m0) == both + 1
+                and _agree(recorded[r0:r0 + both], mine[m0:m0 + both])):
+            r1, m1 = r0 + both, m0 + both
+            cut += 1
+        kept_recorded.extend(range(r0, r1))
+        kept_mine.extend(range(m0, m1))
+    return (recorded[kept_recorded], [mine[i] for i in kept_mine],
+            [times[i] for i in kept_mine], cut)
+
+
+def _agree(recorded: np.ndarray, mine: list) -> bool:
+    """Equal to within what an exact replay must reach (EXACT_TOLERANCE)."""
+    return not len(mine) or bool(np.nanmax(np.abs(recorded - np.asarray(mine)))
+                                 <= EXACT_TOLERANCE)
 
 
 def _recorded_phases(run: Run, mode: str) -> list[tuple[str, float | None]]:
