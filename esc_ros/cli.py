@@ -10,6 +10,7 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -168,6 +169,7 @@ def verify(args: argparse.Namespace) -> int:
         if getattr(args, f"{name}_topic")}})
     options = VerifyOptions(
         theta_star=option("theta_star", parse_theta_star), example=option("example", int),
+        y_star=option("y_star", float),
         theta_star_at=option("theta_star_at", parse_theta_star_at) or (),
         omega=option("omega", float), window=option("window", float) or 1000.0,
         bands=tuple(sorted(set(BANDS) | {band}, reverse=True)), topics=topics, checks=checks,
@@ -342,6 +344,26 @@ def salvage(args: argparse.Namespace) -> int:
     return 0
 
 
+def frequencies(args: argparse.Namespace) -> int:
+    """Distinct dither frequencies for several axes, as a params file's omega, and the
+    largest low-pass corner they allow."""
+    from esc_ros.core.axes import check_frequencies, propose_frequencies
+
+    if args.axes < 1:
+        raise ValueError(f"N = {args.axes}: the number of axes must be >= 1")
+    if not (args.base > 0.0 and math.isfinite(args.base)):
+        raise ValueError(f"--base = {args.base:g}: must be a finite frequency > 0 (rad/s)")
+    omegas = propose_frequencies(args.axes, args.base)
+    check_frequencies(omegas)
+    print(f"omega: [{', '.join(f'{w:.6g}' for w in omegas)}]  # rad/s, one per axis")
+    if args.axes > 1:
+        spacing = min(b - a for a, b in zip(omegas, omegas[1:], strict=False))
+        print(f"# omega_l below {spacing:.6g} rad/s (their smallest spacing), or the low-pass "
+              "lets one axis's dither into another's gradient; no frequency is twice, or the "
+              "sum or difference of, others")
+    return 0
+
+
 def tune_from(args: argparse.Namespace) -> int:
     """``esc_ros tune --from RECORDING``: identification, design and verification offline."""
     from esc_ros.tuning import report
@@ -485,6 +507,8 @@ def build_parser() -> argparse.ArgumentParser:
     star.add_argument("--example", type=int, choices=(1, 2), help="theta* of Section 4's")
     star.add_argument("--theta-star-at", help="a piecewise-known optimum: T1:X1,T2:X2 (theta* "
                       "X1 from T1 s, X2 from T2 s; a vector X as numbers separated by spaces)")
+    check.add_argument("--y-star", type=float, help="the best y the plant gives, for the loss "
+                       "of y (default: J(theta*) of the run's plant, where known)")
     check.add_argument("--omega", type=float, help="dither frequency (default: metadata)")
     check.add_argument("--window", type=float, help="seconds for peak-to-peak (1000)")
     check.add_argument("--band", help="band of --settle-by, e.g. 1%% (default 1%%)")
@@ -547,6 +571,12 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--params", help="the controller's params file (its axes and scheme "
                       "pick the message paths; default: one axis, as the shipped ones)")
     view.set_defaults(handler=layout)
+    spread = commands.add_parser("frequencies", help="distinct dither frequencies for N axes")
+    spread.add_argument("axes", type=int, metavar="N", help="how many axes")
+    spread.add_argument("--base", type=float, required=True, help="the lowest frequency in "
+                        "rad/s: the one the slowest axis's lag allows (the set spans base to "
+                        "1.8 base)")
+    spread.set_defaults(handler=frequencies)
     fix = commands.add_parser("salvage", help="recover a killed writer's file")
     fix.add_argument("broken", help="the cut .mcap file, or a split recording's folder")
     fix.add_argument("-o", "--output", required=True, help="the recovered, indexed file (a "

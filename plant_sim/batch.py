@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from plant_sim.config import PlantConfig
+from plant_sim.objectives import TableObjective, pchip, pchip_slopes
 from plant_sim.plants import example_transition, second_lag
 
 NOISE_BLOCK = 1024  # noise samples drawn per plant at a time
@@ -48,7 +49,21 @@ class BatchPlant:
         self.model, self.inputs = configs[0].model, configs[0].inputs
         self.size = len(configs)
         objectives = [config.objective() for config in configs]
-        if self.inputs == 1:
+        tables = [o for o in objectives if isinstance(o, TableObjective)]
+        self._table = None
+        if tables:
+            if len(tables) != len(objectives) or any(
+                    not np.array_equal(o.knots[0], tables[0].knots[0]) for o in tables):
+                raise BatchPlantError("parameter 'map_table' differs in its thetas between "
+                                      "the plants of a batch (or some have a polynomial): "
+                                      "run one batch for each")
+            x = tables[0].knots[0]
+            y = np.array([o.knots[1] for o in tables])
+            self._table = (x, y, pchip_slopes(x, y))
+            goals = [1.0] * len(configs) if goals is None else list(goals)
+            self._best = np.array([_best_point(o, goal)
+                                   for o, goal in zip(objectives, goals, strict=True)])
+        elif self.inputs == 1:
             degree = max(len(o.coefficients) for o in objectives)
             # ascending coefficients, zero-padded at the top: Horner's extra steps add zeros
             padded = np.array([[*o.coefficients, *(0.0,) * (degree - len(o.coefficients))]
@@ -122,7 +137,9 @@ class BatchPlant:
         """J(v - shift(t)) + offset(t): plants._Measurement, per plant."""
         if self.changes:
             v = v - self._moved()
-        if self.inputs == 1:
+        if self._table is not None:
+            value = pchip(*self._table, v)
+        elif self.inputs == 1:
             value = 0.0
             for coefficient in self._horner:  # Horner, as PolynomialObjective, from 0
                 value = value * v + coefficient
@@ -137,6 +154,14 @@ class BatchPlant:
         if self.changes:
             value = value + self._offset_now()
         return value
+
+    def value(self, theta: np.ndarray) -> np.ndarray:
+        """J(theta) of each plant at its time, noise-free and past its lag: what y settles
+        at with theta held (the loss a run gives away is optimum_value() - this)."""
+        theta = np.asarray(theta, dtype=float)
+        if self.inputs == 1 and theta.ndim == 2:
+            theta = theta[:, 0]
+        return self._map(theta)
 
     def optimum(self) -> np.ndarray:
         """theta*(t) of each plant at its time t (NaN for a map with no such extremum)."""

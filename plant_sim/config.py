@@ -14,6 +14,7 @@ from plant_sim.objectives import (
     CurvedValleyMap,
     PolynomialObjective,
     QuadraticMap,
+    TableObjective,
     example_objective,
 )
 from plant_sim.plants import ExamplePlant, Plant, PlantChange, StaticMapPlant
@@ -32,6 +33,9 @@ PLANT_PARAMETERS: tuple[Parameter, ...] = (
               "is given)", minimum=1, maximum=2, live=False),
     Parameter("polynomial", "floats", [], "objective J as ascending polynomial coefficients, "
               "instead of example", live=False),
+    Parameter("map_table", "floats", [], "static_map: J through measured points, as flat "
+              "(theta, J) pairs with theta increasing, joined by monotone cubics, instead of "
+              "polynomial (a map no polynomial fits)", live=False),
     Parameter("dt", default=0.1, description="plant step in s: the lockstep step, or the "
               "realtime publishing period", kind="float", minimum=1e-6, live=False),
     Parameter("duration", default=0.0, description="seconds of plant time before the plant "
@@ -118,11 +122,17 @@ class _PlantConfigMethods:
         """How many entries theta has for this plant."""
         return len(self.centre) if self.model in MULTI_INPUT else 1
 
-    def objective(self) -> PolynomialObjective | QuadraticMap | CurvedValleyMap:
+    def objective(self) -> (PolynomialObjective | TableObjective | QuadraticMap |
+                            CurvedValleyMap):
         if self.model == "quadratic":
             return QuadraticMap(self.centre, self.peak, self.hessian)
         if self.model == "rosenbrock":
             return CurvedValleyMap(self.centre, self.peak, self.valley)
+        if self.map_table:
+            if self.polynomial or self.model != "static_map":
+                raise ValueError("parameter 'map_table' is for model static_map, without "
+                                 "polynomial: give one of the two")
+            return TableObjective(self.map_table)
         if self.polynomial:
             return PolynomialObjective(self.polynomial, name="polynomial")
         return example_objective(self.example)

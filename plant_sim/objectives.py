@@ -66,6 +66,94 @@ class PolynomialObjective:
         return max(maxima, key=self)
 
 
+def pchip_slopes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The knot slopes of the monotone piecewise cubic through (x, y) along the last axis
+    (Fritsch & Carlson 1980, with Fritsch & Butland's weighted harmonic mean): zero where the
+    secants change sign, so no segment overshoots its knots and an extremum lies on a knot.
+    The ends take the neighbouring secant (the data say nothing beyond)."""
+    h = np.diff(x)
+    secant = np.diff(y, axis=-1) / h
+    slopes = np.empty_like(y)
+    left, right = secant[..., :-1], secant[..., 1:]
+    w1 = 2.0 * h[1:] + h[:-1]
+    w2 = h[1:] + 2.0 * h[:-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inner = (w1 + w2) / (w1 / left + w2 / right)
+    slopes[..., 1:-1] = np.where(left * right > 0.0, inner, 0.0)
+    slopes[..., 0], slopes[..., -1] = secant[..., 0], secant[..., -1]
+    return slopes
+
+
+def pchip(x: np.ndarray, y: np.ndarray, slopes: np.ndarray, v):
+    """The monotone cubic through (x, y) with knot ``slopes`` at v (beyond the knots: the
+    end slope's straight line). ``y``/``slopes`` (K,) or one row per v, (B, K)."""
+    v = np.asarray(v, dtype=float)
+    i = np.clip(np.searchsorted(x, v, side="right") - 1, 0, len(x) - 2)
+    h = x[i + 1] - x[i]
+    t = (v - x[i]) / h
+    take = (lambda a, j: a[j]) if y.ndim == 1 else \
+        (lambda a, j: np.take_along_axis(a, np.atleast_1d(j)[:, None], 1)[:, 0])
+    y0, y1, m0, m1 = take(y, i), take(y, i + 1), take(slopes, i), take(slopes, i + 1)
+    cubic = ((2 * t**3 - 3 * t**2 + 1) * y0 + (t**3 - 2 * t**2 + t) * h * m0 +
+             (-2 * t**3 + 3 * t**2) * y1 + (t**3 - t**2) * h * m1)
+    below, above = v < x[0], v > x[-1]
+    first = take(y, np.zeros_like(i)) + take(slopes, np.zeros_like(i)) * (v - x[0])
+    last = take(y, np.full_like(i, len(x) - 1)) + take(slopes, np.full_like(i, len(x) - 1)) \
+        * (v - x[-1])
+    return np.where(below, first, np.where(above, last, cubic))
+
+
+@dataclass(frozen=True)
+class TableObjective:
+    """J(theta) through measured points (theta_i, J_i), joined by monotone cubics (pchip):
+    a map no polynomial fits (a knee, a sharp rise and a long flat decline) as a plant of
+    its own. ``points`` are the pairs flat, theta_0, J_0, theta_1, J_1, ..., theta
+    increasing. An extremum of it lies on a knot."""
+
+    points: tuple[float, ...]
+    name: str = "map_table"
+    _x: np.ndarray = field(init=False, repr=False, compare=False)
+    _y: np.ndarray = field(init=False, repr=False, compare=False)
+    _m: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        values = np.asarray(self.points, dtype=float)
+        if values.size < 6 or values.size % 2 or not np.all(np.isfinite(values)):
+            raise ValueError(f"parameter 'map_table' = {list(self.points)!r}: need (theta, J) "
+                             "pairs, at least 3, finite")
+        x, y = values[0::2], values[1::2]
+        if not np.all(np.diff(x) > 0.0):
+            raise ValueError(f"parameter 'map_table': theta must increase from pair to pair "
+                             f"(got {x.tolist()!r})")
+        object.__setattr__(self, "_x", x)
+        object.__setattr__(self, "_y", y)
+        object.__setattr__(self, "_m", pchip_slopes(x, y))
+
+    @property
+    def knots(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._x, self._y
+
+    def __call__(self, theta):
+        value = pchip(self._x, self._y, self._m, theta)
+        return float(value) if np.ndim(value) == 0 else value
+
+    def derivative(self, theta: float) -> float:
+        h = 1e-6 * max(self._x[-1] - self._x[0], 1e-300)
+        return (self(theta + h) - self(theta - h)) / (2.0 * h)
+
+    def stationary_points(self) -> list[tuple[float, str]]:
+        """The inner knots where J turns (pchip puts every extremum on one)."""
+        y = self._y
+        return [(float(self._x[i]), "maximum" if y[i] > y[i - 1] else "minimum")
+                for i in range(1, len(y) - 1) if (y[i] - y[i - 1]) * (y[i + 1] - y[i]) < 0.0]
+
+    def global_maximizer(self) -> float:
+        maxima = [x for x, kind in self.stationary_points() if kind == "maximum"]
+        if not maxima:
+            raise ValueError(f"objective {self.name!r} has no maximum")
+        return max(maxima, key=self)
+
+
 EXAMPLE_OBJECTIVES: dict[int, PolynomialObjective] = {
     # Example-1, eq. (objective function - 1): -t^4 + 8/15 t^3 + 5/6 t^2 + 10
     1: PolynomialObjective((10.0, 0.0, 5.0 / 6.0, 8.0 / 15.0, -1.0), name="example1"),

@@ -12,29 +12,21 @@ import sys
 
 from readme import script_main
 
-from esc_ros.core.parameters import (
-    CONTROLLER_NODE_PARAMETERS,
-    CONTROLLER_PARAMETERS,
-    SCHEMES,
-    TUNE_PARAMETERS,
-    Parameter,
-)
-from esc_ros.nodes.bridge import PARAMETERS as BRIDGE_PARAMETERS
-from esc_ros.nodes.player import PARAMETERS as PLAYER_PARAMETERS
-from esc_ros.nodes.recorder import PARAMETERS as RECORDER_PARAMETERS
-from esc_ros.nodes.relay import PARAMETERS as RELAY_PARAMETERS
-from plant_sim.config import PLANT_PARAMETERS
+from esc_ros.core.parameters import SCHEMES, Parameter
+from esc_ros.nodes.bridge import BridgeNode
+from esc_ros.nodes.controller import ControllerNode
+from esc_ros.nodes.plant import PlantNode
+from esc_ros.nodes.player import PlayerNode
+from esc_ros.nodes.recorder import RecorderNode
+from esc_ros.nodes.relay import RelayNode
+from esc_ros.nodes.tune import TuneNode
 
-SECTIONS = [
-    ("controller: the ESC core", CONTROLLER_PARAMETERS, None),
-    ("controller: the node", CONTROLLER_NODE_PARAMETERS, None),
-    ("plant", PLANT_PARAMETERS, True),
-    ("recorder", RECORDER_PARAMETERS, True),
-    ("player", PLAYER_PARAMETERS, True),
-    ("relay", RELAY_PARAMETERS, True),
-    ("bridge", BRIDGE_PARAMETERS, True),
-    ("tune", TUNE_PARAMETERS, True),
-]
+# (section, node): each node's own tables (PARAMETER_TABLES, which its --help lists too)
+NODES = (("controller", ControllerNode), ("plant", PlantNode), ("recorder", RecorderNode),
+         ("player", PlayerNode), ("relay", RelayNode), ("bridge", BridgeNode),
+         ("tune", TuneNode))
+SECTIONS = [(name + title, parameters, read_only) for name, node in NODES
+            for title, parameters, read_only in node.PARAMETER_TABLES]
 
 
 def _row(parameter: Parameter, read_only: bool | None) -> str:

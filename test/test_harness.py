@@ -7,13 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 TESTS = Path(__file__).parent
 
 WALLCLOCK_TESTS = '''
 import os
+
 import pytest
+
 
 @pytest.mark.wallclock
 @pytest.mark.parametrize("i", range(8))

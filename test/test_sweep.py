@@ -24,7 +24,7 @@ from esc_ros.sweep.spec import load_spec
 
 REALTIME = Path(__file__).parent / "data" / "realtime_reseek.yaml"
 COLUMNS = ["run", "controller.gamma", "controller.k", "plant.noise_std", "plant.seed",
-           "theta_hat_final", "error_final", "t_5", "t_1", "t_0.1", "t_1_theta",
+           "theta_hat_final", "error_final", "t_5", "t_1", "t_0.1", "t_1_theta", "t_loss_y",
            "swing_theta", "swing_y", "loss_y", "first_settled", "reseeks", "diverged", "parked"]
 
 
@@ -81,6 +81,14 @@ def test_a_grid_over_seeds_writes_one_row_per_run_equal_to_the_run_alone(tmp_pat
         by_hand = t[0] if not len(outside) else None if outside[-1] == len(t) - 1 else \
             t[outside[-1] + 1]
         assert (None if row["t_1_theta"] == "" else float(row["t_1_theta"])) == \
+            (None if by_hand is None else pytest.approx(by_hand, abs=1e-9))
+        # what theta gives away of y, by hand: J = 1 + 4 u - u^2 of u = theta - shift, J* = 5
+        # (the theta sent at a sample is held over the step to the next: the step's time)
+        loss = (5.0 - (1.0 + 4.0 * (u := theta.values - np.where(t >= 11.0, 0.8, 0.0)) - u * u))
+        outside = np.nonzero(~(loss <= 0.001 * 5.0))[0]
+        by_hand = t[0] if not len(outside) else None if outside[-1] == len(t) - 1 else \
+            t[outside[-1] + 1]
+        assert (None if row["t_loss_y"] == "" else float(row["t_loss_y"])) == \
             (None if by_hand is None else pytest.approx(by_hand, abs=1e-9))
         params = recording.with_suffix(".params.yaml")
         assert f"seed: {row['plant.seed']}" in params.read_text()

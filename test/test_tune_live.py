@@ -17,7 +17,7 @@ import pytest
 import yaml
 from ros_probe import Participant
 from std_msgs.msg import Float64
-from tune_plants import PLANTS
+from tune_plants import KNEE, PLANTS
 
 from esc_ros import topics
 from esc_ros.launcher.processes import NodeProcess
@@ -26,15 +26,19 @@ from esc_ros.params import node_params
 from esc_ros.recording.reader import read_run
 
 
+def _plant(name: str):
+    return KNEE if name == KNEE.name else PLANTS[name]
+
+
 def _plant_file(tmp_path: Path, name: str, **changes) -> Path:
     path = tmp_path / f"{name}_plant.yaml"
-    params = {**PLANTS[name].plant, "x0": [PLANTS[name].theta_start], **changes}
+    params = {**_plant(name).plant, "x0": [_plant(name).theta_start], **changes}
     path.write_text(yaml.safe_dump({"/**/plant": {"ros__parameters": params}}))
     return path
 
 
 def _tune_args(name: str, output: Path, *extra: str) -> list[str]:
-    plant = PLANTS[name]
+    plant = _plant(name)
     return ["-p", f"theta_min:={plant.theta_min}", "-p", f"theta_max:={plant.theta_max}",
             "-p", f"theta_start:={plant.theta_start}", "-p",
             f"max_duration:={plant.max_duration}", "-p", f"output:={output}", *extra]
@@ -76,19 +80,20 @@ def _session(tmp_path: Path, env: dict, name: str, plant_changes: dict,
     return run, tuned
 
 
-def _check_run(run_path: Path, name: str) -> None:
+def _check_run(run_path: Path, name: str, theta_star: float | None = None) -> None:
     """Settled within 1 % of theta* before the optimum moved (the theta_hat it held when the
     drop started a new search), within 1 % of the moved one at the end, theta held still
     while settled."""
-    plant = PLANTS[name]
+    plant = _plant(name)
+    theta_star = plant.theta_star if theta_star is None else theta_star
     run = read_run(run_path)
     theta_hat = run[topics.THETA_HAT]
     phases = run.events[topics.PHASE]
     reseek = next(t_ns for (t_ns, phase), (_, before) in zip(phases[1:], phases, strict=False)
                   if phase == "seeking" and before == "settled")
     held = theta_hat.values[np.searchsorted(theta_hat.t_ns, reseek) - 1]
-    assert abs(held - plant.theta_star) <= 0.01 * abs(plant.theta_star), held
-    moved = plant.theta_star + plant.shift
+    assert abs(held - theta_star) <= 0.01 * abs(theta_star), held
+    moved = theta_star + plant.shift
     assert abs(theta_hat.values[-1] - moved) <= 0.01 * abs(moved), theta_hat.values[-1]
     assert phases[-1][1] == "settled"
 
@@ -117,6 +122,23 @@ def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
     report = json.loads(result.stdout)  # --json: the report, as the file has it
     assert report["params"] == node_params(output, "controller")
     assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
+
+
+def test_tune_then_control_a_knee_no_polynomial_fits_on_sim_time(ros_env, tmp_path):
+    """The PV module's exponential knee (a table of its single-diode map behind 20 + 10 ms
+    lags, 50 Hz on /clock): the tune takes the optimum from its steady levels, the
+    controller settles within 1 % of the maximum power point and finds it again after it
+    falls by 15 %."""
+    from plant_sim.config import PlantConfig
+
+    true_optimum = PlantConfig.from_params(KNEE.plant).optimum(0.0)
+    assert abs(true_optimum - KNEE.theta_star) < 0.2  # the table's optimum: a knot
+    run, tuned = _session(tmp_path, ros_env, "knee",
+                          {"duration": 60.0, "shift_at": 30.0, "shift": KNEE.shift},
+                          sim_time=True)
+    _check_run(run, "knee", true_optimum)
+    report = json.loads(tuned.with_suffix(".json").read_text())
+    assert report["model"]["map_table"], "the knee's optimum should come from the local map"
 
 
 @pytest.mark.wallclock

@@ -7,10 +7,19 @@ side or writes no params file and says why."""
 
 from __future__ import annotations
 
+import functools
 import re
 
+import numpy as np
 import pytest
-from tune_plants import Chemostat, experiment_on
+from tune_plants import (
+    Chemostat,
+    LaggedMap,
+    controller_run,
+    experiment_on,
+    haldane_growth,
+    pv_power,
+)
 
 from esc_ros.core import EscConfig, make_controller
 from esc_ros.simulation import run, step_times
@@ -100,3 +109,106 @@ def test_a_refused_design_writes_the_report_but_no_file_a_controller_takes(tmp_p
            "holds it." in (tmp_path / "tuned.md").read_text()
     assert json.loads((tmp_path / "tuned.json").read_text())["refused"].startswith(
         "the design's verification")
+
+
+# Two maps no polynomial fits, each behind two lags (tune_plants.LaggedMap): what the tune got
+# wrong on them before the local map (theta* 8 % low on the knee, 18-53 % off on the flat
+# decline). Reference optima from the maps' own equations, on a dense grid.
+
+def _true_optimum(function, low: float, high: float) -> tuple[float, float]:
+    grid = np.linspace(low, high, 400_001)
+    values = np.array([function(x) for x in grid])
+    return float(grid[int(np.argmax(values))]), float(values.max())
+
+
+def _loss_times(run, function, y_star: float, shift: float) -> tuple[float, float]:
+    """From when the loss of y that theta gives away (the true map, past the lag) stays within
+    0.1 % of y*: before the move, and after it (counted from the move)."""
+    moved = run.t >= run.moved_at
+    loss = y_star - np.array([function(x - (shift if m else 0.0))
+                              for x, m in zip(run.theta, moved, strict=True)])
+    times = []
+    for window in (~moved, moved):
+        t, inside = run.t[window], loss[window] <= 1e-3 * y_star
+        outside = np.nonzero(~inside)[0]
+        start = run.moved_at if window is moved else 0.0
+        times.append(np.inf if len(outside) and outside[-1] == len(t) - 1 else
+                     0.0 if not len(outside) else float(t[outside[-1] + 1] - start))
+    return times[0], times[1]
+
+
+UNSEEN = {
+    # name: map, lags (s), dt (s), noise, range, start, budget (s)
+    "knee": (pv_power, (0.02, 0.01), 0.02, 1.0, (0.0, 32.0), 15.0, 60.0),
+    "flat decline": (haldane_growth, (0.05, 0.005), 0.01, 0.001, (1.0, 300.0), 100.0, 60.0),
+}
+
+
+@functools.cache
+def _tuned_on(name: str):
+    """(map, plant factory, dt, range, tune result) of an UNSEEN plant, tuned once."""
+    function, (tau1, tau2), dt, noise, span, start, budget = UNSEEN[name]
+
+    def plant(theta0, seed, **change):
+        return LaggedMap(function, theta0, tau1, tau2, 0.0, noise, seed=seed, **change)
+
+    experiment = experiment_on(plant(start, 3), dt, ExperimentSettings(*span, start,
+                                                                       "maximize", budget))
+    tuned = tune(Samples.from_experiment(experiment), "scheme2", lambda line: None)
+    return function, plant, dt, span, tuned
+
+
+@pytest.mark.xdist_group("tune_unseen")  # one worker: each plant is tuned once
+@pytest.mark.parametrize("name", sorted(UNSEEN))
+def test_on_a_map_no_polynomial_fits_the_optimum_comes_from_the_steady_levels(name):
+    function, _plant, _dt, span, tuned = _tuned_on(name)
+    theta_star, _ = _true_optimum(function, *span)
+    model = tuned.model
+    assert model.optimum_from == "local map", model.top_miss
+    assert abs(model.theta_best - theta_star) < {"knee": 0.005, "flat decline": 0.03}[name] * \
+        theta_star, (model.theta_best, theta_star)
+    # theta_hat0 at or between measured steady levels: never an extrapolation
+    steady = sorted(tuned.samples.steady_thetas)
+    below = max(x for x in steady if x <= tuned.params["theta_hat0"])
+    above = min(x for x in steady if x >= tuned.params["theta_hat0"])
+    assert below <= tuned.params["theta_hat0"] <= above
+    assert tuned.refused is None
+
+
+@pytest.mark.xdist_group("tune_unseen")
+def test_the_knee_s_tuned_controller_holds_theta_within_1_percent_and_refinds_a_move():
+    """The PV module behind a 20 ms and a 10 ms lag at 50 Hz: theta_hat within 1 % of the
+    maximum power point within 3 s (100 of its lags), a 15 % move (the MPP voltage falls with
+    the cells' temperature) found again within 10 s, on 4 noise seeds."""
+    function, plant, dt, span, tuned = _tuned_on("knee")
+    theta_star, _ = _true_optimum(function, *span)
+    shift = -0.15 * theta_star
+    for seed in range(4):
+        run = controller_run(plant(tuned.params["theta_hat0"], 20 + seed, shift_at=20.0,
+                                   shift=shift), dt, tuned.params, 20.0)
+        assert run.time_to(0.01, theta_star, 0.0, 20.0) <= 3.0, seed
+        assert run.time_to(0.01, theta_star + shift, 20.0) <= 10.0, seed
+
+
+@pytest.mark.xdist_group("tune_unseen")
+def test_the_flat_decline_s_design_aims_for_the_output_and_keeps_y_within_0_1_percent(
+        tmp_path):
+    """Substrate inhibition, flat near its top: theta within 1 % would take a loop far slower
+    than the plant's lag allows while y cannot tell, so the design aims for the loss of y
+    (within 0.1 % of y*), says so, and reaches it on the true plant within 90 s, and again
+    within 90 s after the optimum moved by 15 %, never dropping y below 90 % of y*."""
+    from esc_ros.tuning.report import write
+
+    function, plant, dt, span, tuned = _tuned_on("flat decline")
+    theta_star, y_star = _true_optimum(function, *span)
+    assert tuned.design.aim == "output"
+    write(tuned, tmp_path / "tuned.yaml", False, False)
+    report = (tmp_path / "tuned.md").read_text()
+    assert "the design aims for the output" in report and "## Levels held" in report
+    shift = 0.15 * theta_star
+    for seed in range(3):
+        run = controller_run(plant(tuned.params["theta_hat0"], 30 + seed, shift_at=150.0,
+                                   shift=shift), dt, tuned.params, 150.0)
+        before, after = _loss_times(run, function, y_star, shift)
+        assert before <= 90.0 and after <= 90.0, (seed, before, after)
+        assert run.y.min() > 0.9 * y_star

@@ -134,17 +134,24 @@ def run_controller(plant: TunePlant, params: dict, moved_at: float,
                    shift: float | None = None, seed: int = 11) -> ControllerRun:
     """The tuned controller (the params file's values) on the plant, which starts at rest
     where the tune left it and moves its optimum by ``shift`` at ``moved_at``."""
-    from esc_ros.core import EscConfig, make_controller
-    from esc_ros.simulation import run, step_times
     from plant_sim.config import PlantConfig
 
-    controller_params = {k: v for k, v in params.items() if k != "use_sim_time"}
     config = PlantConfig.from_params({
         **plant.plant, "x0": [params["theta_hat0"]], "seed": seed, "shift_at": moved_at,
         "shift": plant.shift if shift is None else shift})
+    return controller_run(config.build(), config.dt, params, moved_at)
+
+
+def controller_run(model, dt: float, params: dict, moved_at: float) -> ControllerRun:
+    """The params file's controller on ``model`` (``output()``, ``step(theta, dt)``) for
+    2 x ``moved_at`` s, stepped every dt s."""
+    from esc_ros.core import EscConfig, make_controller
+    from esc_ros.simulation import run, step_times
+
+    controller_params = {k: v for k, v in params.items() if k != "use_sim_time"}
     rows = []
-    run(make_controller(EscConfig.from_params(controller_params)), config.build(),
-        step_times(config.dt, 2.0 * moved_at),
+    run(make_controller(EscConfig.from_params(controller_params)), model,
+        step_times(dt, 2.0 * moved_at),
         lambda s: rows.append((s.t_ns / 1e9, s.signals.theta_hat, s.signals.theta,
                                s.plant.y, s.signals.phase != "seeking")))
     t, theta_hat, theta, y, settled = np.array(rows).T
@@ -208,3 +215,94 @@ class Chemostat:
             self.x = max(x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), 0.0)
             self.s = max(s + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]), 0.0)
         return self.output()
+
+
+class LaggedMap:
+    """y = f(z2) + noise: a static map f that is no polynomial behind a dead time D and two
+    first-order lags in series (z1' = (theta(t - D) - z1) / tau1, z2' = (z1 - z2) / tau2,
+    exact for a held theta: plant_sim.plants.second_lag). From ``shift_at`` on the map is
+    f(theta - shift): its optimum moves by ``shift``. ``output()`` and ``step(theta, dt)``
+    as plant_sim's plants, so ``experiment_on`` and ``esc_ros.simulation.run`` drive it."""
+
+    def __init__(self, steady, theta0: float, tau1: float, tau2: float, dead_time: float,
+                 noise_std: float, seed: int = 3, shift_at: float = math.inf,
+                 shift: float = 0.0) -> None:
+        self.steady = steady
+        self.z1 = self.z2 = float(theta0)
+        self.tau1, self.tau2, self.dead_time = tau1, tau2, dead_time
+        self.noise_std, self.random = noise_std, np.random.default_rng(seed)
+        self.shift_at, self.shift = shift_at, shift
+        self.t = 0.0
+        self.pending: list[tuple[float, float]] = []  # (arrives at, theta) behind the dead time
+        self.u = float(theta0)
+
+    def _map(self, z: float) -> float:
+        return float(self.steady(z - (self.shift if self.t >= self.shift_at else 0.0)))
+
+    def output(self) -> _Output:
+        return _Output(self._map(self.z2) + self.noise_std * float(self.random.standard_normal()))
+
+    def _advance(self, span: float) -> None:
+        from plant_sim.plants import second_lag
+
+        if span <= 0.0:
+            return
+        self.z2 = float(second_lag(self.z2, self.z1, self.u, span, self.tau1, self.tau2))
+        self.z1 = self.u + (self.z1 - self.u) * math.exp(-span / self.tau1)
+
+    def step(self, theta: float, dt: float) -> _Output:
+        self.pending.append((self.t + self.dead_time, float(theta)))
+        end, now = self.t + dt, self.t
+        while self.pending and self.pending[0][0] < end:
+            arrives, value = self.pending.pop(0)
+            self._advance(max(arrives, now) - now)
+            now, self.u = max(arrives, now), value
+        self._advance(end - now)
+        self.t = end
+        return self.output()
+
+
+def pv_power(volts: float) -> float:
+    """A 200 W PV module's power (W) at its terminal voltage (V): the single-diode model
+    without resistances, I = Isc - I0 (exp(V / (a Ns Vt)) - 1), with the Kyocera KC200GT's
+    datasheet figures (Villalva, Gazoli & Ruppert 2009, IEEE Trans. Power Electron. 24(5)):
+    Isc 8.21 A, Voc 32.9 V, 54 cells, ideality a = 1.3, at 25 C (Vt = 25.69 mV). Power climbs
+    nearly linearly with V, then collapses steeply past the maximum power point (the diode's
+    exponential knee)."""
+    thermal = 1.3 * 54 * 0.025693
+    saturation = 8.21 / math.expm1(32.9 / thermal)
+    return volts * (8.21 - saturation * math.expm1(volts / thermal))
+
+
+def haldane_growth(substrate: float) -> float:
+    """The specific growth rate (1/h) of phenol-degrading Pseudomonas putida on its substrate
+    (mg/L), Haldane-Andrews kinetics mu = mu_max S / (Ks + S + S^2 / Ki) with mu_max 0.57 1/h,
+    Ks 2.2 mg/L, Ki 245 mg/L (within the ranges reported for P. putida on phenol, e.g.
+    Kumar, Kumar & Kumar 2005, Biochem. Eng. J. 22): a sharp rise to the optimum at
+    sqrt(Ks Ki) = 23.2 mg/L, then a long, flat decline (substrate inhibition)."""
+    return 0.57 * substrate / (2.2 + substrate + substrate * substrate / 245.0)
+
+
+def combustion_efficiency(oxygen: float) -> float:
+    """A gas boiler's efficiency (%) against the flue gas O2 set point (%): best at 2.0 % O2
+    (88 %); short of it unburnt fuel (CO) costs steeply, past it the heat carried off by the
+    excess air costs 7.5x less per unit (the shape of the usual efficiency-vs-excess-air
+    charts, e.g. the US DOE's *Improving Process Heating System Performance*, 2015)."""
+    error = oxygen - 2.0
+    return 88.0 - (7.5 if error < 0.0 else 1.0) * 0.8 * error * error
+
+
+def _pv_table(points: int = 166) -> list[float]:
+    """pv_power as plant_sim's map_table: (V, P) pairs every 0.2 V over 0-33 V."""
+    volts = np.linspace(0.0, 33.0, points)
+    return [float(v) for pair in zip(volts, (pv_power(x) for x in volts), strict=True)
+            for v in pair]
+
+
+# The knee as a live plant: the PV module's map as a table behind its two lags at 50 Hz on the
+# lockstep plant; the optimum moves by 15 % of theta* (the MPP voltage falls as the cells
+# warm). Not in PLANTS: it has no hand grid (the knee's offline tests: test_tune_unseen.py).
+KNEE = TunePlant(
+    "knee", {"model": "static_map", "map_table": _pv_table(), "lag_tau": 0.02,
+             "lag_tau2": 0.01, "dt": 0.02, "noise_std": 1.0, "seed": 5, "mode": "lockstep"},
+    0.0, 32.0, 15.0, 60.0, shift=-4.18, theta_star=27.8)

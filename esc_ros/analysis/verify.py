@@ -84,11 +84,16 @@ class VerifyOptions:
     # piecewise theta*: (from t, theta*) in increasing t (parse_theta_star_at)
     theta_star_at: tuple[tuple[float, float | tuple[float, ...]], ...] = ()
     example: int | None = None
+    # the best y the plant can give (default: J(theta*) of the run's plant, where known)
+    y_star: float | None = None
     omega: float | None = None
     window: float = 1000.0
     bands: tuple[float, ...] = BANDS
     topics: Topics = field(default_factory=Topics)
     checks: list[Check] = field(default_factory=list)
+
+
+Y_BANDS = (0.01, 0.001)  # verify's output bands: the loss of y within 1 % and 0.1 % of y*
 
 
 def band_label(band: float) -> str:
@@ -316,10 +321,52 @@ def build_report(run: Run, options: VerifyOptions) -> dict:
         # a split recording's files, and where they do not join (a gap or a repeat)
         "files": {"names": [file.name for file in run.files], "joins": run.join_problems},
     }
+    report["output"] = _output(run, options, y, objective, initial_star, slowest)
     report["checks"] = [check.evaluate(report) for check in options.checks]
     report["ok"] = (all(check["ok"] for check in report["checks"]) and not run.join_problems
                     and not report["diverged"])
     return report
+
+
+def _output(run: Run, options: VerifyOptions, y, objective, theta_star, omega) -> dict | None:
+    """What a user who watches y sees: against y* (``--y-star``, else J(theta*) of the run's
+    plant, with its offset from when it moved), the loss of y, goal-signed, as the mean over
+    the last dither period (the dither's own loss included: what the plant gives away), the
+    time from which that mean stays within each Y_BANDS share of abs(y*), and the worst y
+    over the final ``window``. None without y or without a y*."""
+    if y is None:
+        return None
+    if options.y_star is not None:
+        source, star_at = "--y-star", lambda times: np.full(np.shape(times), options.y_star)
+    elif objective is not None and not options.theta_star_at and options.theta_star is None:
+        best = float(objective(theta_star))
+        plant = recorded_plant(run) if options.example is None else None
+        change = plant.change() if plant is not None else None
+        source = "the run's plant: J(theta*)" if options.example is None else \
+            f"example {options.example}: J(theta*)"
+        offset = change.shift_offset if change is not None else 0.0
+        start = change.shift_at if change is not None else math.inf
+        star_at = lambda times: best + np.where(np.asarray(times) >= start,  # noqa: E731
+                                                offset, 0.0)
+    else:
+        return None
+    sign = -1.0 if run.metadata.get("controller", {}).get("goal") == "minimize" else 1.0
+    t, values = y.t, y.values
+    mean_t, mean = moving_mean(t, values, 2 * math.pi / omega) if omega else (t, values)
+    if not len(mean):
+        mean_t, mean = t, values
+    y_star = float(star_at(t[-1]))
+    final_loss = sign * (y_star - float(mean[-1]))
+    window = t >= t[-1] - options.window
+    worst = int(np.argmin(sign * values[window]))
+    return {
+        "y_star": y_star, "from": source, "averaged_over": 2 * math.pi / omega if omega else 0.0,
+        "loss_final": final_loss,
+        "loss_final_share": final_loss / abs(y_star) if y_star else None,
+        "within": {band_label(b): settle_time(mean_t, mean, star_at(mean_t), b)
+                   for b in Y_BANDS},
+        "worst": {"y": float(values[window][worst]), "t": float(t[window][worst])},
+    }
 
 
 def _plain(value):
@@ -444,6 +491,7 @@ def format_report(report: dict) -> str:
             f"{name} {value:.3e}" for name, value in report["peak_to_peak"].items()
             if name in PEAK_TO_PEAK_SERIES and value is not None),
         f"  global maximum reached: {'yes' if report['global_max_reached'] else 'NO'}",
+        *_output_lines(report["output"]),
         *_phase_lines(report["phases"]),
         *_lifecycle_lines(report["lifecycle"]),
         *(f"  DIVERGED at {d['t']:.1f} s: {d['detail']}, not sent; nothing sent until a reset"
@@ -465,6 +513,20 @@ def format_report(report: dict) -> str:
         lines.append(f"  {'ok  ' if check['ok'] else 'FAIL'} {check['metric']} = "
                      f"{_value(check['value'])} (limit {check['limit']})")
     return "\n".join(lines)
+
+
+def _output_lines(output: dict | None) -> list[str]:
+    if output is None:
+        return []
+    share = output["loss_final_share"]
+    averaged = (f"mean over a dither period, {output['averaged_over']:.3g} s" if
+                output["averaged_over"] else "y as measured")
+    return [f"  y* = {output['y_star']:.6g} (from {output['from']}): loss of y at the end "
+            f"{output['loss_final']:.3e}" + (f" ({100 * share:.4f} % of abs(y*))"
+                                             if share is not None else "") + f" ({averaged})",
+            "  y stays within: " + ", ".join(f"{band} of y* from {_time(value)}"
+                                             for band, value in output["within"].items())
+            + f"; worst y {output['worst']['y']:.6g} at {output['worst']['t']:.1f} s"]
 
 
 def _phase_lines(phases: dict | None) -> list[str]:

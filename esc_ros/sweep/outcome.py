@@ -9,6 +9,9 @@ changes); with several axes |.| is the Euclidean norm over them (as verify measu
   theta* to the end (verify's settle_time; empty when never);
 * ``t_1_theta``: the same for theta, what the plant gets (the dither included): within 1 %
   only once the amplitude is below the band or the supervisor holds theta still;
+* ``t_loss_y``: the time from which what theta gives away, J(theta*) - J(theta) (goal-signed,
+  noise-free, past the lag: BatchPlant.value), stays within LOSS_BAND of abs(J(theta*)):
+  what a user who watches y counts, and the goal where the map is flat near its top;
 * ``swing_theta``, ``swing_y``: peak-to-peak of theta (the largest of the axes') and of y over
   the last 10 % of the run (the steady-state oscillation the paper attenuates);
 * ``loss_y``: the mean of J(theta*) - y (goal-signed: what the run gives away) over the same
@@ -28,7 +31,8 @@ import numpy as np
 
 BANDS = {"t_5": 0.05, "t_1": 0.01, "t_0.1": 0.001}
 THETA_BAND = "t_1"  # the band of t_1_theta
-TIMES = (*BANDS, "t_1_theta")  # the metrics that are times to a band (empty: never)
+LOSS_BAND = 0.001  # t_loss_y: the loss of y within 0.1 % of abs(J(theta*))
+TIMES = (*BANDS, "t_1_theta", "t_loss_y")  # the metrics that are times to a band (empty: never)
 METRICS = ("theta_hat_final", "error_final", *TIMES, "swing_theta", "swing_y", "loss_y",
            "first_settled", "reseeks", "diverged", "parked")
 TAIL = 0.1  # the share of the run at its end over which swings and the loss are measured
@@ -65,6 +69,10 @@ class Outcome:
             distance = theta_off if name == "t_1_theta" else off
             outside = ~(distance <= limit)  # NaN counts as outside
             self._last_outside[name] = np.where(outside, k, self._last_outside[name])
+        best = self.plant.optimum_value()
+        loss = self._sign * (best - self.plant.value(self.controller.theta))
+        outside = ~(loss <= LOSS_BAND * np.abs(best))
+        self._last_outside["t_loss_y"] = np.where(outside, k, self._last_outside["t_loss_y"])
         self._finite &= np.isfinite(theta_hat) if theta_hat.ndim == 1 else \
             np.isfinite(theta_hat).all(axis=1)
         if k < self._tail_from:

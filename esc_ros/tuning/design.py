@@ -33,6 +33,12 @@ converges at the rate r = k c(a) a c_loop |J''| / 2 near theta*. The rules, in o
   RESEEK_SIGMAS: the drop is measured from the best settled level, the running maximum of a
   noisy level, which rises like sqrt(2 ln N) of its standard deviations over N windows
   (about 4.3 over 10^4): 10 leaves room for days of holding.
+* **the aim**: theta within 1 % of theta* (the band above), unless the map is flat near its
+  top: holding theta that close would need a loop more than FLAT_SLOWDOWN x slower than the
+  plant's lag allows (the noise rule), while y does not show the difference (the band where
+  the loss of y stays within LOSS_BAND of abs(y*), sqrt(2 LOSS_BAND abs(y*) / abs(J'')), is
+  wider). Then the design aims for the output: every rule above takes that band instead,
+  and the verification scores the time to it (``aim`` "output").
 * ``theta_hat0`` = the model's optimum, ``theta_min``/``theta_max`` = the range it was fitted
   over, ``eta0_first_y`` (the high-pass starts at the plant's level, not at 0).
 """
@@ -43,6 +49,7 @@ import math
 from dataclasses import dataclass, field
 
 from esc_ros.core.parameters import SCHEMES, out_of_range
+from esc_ros.sweep.outcome import LOSS_BAND
 from esc_ros.tuning.identify import PlantModel
 
 PHASE_BUDGET = math.radians(45.0)
@@ -62,6 +69,7 @@ SETTLE_RATIO = 4.0
 RESEEK_SIGMAS = 10.0
 LEVEL_PERIODS = 4.0
 BAND = 0.01
+FLAT_SLOWDOWN = 4.0
 MOVE = 0.15  # of the range: the moves of the optimum the design is made for (and verified)
 
 
@@ -82,6 +90,8 @@ class Design:
     notes: list[str] = field(default_factory=list)
     rate: float = math.nan  # r, 1/s
     loop_gain: float = math.nan  # c_loop
+    # "theta": within 1 % of theta*; "output": the loss of y within LOSS_BAND (a flat top)
+    aim: str = "theta"
 
     def set(self, name: str, value, rule: str) -> None:
         self.rules = [r for r in self.rules if r.name != name] + [Rule(name, value, rule)]
@@ -131,6 +141,12 @@ def band(model: PlantModel) -> float:
     return BAND * max(min(abs(model.theta_best), moved), 0.1 * model.width)
 
 
+def output_band(model: PlantModel) -> float:
+    """The distance from theta* at which the loss of y reaches LOSS_BAND of abs(y*), on the
+    local quadratic: 0.5 abs(J'') e^2 = LOSS_BAND abs(y*)."""
+    return math.sqrt(2.0 * LOSS_BAND * abs(model.y_best) / max(model.curvature, 1e-300))
+
+
 def _steep_limit(model: PlantModel, a_max: float) -> float:
     """The largest a <= a_max with |J''| over theta* +- 2a within CURVATURE_SPREAD x its
     value at theta*."""
@@ -139,8 +155,7 @@ def _steep_limit(model: PlantModel, a_max: float) -> float:
         low = max(model.theta_min, model.theta_best - 2.0 * a)
         high = min(model.theta_max, model.theta_best + 2.0 * a)
         points = [low + (high - low) * i / 40.0 for i in range(41)]
-        if max(abs(float(model.second_derivative(x))) for x in points) <= \
-                CURVATURE_SPREAD * model.curvature:
+        if max(model.curvature_at(x) for x in points) <= CURVATURE_SPREAD * model.curvature:
             return a
         a *= 0.8
     return a
@@ -168,19 +183,35 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
                   f"{model.tau:.3g} s, D = {model.dead_time:.3g} s), w <= 2 pi / "
                   f"({SAMPLES_PER_PERIOD} Ts), Ts = {ts:.3g} s")
     c_loop = loop_gain(omega, omega / FILTER_RATIO, *lag, filtered, model.tau2)
-    # the a0 rule below solved for the rate, at the largest a0 allowed: a faster loop would
-    # let theta_hat's noise out of the 1 % band / SNR
-    noise_rate = (e1 * a_most * c_loop * curvature / (SNR * model.noise_std)) ** 2 / (
-        ts * SETTLE_RATIO) if model.noise_std > 0 else math.inf
+
+    def allowed_rate(band_: float) -> float:
+        """The a0 rule below solved for the rate, at the largest a0 allowed: a faster loop
+        would let theta_hat's noise out of the band / SNR."""
+        return (band_ * a_most * c_loop * curvature / (SNR * model.noise_std)) ** 2 / (
+            ts * SETTLE_RATIO) if model.noise_std > 0 else math.inf
+
+    noise_rate = allowed_rate(e1)
+    flat_band = output_band(model)
+    if noise_rate < omega / ratio / FLAT_SLOWDOWN and flat_band > e1:
+        d.aim = "output"
+        d.notes.append(
+            f"the map is flat near its top: holding theta within 1 % of theta* (+-{e1:.3g}) "
+            f"against the noise would take a loop {omega / ratio / noise_rate:.3g}x slower "
+            "than the plant's lag allows, while y is within "
+            f"{100 * LOSS_BAND:g} % of y* over +-{flat_band:.3g}: the design aims for the "
+            "output (that band), not for an exact theta")
+        e1 = flat_band
+        noise_rate = allowed_rate(e1)
+    band_name = "1 % band" if d.aim == "theta" else "output band"
     if noise_rate < omega / ratio:
         omega = noise_rate * ratio
         c_loop = loop_gain(omega, omega / FILTER_RATIO, *lag, filtered, model.tau2)
         omega_rule = (f"{ratio:g} x the rate the noise allows ({noise_rate:.3g} 1/s: theta_hat"
-                      f"'s noise within the 1 % band / {SNR:g} at a0 = {a_most:.3g}), below "
+                      f"'s noise within the {band_name} / {SNR:g} at a0 = {a_most:.3g}), below "
                       f"the lag's limit ({omega_rule})")
         d.notes.append(f"the noise ({model.noise_std:.3g}) sets the pace: the loop runs at "
                        f"{noise_rate:.3g} 1/s, slower than the plant's lag allows, so that "
-                       "theta_hat stays within the 1 % band")
+                       f"theta_hat stays within the {band_name}")
     d.set("omega", omega, omega_rule)
     corner = omega / FILTER_RATIO
     if filtered:
@@ -206,7 +237,7 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
     a0 = min(candidates[wanted], bounds[bound])
     steep = _steep_limit(model, a0)
     why = {"share": f"{A0_SHARE:g} of the range",
-           "noise": f"holds theta_hat's noise to the 1 % band / {SNR:g}"}[wanted]
+           "noise": f"holds theta_hat's noise to the {band_name} / {SNR:g}"}[wanted]
     if steep < a0:
         a0, why = steep, (f"keeps abs(J'') over theta* +- 2 a0 within {CURVATURE_SPREAD:g}x "
                           "its value at theta* (the map's steep side)")
@@ -215,11 +246,11 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
                "limit": f"{LIMIT_SHARE:g} of the way from theta* to the nearer limit"}[bound]
     if a_snr > a0:
         d.notes.append(f"the noise ({model.noise_std:.3g}) asks for a0 >= {a_snr:.3g} to hold "
-                       f"theta_hat within the 1 % band / {SNR:g}, more than {a0:.3g} ({why}): "
+                       f"theta_hat within the {band_name} / {SNR:g}, more than {a0:.3g} ({why}): "
                        "theta_hat will wander more")
     spread = model.noise_std * math.sqrt(rate * ts * SETTLE_RATIO) / (a0 * c_loop * curvature)
     d.set("a0", a0, why + f"; theta_hat's noise when it settles {spread:.3g} = "
-          f"{spread / e1:.2f} x the 1 % band")
+          f"{spread / e1:.2f} x the {band_name}")
     signal = a0 if scheme != "classical" else a0 * a0
     k = 2.0 * rate / (signal * c_loop * curvature)
     d.set("k", k, f"convergence rate r = k {'a0^2' if scheme == 'classical' else 'a0'} "
@@ -230,8 +261,12 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
               f"{DECAY_RATIO:g} time constants while the amplitude decays")
         d.set("settle_amplitude", a0 / SETTLE_RATIO, f"a0 / {SETTLE_RATIO:g}: the search is "
               "over, the dither stops")
-        d.set("reseek_drop", 0.5 * curvature * (2.0 * e1) ** 2,
-              "the loss of y at twice the 1 % band: theta* moved out of it")
+        if d.aim == "theta":
+            d.set("reseek_drop", 0.5 * curvature * (2.0 * e1) ** 2,
+                  "the loss of y at twice the 1 % band: theta* moved out of it")
+        else:  # the goal is the loss itself: a move that costs more than it is seen
+            d.set("reseek_drop", LOSS_BAND * abs(model.y_best),
+                  f"the output band's loss, {100 * LOSS_BAND:g} % of abs(y*): the goal")
         d.set("level_window", LEVEL_PERIODS * 2.0 * math.pi / omega, f"{LEVEL_PERIODS:g} "
               "dither periods: the settled level's filter")
         d.set("reseek_sigmas", RESEEK_SIGMAS, f"{RESEEK_SIGMAS:g} std of the settled level, "
@@ -246,7 +281,7 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
               f"band, abs(xi) = a0 abs(J'') e c_loop / 2{why}")
     elif scheme == "scheme1":
         d.set("gamma", HOLD_EXPONENT / (curvature * e_hold), f"gamma abs(J') = "
-              f"{HOLD_EXPONENT:g} at {HOLD_BAND:g}x the 1 % band")
+              f"{HOLD_EXPONENT:g} at {HOLD_BAND:g}x the {band_name}")
         r_density = max(model.noise_std ** 2 * ts, 1e-12)
         gradient_q = (curvature * e_hold) ** 2 * rate
         d.set("kalman_r", r_density, "the measured noise as a density: sigma^2 Ts")

@@ -20,6 +20,7 @@ The map is only known where theta went, so the model's range is the visited one.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import asdict, dataclass
@@ -27,6 +28,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from esc_ros.errors import EscRosError
+from esc_ros.tuning.local_map import LocalMap, fit_local_map, pooled_levels
+from plant_sim.objectives import TableObjective
 from plant_sim.plants import second_lag
 
 MAX_DEGREE = 6
@@ -37,6 +40,8 @@ LIMIT_SHARE = 0.005  # an optimum within this share of the width of an end is on
 GRID_POINTS = 1001
 SECOND_LAG_SHARES = (0.1, 0.3, 0.6, 1.0)  # tau2 / tau1 tried for a lag of order 2
 REFINE_ROUNDS = 10
+TOP_MISS = 0.5  # the polynomial misses the levels near the best by this share of their relief
+TABLE_TOP_POINTS = 21  # the local quadratic's points in the map table, neighbour to neighbour
 
 
 class IdentifyError(EscRosError, ValueError):
@@ -67,6 +72,16 @@ class PlantModel:
     y_best: float
     curvature: float
     samples: int
+    # the quadratic through the steady levels near the best (tuning/local_map.py); None:
+    # fewer than one steady level each side of the best
+    local_map: LocalMap | None = None
+    # where the polynomial misses those levels (TOP_MISS), the map the design and its
+    # verification use instead: the steady levels joined by monotone cubics with the local
+    # quadratic between the best level's neighbours, flat (theta, y) pairs (plant_sim's
+    # map_table); the optimum, y* and abs(J'') are then the local quadratic's. (): the
+    # polynomial is the map
+    map_table: tuple[float, ...] = ()
+    top_miss: float = 0.0  # the polynomial's worst miss of those levels / their relief
 
     @property
     def sign(self) -> float:
@@ -76,18 +91,42 @@ class PlantModel:
     def width(self) -> float:
         return self.theta_max - self.theta_min
 
+    @property
+    def optimum_from(self) -> str:
+        return "local map" if self.map_table else "polynomial"
+
     def map(self, theta):
+        if self.map_table:
+            return TableObjective(self.map_table)(theta)
+        return np.polynomial.Polynomial(self.map_coefficients)(theta)
+
+    def fitted_map(self, theta):
+        """The polynomial fitted with the lag to every sample (the fit panel's model)."""
         return np.polynomial.Polynomial(self.map_coefficients)(theta)
 
     def slope(self, theta):
+        if self.map_table:
+            return TableObjective(self.map_table).derivative(theta)
         return np.polynomial.Polynomial(self.map_coefficients).deriv()(theta)
 
-    def second_derivative(self, theta):
-        return np.polynomial.Polynomial(self.map_coefficients).deriv(2)(theta)
+    def curvature_at(self, theta: float) -> float:
+        """abs(J'') at theta; on a map table, whose cubics' J'' jumps at every knot, the
+        secant curvature seen from theta*, 2 abs(J - J* - J'(theta*) d) / d^2 with d =
+        theta - theta* (abs(J'') for a quadratic): what a dither of that reach averages."""
+        if not self.map_table:
+            return abs(float(np.polynomial.Polynomial(self.map_coefficients).deriv(2)(theta)))
+        d = theta - self.theta_best
+        if abs(d) < 1e-9 * self.width:
+            return self.curvature
+        table = TableObjective(self.map_table)
+        return 2.0 * abs(table(theta) - self.y_best - table.derivative(self.theta_best) * d) / (
+            d * d)
 
     def as_dict(self) -> dict:
         values = asdict(self)
         values["map_coefficients"] = list(self.map_coefficients)
+        values["local_map"] = self.local_map.as_dict() if self.local_map else None
+        values["map_table"] = list(self.map_table)
         return values
 
 
@@ -146,11 +185,14 @@ def _fit_map(z: np.ndarray, y: np.ndarray, degree: int, domain: tuple[float, flo
 
 def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None,
              first_dead_time: float = 0.0, floors: tuple[float, ...] = (),
-             best_seen: float | None = None, steady: tuple[float, ...] = ()) -> PlantModel:
+             best_seen: float | None = None, steady: tuple[float, ...] = (),
+             steady_levels: tuple[tuple[float, float, int], ...] = ()) -> PlantModel:
     """Fit the model to the samples; ``first_tau``/``first_dead_time`` centre the search
     (the experiment's estimates). ``floors`` are thetas where y fell past the floor or kept
     falling: the model's range ends short of them, on the side of ``best_seen``, at the last
-    of the ``steady`` levels' thetas before each (a level seen to hold), never past it."""
+    of the ``steady`` levels' thetas before each (a level seen to hold), never past it.
+    ``steady_levels`` ((theta, mean y, samples) of the steady levels) give the optimum and
+    the curvature where there is one each side of the best (``_on_local_map``)."""
     t, theta, y = (np.asarray(a, dtype=float) for a in (t, theta, y))
     good = np.isfinite(t) & np.isfinite(theta) & np.isfinite(y)
     t, theta, y = t[good], theta[good], y[good]
@@ -243,14 +285,47 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
         allowed &= (grid - edge) * side >= 0.0 if before else np.sign(grid - floor) == side
     best = int(np.argmax(np.where(allowed, values, -np.inf)))
     theta_best = _refined(polynomial, float(grid[best]), grid[1] - grid[0])
-    return PlantModel(
+    theta_min, theta_max = float(grid[allowed].min()), float(grid[allowed].max())
+    model = PlantModel(
         tau=tau, tau2=tau2, dead_time=dead_time, map_coefficients=coefficients, degree=degree,
         noise_std=noise, noise_correlation=correlation,
         noise_white=bool(abs(correlation) < 3.0 / math.sqrt(n)),
         fit_r2=1.0 - rss / total if total > 0 else 0.0, sample_period=period,
-        theta_min=float(grid[allowed].min()), theta_max=float(grid[allowed].max()), goal=goal,
+        theta_min=theta_min, theta_max=theta_max, goal=goal,
         theta_best=theta_best, y_best=float(polynomial(theta_best)),
         curvature=float(abs(polynomial.deriv(2)(theta_best))), samples=n)
+    inside = [level for level in steady_levels if theta_min <= level[0] <= theta_max]
+    local = fit_local_map(inside, noise, sign)
+    return _on_local_map(model, local, inside) if local is not None else model
+
+
+def _on_local_map(model: PlantModel, local: LocalMap, levels) -> PlantModel:
+    """The model with the local map where the polynomial misses the steady levels near the
+    best by more than TOP_MISS of their relief (and that relief stands out of the noise):
+    the polynomial, fitted to every sample, then bends its top to the rest of the range
+    (an exponential knee, a long flat decline) and does not resolve the optimum. Elsewhere
+    the polynomial stays: fitted with the lag to every sample, it places the optimum better
+    than a quadratic through a few coarse levels (the local map is kept for the report)."""
+    points = np.array(local.thetas)
+    relief = float(np.ptp(local.ys))
+    miss = float(np.max(np.abs(model.fitted_map(points) - np.array(local.ys)))) / max(
+        relief, 1e-300)
+    if not (miss > TOP_MISS and relief > model.noise_std):
+        return dataclasses.replace(model, local_map=local, top_miss=miss)
+    thetas, ys, _ = pooled_levels(levels, model.noise_std)
+    c0, c1, c2 = local.coefficients
+    best = int(np.argmax(model.sign * ys))
+    left, right = float(thetas[best - 1]), float(thetas[best + 1])
+    inner = np.linspace(left, right, TABLE_TOP_POINTS)
+    inner = np.unique(np.append(inner, local.theta_best))
+    outer = [(x, y) for x, y in zip(thetas, ys, strict=True) if x < left or x > right]
+    table = sorted(outer + [(float(x), float(c0 + c1 * (x - local.centre) +
+                                              c2 * (x - local.centre) ** 2)) for x in inner])
+    return dataclasses.replace(
+        model, map_table=tuple(float(v) for pair in table for v in pair),
+        theta_best=local.theta_best, y_best=local.y_best,
+        curvature=local.curvature if local.curvature > 0.0 else model.curvature,
+        local_map=local, top_miss=miss)
 
 
 def _refined(polynomial, theta: float, spacing: float) -> float:

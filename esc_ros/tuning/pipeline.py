@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from esc_ros import topics
+from esc_ros.sweep.outcome import LOSS_BAND
 from esc_ros.tuning.design import Design, design
 from esc_ros.tuning.experiment import Experiment, ExperimentSettings
 from esc_ros.tuning.identify import NoOptimum, PlantModel, check_optimum, identify, lagged
@@ -36,7 +37,8 @@ class Samples:
     first_dead_time: float = 0.0
     floors: tuple[float, ...] = ()
     best_seen: float | None = None
-    # (theta, mean y, steady: 1.0 if y had stopped moving, else 0.0) of the held levels
+    # (theta, mean y, steady: 1.0 if y had stopped moving, else 0.0, samples in the mean,
+    # held for s) of the held levels
     levels: tuple[tuple[float, ...], ...] = ()
     notes: tuple[str, ...] = ()
 
@@ -47,8 +49,8 @@ class Samples:
         return cls(t - t[0], theta, y, experiment.settings, experiment.tau,
                    experiment.dead_time, tuple(experiment.floor_at),
                    None if best is None else best.theta,
-                   tuple((level.theta, level.y, float(level.steady))
-                         for level in experiment.levels),
+                   tuple((level.theta, level.y, float(level.steady), float(level.count),
+                          level.held) for level in experiment.levels),
                    tuple(experiment.notes))
 
     def estimates(self) -> dict:
@@ -99,6 +101,13 @@ class Samples:
         tune has no flag: every level counts as steady)."""
         return tuple(level[0] for level in self.levels if len(level) < 3 or level[2])
 
+    @property
+    def steady_levels(self) -> tuple[tuple[float, float, int], ...]:
+        """(theta, mean y, samples in the mean) of the steady levels (an older tune's
+        recording has no counts: each level counts as one sample)."""
+        return tuple((level[0], level[1], int(level[3]) if len(level) > 3 else 1)
+                     for level in self.levels if len(level) < 3 or level[2])
+
 
 @dataclass
 class TuneResult:
@@ -116,7 +125,7 @@ class TuneResult:
         """The fitted model's y at every sample (the figure's fit panel)."""
         z = lagged(self.samples.t, self.samples.theta, self.model.tau, self.model.dead_time,
                    self.model.tau2)
-        return self.model.map(z)
+        return self.model.fitted_map(z)
 
 
 def _second_lag(model: PlantModel) -> str:
@@ -130,7 +139,7 @@ def tune(samples: Samples, scheme: str = "scheme2",
     progress(f"identifying from {len(samples.t)} samples over {samples.t[-1]:.4g} s")
     model = identify(samples.t, samples.theta, samples.y, settings.goal, samples.first_tau,
                      samples.first_dead_time, samples.floors, samples.best_seen,
-                     samples.steady_thetas)
+                     samples.steady_thetas, samples.steady_levels)
     progress(f"model: lag tau = {model.tau:.4g} s{_second_lag(model)}, dead time "
              f"{model.dead_time:.4g} s, map of "
              f"degree {model.degree} (R^2 {model.fit_r2:.4f}), noise {model.noise_std:.3g}; "
@@ -172,8 +181,11 @@ def refusal(samples: Samples, prediction: Prediction) -> str | None:
         return (f"{ran_out}, before the map was measured: give a longer max_duration "
                 "(each level is held until y stops moving)")
     if not math.isfinite(prediction.score):
-        return ("the design's verification on the fitted model never holds theta_hat within "
-                "1 % of theta* (95th percentile of its runs): the noise against the map's "
-                "curvature, or a model that does not fit; give a longer max_duration or a "
-                "narrower range around the optimum")
+        goal = ("theta_hat within 1 % of theta*" if prediction.aim == "theta" else
+                f"the loss of y within {100 * LOSS_BAND:g} % of y* (the map is flat near its "
+                "top: the design aims for the output)")
+        return (f"the design's verification on the fitted model never holds {goal} (95th "
+                "percentile of its runs): the noise against the map's curvature, or a model "
+                "that does not fit; give a longer max_duration or a narrower range around "
+                "the optimum")
     return None

@@ -32,15 +32,20 @@ import numpy as np
 
 from esc_ros.core import EscConfig
 from esc_ros.simulation import run_batch, step_times
+from esc_ros.sweep.outcome import LOSS_BAND
 from esc_ros.sweep.runner import run_chunk
 from esc_ros.tuning.design import MOVE, Design
 from esc_ros.tuning.identify import PlantModel
 
 SEEDS = 32
 SCORE = "t_1_theta"  # the outcome metric the score is the 95th percentile of
+OUTPUT_SCORE = "t_loss_y"  # the same where the design aims for the output (Design.aim)
 START_OFFSET = 0.1
 FAR_OFFSET = 0.3
 RUN_RATES = 25.0  # half a run: this many 1 / r (convergence time constants)
+# where the design aims for the output (a flat top) the map's sides pull theta_hat more
+# weakly than the quadratic at the top that r is computed from: half a run is longer
+OUTPUT_RUN_FACTOR = 3.0
 STEPS_PER_PERIOD = 32
 NEVER_SHARE = 0.02  # of a design's runs may end outside their band (the noise's tail)
 MARGIN = 0.8  # the plant as identified ends within this share of the 1 % band
@@ -87,6 +92,13 @@ class Prediction:
     rows: dict[str, list[dict]]
     duration: float
     move_at: float
+    aim: str = "theta"  # Design.aim: what the score counts
+
+    @property
+    def metric(self) -> str:
+        """The outcome the score is made of: theta within 1 %, or the loss of y within
+        LOSS_BAND (a flat top)."""
+        return SCORE if self.aim == "theta" else OUTPUT_SCORE
 
     def _runs(self, name: str):
         scored = {v.name for v in VARIANTS if v.scored}
@@ -112,15 +124,18 @@ class Prediction:
         total = 0
         for name, band in (("scored", MARGIN * 0.01), ("robustness", 0.05)):
             runs = [row for _, row in self._runs(name)]
-            outside = sum(1 for row in runs if not row["error_final"] <= band)
+            if self.aim == "theta" or name == "robustness":
+                outside = sum(1 for row in runs if not row["error_final"] <= band)
+            else:  # the output: the loss of y is not within its band at the end
+                outside = sum(1 for row in runs if row[OUTPUT_SCORE] is None)
             total += max(0, outside - int(NEVER_SHARE * len(runs)))
         return total
 
     @property
     def score(self) -> float:
         """The 95th percentile time for theta to stay within 1 % of the plant as identified
-        (s)."""
-        return self.percentiles("scored", SCORE)[1]
+        (s), or for the loss of y within its band where the design aims for the output."""
+        return self.percentiles("scored", self.metric)[1]
 
     @property
     def rank(self) -> tuple[int, int, float]:
@@ -148,8 +163,10 @@ class Prediction:
 
 
 def run_length(design: Design, model: PlantModel) -> float:
-    """Half a run is RUN_RATES convergence time constants, and at least 50 samples."""
-    return max(RUN_RATES / design.rate, 50 * model.sample_period)
+    """Half a run is RUN_RATES convergence time constants (OUTPUT_RUN_FACTOR times that for
+    a flat top), and at least 50 samples."""
+    rates = RUN_RATES * (OUTPUT_RUN_FACTOR if design.aim == "output" else 1.0)
+    return max(rates / design.rate, 50 * model.sample_period)
 
 
 def simulation_step(design: Design, model: PlantModel) -> float:
@@ -175,9 +192,15 @@ def plant_params(model: PlantModel, variant: Variant, start: float, seed: int,
                  duration: float, dt: float) -> dict:
     """The plant of one run: the model changed as ``variant`` says, at rest at ``start``,
     sampled every dt with the measured noise density."""
-    coefficients = np.array(model.map_coefficients) * variant.curvature
-    coefficients[0] += (1.0 - variant.curvature) * model.y_best
-    params = {"model": "static_map", "polynomial": coefficients.tolist(),
+    if model.map_table:  # the curvature scaled about y*: J* + c (J - J*)
+        pairs = np.array(model.map_table).reshape(-1, 2)
+        pairs[:, 1] = model.y_best + variant.curvature * (pairs[:, 1] - model.y_best)
+        shape = {"map_table": pairs.ravel().tolist()}
+    else:
+        coefficients = np.array(model.map_coefficients) * variant.curvature
+        coefficients[0] += (1.0 - variant.curvature) * model.y_best
+        shape = {"polynomial": coefficients.tolist()}
+    params = {"model": "static_map", **shape,
               "lag_tau": model.tau * variant.lag, "lag_tau2": model.tau2 * variant.lag,
               "dead_time": model.dead_time * variant.lag,
               "noise_std": model.noise_std * math.sqrt(model.sample_period / dt),
@@ -213,7 +236,7 @@ def predict(candidates: list[dict], design: Design, model: PlantModel,
     rows: list[dict[str, list[dict]]] = [{v.name: [] for v in variants} for _ in candidates]
     for (number, name), row in zip(keys, run_chunk(entries), strict=True):
         rows[number][name].append(row)
-    return [Prediction(candidate_rows, duration, half) for candidate_rows in rows]
+    return [Prediction(candidate_rows, duration, half, design.aim) for candidate_rows in rows]
 
 
 def _scaled(params: dict, **factors: float) -> dict:
@@ -264,14 +287,18 @@ def refine(design: Design, model: PlantModel, progress: Callable[[str], None] = 
 
 
 def _summary(prediction: Prediction) -> str:
-    median, p95 = prediction.percentiles("scored", SCORE)
-    text = f"theta within 1 % after: median {median:.3g} s, 95th percentile {p95:.3g} s"
-    never = prediction.never("scored", SCORE)
+    metric = prediction.metric
+    median, p95 = prediction.percentiles("scored", metric)
+    goal = "theta within 1 %" if metric == SCORE else \
+        f"the loss of y within {100 * LOSS_BAND:g} % of y*"
+    text = f"{goal} after: median {median:.3g} s, 95th percentile {p95:.3g} s"
+    never = prediction.never("scored", metric)
     if never:
-        text += f", {never} never within 1 %"
-    robust = prediction.never("robustness", "t_5")
+        text += f", {never} never within {'1 %' if metric == SCORE else 'it'}"
+    robust = prediction.never("robustness", "t_5" if metric == SCORE else metric)
     if robust:
-        text += f", {robust} with a wrong lag or curvature never within 5 %"
+        text += (f", {robust} with a wrong lag or curvature never within "
+                 f"{'5 %' if metric == SCORE else 'it'}")
     if prediction.failures:
         text += f", {prediction.failures} diverged or parked"
     return text

@@ -14,7 +14,8 @@ from esc_ros.recording.metadata import dumps
 from esc_ros.tuning.pipeline import TuneResult
 from esc_ros.tuning.predict import VARIANTS
 
-TIMES = (("t_5", "5 %"), ("t_1", "1 %"), ("t_0.1", "0.1 %"), ("t_1_theta", "1 %, theta"))
+TIMES = (("t_5", "5 %"), ("t_1", "1 %"), ("t_0.1", "0.1 %"), ("t_1_theta", "1 %, theta"),
+         ("t_loss_y", "loss of y 0.1 %"))
 
 
 def _yaml_value(value) -> str:
@@ -121,7 +122,9 @@ def markdown(result: TuneResult, figure: str) -> str:
              f"| sample period | {model.sample_period:.4g} s |",
              f"| optimum | theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}, "
              f"abs(J'') = {model.curvature:.4g} |",
+             f"| from | {_optimum_source(model)} |",
              f"| range | [{model.theta_min:g}, {model.theta_max:g}] |", "",
+             *_levels_table(result.samples),
              "## Parameters", "",
              "xi, the filtered demodulated signal that gamma multiplies, is about "
              "(a / 2) c_loop J'(theta_hat) in units of y: c_loop = "
@@ -132,9 +135,10 @@ def markdown(result: TuneResult, figure: str) -> str:
               _rules(result)]
     lines += ["", "## Predicted (the model, its uncertainty, "
               f"{record['seeds']} noise seeds each)", "",
-              "Time for theta_hat to come within 5 / 1 / 0.1 % of theta* and stay there, and "
-              "for theta, what the plant gets, to come within 1 % (the score; after a move of "
-              "the optimum: from the move), median / 95th percentile:", "",
+              "Time for theta_hat to come within 5 / 1 / 0.1 % of theta* and stay there, for "
+              "theta, what the plant gets, to come within 1 %, and for the loss of y that "
+              "theta gives away to come within 0.1 % of y* (after a move of the optimum: from "
+              f"the move), median / 95th percentile. The score is {_score_text(result)}:", "",
               "| runs | " + " | ".join(label for _, label in TIMES) + " |",
               "|---|" + "---|" * len(TIMES)]
     for name in ("all", *(v.name for v in VARIANTS if v.name in prediction.rows)):
@@ -153,6 +157,59 @@ def markdown(result: TuneResult, figure: str) -> str:
     return "\n".join(lines)
 
 
+def _score_text(result: TuneResult) -> str:
+    if result.design.aim == "theta":
+        return "theta within 1 %"
+    return "the loss of y (the map is flat near its top: the design aims for the output)"
+
+
+def _optimum_source(model) -> str:
+    """Where theta*, y* and abs(J'') come from, and how well that fits."""
+    local = model.local_map
+    if local is None:
+        return ("the polynomial (no steady level each side of the best one: the local map "
+                "needs one)")
+    points = ", ".join(f"{theta:.5g}" for theta in local.thetas)
+    fit = ("an exact fit (3 levels: nothing to say of its residuals)"
+           if local.chi2_per_dof is None else
+           f"chi^2 per degree of freedom {local.chi2_per_dof:.3g}: residuals "
+           f"{'like' if local.residuals_like_noise else 'beyond'} the levels' noise")
+    quadratic = (f"a local quadratic over the steady levels at theta = {points} ({fit}; "
+                 f"theta* +- {local.theta_std:.3g}, abs(J'') +- {local.curvature_std:.3g}, "
+                 "1 std)")
+    if not model.map_table:
+        return (f"the polynomial, which meets the steady levels near the best within "
+                f"{model.top_miss:.2g} of their relief; beside it {quadratic} puts theta* at "
+                f"{local.theta_best:.6g}")
+    text = (f"{quadratic}: the polynomial misses those levels by {model.top_miss:.2g} of "
+            "their relief, so the map the design and its verification use is the steady "
+            "levels joined by monotone cubics, with that quadratic between the best level's "
+            "neighbours")
+    if local.clamped:
+        text += "; its vertex lay beyond a neighbour of the best level: held at that level"
+    if local.flat:
+        text += ("; **the top is flat**: the best level's neighbours are within the noise "
+                 "of it, so the map does not say where between them theta* is, only that "
+                 "y is within the noise there")
+    return text
+
+
+def _levels_table(samples) -> list[str]:
+    """The staircase: each held level, its mean, how long it was held and whether y had
+    stopped moving (only a steady level is a point of the map)."""
+    if not samples.levels:
+        return []
+    lines = ["## Levels held", "", "| theta | mean y | samples | held | steady |",
+             "|---|---|---|---|---|"]
+    for level in samples.levels:
+        theta, y, steady = level[0], level[1], len(level) < 3 or bool(level[2])
+        count = f"{int(level[3])}" if len(level) > 3 else "-"
+        held = f"{level[4]:.4g} s" if len(level) > 4 else "-"
+        lines.append(f"| {theta:.6g} | {y:.6g} | {count} | {held} | "
+                     f"{'yes' if steady else 'no: still moving'} |")
+    return [*lines, ""]
+
+
 def draw(result: TuneResult, path: Path) -> None:
     import matplotlib
 
@@ -164,9 +221,25 @@ def draw(result: TuneResult, path: Path) -> None:
     figure, (map_axes, fit_axes, band_axes) = plt.subplots(3, 1, figsize=(8, 10))
     grid = np.linspace(model.theta_min, model.theta_max, 400)
     if samples.levels:
-        levels = np.array(samples.levels)
-        map_axes.plot(levels[:, 0], levels[:, 1], "o", label="held levels (mean y)")
-    map_axes.plot(grid, model.map(grid), label=f"fitted map (degree {model.degree})")
+        levels = np.array([level[:3] if len(level) > 2 else (*level, 1.0)
+                           for level in samples.levels])
+        steady = levels[:, 2] > 0.0
+        map_axes.plot(levels[steady, 0], levels[steady, 1], "o",
+                      label="steady levels (mean y)")
+        if not steady.all():
+            map_axes.plot(levels[~steady, 0], levels[~steady, 1], "o", fillstyle="none",
+                          label="levels still moving at their end")
+    if local := model.local_map:
+        span = np.linspace(min(local.thetas), max(local.thetas), 100)
+        c0, c1, c2 = local.coefficients
+        map_axes.plot(span, c0 + c1 * (span - local.centre) + c2 * (span - local.centre) ** 2,
+                      linewidth=2.5, label="local quadratic (the optimum's)")
+    if model.map_table:
+        map_axes.plot(grid, model.fitted_map(grid), ":", label=f"polynomial (degree "
+                      f"{model.degree}), not used: it misses the top")
+    map_axes.plot(grid, model.map(grid), label="model map" + (
+        " (steady levels, local quadratic at the top)" if model.map_table else
+        f" (degree {model.degree})"))
     map_axes.axvline(model.theta_best, color="grey", linestyle=":", label="theta*")
     map_axes.set(xlabel="theta", ylabel="y", title="Static map")
     map_axes.legend()
