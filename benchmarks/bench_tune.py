@@ -1,10 +1,11 @@
 """esc_ros tune against cernml-extremum-seeking (Scheinker's ES), side by side.
 
 Three plants the issue names: the paper's Example-1 plant without noise and with noise 0.05,
-and a static concave map behind a 50 ms lag sampled at 50 Hz. Each controller starts from
-the same theta with the plant at rest there, on the same noise seeds; a figure is the 95th
-percentile over SEEDS seeds of the time from which theta (what the plant gets) stays within
-1 % of theta* to the end of the run.
+and a static concave map behind a 50 ms lag sampled at 50 Hz; and a map no polynomial fits,
+a PV module's exponential knee behind 20 + 10 ms lags at 50 Hz (test/tune_plants.py KNEE).
+Each controller starts from the same theta with the plant at rest there, on the same noise
+seeds; a figure is the 95th percentile over SEEDS seeds of the time from which theta (what
+the plant gets) stays within 1 % of theta* to the end of the run.
 
 How each is tuned, fairly in the one direction that matters (cernml gets more help):
 * esc_ros: ``esc_ros tune``'s experiment on the plant (its own budget, counted apart), then
@@ -32,7 +33,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the test plants
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # (no DDS here; as every bench)
+
+from tune_plants import KNEE  # noqa: E402
 
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
 from esc_ros.tuning.experiment import Experiment, ExperimentSettings  # noqa: E402
@@ -65,6 +69,21 @@ CASES = {
                                           range=(0.0, 4.0), start=0.5, star=2.0,
                                           curvature=2.0, budget=20.0, duration=120.0),
 }
+
+
+def _knee_case() -> dict:
+    """The PV knee: its optimum and curvature from the table itself (a second difference
+    over one knot spacing each side, what cernml's grid is sized by)."""
+    config = PlantConfig.from_params(KNEE.plant)
+    objective, star = config.objective(), config.optimum(0.0)
+    h = 0.2
+    curvature = abs(objective(star + h) - 2.0 * objective(star) + objective(star - h)) / h**2
+    return dict(plant=dict(KNEE.plant), range=(KNEE.theta_min, KNEE.theta_max),
+                start=KNEE.theta_start, star=star, curvature=curvature,
+                budget=KNEE.max_duration, duration=60.0)
+
+
+CASES["PV knee, 20 + 10 ms lags, 50 Hz"] = _knee_case()
 
 
 def _plant(case: dict, seed: int):

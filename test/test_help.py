@@ -8,11 +8,8 @@ import importlib
 import pytest
 
 from esc_ros.cli import NODES, main
-from esc_ros.core.parameters import (
-    CONTROLLER_NODE_PARAMETERS,
-    CONTROLLER_PARAMETERS,
-    TUNE_PARAMETERS,
-)
+from esc_ros.core.parameters import CONTROLLER_PARAMETERS
+from esc_ros.core.runtime import CONTROLLER_NODE_PARAMETERS
 from plant_sim.config import PLANT_PARAMETERS
 
 
@@ -24,8 +21,6 @@ def _tables(node: str) -> list:
         return list(PLANT_PARAMETERS)
     if node == "pair":
         return [*CONTROLLER_PARAMETERS, *CONTROLLER_NODE_PARAMETERS, *PLANT_PARAMETERS]
-    if node == "tune":
-        return list(TUNE_PARAMETERS)
     return list(importlib.import_module(f"esc_ros.nodes.{node}").PARAMETERS)
 
 

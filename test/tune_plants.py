@@ -12,6 +12,12 @@ acceptance tests (test_tuning.py, test_tune_live.py):
 
 Each has the tune's settings (range, start, budget), the move of its optimum for the re-find
 check, and the best gains found by hand (``HAND``, see there).
+
+And plants unlike those, from real processes, for test_tune_unseen.py and test_tune_live.py:
+``Chemostat`` (a culture that washes out past a dilution rate), and maps no polynomial fits
+behind two lags (``LaggedMap``): ``pv_power`` (a PV module's exponential knee; ``KNEE`` as a
+live plant's map table) and ``haldane_growth`` (substrate inhibition: a sharp rise, then a
+long flat decline).
 """
 
 from __future__ import annotations
@@ -281,15 +287,6 @@ def haldane_growth(substrate: float) -> float:
     Kumar, Kumar & Kumar 2005, Biochem. Eng. J. 22): a sharp rise to the optimum at
     sqrt(Ks Ki) = 23.2 mg/L, then a long, flat decline (substrate inhibition)."""
     return 0.57 * substrate / (2.2 + substrate + substrate * substrate / 245.0)
-
-
-def combustion_efficiency(oxygen: float) -> float:
-    """A gas boiler's efficiency (%) against the flue gas O2 set point (%): best at 2.0 % O2
-    (88 %); short of it unburnt fuel (CO) costs steeply, past it the heat carried off by the
-    excess air costs 7.5x less per unit (the shape of the usual efficiency-vs-excess-air
-    charts, e.g. the US DOE's *Improving Process Heating System Performance*, 2015)."""
-    error = oxygen - 2.0
-    return 88.0 - (7.5 if error < 0.0 else 1.0) * 0.8 * error * error
 
 
 def _pv_table(points: int = 166) -> list[float]:

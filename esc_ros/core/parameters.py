@@ -337,49 +337,6 @@ CONTROLLER_PARAMETERS: tuple[Parameter, ...] = (
               choices=("norm", "per_axis"), schemes=("scheme1", "scheme2"), live=False),
 )
 
-CONTROLLER_NODE_PARAMETERS: tuple[Parameter, ...] = (
-    Parameter("input_timeout", default=5.0, description="wall seconds without a valid y "
-              "before theta is held", **_POSITIVE),
-    Parameter("state_file", "str", "", "checkpoint file to restore at start and save to ('': "
-              "none)", live=False),
-    Parameter("checkpoint_interval", default=5.0, description="wall seconds between "
-              "checkpoints", **_POSITIVE),
-    Parameter("start_fresh_on_bad_state", "bool", False, "start from the initial state if "
-              "state_file is unusable", live=False),
-    Parameter("reset_keeps_theta_hat", "bool", False, "~/reset keeps the current theta_hat"),
-    Parameter("converged_amplitude", default=1e-3, description="diagnostics report converged "
-              "below this amplitude", **_NON_NEGATIVE),
-    Parameter("signal_topics", "bool", False, "publish each internal signal on a topic of its "
-              "own (~/theta_hat, ...) instead of all of them in one ~/state message per step",
-              live=False),
-)
-
 CONTROLLER = by_name(CONTROLLER_PARAMETERS)
 # What may not change while running, and what a checkpoint must have been made with.
 FIXED_WHILE_RUNNING = tuple(p.name for p in CONTROLLER_PARAMETERS if not p.live)
-
-# The tune node (esc_ros tune): the experiment's bounds and what it writes. Read-only.
-TUNE_PARAMETERS: tuple[Parameter, ...] = (
-    Parameter("theta_min", "float", None, "lowest theta the experiment may send (required)",
-              live=False),
-    Parameter("theta_max", "float", None, "highest theta the experiment may send (required)",
-              live=False),
-    Parameter("theta_start", "float", None, "where the plant is now (default: the middle of "
-              "the range)", live=False),
-    Parameter("goal", "str", "maximize", "maximize or minimize y", choices=("maximize",
-                                                                          "minimize"),
-              live=False),
-    Parameter("max_duration", default=60.0, description="s of plant time for the whole "
-              "experiment", live=False, **_POSITIVE),
-    Parameter("y_floor", "float", None, "if y goes past it (below when maximizing, above "
-              "when minimizing), theta goes straight back to the best seen and nothing "
-              "beyond is tried (default: none)", live=False),
-    Parameter("scheme", "str", "scheme2", "the scheme to design for", choices=SCHEMES,
-              live=False),
-    Parameter("output", "str", None, "params file to write (required); OUTPUT.md, .json and "
-              ".png go beside it", live=False),
-    Parameter("overwrite", "bool", False, "replace existing output files", live=False),
-    Parameter("record", "str", "", "MCAP file of the experiment ('': none)", live=False),
-    Parameter("response_timeout", default=10.0, description="wall s without a y before the "
-              "tune gives up", live=False, **_POSITIVE),
-)

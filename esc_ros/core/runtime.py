@@ -39,11 +39,29 @@ from esc_ros.core.clock import seconds
 from esc_ros.core.config import EscConfig
 from esc_ros.core.parameters import (
     CONTROLLER,
-    CONTROLLER_NODE_PARAMETERS,
+    Parameter,
     by_name,
 )
 from esc_ros.core.sample_gate import Decision, SampleGate
 from esc_ros.core.supervisor import SEEKING
+
+# The controller node's own settings beside the core's (read by ControllerRuntime).
+CONTROLLER_NODE_PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("input_timeout", default=5.0, description="wall seconds without a valid y "
+              "before theta is held", kind="float", minimum=0.0, exclusive_minimum=True),
+    Parameter("state_file", "str", "", "checkpoint file to restore at start and save to ('': "
+              "none)", live=False),
+    Parameter("checkpoint_interval", default=5.0, description="wall seconds between "
+              "checkpoints", kind="float", minimum=0.0, exclusive_minimum=True),
+    Parameter("start_fresh_on_bad_state", "bool", False, "start from the initial state if "
+              "state_file is unusable", live=False),
+    Parameter("reset_keeps_theta_hat", "bool", False, "~/reset keeps the current theta_hat"),
+    Parameter("converged_amplitude", default=1e-3, description="diagnostics report converged "
+              "below this amplitude", kind="float", minimum=0.0),
+    Parameter("signal_topics", "bool", False, "publish each internal signal on a topic of its "
+              "own (~/theta_hat, ...) instead of all of them in one ~/state message per step",
+              live=False),
+)
 
 SETTINGS = by_name(CONTROLLER_NODE_PARAMETERS)
 FIXED_SETTINGS = tuple(name for name, p in SETTINGS.items() if not p.live)

@@ -36,8 +36,15 @@ from std_srvs.srv import SetBool, Trigger
 
 from esc_ros.core import ConfigError, EscConfig, make_controller
 from esc_ros.core.checkpoint import CheckpointError
-from esc_ros.core.parameters import CONTROLLER, CONTROLLER_NODE_PARAMETERS, CONTROLLER_PARAMETERS
-from esc_ros.core.runtime import RESTORED, SETTINGS, STARTED, ControllerRuntime, check_settings
+from esc_ros.core.parameters import CONTROLLER, CONTROLLER_PARAMETERS
+from esc_ros.core.runtime import (
+    CONTROLLER_NODE_PARAMETERS,
+    RESTORED,
+    SETTINGS,
+    STARTED,
+    ControllerRuntime,
+    check_settings,
+)
 from esc_ros.nodes.common import (
     DATA_QOS,
     ClockCheck,

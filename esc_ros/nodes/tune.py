@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
 from esc_ros import topics
-from esc_ros.core.parameters import TUNE_PARAMETERS
+from esc_ros.core.parameters import SCHEMES, Parameter
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,
@@ -45,6 +45,32 @@ from esc_ros.tuning import report
 from esc_ros.tuning.experiment import Experiment, ExperimentError, ExperimentSettings
 from esc_ros.tuning.identify import IdentifyError, NoOptimum
 from esc_ros.tuning.pipeline import METADATA_KEY, Samples, tune
+
+# The tune node (esc_ros tune): the experiment's bounds and what it writes. Read-only.
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("theta_min", "float", None, "lowest theta the experiment may send (required)",
+              live=False),
+    Parameter("theta_max", "float", None, "highest theta the experiment may send (required)",
+              live=False),
+    Parameter("theta_start", "float", None, "where the plant is now (default: the middle of "
+              "the range)", live=False),
+    Parameter("goal", "str", "maximize", "maximize or minimize y", choices=("maximize",
+                                                                          "minimize"),
+              live=False),
+    Parameter("max_duration", default=60.0, description="s of plant time for the whole "
+              "experiment", live=False, kind="float", minimum=0.0, exclusive_minimum=True),
+    Parameter("y_floor", "float", None, "if y goes past it (below when maximizing, above "
+              "when minimizing), theta goes straight back to the best seen and nothing "
+              "beyond is tried (default: none)", live=False),
+    Parameter("scheme", "str", "scheme2", "the scheme to design for", choices=SCHEMES,
+              live=False),
+    Parameter("output", "str", None, "params file to write (required); OUTPUT.md, .json and "
+              ".png go beside it", live=False),
+    Parameter("overwrite", "bool", False, "replace existing output files", live=False),
+    Parameter("record", "str", "", "MCAP file of the experiment ('': none)", live=False),
+    Parameter("response_timeout", default=10.0, description="wall s without a y before the "
+              "tune gives up", live=False, kind="float", minimum=0.0, exclusive_minimum=True),
+)
 
 NO_OPTIMUM_STATUS = 3
 NOT_TUNED_STATUS = 4  # a design the tune will not promise: the report only
@@ -65,13 +91,13 @@ def _settings(values: dict) -> ExperimentSettings:
 
 class TuneNode(Node):
     NAME = "tune"
-    PARAMETER_TABLES = (("", TUNE_PARAMETERS, True),)  # start-up settings (declare_settings)
+    PARAMETER_TABLES = (("", PARAMETERS, True),)  # start-up settings (declare_settings)
     SEE_ALSO = ("offline, from a recording: esc_ros tune --from RECORDING --theta-min A "
                 "--theta-max B -o FILE (esc_ros tune --from RECORDING --help lists its options)")
 
     def __init__(self) -> None:
         super().__init__(self.NAME)
-        values = declare_settings(self, TUNE_PARAMETERS)
+        values = declare_settings(self, PARAMETERS)
         self.settings = _settings(values)
         self.scheme, self.output = values["scheme"], Path(values["output"])
         self.overwrite, self.timeout = values["overwrite"], values["response_timeout"]
