@@ -68,23 +68,35 @@ def load_run_config(args: argparse.Namespace) -> tuple[EscConfig, PlantConfig]:
 def simulate(args: argparse.Namespace) -> int:
     config, plant_config = load_run_config(args)
     record_simulation(config, plant_config, args.out, args.overwrite, args.jitter, args.seed,
-                      args.signal_topics, args.min_free_space)
+                      args.signal_topics, args.min_free_space, args.plant)
     return 0
 
 
 def record_simulation(config: EscConfig, plant_config: PlantConfig, out, overwrite: bool,
                       jitter: float = 0.0, seed: int = 0, signal_topics: bool = False,
-                      min_free_space: int = DEFAULT_MIN_FREE_SPACE) -> None:
-    """One offline run recorded to ``out`` as the live nodes record it; prints a summary."""
+                      min_free_space: int = DEFAULT_MIN_FREE_SPACE,
+                      user_plant: str | None = None) -> None:
+    """One offline run recorded to ``out`` as the live nodes record it; prints a summary.
+    ``user_plant``: MODULE:NAME of the user's own plant (plant_sim/user.py) instead of the
+    params file's model, which then gives only dt and duration."""
     if plant_config.duration <= 0:
         raise ConfigError("parameter 'duration' = 0: an offline run needs a duration > 0 s")
-    controller, plant = make_controller(config), plant_config.build()
+    controller = make_controller(config)
+    if user_plant is not None:
+        from plant_sim.user import load_user_plant
+
+        plant = load_user_plant(user_plant, controller.state.theta)
+        # no plant section: nothing may read the params file's model as this run's plant
+        plant_record = {"user_plant": user_plant, "dt": plant_config.dt,
+                        "duration": plant_config.duration}
+        sections = {"controller": config.to_params(), "user_plant": plant_record}
+    else:
+        plant = plant_config.build()
+        sections = {"controller": config.to_params(), "plant": plant_config.to_params()}
     progress = Progress(plant_config.duration)
     started = time.monotonic()
     with BagWriter(out, overwrite=overwrite, min_free_space=min_free_space) as writer:
-        write_run_metadata(
-            writer, "simulate", controller=config.to_params(), plant=plant_config.to_params()
-        )
+        write_run_metadata(writer, "simulate", **sections)
         record = SampleRecorder(writer, controller.signal_names, config.axes, config.axis_names,
                                 signal_topics=signal_topics,
                                 publish_input=plant_config.publish_input)
@@ -96,17 +108,21 @@ def record_simulation(config: EscConfig, plant_config: PlantConfig, out, overwri
         last = run(controller, plant, step_times(plant_config.dt, plant_config.duration,
                                                  jitter, seed), on_sample)
     wall = time.monotonic() - started
-    print_summary(last, plant_config, wall, out)
+    print_summary(last, None if user_plant else plant_config, wall, out)
 
 
-def print_summary(last: Sample, plant_config: PlantConfig, wall: float, out) -> None:
+def print_summary(last: Sample, plant_config: PlantConfig | None, wall: float, out) -> None:
+    """The run's end; against theta* where the plant is ours (a user's plant: not known)."""
     t = last.t_ns / 1e9
-    theta_star = plant_config.optimum(t)
-    error = relative_error(last.signals.theta_hat, theta_star)
+    if plant_config is not None:
+        theta_star = plant_config.optimum(t)
+        error = relative_error(last.signals.theta_hat, theta_star)
+        against = f" (theta* = {number_text(theta_star, '.5f')}, error {100 * error:.4f} %)"
+    else:
+        against = ""
     print(
-        f"t = {t:.1f} s: theta_hat = {number_text(last.signals.theta_hat, '.6f')} (theta* = "
-        f"{number_text(theta_star, '.5f')}, error {100 * error:.4f} %), amplitude = "
-        f"{number_text(last.signals.amplitude, '.3e')}; "
+        f"t = {t:.1f} s: theta_hat = {number_text(last.signals.theta_hat, '.6f')}{against}, "
+        f"amplitude = {number_text(last.signals.amplitude, '.3e')}; "
         f"wall {wall:.1f} s ({t / wall:.0f}x real time) -> {out}"
     )
 
@@ -471,6 +487,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--jitter", type=float, default=0.0,
                      help="sample interval jitter as a fraction of dt, in [0, 1)")
     sim.add_argument("--seed", type=int, default=0, help="seed of the jitter")
+    sim.add_argument("--plant", help="your own plant instead of the params file's model: "
+                     "MODULE:NAME, a function f(theta, t) -> y or a class with step(theta, dt) "
+                     "-> y (the params file then gives dt and duration)")
     sim.add_argument("--out", required=True, help="output .mcap file")
     sim.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     _add_min_free_space(sim)

@@ -16,6 +16,12 @@ deviation (of their differences: white noise, not the model's smooth misfit), an
 they are white (lag-1 autocorrelation within 3/sqrt(N) of zero).
 
 The map is only known where theta went, so the model's range is the visited one.
+
+The experiment's steady levels measure J directly. Where that polynomial misses the levels
+near the best one (an exponential knee, a long flat decline: one polynomial bends its top
+to the rest of the range), the optimum and the curvature are those of a local quadratic
+through those levels (local_map.py) and the model's map is the levels themselves, joined by
+monotone cubics (``_on_local_map``).
 """
 
 from __future__ import annotations
