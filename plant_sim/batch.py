@@ -158,10 +158,12 @@ class BatchPlant:
     def value(self, theta: np.ndarray) -> np.ndarray:
         """J(theta) of each plant at its time, noise-free and past its lag: what y settles
         at with theta held (the loss a run gives away is optimum_value() - this)."""
+        return self._map(self._inputs(theta))
+
+    def _inputs(self, theta) -> np.ndarray:
+        """theta as the map takes it: (B, inputs), or (B,) for one input ((B, 1) too)."""
         theta = np.asarray(theta, dtype=float)
-        if self.inputs == 1 and theta.ndim == 2:
-            theta = theta[:, 0]
-        return self._map(theta)
+        return theta[:, 0] if self.inputs == 1 and theta.ndim == 2 else theta
 
     def optimum(self) -> np.ndarray:
         """theta*(t) of each plant at its time t (NaN for a map with no such extremum)."""
@@ -201,9 +203,7 @@ class BatchPlant:
     def step(self, theta: np.ndarray, dt: float) -> np.ndarray:
         """Hold theta, (B, inputs) or for one input (B,) too, for dt, integrate exactly,
         return y at the end of the step."""
-        theta = np.asarray(theta, dtype=float)
-        if self.inputs == 1 and theta.ndim == 2:
-            theta = theta[:, 0]
+        theta = self._inputs(theta)
         if self.model == "example":
             if dt != self._dt:
                 self._transition = example_transition(dt)

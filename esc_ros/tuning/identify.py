@@ -27,6 +27,7 @@ monotone cubics (``_on_local_map``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 from dataclasses import asdict, dataclass
@@ -97,13 +98,19 @@ class PlantModel:
     def width(self) -> float:
         return self.theta_max - self.theta_min
 
+    @functools.cached_property
+    def _table(self) -> TableObjective:
+        """The map table as an objective, built once (its knot slopes) for the many calls
+        the design and its checks make."""
+        return TableObjective(self.map_table)
+
     @property
     def optimum_from(self) -> str:
         return "local map" if self.map_table else "polynomial"
 
     def map(self, theta):
         if self.map_table:
-            return TableObjective(self.map_table)(theta)
+            return self._table(theta)
         return np.polynomial.Polynomial(self.map_coefficients)(theta)
 
     def fitted_map(self, theta):
@@ -112,7 +119,7 @@ class PlantModel:
 
     def slope(self, theta):
         if self.map_table:
-            return TableObjective(self.map_table).derivative(theta)
+            return self._table.derivative(theta)
         return np.polynomial.Polynomial(self.map_coefficients).deriv()(theta)
 
     def curvature_at(self, theta: float) -> float:
@@ -124,7 +131,7 @@ class PlantModel:
         d = theta - self.theta_best
         if abs(d) < 1e-9 * self.width:
             return self.curvature
-        table = TableObjective(self.map_table)
+        table = self._table
         return 2.0 * abs(table(theta) - self.y_best - table.derivative(self.theta_best) * d) / (
             d * d)
 

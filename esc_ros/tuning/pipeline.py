@@ -99,7 +99,7 @@ class Samples:
     def steady_thetas(self) -> tuple[float, ...]:
         """The thetas of the levels held until y stopped moving (a recording of an older
         tune has no flag: every level counts as steady)."""
-        return tuple(level[0] for level in self.levels if len(level) < 3 or level[2])
+        return tuple(level[0] for level in self.steady_levels)
 
     @property
     def steady_levels(self) -> tuple[tuple[float, float, int], ...]:
