@@ -30,8 +30,8 @@ def _plant(name: str):
     return KNEE if name == KNEE.name else PLANTS[name]
 
 
-def _plant_file(tmp_path: Path, name: str, **changes) -> Path:
-    path = tmp_path / f"{name}_plant.yaml"
+def _plant_file(tmp_path: Path, name: str, label: str = "", **changes) -> Path:
+    path = tmp_path / f"{name}{label}_plant.yaml"
     params = {**_plant(name).plant, "x0": [_plant(name).theta_start], **changes}
     path.write_text(yaml.safe_dump({"/**/plant": {"ros__parameters": params}}))
     return path
@@ -51,7 +51,11 @@ def _session(tmp_path: Path, env: dict, name: str, plant_changes: dict,
     tuned, experiment, run = tmp_path / "tuned.yaml", tmp_path / "exp.mcap", tmp_path / "run.mcap"
     clock = ["-p", "use_sim_time:=true"] if sim_time else []
     plant_args = ["--params-file", str(_plant_file(tmp_path, name, **plant_changes))]
-    plant = NodeProcess("plant", plant_args, env, tmp_path / "plant.log")
+    # on the wall clock the tune has a plant of its own, which runs until it is stopped
+    tune_plant_args = plant_args if sim_time else [
+        "--params-file", str(_plant_file(tmp_path, name, "_tune", **{
+            **plant_changes, "duration": 0.0, "shift": 0.0}))]
+    plant = NodeProcess("plant", tune_plant_args, env, tmp_path / "plant.log")
     processes = [plant]
     try:
         tune = NodeProcess("tune", _tune_args(name, tuned, "-p", f"record:={experiment}",
@@ -101,7 +105,8 @@ def _check_run(run_path: Path, name: str, theta_star: float | None = None) -> No
 def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
     """The valve on /clock: the controller takes over where the tune ended (the plant
     resends the step it waits on), holds the optimum, finds it again after it moved. The
-    experiment's recording tunes offline to the same bytes twice (--from)."""
+    experiment's recording, its dither test with it, tunes offline to the same bytes twice
+    (--from), and to the params the live tune wrote."""
     run, tuned = _session(tmp_path, ros_env, "valve",
                           {"duration": 520.0, "shift_at": 260.0,
                            "shift": PLANTS["valve"].shift}, sim_time=True)
@@ -122,6 +127,13 @@ def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
     report = json.loads(result.stdout)  # --json: the report, as the file has it
     assert report["params"] == node_params(output, "controller")
     assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
+    # the live tune's dither test is in its recording: offline, the same test, the same file
+    live = json.loads(tuned.with_suffix(".json").read_text())
+    assert len(live["dither_tests"]) == 1 and live["dither_tests"][0]["agrees"]
+    assert report["dither_tests"] == live["dither_tests"]
+    assert report["params"] == {name: value for name, value in
+                                node_params(tuned, "controller").items()
+                                if name != "use_sim_time"}
 
 
 def test_tune_then_control_a_knee_no_polynomial_fits_on_sim_time(ros_env, tmp_path):

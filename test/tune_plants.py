@@ -14,7 +14,8 @@ Each has the tune's settings (range, start, budget), the move of its optimum for
 check, and the best gains found by hand (``HAND``, see there).
 
 And plants unlike those, from real processes, for test_tune_unseen.py and test_tune_live.py:
-``Chemostat`` (a culture that washes out past a dilution rate), and maps no polynomial fits
+``Chemostat`` (a culture that washes out past a dilution rate), ``CoolingTower`` (a fan
+whose power answers at once and whose saving comes minutes later), and maps no polynomial fits
 behind two lags (``LaggedMap``): ``pv_power`` (a PV module's exponential knee; ``KNEE`` as a
 live plant's map table) and ``haldane_growth`` (substrate inhibition: a sharp rise, then a
 long flat decline).
@@ -100,6 +101,11 @@ def run_experiment(plant: TunePlant, **settings):
 def experiment_on(model, dt: float, settings):
     """The experiment with ``settings`` on ``model`` (``output()``, ``step(theta, dt)``,
     each with ``.y``), stepped every dt s in lockstep."""
+    return _experiment(model, dt, settings)[0]
+
+
+def _experiment(model, dt: float, settings):
+    """``experiment_on``, with the sample that came after its last answer and its index."""
     from esc_ros.tuning.experiment import Experiment
 
     experiment = Experiment(settings)
@@ -108,7 +114,35 @@ def experiment_on(model, dt: float, settings):
         theta = experiment.step(k * dt, y)
         y = model.step(theta, dt).y
         k += 1
-    return experiment
+    return experiment, y, k
+
+
+def tune_on(model, dt: float, settings, scheme: str = "scheme2"):
+    """The whole tune on ``model`` in lockstep, as the tune node runs it: the experiment, the
+    design, then each dither test it asks for, judged (pipeline.advance) until it is done.
+    Returns the TuneResult (NoOptimum as the tune raises it)."""
+    from esc_ros.tuning.pipeline import Samples, advance, tune
+
+    experiment, y, k = _experiment(model, dt, settings)
+    measured = Samples.from_experiment(experiment)
+    result = tune(measured, scheme, lambda line: None)
+    origin = experiment.t[0]
+    after: list[tuple[float, float, float]] = []
+    checks: list[float] = []
+    theta = experiment.theta[-1]
+    while result.next_test is not None:
+        test = result.next_test.started(k * dt - origin, theta)
+        checks.append(test.begin)
+        while not after or after[-1][0] < test.end:
+            t = k * dt - origin
+            theta = test.theta(t)
+            after.append((t, theta, y))
+            y = model.step(theta, dt).y
+            k += 1
+        t_, theta_, y_ = (np.array(column) for column in zip(*after, strict=True))
+        result = advance(result, measured.joined(t_, theta_, y_, tuple(checks)),
+                         lambda line: None)
+    return result
 
 
 @dataclass
@@ -265,6 +299,48 @@ class LaggedMap:
             now, self.u = max(arrives, now), value
         self._advance(end - now)
         self.t = end
+        return self.output()
+
+
+class CoolingTower:
+    """A chilled-water plant's power against its cooling tower's fan speed (theta, 0.2-1 of
+    full speed; y in kW, to minimize), the process extremum seeking runs on in Li, Li & Seem
+    2010 (*HVAC&R Research* 16(4)): the fan's power follows the fan law, 30 kW s^3, and
+    answers at once (a 10 s drive ramp), while the chiller's 300 kW rises 3 % per K of the
+    condenser water's temperature, which settles to T_wb + 12 / (1 + 2 s) K (more air, a
+    closer approach to the wet bulb) only through the basin's and the loop's thermal lag of
+    300 s. So a step up in speed raises y at once and lowers it minutes later: the fast and
+    the steady gradient differ in sign below the optimum, s* = 0.6649 (310.17 kW). Noise
+    1 kW."""
+
+    FAN, CHILLER, TAU_WATER, TAU_FAN = 30.0, 300.0, 300.0, 10.0
+    S_STAR = 0.66493
+
+    def __init__(self, s0: float, noise: float = 1.0, seed: int = 3) -> None:
+        self.s, self.water = s0, self.steady_water(s0)
+        self.noise, self.random = noise, np.random.default_rng(seed)
+
+    @staticmethod
+    def steady_water(s: float) -> float:
+        return 20.0 + 12.0 / (1.0 + 2.0 * s)
+
+    def power(self, s: float, water: float) -> float:
+        return self.CHILLER * (1.0 + 0.03 * (water - 25.0)) + self.FAN * s ** 3
+
+    def steady(self, s: float) -> float:
+        return self.power(s, self.steady_water(s))
+
+    def output(self) -> _Output:
+        return _Output(self.power(self.s, self.water) +
+                       self.noise * float(self.random.standard_normal()))
+
+    def step(self, theta: float, dt: float) -> _Output:
+        """theta held for dt s (the drive's and the water's lags, exact in steps of dt / 10)."""
+        h = dt / 10.0
+        for _ in range(10):
+            self.s = theta + (self.s - theta) * math.exp(-h / self.TAU_FAN)
+            target = self.steady_water(self.s)
+            self.water = target + (self.water - target) * math.exp(-h / self.TAU_WATER)
         return self.output()
 
 

@@ -5,23 +5,29 @@ every y), so it works with the realtime plant on the wall clock and with the loc
 on /clock (``use_sim_time:=true``). The experiment (tuning/experiment.py) decides each theta;
 when it is over the node identifies the model, designs and verifies the controller
 (tuning/pipeline.py, on a thread) while the plant holds the best theta seen (on the wall
-clock it is answered with it; a lockstep plant's clock waits), then publishes the tuned
-theta_hat0, writes OUTPUT (the controller's section), OUTPUT.md, .json and .png,
-and exits 0; the controller started next begins where the plant is. When the map has no
-optimum to seek (flat, or best on a limit) it says so in one line and exits 3 with no
-params file; when it will not promise the design (the map not measured within max_duration,
-or the design's own verification never within 1 %: pipeline.refusal) it says why and what
-to change in one line, writes the report only and exits 4, theta left where the experiment
-ended (its best level); bad parameters, a plant that does not answer and a y that is not a
-number end in one line and exit 2.
+clock it is answered with it; a lockstep plant's clock waits), sends the design's dither
+test (tuning/check.py; designed again with a slower dither and tested again while the plant
+does not follow it, within check_duration), then publishes the tuned theta_hat0, writes
+OUTPUT (the controller's section), OUTPUT.md, .json and .png, and exits 0; the controller
+started next begins where the plant is. When the map has no optimum to seek (flat, or best
+on a limit) it says so in one line and exits 3 with no params file; when it will not
+promise the design (the map not measured within max_duration, the design's own
+verification never within 1 %, or a plant that did not follow any dither that could be
+tested: pipeline.refusal, pipeline.advance) it says why and what to change in one line,
+writes the report only and exits 4, theta left where the experiment ended (its best
+level); bad parameters, a plant that does not answer and a y that is not a number end in
+one line and exit 2.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -42,9 +48,10 @@ from esc_ros.recording.samples import write_run_metadata
 from esc_ros.recording.schemas import FLOAT64, encode_float64
 from esc_ros.recording.writer import BagWriter, RecordingStopped
 from esc_ros.tuning import report
+from esc_ros.tuning.check import DitherTest
 from esc_ros.tuning.experiment import Experiment, ExperimentError, ExperimentSettings
 from esc_ros.tuning.identify import IdentifyError, NoOptimum
-from esc_ros.tuning.pipeline import METADATA_KEY, Samples, tune
+from esc_ros.tuning.pipeline import METADATA_KEY, Samples, advance, tune
 
 # The tune node (esc_ros tune): the experiment's bounds and what it writes. Read-only.
 PARAMETERS: tuple[Parameter, ...] = (
@@ -59,6 +66,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               live=False),
     Parameter("max_duration", default=60.0, description="s of plant time for the whole "
               "experiment", live=False, kind="float", minimum=0.0, exclusive_minimum=True),
+    Parameter("check_duration", "float", None, "s of plant time the dither tests after the "
+              "design may take (default: max_duration; 0: none)", live=False, minimum=0.0),
     Parameter("y_floor", "float", None, "if y goes past it (below when maximizing, above "
               "when minimizing), theta goes straight back to the best seen and nothing "
               "beyond is tried (default: none)", live=False),
@@ -84,7 +93,8 @@ def _settings(values: dict) -> ExperimentSettings:
     try:
         return ExperimentSettings(values["theta_min"], values["theta_max"],
                                   values["theta_start"], values["goal"],
-                                  values["max_duration"], values["y_floor"])
+                                  values["max_duration"], values["y_floor"],
+                                  values["check_duration"])
     except ExperimentError as error:
         raise NodeStartupError(str(error)) from None
 
@@ -113,8 +123,16 @@ class TuneNode(Node):
             self.create_subscription(Clock, "/clock", self._on_clock, 10)
         self._held: float | None = None
         self._last_ns: int | None = None
-        self._answer: float | None = None  # once the experiment is over
+        self._theta = self.settings.theta_start  # the last theta sent
+        self._measured: Samples | None = None  # the experiment's, once it is over
+        self._origin = 0.0  # plant time of the experiment's first sample (Samples.t's 0)
+        self._after: list[tuple[float, float, float]] = []  # (t, theta, y) after it
+        self._checks: list[float] = []  # when each dither test began
+        self._result = None  # the design whose dither test runs
+        self._test: DitherTest | None = None
+        self._waiting: tuple[int, float] | None = None  # lockstep: the y the plant waits on
         self._worker: threading.Thread | None = None
+        self._done_work = None
         self._failure: tuple[int, str] | None = None
         self._last_y = time.monotonic()
         self._last_progress = 0.0
@@ -150,50 +168,104 @@ class TuneNode(Node):
 
     def _take(self, t_ns: int, y: float) -> None:
         self._last_ns = t_ns
+        if self.done:  # until the node is gone: the final theta
+            self._answer(t_ns, y, self._theta)
+            return
         if self._worker is not None:
-            if self.use_sim_time:
-                return  # a lockstep plant's clock waits for the tuned theta, not a held one
-            theta = self._answer
+            if self.use_sim_time:  # a lockstep plant's clock waits for the answer
+                self._waiting = (t_ns, y)
+                return
+            theta = self._theta  # held while the worker runs
+        elif self._test is not None:
+            t = t_ns / 1e9 - self._origin
+            if math.isnan(self._test.begin):
+                self._test = self._test.started(t, self._theta)
+                self._checks.append(t)
+                known = dataclasses.replace(self._measured, checks=tuple(self._checks))
+                self._record(lambda writer: write_run_metadata(
+                    writer, "tune", **{METADATA_KEY: known.estimates()}))
+            theta = self._test.theta(t)
         else:
             try:
                 theta = self.experiment.step(t_ns / 1e9, y)
             except ExperimentError as error:
                 self._fail(2, str(error))
                 return
+        self._answer(t_ns, y, theta)
+        if self._measured is not None:
+            self._after.append((t_ns / 1e9 - self._origin, theta, y))
+        if self.experiment.done and self._measured is None:
+            self._measured = Samples.from_experiment(self.experiment)
+            self._origin = self.experiment.t[0]
+            # here: the writer is this thread's alone
+            self._record(lambda writer: write_run_metadata(
+                writer, "tune", **{METADATA_KEY: self._measured.estimates()}))
+            self._start(lambda: tune(self._measured, self.scheme, self.get_logger().info))
+        elif self._test is not None and self._after[-1][0] >= self._test.end:
+            self._test, result = None, self._result
+            samples = self._measured.joined(*_columns(self._after), tuple(self._checks))
+            self._start(lambda: advance(result, samples, self.get_logger().info))
+
+    def _answer(self, t_ns: int, y: float, theta: float) -> None:
+        self._theta = theta
         self._theta_pub.publish(Float64(data=theta))
         self._record(lambda writer: (writer.write(topics.Y, t_ns, encode_float64(y)),
                                      writer.write(topics.THETA, t_ns, encode_float64(theta))))
-        if self.experiment.done and self._worker is None:
-            self._answer = theta
-            samples = Samples.from_experiment(self.experiment)
-            # here: the writer is this thread's alone
-            self._record(lambda writer: write_run_metadata(
-                writer, "tune", **{METADATA_KEY: samples.estimates()}))
-            self._worker = threading.Thread(target=self._tune, args=(samples,), daemon=True)
-            self._worker.start()
 
-    # the work after the experiment ------------------------------------------------------
-    def _tune(self, samples: Samples) -> None:
-        try:
-            result = tune(samples, self.scheme, self.get_logger().info)
-            self._answer = float(result.params["theta_hat0"])
-            paths = report.write(result, self.output, self.overwrite, self.use_sim_time)
-            if result.refused:
-                self._answer = self.experiment.theta[-1]  # where the experiment left it
-                self._fail(NOT_TUNED_STATUS, f"not tuned, no params file written: "
-                           f"{result.refused}; the report: {paths[0]}")
-                self._theta_pub.publish(Float64(data=self._answer))
-                return
-        except NoOptimum as error:
-            self._fail(NO_OPTIMUM_STATUS, f"no params file written: {error}")
+    # the work after the experiment and after each dither test --------------------------
+    def _start(self, work) -> None:
+        """``work`` (identify, design, verify; or judge a dither test) on a thread: the
+        plant holds theta meanwhile; ``_collect`` takes its result on this node's thread."""
+        def run() -> None:
+            try:
+                self._done_work = work()
+            except Exception as error:  # noqa: BLE001 - collected and mapped in _collect
+                self._done_work = error
+
+        self._done_work = None
+        self._worker = threading.Thread(target=run, daemon=True)
+        self._worker.start()
+
+    def _collect(self) -> None:
+        if self._worker is None or self._worker.is_alive():
             return
-        except (IdentifyError, ValueError, OSError) as error:
+        self._worker, outcome = None, self._done_work
+        self._last_y = time.monotonic()  # the plant waited on the work, not the other way
+        if isinstance(outcome, NoOptimum):
+            self._fail(NO_OPTIMUM_STATUS, f"no params file written: {outcome}")
+        elif isinstance(outcome, (IdentifyError, ValueError, OSError)):
+            self._fail(2, str(outcome))
+        elif isinstance(outcome, Exception):
+            raise outcome
+        elif outcome.next_test is not None:
+            self._result, self._test = outcome, outcome.next_test
+            self.get_logger().info(
+                f"dither test on the plant: around theta = {self._test.centre:.6g}, amplitude "
+                f"{self._test.amplitude:.4g}, omega = {self._test.omega:.4g} and "
+                f"{self._test.slow:.4g} rad/s, {self._test.duration:.4g} s of plant time")
+            if self._waiting is not None:
+                waiting, self._waiting = self._waiting, None
+                self._take(*waiting)
+        else:
+            self._finish(outcome)
+
+    def _finish(self, result) -> None:
+        try:
+            paths = report.write(result, self.output, self.overwrite, self.use_sim_time)
+        except OSError as error:
             self._fail(2, str(error))
             return
-        self._theta_pub.publish(Float64(data=self._answer))
-        log_final(self, f"tuned: theta at {self._answer:.6g}; wrote "
-                  f"{', '.join(str(p) for p in paths)}")
-        self.done = True
+        if result.refused:
+            final = self.experiment.theta[-1]  # where the experiment left it: its best level
+            self._fail(NOT_TUNED_STATUS, f"not tuned, no params file written: "
+                       f"{result.refused}; the report: {paths[0]}")
+        else:
+            final = float(result.params["theta_hat0"])
+            log_final(self, f"tuned: theta at {final:.6g}; wrote "
+                      f"{', '.join(str(p) for p in paths)}")
+            self.done = True
+        self._theta = final
+        self._theta_pub.publish(Float64(data=final))
 
     def _fail(self, status: int, text: str) -> None:
         self._failure = (status, text)
@@ -201,8 +273,9 @@ class TuneNode(Node):
         self.done = True
 
     def _watch(self) -> None:
+        self._collect()
         now = time.monotonic()
-        if self._answer is None and now - self._last_y > self.timeout:
+        if self._worker is None and not self.done and now - self._last_y > self.timeout:
             waited = "since the last y" if self.experiment.t else "for the first y"
             self._fail(2, f"topic {self.resolve_topic_name('y')}: no y for "
                        f"{now - self._last_y:.1f} s {waited} (response_timeout "
@@ -211,7 +284,8 @@ class TuneNode(Node):
         elif now - self._last_progress >= PROGRESS_INTERVAL_S and self.experiment.t:
             self._last_progress = now
             e = self.experiment
-            state = "identifying and verifying" if e.done else e.phase
+            state = ("dither test" if self._test is not None else
+                     "identifying and verifying" if e.done else e.phase)
             self.get_logger().info(f"tune: {state}, {e.elapsed:.4g} s of plant time, "
                                    f"{e.time_left:.4g} s left")
 
@@ -231,6 +305,11 @@ class TuneNode(Node):
         if self._failure is not None:
             log_final(self, self._failure[1], error=True)
 
+
+
+def _columns(rows: list[tuple[float, float, float]]):
+    """(t, theta, y) arrays of the samples after the experiment."""
+    return tuple(np.array(column, dtype=float) for column in np.array(rows).reshape(-1, 3).T)
 
 
 def main(args: list[str] | None = None) -> int:

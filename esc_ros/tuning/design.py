@@ -90,6 +90,7 @@ class Design:
     notes: list[str] = field(default_factory=list)
     rate: float = math.nan  # r, 1/s
     loop_gain: float = math.nan  # c_loop
+    band: float = math.nan  # the band the rules hold theta_hat to (theta units)
     # "theta": within 1 % of theta*; "output": the loss of y within LOSS_BAND (a flat top)
     aim: str = "theta"
 
@@ -161,7 +162,9 @@ def _steep_limit(model: PlantModel, a_max: float) -> float:
     return a
 
 
-def design(model: PlantModel, scheme: str = "scheme2") -> Design:
+def design(model: PlantModel, scheme: str = "scheme2", omega_cap: float = math.inf) -> Design:
+    """The rules (module docstring); ``omega_cap``: the highest dither the plant was seen to
+    follow (the dither test, check.py), below the rules' own."""
     if scheme not in SCHEMES:
         raise ValueError(out_of_range("scheme", scheme, f"one of {', '.join(SCHEMES)}"))
     d = Design(scheme)
@@ -212,7 +215,13 @@ def design(model: PlantModel, scheme: str = "scheme2") -> Design:
         d.notes.append(f"the noise ({model.noise_std:.3g}) sets the pace: the loop runs at "
                        f"{noise_rate:.3g} 1/s, slower than the plant's lag allows, so that "
                        f"theta_hat stays within the {band_name}")
+    if omega > omega_cap:
+        omega_rule = (f"lowered to the dither the plant was seen to follow (the dither test), "
+                      f"from {omega:.4g} ({omega_rule})")
+        omega = omega_cap
+        c_loop = loop_gain(omega, omega / FILTER_RATIO, *lag, filtered, model.tau2)
     d.set("omega", omega, omega_rule)
+    d.band = e1
     corner = omega / FILTER_RATIO
     if filtered:
         d.set("omega_h", corner, f"omega / {FILTER_RATIO:g}: the high-pass removes the level")

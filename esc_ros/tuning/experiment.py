@@ -72,6 +72,9 @@ class ExperimentSettings:
     goal: str = "maximize"
     max_duration: float = 60.0
     y_floor: float | None = None
+    # s of plant time the dither tests after the design may take (check.py); None: as long
+    # as max_duration, 0: no test
+    check_duration: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("theta_min", "theta_max", "max_duration"):
@@ -96,6 +99,11 @@ class ExperimentSettings:
                                   "of range: must be > 0 s")
         if self.y_floor is not None and not math.isfinite(self.y_floor):
             raise ExperimentError(out_of_range("y_floor", self.y_floor, "a finite number"))
+        if self.check_duration is None:
+            object.__setattr__(self, "check_duration", self.max_duration)
+        if not (math.isfinite(self.check_duration) and self.check_duration >= 0.0):
+            raise ExperimentError(out_of_range("check_duration", self.check_duration,
+                                               "a finite number >= 0 s (0: no dither test)"))
 
     @property
     def width(self) -> float:

@@ -1,12 +1,18 @@
-"""From an experiment's samples to a verified design: identify, check, design, refine.
+"""From an experiment's samples to a verified design: identify, check, design, refine, and
+test on the plant.
 
 The same path for a live experiment (the tune node hands over its ``Experiment``) and for a
 recording (``esc_ros tune --from``): both become ``Samples``, and from there everything is a
-pure function of them, so a recording tuned twice gives the same files byte for byte.
+pure function of them, so a recording tuned twice gives the same files byte for byte. The
+design's dither test (check.py) runs on the plant after the design: ``tune`` leaves it in
+``TuneResult.next_test``; the tune node sends it, and ``advance`` judges its samples (and,
+when the plant did not follow, designs again with a slower dither and plans the next test).
+A recording keeps when each test began (``Samples.checks``), so ``tune`` replays them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,6 +22,8 @@ import numpy as np
 
 from esc_ros import topics
 from esc_ros.sweep.outcome import LOSS_BAND
+from esc_ros.tuning import check
+from esc_ros.tuning.check import CheckRound, DitherTest
 from esc_ros.tuning.design import Design, design
 from esc_ros.tuning.experiment import Experiment, ExperimentSettings
 from esc_ros.tuning.identify import NoOptimum, PlantModel, check_optimum, identify, lagged
@@ -41,6 +49,10 @@ class Samples:
     # held for s) of the held levels
     levels: tuple[tuple[float, ...], ...] = ()
     notes: tuple[str, ...] = ()
+    # the experiment's last sample's t (None: all are the experiment's); after it, the plant
+    # time each dither test began (s, as t)
+    experiment_end: float | None = None
+    checks: tuple[float, ...] = ()
 
     @classmethod
     def from_experiment(cls, experiment: Experiment) -> Samples:
@@ -57,7 +69,9 @@ class Samples:
         """What ``from_recording`` reads back from a recording's metadata."""
         s = self.settings
         return {"theta_start": s.theta_start, "max_duration": s.max_duration,
-                "y_floor": s.y_floor,
+                "y_floor": s.y_floor, "check_duration": s.check_duration,
+                "experiment_end": float(self.experiment().t[-1]),
+                "checks": list(self.checks),
                 "first_tau": self.first_tau, "first_dead_time": self.first_dead_time,
                 "floors": list(self.floors), "best_seen": self.best_seen,
                 "levels": [list(level) for level in self.levels], "notes": list(self.notes)}
@@ -88,12 +102,31 @@ class Samples:
         known = run.metadata.get(METADATA_KEY) or {}
         settings = ExperimentSettings(
             theta_min, theta_max, known.get("theta_start", float(commands[0])), goal,
-            known.get("max_duration", max(float(t[-1]), 1e-9)), known.get("y_floor"))
+            known.get("max_duration", max(float(t[-1]), 1e-9)), known.get("y_floor"),
+            known.get("check_duration", 0.0))
         return cls(t, commands, y.values.reshape(-1)[keep], settings,
                    known.get("first_tau"), known.get("first_dead_time", 0.0),
                    tuple(known.get("floors", ())), known.get("best_seen"),
                    tuple(tuple(level) for level in known.get("levels", ())),
-                   tuple(known.get("notes", ())))
+                   tuple(known.get("notes", ())), known.get("experiment_end"),
+                   tuple(known.get("checks", ())))
+
+    def joined(self, t: np.ndarray, theta: np.ndarray, y: np.ndarray,
+               checks: tuple[float, ...]) -> Samples:
+        """These (the experiment's) with the samples after it (t on the same origin) and the
+        begin of each dither test among them."""
+        return dataclasses.replace(
+            self, t=np.concatenate([self.t, t]), theta=np.concatenate([self.theta, theta]),
+            y=np.concatenate([self.y, y]), experiment_end=float(self.t[-1]),
+            checks=tuple(checks))
+
+    def experiment(self) -> Samples:
+        """The experiment's samples alone."""
+        if self.experiment_end is None or self.experiment_end >= self.t[-1]:
+            return self
+        n = int(np.searchsorted(self.t, self.experiment_end, side="right"))
+        return dataclasses.replace(self, t=self.t[:n], theta=self.theta[:n], y=self.y[:n],
+                                   checks=())
 
     @property
     def steady_thetas(self) -> tuple[float, ...]:
@@ -120,6 +153,9 @@ class TuneResult:
     progress_lines: list[str] = field(default_factory=list)
     # why no params file is written (the report still is); None: tuned
     refused: str | None = None
+    checks: tuple[CheckRound, ...] = ()  # the dither tests judged, in order
+    next_test: DitherTest | None = None  # the test to run on the plant before writing
+    check_note: str | None = None  # why there is no test, or why it stopped
 
     def model_y(self) -> np.ndarray:
         """The fitted model's y at every sample (the figure's fit panel)."""
@@ -134,37 +170,111 @@ def _second_lag(model: PlantModel) -> str:
 
 def tune(samples: Samples, scheme: str = "scheme2",
          progress: Callable[[str], None] = print) -> TuneResult:
-    """Identify, check there is an optimum to seek (NoOptimum otherwise), design, refine."""
+    """Identify, check there is an optimum to seek (NoOptimum otherwise), design, refine;
+    then judge each dither test the samples hold (``advance``)."""
     settings = samples.settings
-    progress(f"identifying from {len(samples.t)} samples over {samples.t[-1]:.4g} s")
-    model = identify(samples.t, samples.theta, samples.y, settings.goal, samples.first_tau,
-                     samples.first_dead_time, samples.floors, samples.best_seen,
-                     samples.steady_thetas, samples.steady_levels)
+    measured = samples.experiment()
+    progress(f"identifying from {len(measured.t)} samples over {measured.t[-1]:.4g} s")
+    model = identify(measured.t, measured.theta, measured.y, settings.goal,
+                     measured.first_tau, measured.first_dead_time, measured.floors,
+                     measured.best_seen, measured.steady_thetas, measured.steady_levels)
     progress(f"model: lag tau = {model.tau:.4g} s{_second_lag(model)}, dead time "
              f"{model.dead_time:.4g} s, map of "
              f"degree {model.degree} (R^2 {model.fit_r2:.4f}), noise {model.noise_std:.3g}; "
              f"theta* = {model.theta_best:.6g}, y* = {model.y_best:.6g}")
     try:
-        check_optimum(model, samples.floors)
+        check_optimum(model, measured.floors)
     except NoOptimum as error:
-        if ran_out := _ran_out(samples):
+        if ran_out := _ran_out(measured):
             raise NoOptimum(f"{ran_out}, before the map was measured: give a longer "
                             f"max_duration (on what was measured: {error})") from None
         raise
-    designed = design(model, scheme)
+    result = _designed(samples, model, scheme, progress)
+    while result.next_test is not None and len(result.checks) < len(samples.checks):
+        result = advance(result, samples, progress)
+    return result
+
+
+def _designed(samples: Samples, model: PlantModel, scheme: str,
+              progress: Callable[[str], None], omega_cap: float = math.inf,
+              checks: tuple[CheckRound, ...] = ()) -> TuneResult:
+    """The design for ``model`` (its dither at most ``omega_cap``), refined, with the next
+    dither test to run (after ``checks``), or why none will be."""
+    designed = design(model, scheme, omega_cap)
     lines: list[str] = []
 
     def report(line: str) -> None:
         lines.append(line)
         progress(f"verify: {line}")
 
-    params, prediction = refine(designed, model, report)
+    params, prediction = refine(designed, model, report, omega_cap=omega_cap)
     nominal = prediction.percentiles(VARIANTS[0].name, "t_1")[1]
     shown = min(prediction.move_at, 3.0 * max(nominal if math.isfinite(nominal) else 0.0,
                                               1.0 / designed.rate))
     band = theta_hat_band(params, designed, model, shown)
-    return TuneResult(samples, model, designed, params, prediction, band, lines,
-                      refusal(samples, prediction))
+    result = TuneResult(samples, model, designed, params, prediction, band, lines,
+                        refusal(samples.experiment(), prediction), checks)
+    return result if result.refused else _with_next_test(result)
+
+
+def _check_time_left(result: TuneResult) -> float:
+    spent = sum(round_.test.duration for round_ in result.checks)
+    return result.samples.settings.check_duration - spent
+
+
+def _with_next_test(result: TuneResult, at_least: float = 0.0) -> TuneResult:
+    """``result`` with the dither test of its design planned (``at_least``: check.plan), or
+    the note why there is none; after a round the plant did not follow, a test that cannot
+    be run is a refusal."""
+    measured = result.samples.experiment()
+    planned = check.plan(result.model, result.params, result.design, measured.steady_thetas,
+                         at_least)
+    failed = result.checks and result.checks[-1].lowering > 1
+    why = planned if isinstance(planned, str) else None
+    if why is None and planned.duration > _check_time_left(result):
+        why = (f"the dither test needs {planned.duration:.4g} s of plant time, more than the "
+               f"{max(_check_time_left(result), 0.0):.4g} s left of check_duration "
+               f"({result.samples.settings.check_duration:g} s)")
+    if why is None and len(result.checks) >= check.MAX_ROUNDS:
+        why = f"{check.MAX_ROUNDS} dither tests were run"
+    if why is None:
+        return dataclasses.replace(result, next_test=planned)
+    if not failed:
+        return dataclasses.replace(result, check_note=f"not tested on the plant: {why}")
+    return dataclasses.replace(result, refused=(
+        f"the plant did not follow the dither as the model says ({result.checks[-1].describe()}"
+        f"), and a slower one cannot be tested: {why}; give a longer check_duration, or a "
+        "longer max_duration so that the levels show the plant's slow response"))
+
+
+def advance(result: TuneResult, samples: Samples,
+            progress: Callable[[str], None] = print) -> TuneResult:
+    """Judge the dither test ``result`` planned, begun at ``samples.checks[len(result.checks)]``
+    and in ``samples``; when the plant did not follow it, design again with a slower dither
+    (and plan its test)."""
+    n = len(samples.experiment().t)
+    t, theta, y = samples.t[n:], samples.theta[n:], samples.y[n:]
+    begin = samples.checks[len(result.checks)]
+    before = samples.theta[:n + int(np.searchsorted(t, begin))]  # theta where it began
+    test = result.next_test.started(begin, before[-1])
+    inside = (t >= test.begin) & (t <= test.end)
+    result = dataclasses.replace(result, samples=samples, next_test=None)
+    if not len(t) or t[-1] < test.end - 0.5 * result.model.sample_period:
+        return dataclasses.replace(result, check_note=(
+            f"not tested on the plant: the dither test begun at t = {test.begin:.6g} s was "
+            "cut short"))
+    round_ = check.measure(test, t[inside], theta[inside], y[inside], result.model)
+    progress(round_.describe())
+    checks = (*result.checks, round_)
+    if round_.agrees:
+        return dataclasses.replace(result, checks=checks)
+    if round_.lowering == 1:  # nothing stood out of the noise: twice as far, same design
+        return _with_next_test(dataclasses.replace(result, checks=checks),
+                               2.0 * abs(test.centre - result.model.theta_best))
+    cap = test.omega / round_.lowering
+    progress(f"the plant did not follow the dither as the model says: designing again with "
+             f"omega <= {cap:.4g} rad/s")
+    return _designed(samples, result.model, result.design.scheme, progress, cap, checks)
 
 
 def _ran_out(samples: Samples) -> str | None:

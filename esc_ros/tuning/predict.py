@@ -247,9 +247,10 @@ def _scaled(params: dict, **factors: float) -> dict:
     return scaled
 
 
-def _stages(rules: dict) -> list[list[tuple[str, dict]]]:
+def _stages(rules: dict, omega_cap: float = math.inf) -> list[list[tuple[str, dict]]]:
     """The refinement's stages: (description, factors) of each candidate; a stage's
-    factors apply to the best design of the stages before it."""
+    factors apply to the best design of the stages before it. No dither faster than
+    ``omega_cap`` (the plant was not seen to follow it)."""
     first = [(f"rate x{rate:g}, a0 x{a0:g}", {"k": rate / a0, "decay_rate": rate, "a0": a0,
                                              "gamma": 1.0 / a0, "settle_amplitude": a0})
              for a0 in (1.0, *A0_FACTORS) for rate in (1.0, *RATE_FACTORS)]
@@ -258,12 +259,12 @@ def _stages(rules: dict) -> list[list[tuple[str, dict]]]:
              for factor in (1.0, *DECAY_FACTORS) for hold in (True, False)][1:]
     frequency = [(f"omega x{factor:g}", {"omega": factor, "omega_h": factor,
                                          "omega_l": factor, "level_window": 1.0 / factor})
-                 for factor in OMEGA_FACTORS]
+                 for factor in OMEGA_FACTORS if rules["omega"] * factor <= omega_cap]
     return [first, decay, frequency]
 
 
 def refine(design: Design, model: PlantModel, progress: Callable[[str], None] = print,
-           seeds: int = SEEDS) -> tuple[dict, Prediction]:
+           seeds: int = SEEDS, omega_cap: float = math.inf) -> tuple[dict, Prediction]:
     """The rules' design and its neighbours, in stages (``_stages``): the rate (k with
     decay_rate) x a0 (k and gamma scaled back, so the rate and the hold stay the rules'),
     then the decay rate with and without the hold, then the dither frequency; each stage's
@@ -271,7 +272,7 @@ def refine(design: Design, model: PlantModel, progress: Callable[[str], None] = 
     rules = design.params()
     EscConfig.from_params(rules)  # the rules' values are valid parameters
     best_params, best, best_name = rules, None, "rules' design"
-    for stage in _stages(rules):
+    for stage in _stages(rules, omega_cap):
         candidates = [_scaled(best_params, **factors) for _, factors in stage]
         if best is None:
             names = [best_name if not i else name for i, (name, _) in enumerate(stage)]

@@ -48,7 +48,7 @@ def _rules(result: TuneResult) -> list[tuple[str, object, str]]:
 def params_text(result: TuneResult, use_sim_time: bool) -> str:
     model = result.model
     lines = [f"# esc_ros tune: {result.design.scheme} for a plant identified from "
-             f"{model.samples} samples over {result.samples.t[-1]:.4g} s.",
+             f"{model.samples} samples over {result.samples.experiment().t[-1]:.4g} s.",
              f"# Model: lag tau = {model.tau:.4g} s, tau2 = {model.tau2:.4g} s, dead time "
              f"{model.dead_time:.4g} s, a map "
              f"of degree {model.degree}, noise std {model.noise_std:.3g};",
@@ -81,8 +81,8 @@ def report_record(result: TuneResult) -> dict:
     return {"experiment": {"theta_min": s.theta_min, "theta_max": s.theta_max,
                            "theta_start": s.theta_start, "goal": s.goal,
                            "max_duration": s.max_duration, "y_floor": s.y_floor,
-                           "samples": len(result.samples.t),
-                           "duration": float(result.samples.t[-1]),
+                           "samples": len(result.samples.experiment().t),
+                           "duration": float(result.samples.experiment().t[-1]),
                            "notes": list(result.samples.notes)},
             "model": result.model.as_dict(),
             "params": result.params,
@@ -91,6 +91,8 @@ def report_record(result: TuneResult) -> dict:
             "loop": {"rate": result.design.rate, "loop_gain": result.design.loop_gain},
             "prediction": prediction_record(result),
             "verification": result.progress_lines,
+            "dither_tests": [round_.as_dict() for round_ in result.checks],
+            "dither_test_note": result.check_note,
             "notes": result.design.notes}
 
 
@@ -106,7 +108,8 @@ def markdown(result: TuneResult, figure: str) -> str:
              *([f"**Not tuned: no params file was written.** {result.refused}.", ""]
                if result.refused else []),
              f"Experiment: theta in [{s.theta_min:g}, {s.theta_max:g}], {s.goal}, "
-             f"{len(result.samples.t)} samples over {result.samples.t[-1]:.4g} s "
+             f"{len(result.samples.experiment().t)} samples over "
+             f"{result.samples.experiment().t[-1]:.4g} s "
              f"(max_duration {s.max_duration:g} s).", "",
              "## Model", "",
              "z1' = (theta(t - D) - z1) / tau, z2' = (z1 - z2) / tau2 (when there is a second "
@@ -152,6 +155,7 @@ def markdown(result: TuneResult, figure: str) -> str:
     notes = list(result.samples.notes) + result.design.notes
     if notes:
         lines += ["## Notes", ""] + [f"- {note}" for note in notes] + [""]
+    lines += _checks_table(result)
     lines += ["## Verification", ""] + [f"- {line}" for line in result.progress_lines]
     lines += ["", f"![the map, the fit and the predicted convergence]({figure})", ""]
     return "\n".join(lines)
@@ -192,6 +196,35 @@ def _optimum_source(model) -> str:
                  "of it, so the map does not say where between them theta* is, only that "
                  "y is within the noise there")
     return text
+
+
+def _checks_table(result: TuneResult) -> list[str]:
+    """Each dither test on the plant: what was measured against what the model says."""
+    lines = ["## Dither test on the plant", ""]
+    if result.check_note:
+        lines += [f"{result.check_note[0].upper()}{result.check_note[1:]}.", ""]
+    if not result.checks:
+        return lines if result.check_note else []
+    lines += ["Off the optimum, theta = centre + a (sin(w s) + sin(w s / 3)): y's response at "
+              "each frequency, measured and the model's (gain per unit of theta, phase lag "
+              "against the map's gradient), and the loop's gain there against the design's "
+              "(what the demodulation sees; the design's dither is judged relative to the "
+              "slower one). ", "",
+              "| centre | a | omega | gain | model's gain | phase lag | model's | loop gain "
+              "| verdict |", "|---|---|---|---|---|---|---|---|---|"]
+    for round_ in result.checks:
+        for response, which in ((round_.fast, "design's"), (round_.slow, "slower")):
+            record = response.as_dict()
+            gain = (f"{round_.relative_gain:.3g}x relative" if which == "design's" and
+                    round_.slow.seen and response.seen else f"{record['loop_gain_ratio']:.3g}x")
+            verdict = ("below the noise" if not response.seen else
+                       ("agrees" if (round_.fast_agrees if which == "design's" else
+                                     round_.slow_agrees) else "does not agree"))
+            lines.append(f"| {round_.test.centre:.6g} | {round_.test.amplitude:.4g} | "
+                         f"{response.omega:.4g} ({which}) | {record['gain']:.4g} | "
+                         f"{record['model_gain']:.4g} | {record['phase_lag_deg']:.0f} deg | "
+                         f"{record['model_phase_lag_deg']:.0f} deg | {gain} | {verdict} |")
+    return [*lines, ""]
 
 
 def _levels_table(samples) -> list[str]:
