@@ -8,8 +8,8 @@ seeds; a figure is the 95th percentile over SEEDS seeds of the time from which t
 the plant gets) stays within 1 % of theta* to the end of the run.
 
 How each is tuned, fairly in the one direction that matters (cernml gets more help):
-* esc_ros: ``esc_ros tune``'s experiment on the plant (its own budget, counted apart), then
-  the params file as written. The tune's wall time is measured too.
+* esc_ros: ``esc_ros tune``'s experiment and dither test on the plant (their own budget,
+  counted apart), then the params file as written. The tune's wall time is measured too.
 * cernml: a grid search on the true plant, knowing its curvature at theta*: oscillation
   samples per period x oscillation size (share of the range) x gain (for an averaged step of
   0.1-3 % of the distance per sample) x decay per step (none, or the amplitude falling by e
@@ -39,8 +39,8 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # (no DDS here; as ev
 from tune_plants import KNEE  # noqa: E402
 
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
-from esc_ros.tuning.experiment import Experiment, ExperimentSettings  # noqa: E402
-from esc_ros.tuning.pipeline import Samples, tune  # noqa: E402
+from esc_ros.tuning.driver import tune_plant  # noqa: E402
+from esc_ros.tuning.experiment import ExperimentSettings  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
 
 SEEDS = 8
@@ -151,19 +151,15 @@ def cernml_grid(case: dict) -> list[tuple]:
 
 
 def tune_case(case: dict) -> tuple[dict, float, float]:
-    """The tune's params for the case, its wall time and its experiment's plant time."""
+    """The tune's params for the case (its dither test included), its wall time and its
+    plant time (the experiment's and the tests')."""
     low, high = case["range"]
     plant = _plant(case, 100)
-    experiment = Experiment(ExperimentSettings(low, high, case["start"], "maximize",
-                                               case["budget"]))
-    dt = case["plant"]["dt"]
     started = time.perf_counter()
-    y, k = plant.output().y, 0
-    while not experiment.done:
-        y = plant.step(experiment.step(k * dt, y), dt).y
-        k += 1
-    result = tune(Samples.from_experiment(experiment), progress=lambda _: None)
-    return result.params, time.perf_counter() - started, experiment.elapsed
+    result = tune_plant(plant, case["plant"]["dt"], ExperimentSettings(
+        low, high, case["start"], "maximize", case["budget"]))
+    plant_time = float(result.samples.t[-1])
+    return result.params, time.perf_counter() - started, plant_time
 
 
 def _p95(times: list[float]) -> float:

@@ -16,11 +16,12 @@ import math
 
 import numpy as np
 import pytest
-from tune_plants import PLANTS, CoolingTower, tune_on
+from tune_plants import PLANTS, CoolingTower
 
 from esc_ros.core import EscConfig, make_controller
 from esc_ros.simulation import run, step_times
-from esc_ros.tuning.check import DitherTest, _responses
+from esc_ros.tuning.check import DitherTest, ValidationRound, _responses
+from esc_ros.tuning.driver import tune_plant
 from esc_ros.tuning.experiment import ExperimentSettings
 from esc_ros.tuning.pipeline import tune
 from plant_sim.config import PlantConfig
@@ -55,15 +56,15 @@ def test_the_test_measures_the_response_of_a_lag_and_a_dead_time(omega, tau, dea
         assert error < 0.05 * abs(expected)
 
 
-# The cooling tower, tuned as a user would: 8.3 h of experiment, 10 s samples, as long again
-# for the dither tests; minimize the plant's power.
-TOWER = ExperimentSettings(0.2, 1.0, 0.4, "minimize", 30000.0, check_duration=50000.0)
+# The cooling tower, tuned as a user would: 8.3 h of experiment, 10 s samples, up to 28 h for
+# the tests on the plant (its slow lag makes each a matter of hours); minimize the power.
+TOWER = ExperimentSettings(0.2, 1.0, 0.4, "minimize", 30000.0, check_duration=100000.0)
 TOWER_DT = 10.0
 
 
 @functools.cache
 def _tower():
-    return tune_on(CoolingTower(0.4), TOWER_DT, TOWER)
+    return tune_plant(CoolingTower(0.4), TOWER_DT, TOWER)
 
 
 def _tower_loss(params: dict, hours: float = 100.0) -> float:
@@ -81,14 +82,16 @@ def _tower_loss(params: dict, hours: float = 100.0) -> float:
 def test_a_dither_the_plant_does_not_follow_is_lowered_until_it_does():
     """The first design's dither: the fan's own power answers it before the water cools, so
     the demodulated gradient's sign is wrong; the design is made again with a slower
-    dither, whose test agrees. Its controller holds the plant within 0.1 % of its least
-    power over 100 h; the first design's would have lost more than 0.5 % (the fan parked
-    far below its optimum)."""
+    dither until its test agrees and its controller, run on the plant, moves theta_hat as
+    on the model. That controller holds the plant within 0.1 % of its least power over
+    100 h; the first design's would have lost more than 0.5 % (the fan parked far below its
+    optimum)."""
     result = _tower()
     assert result.refused is None and result.next_test is None
     first, last = result.checks[0], result.checks[-1]
     assert not first.agrees and first.fast.ratio < 0.0, first.describe()
-    assert last.agrees, last.describe()
+    assert isinstance(last, ValidationRound) and last.agrees, last.describe()
+    assert result.checks[-2].agrees, result.checks[-2].describe()
     assert result.params["omega"] <= first.test.omega / 3.0 * (1.0 + 1e-12)
     y_star = CoolingTower(0.5).steady(CoolingTower.S_STAR)
     assert _tower_loss(result.params) < 0.001 * y_star
@@ -110,25 +113,29 @@ def test_recorded_tests_replay_and_no_time_left_for_a_slower_one_is_a_refusal():
         samples.settings, check_duration=6000.0))
     result = tune(short, "scheme2", lambda line: None)
     assert result.refused is not None
-    assert result.refused.startswith("the plant did not follow the dither as the model says")
+    assert result.refused.startswith("the plant did not follow the design as the model says")
     assert "give a longer check_duration" in result.refused
     assert [r.as_dict() for r in result.checks] == [_tower().checks[0].as_dict()]
 
 
 def test_a_plant_the_model_fits_keeps_its_design_and_check_duration_0_tests_nothing():
-    """The valve (a lag the experiment measures): one test, it agrees, and the params are
-    the design's as it was before the test, which is what check_duration 0 writes, saying
-    that nothing was tested. Its samples, tuned again as ``tune --from`` does, judge the same
-    test and give the same params."""
+    """The valve (a lag the experiment measures): one dither test, it agrees, the
+    validation's theta_hat moves on the plant as on the model, and the params are the
+    design's as it was before the test, which is what check_duration 0 writes, saying that
+    nothing was tested. Its samples, tuned again as ``tune --from`` does, judge the same test
+    and validation and give the same params."""
     import dataclasses
 
     plant = PLANTS["valve"]
     config = PlantConfig.from_params({**plant.plant, "x0": [plant.theta_start]})
-    result = tune_on(config.build(), config.dt, ExperimentSettings(
+    result = tune_plant(config.build(), config.dt, ExperimentSettings(
         plant.theta_min, plant.theta_max, plant.theta_start, "maximize", plant.max_duration))
-    assert len(result.checks) == 1 and result.checks[0].agrees, result.checks[0].describe()
-    assert 0.5 <= result.checks[0].relative_gain <= 2.0
-    assert result.params["omega"] == result.checks[0].test.omega
+    test, validation = result.checks
+    assert test.agrees and 0.5 <= test.relative_gain <= 2.0, test.describe()
+    assert result.params["omega"] == test.test.omega
+    # the designed controller on the plant moved theta_hat as it did on the model
+    assert validation.agrees and 0.8 <= validation.ratio <= 1.25, validation.describe()
+    assert validation.validation.start == test.test.centre
     again = tune(result.samples, "scheme2", lambda line: None)  # tune --from its recording
     assert again.params == result.params
     assert [r.as_dict() for r in again.checks] == [r.as_dict() for r in result.checks]

@@ -129,8 +129,9 @@ def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
     assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
     # the live tune's dither test is in its recording: offline, the same test, the same file
     live = json.loads(tuned.with_suffix(".json").read_text())
-    assert len(live["dither_tests"]) == 1 and live["dither_tests"][0]["agrees"]
-    assert report["dither_tests"] == live["dither_tests"]
+    assert [(test["kind"], test["agrees"]) for test in live["plant_tests"]] == [
+        ("dither test", True), ("validation", True)]
+    assert report["plant_tests"] == live["plant_tests"]
     assert report["params"] == {name: value for name, value in
                                 node_params(tuned, "controller").items()
                                 if name != "use_sim_time"}

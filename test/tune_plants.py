@@ -101,48 +101,9 @@ def run_experiment(plant: TunePlant, **settings):
 def experiment_on(model, dt: float, settings):
     """The experiment with ``settings`` on ``model`` (``output()``, ``step(theta, dt)``,
     each with ``.y``), stepped every dt s in lockstep."""
-    return _experiment(model, dt, settings)[0]
+    from esc_ros.tuning.driver import run_experiment
 
-
-def _experiment(model, dt: float, settings):
-    """``experiment_on``, with the sample that came after its last answer and its index."""
-    from esc_ros.tuning.experiment import Experiment
-
-    experiment = Experiment(settings)
-    y, k = model.output().y, 0
-    while not experiment.done:
-        theta = experiment.step(k * dt, y)
-        y = model.step(theta, dt).y
-        k += 1
-    return experiment, y, k
-
-
-def tune_on(model, dt: float, settings, scheme: str = "scheme2"):
-    """The whole tune on ``model`` in lockstep, as the tune node runs it: the experiment, the
-    design, then each dither test it asks for, judged (pipeline.advance) until it is done.
-    Returns the TuneResult (NoOptimum as the tune raises it)."""
-    from esc_ros.tuning.pipeline import Samples, advance, tune
-
-    experiment, y, k = _experiment(model, dt, settings)
-    measured = Samples.from_experiment(experiment)
-    result = tune(measured, scheme, lambda line: None)
-    origin = experiment.t[0]
-    after: list[tuple[float, float, float]] = []
-    checks: list[float] = []
-    theta = experiment.theta[-1]
-    while result.next_test is not None:
-        test = result.next_test.started(k * dt - origin, theta)
-        checks.append(test.begin)
-        while not after or after[-1][0] < test.end:
-            t = k * dt - origin
-            theta = test.theta(t)
-            after.append((t, theta, y))
-            y = model.step(theta, dt).y
-            k += 1
-        t_, theta_, y_ = (np.array(column) for column in zip(*after, strict=True))
-        result = advance(result, measured.joined(t_, theta_, y_, tuple(checks)),
-                         lambda line: None)
-    return result
+    return run_experiment(model, dt, settings)[0]
 
 
 @dataclass

@@ -48,7 +48,7 @@ from esc_ros.recording.samples import write_run_metadata
 from esc_ros.recording.schemas import FLOAT64, encode_float64
 from esc_ros.recording.writer import BagWriter, RecordingStopped
 from esc_ros.tuning import report
-from esc_ros.tuning.check import DitherTest
+from esc_ros.tuning.check import DitherTest, Validation
 from esc_ros.tuning.experiment import Experiment, ExperimentError, ExperimentSettings
 from esc_ros.tuning.identify import IdentifyError, NoOptimum
 from esc_ros.tuning.pipeline import METADATA_KEY, Samples, advance, tune
@@ -129,7 +129,8 @@ class TuneNode(Node):
         self._after: list[tuple[float, float, float]] = []  # (t, theta, y) after it
         self._checks: list[float] = []  # when each dither test began
         self._result = None  # the design whose dither test runs
-        self._test: DitherTest | None = None
+        self._test: DitherTest | Validation | None = None
+        self._answerer = None  # the running test's (t, y) -> theta
         self._waiting: tuple[int, float] | None = None  # lockstep: the y the plant waits on
         self._worker: threading.Thread | None = None
         self._done_work = None
@@ -180,11 +181,12 @@ class TuneNode(Node):
             t = t_ns / 1e9 - self._origin
             if math.isnan(self._test.begin):
                 self._test = self._test.started(t, self._theta)
+                self._answerer = self._test.answerer()
                 self._checks.append(t)
                 known = dataclasses.replace(self._measured, checks=tuple(self._checks))
                 self._record(lambda writer: write_run_metadata(
                     writer, "tune", **{METADATA_KEY: known.estimates()}))
-            theta = self._test.theta(t)
+            theta = self._answerer(t, y)
         else:
             try:
                 theta = self.experiment.step(t_ns / 1e9, y)
@@ -239,10 +241,7 @@ class TuneNode(Node):
             raise outcome
         elif outcome.next_test is not None:
             self._result, self._test = outcome, outcome.next_test
-            self.get_logger().info(
-                f"dither test on the plant: around theta = {self._test.centre:.6g}, amplitude "
-                f"{self._test.amplitude:.4g}, omega = {self._test.omega:.4g} and "
-                f"{self._test.slow:.4g} rad/s, {self._test.duration:.4g} s of plant time")
+            self.get_logger().info(f"on the plant: {self._test.plan_text()}")
             if self._waiting is not None:
                 waiting, self._waiting = self._waiting, None
                 self._take(*waiting)

@@ -33,8 +33,15 @@ the optimum where J' is not 0, and compares what it measures with what the model
   way, SLOW_RATIO^2-fold; then the design is made again and tested again, until it agrees,
   MAX_ROUNDS are spent or the next test does not fit in what is left of ``check_duration``.
 
-Pure functions of the model, the params and the samples, so ``tune --from`` a recording
-replays the tests the tune node ran and gives the same file.
+Then the validation (``Validation``): the designed controller itself runs on the plant for
+VALIDATION_PERIODS dither periods, from the last test's centre (where the plant is, off
+theta*), and theta_hat's move over it (the mean of its last period against the start) is
+compared with the same controller's on the model, without noise. A move outside MOVE_RANGE
+of the predicted one slows the design (omega halved) and tests it again.
+
+Pure functions of the model, the params and the samples (the controller's theta_hat is
+computed again from the y it was given), so ``tune --from`` a recording replays the tests
+the tune node ran and gives the same file.
 """
 
 from __future__ import annotations
@@ -45,6 +52,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from esc_ros.core import EscConfig, EscController, make_controller
+from esc_ros.core.base import SampleRejected
 from esc_ros.tuning.design import Design
 from esc_ros.tuning.identify import PlantModel, lagged
 
@@ -61,6 +70,9 @@ GAIN_RANGE = (0.5, 2.0)  # the loop's gain against the design's that a test acce
 PLAN_SIGMAS = 10.0
 SEEN_SIGMAS = 5.0
 MAX_ROUNDS = 4
+VALIDATION_PERIODS = 4  # about 2.5 time constants of the designed loop (rate omega / 10)
+MOVE_RANGE = (0.4, 2.5)  # theta_hat's move on the plant against the model's
+VALIDATION_SLOWING = 2  # omega is divided by this after a validation that did not agree
 
 
 @dataclass(frozen=True)
@@ -96,6 +108,16 @@ class DitherTest:
 
     def started(self, begin: float, start: float) -> DitherTest:
         return dataclasses.replace(self, begin=float(begin), start=float(start))
+
+    def answerer(self):
+        """A function (t, y) -> theta for the sample y at plant time t (the dither ignores
+        y)."""
+        return lambda t, y: self.theta(t)
+
+    def plan_text(self) -> str:
+        return (f"dither test around theta = {self.centre:.6g}, amplitude "
+                f"{self.amplitude:.4g}, omega = {self.omega:.4g} and {self.slow:.4g} rad/s, "
+                f"{self.duration:.4g} s of plant time")
 
     def theta(self, t: float) -> float:
         s = t - self.begin
@@ -157,6 +179,10 @@ class CheckRound:
         return self.fast.seen or self.slow.seen
 
     @property
+    def duration(self) -> float:
+        return self.test.duration
+
+    @property
     def slow_agrees(self) -> bool:
         """The slower dither climbs the map the right way (its gain says how far the map's
         gradient there is from the model's: a map error, not the plant's dynamics)."""
@@ -202,7 +228,8 @@ class CheckRound:
                 f"{self.test.amplitude:.4g}): {one(self.fast)}{relative}; {one(self.slow)}")
 
     def as_dict(self) -> dict:
-        return {"centre": self.test.centre, "amplitude": self.test.amplitude,
+        return {"kind": "dither test", "centre": self.test.centre,
+                "amplitude": self.test.amplitude,
                 "begin": self.test.begin, "duration": self.test.duration,
                 "fast": self.fast.as_dict(), "slow": self.slow.as_dict(),
                 "relative_gain": self.relative_gain, "agrees": self.agrees}
@@ -288,3 +315,125 @@ def measure(test: DitherTest, t: np.ndarray, theta: np.ndarray, y: np.ndarray,
                            float(errors[i]), test.lead)
                   for i, omega in enumerate((test.omega, test.slow)))
     return CheckRound(test, fast, slow)
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The designed controller (``params``) on the plant from theta_hat0 = ``start`` for
+    ``duration`` s, from ``begin`` (NaN until started)."""
+
+    params: dict
+    start: float
+    duration: float
+    begin: float = math.nan
+
+    @property
+    def end(self) -> float:
+        return self.begin + self.duration
+
+    def started(self, begin: float, start: float) -> Validation:  # noqa: ARG002 - as a test's
+        return dataclasses.replace(self, begin=float(begin))
+
+    def plan_text(self) -> str:
+        return (f"validation: the designed controller from theta_hat = {self.start:.6g}, "
+                f"{self.duration:.4g} s of plant time")
+
+    def controller(self) -> EscController:
+        return make_controller(EscConfig.from_params({**self.params, "theta_hat0": self.start}))
+
+    def answerer(self):
+        """A function (t, y) -> theta that runs a fresh controller from ``begin`` on: a
+        sample it rejects (not a number) gets the last theta again."""
+        controller, last = self.controller(), [self.start]
+
+        def answer(t: float, y: float) -> float:
+            try:
+                last[0] = controller.step(t - self.begin, y)
+            except SampleRejected:
+                pass
+            return last[0]
+
+        return answer
+
+
+@dataclass(frozen=True)
+class ValidationRound:
+    validation: Validation
+    theta_star: float  # the model's
+    measured_move: float  # theta_hat's mean over the last dither period, minus its start
+    predicted_move: float
+    measured_y: float  # y's mean over that period
+    predicted_y: float
+
+    @property
+    def duration(self) -> float:
+        return self.validation.duration
+
+    @property
+    def ratio(self) -> float:
+        return self.measured_move / self.predicted_move if self.predicted_move else math.nan
+
+    @property
+    def agrees(self) -> bool:
+        return MOVE_RANGE[0] <= self.ratio <= MOVE_RANGE[1]
+
+    @property
+    def lowering(self) -> int:
+        return 1 if self.agrees else VALIDATION_SLOWING
+
+    def describe(self) -> str:
+        return (f"validation from theta_hat = {self.validation.start:.6g} over "
+                f"{self.validation.duration:.4g} s: theta_hat moved {self.measured_move:.4g} "
+                f"on the plant, {self.predicted_move:.4g} on the model ({self.ratio:.3g}x); "
+                f"y {self.measured_y:.6g} against {self.predicted_y:.6g}")
+
+    def as_dict(self) -> dict:
+        return {"kind": "validation", "start": self.validation.start,
+                "begin": self.validation.begin,
+                "duration": self.validation.duration, "measured_move": self.measured_move,
+                "predicted_move": self.predicted_move, "ratio": self.ratio,
+                "measured_y": self.measured_y, "predicted_y": self.predicted_y,
+                "agrees": self.agrees}
+
+
+def plan_validation(params: dict, start: float) -> Validation:
+    return Validation(dict(params), float(start),
+                      VALIDATION_PERIODS * 2.0 * math.pi / float(params["omega"]))
+
+
+def _last_period_means(t: np.ndarray, columns: list[np.ndarray], end: float,
+                       omega: float) -> list[float]:
+    last = t >= end - 2.0 * math.pi / omega
+    return [float(np.mean(column[last])) for column in columns]
+
+
+def validate(validation: Validation, model: PlantModel, t: np.ndarray,
+             y: np.ndarray) -> ValidationRound:
+    """The round of ``validation`` from its samples (t from its begin to its end)."""
+    from esc_ros.simulation import run, step_times
+    from esc_ros.tuning.predict import VARIANTS, plant_params
+    from plant_sim.config import PlantConfig
+
+    controller, theta_hat = validation.controller(), []
+    for t_k, y_k in zip(t, y, strict=True):  # as Validation.answerer ran it
+        try:
+            controller.step(t_k - validation.begin, y_k)
+        except SampleRejected:
+            pass
+        theta_hat.append(float(np.asarray(controller.signals.theta_hat).reshape(-1)[0]))
+    omega = float(validation.params["omega"])
+    measured_hat, measured_y = _last_period_means(
+        t - validation.begin, [np.array(theta_hat), np.asarray(y, dtype=float)],
+        validation.duration, omega)
+    plant = PlantConfig.from_params({**plant_params(
+        model, VARIANTS[0], validation.start, 0, validation.duration, model.sample_period),
+        "noise_std": 0.0}).build()
+    rows: list[tuple[float, float, float]] = []
+    run(validation.controller(), plant, step_times(model.sample_period, validation.duration),
+        lambda sample: rows.append((sample.t_ns / 1e9, float(np.asarray(
+            sample.signals.theta_hat).reshape(-1)[0]), sample.plant.y)))
+    t_model, hat_model, y_model = (np.array(column) for column in zip(*rows, strict=True))
+    predicted_hat, predicted_y = _last_period_means(t_model, [hat_model, y_model],
+                                                    validation.duration, omega)
+    return ValidationRound(validation, model.theta_best, measured_hat - validation.start,
+                           predicted_hat - validation.start, measured_y, predicted_y)

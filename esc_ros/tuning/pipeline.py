@@ -23,7 +23,7 @@ import numpy as np
 from esc_ros import topics
 from esc_ros.sweep.outcome import LOSS_BAND
 from esc_ros.tuning import check
-from esc_ros.tuning.check import CheckRound, DitherTest
+from esc_ros.tuning.check import CheckRound, DitherTest, Validation, ValidationRound
 from esc_ros.tuning.design import Design, design
 from esc_ros.tuning.experiment import Experiment, ExperimentSettings
 from esc_ros.tuning.identify import NoOptimum, PlantModel, check_optimum, identify, lagged
@@ -153,8 +153,9 @@ class TuneResult:
     progress_lines: list[str] = field(default_factory=list)
     # why no params file is written (the report still is); None: tuned
     refused: str | None = None
-    checks: tuple[CheckRound, ...] = ()  # the dither tests judged, in order
-    next_test: DitherTest | None = None  # the test to run on the plant before writing
+    # the dither tests and validations judged, in order
+    checks: tuple[CheckRound | ValidationRound, ...] = ()
+    next_test: DitherTest | Validation | None = None  # to run on the plant before writing
     check_note: str | None = None  # why there is no test, or why it stopped
 
     def model_y(self) -> np.ndarray:
@@ -197,7 +198,7 @@ def tune(samples: Samples, scheme: str = "scheme2",
 
 def _designed(samples: Samples, model: PlantModel, scheme: str,
               progress: Callable[[str], None], omega_cap: float = math.inf,
-              checks: tuple[CheckRound, ...] = ()) -> TuneResult:
+              checks: tuple[CheckRound | ValidationRound, ...] = ()) -> TuneResult:
     """The design for ``model`` (its dither at most ``omega_cap``), refined, with the next
     dither test to run (after ``checks``), or why none will be."""
     designed = design(model, scheme, omega_cap)
@@ -218,7 +219,7 @@ def _designed(samples: Samples, model: PlantModel, scheme: str,
 
 
 def _check_time_left(result: TuneResult) -> float:
-    spent = sum(round_.test.duration for round_ in result.checks)
+    spent = sum(round_.duration for round_ in result.checks)
     return result.samples.settings.check_duration - spent
 
 
@@ -235,23 +236,25 @@ def _with_next_test(result: TuneResult, at_least: float = 0.0) -> TuneResult:
         why = (f"the dither test needs {planned.duration:.4g} s of plant time, more than the "
                f"{max(_check_time_left(result), 0.0):.4g} s left of check_duration "
                f"({result.samples.settings.check_duration:g} s)")
-    if why is None and len(result.checks) >= check.MAX_ROUNDS:
+    if why is None and sum(isinstance(r, CheckRound) for r in result.checks) >= \
+            check.MAX_ROUNDS:
         why = f"{check.MAX_ROUNDS} dither tests were run"
     if why is None:
         return dataclasses.replace(result, next_test=planned)
     if not failed:
         return dataclasses.replace(result, check_note=f"not tested on the plant: {why}")
     return dataclasses.replace(result, refused=(
-        f"the plant did not follow the dither as the model says ({result.checks[-1].describe()}"
+        f"the plant did not follow the design as the model says ({result.checks[-1].describe()}"
         f"), and a slower one cannot be tested: {why}; give a longer check_duration, or a "
         "longer max_duration so that the levels show the plant's slow response"))
 
 
 def advance(result: TuneResult, samples: Samples,
             progress: Callable[[str], None] = print) -> TuneResult:
-    """Judge the dither test ``result`` planned, begun at ``samples.checks[len(result.checks)]``
-    and in ``samples``; when the plant did not follow it, design again with a slower dither
-    (and plan its test)."""
+    """Judge the test or validation ``result`` planned, begun at
+    ``samples.checks[len(result.checks)]`` and in ``samples``; a dither test that agrees is
+    followed by the validation; when the plant did not follow, design again with a slower
+    dither (and plan its test)."""
     n = len(samples.experiment().t)
     t, theta, y = samples.t[n:], samples.theta[n:], samples.y[n:]
     begin = samples.checks[len(result.checks)]
@@ -261,20 +264,38 @@ def advance(result: TuneResult, samples: Samples,
     result = dataclasses.replace(result, samples=samples, next_test=None)
     if not len(t) or t[-1] < test.end - 0.5 * result.model.sample_period:
         return dataclasses.replace(result, check_note=(
-            f"not tested on the plant: the dither test begun at t = {test.begin:.6g} s was "
-            "cut short"))
-    round_ = check.measure(test, t[inside], theta[inside], y[inside], result.model)
+            f"not tested on the plant: the test begun at t = {test.begin:.6g} s was cut "
+            "short"))
+    if isinstance(test, Validation):
+        round_ = check.validate(test, result.model, t[inside], y[inside])
+    else:
+        round_ = check.measure(test, t[inside], theta[inside], y[inside], result.model)
     progress(round_.describe())
-    checks = (*result.checks, round_)
-    if round_.agrees:
-        return dataclasses.replace(result, checks=checks)
-    if round_.lowering == 1:  # nothing stood out of the noise: twice as far, same design
-        return _with_next_test(dataclasses.replace(result, checks=checks),
-                               2.0 * abs(test.centre - result.model.theta_best))
-    cap = test.omega / round_.lowering
-    progress(f"the plant did not follow the dither as the model says: designing again with "
+    result = dataclasses.replace(result, checks=(*result.checks, round_))
+    if isinstance(round_, CheckRound) and round_.lowering == 1:
+        if round_.agrees:
+            return _with_validation(result, test.centre)
+        # nothing stood out of the noise: twice as far, same design
+        return _with_next_test(result, 2.0 * abs(test.centre - result.model.theta_best))
+    if round_.lowering == 1:
+        return result  # validated
+    cap = result.params["omega"] / round_.lowering
+    progress(f"the plant did not follow the design as the model says: designing again with "
              f"omega <= {cap:.4g} rad/s")
-    return _designed(samples, result.model, result.design.scheme, progress, cap, checks)
+    return _designed(samples, result.model, result.design.scheme, progress, cap,
+                     result.checks)
+
+
+def _with_validation(result: TuneResult, start: float) -> TuneResult:
+    """``result`` with its validation planned from ``start``, or the note why there is none
+    (the dither test agreed: the design stands)."""
+    planned = check.plan_validation(result.params, start)
+    if planned.duration > _check_time_left(result):
+        return dataclasses.replace(result, check_note=(
+            f"not validated on the plant: the validation needs {planned.duration:.4g} s of "
+            f"plant time, more than the {max(_check_time_left(result), 0.0):.4g} s left of "
+            f"check_duration ({result.samples.settings.check_duration:g} s)"))
+    return dataclasses.replace(result, next_test=planned)
 
 
 def _ran_out(samples: Samples) -> str | None:

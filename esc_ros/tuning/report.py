@@ -11,6 +11,7 @@ from pathlib import Path
 
 from esc_ros.files import write_atomically
 from esc_ros.recording.metadata import dumps
+from esc_ros.tuning.check import CheckRound, ValidationRound
 from esc_ros.tuning.pipeline import TuneResult
 from esc_ros.tuning.predict import VARIANTS
 
@@ -91,8 +92,8 @@ def report_record(result: TuneResult) -> dict:
             "loop": {"rate": result.design.rate, "loop_gain": result.design.loop_gain},
             "prediction": prediction_record(result),
             "verification": result.progress_lines,
-            "dither_tests": [round_.as_dict() for round_ in result.checks],
-            "dither_test_note": result.check_note,
+            "plant_tests": [round_.as_dict() for round_ in result.checks],
+            "plant_test_note": result.check_note,
             "notes": result.design.notes}
 
 
@@ -200,7 +201,7 @@ def _optimum_source(model) -> str:
 
 def _checks_table(result: TuneResult) -> list[str]:
     """Each dither test on the plant: what was measured against what the model says."""
-    lines = ["## Dither test on the plant", ""]
+    lines = ["## Tested on the plant", ""]
     if result.check_note:
         lines += [f"{result.check_note[0].upper()}{result.check_note[1:]}.", ""]
     if not result.checks:
@@ -209,10 +210,10 @@ def _checks_table(result: TuneResult) -> list[str]:
               "each frequency, measured and the model's (gain per unit of theta, phase lag "
               "against the map's gradient), and the loop's gain there against the design's "
               "(what the demodulation sees; the design's dither is judged relative to the "
-              "slower one). ", "",
+              "slower one).", "",
               "| centre | a | omega | gain | model's gain | phase lag | model's | loop gain "
               "| verdict |", "|---|---|---|---|---|---|---|---|---|"]
-    for round_ in result.checks:
+    for round_ in (r for r in result.checks if isinstance(r, CheckRound)):
         for response, which in ((round_.fast, "design's"), (round_.slow, "slower")):
             record = response.as_dict()
             gain = (f"{round_.relative_gain:.3g}x relative" if which == "design's" and
@@ -224,6 +225,17 @@ def _checks_table(result: TuneResult) -> list[str]:
                          f"{response.omega:.4g} ({which}) | {record['gain']:.4g} | "
                          f"{record['model_gain']:.4g} | {record['phase_lag_deg']:.0f} deg | "
                          f"{record['model_phase_lag_deg']:.0f} deg | {gain} | {verdict} |")
+    validations = [r for r in result.checks if isinstance(r, ValidationRound)]
+    if validations:
+        lines += ["", "Validation: the designed controller on the plant from the test's centre, "
+                  "theta_hat's move (the mean of its last dither period against its start) and "
+                  "y there, measured and on the model without noise:", "",
+                  "| from theta_hat | for | move | model's move | ratio | y | model's y | "
+                  "verdict |", "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {r.validation.start:.6g} | {r.validation.duration:.4g} s | "
+                  f"{r.measured_move:.4g} | {r.predicted_move:.4g} | {r.ratio:.3g}x | "
+                  f"{r.measured_y:.6g} | {r.predicted_y:.6g} | "
+                  f"{'agrees' if r.agrees else 'does not agree'} |" for r in validations]
     return [*lines, ""]
 
 
