@@ -6,8 +6,9 @@ on /clock (``use_sim_time:=true``). The experiment (tuning/experiment.py) decide
 when it is over the node identifies the model, designs and verifies the controller
 (tuning/pipeline.py, on a thread) while the plant holds the best theta seen (on the wall
 clock it is answered with it; a lockstep plant's clock waits), sends the design's dither
-test (tuning/check.py; designed again with a slower dither and tested again while the plant
-does not follow it, within check_duration), then publishes the tuned theta_hat0, writes
+test and then runs the designed controller for its validation (tuning/check.py; designed
+again with a slower dither and tested again while the plant does not follow it, within
+check_duration), then publishes the tuned theta_hat0, writes
 OUTPUT (the controller's section), OUTPUT.md, .json and .png, and exits 0; the controller
 started next begins where the plant is. When the map has no optimum to seek (flat, or best
 on a limit) it says so in one line and exits 3 with no params file; when it will not
