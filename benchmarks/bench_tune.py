@@ -8,8 +8,8 @@ seeds; a figure is the 95th percentile over SEEDS seeds of the time from which t
 the plant gets) stays within 1 % of theta* to the end of the run.
 
 How each is tuned, fairly in the one direction that matters (cernml gets more help):
-* esc_ros: ``esc_ros tune``'s experiment and dither test on the plant (their own budget,
-  counted apart), then the params file as written. The tune's wall time is measured too.
+* esc_ros: ``esc_ros tune``'s experiment and tests on the plant (their own budget, counted
+  apart), then the params file as written. The tune's wall time is measured too.
 * cernml: a grid search on the true plant, knowing its curvature at theta*: oscillation
   samples per period x oscillation size (share of the range) x gain (for an averaged step of
   0.1-3 % of the distance per sample) x decay per step (none, or the amplitude falling by e
@@ -151,8 +151,8 @@ def cernml_grid(case: dict) -> list[tuple]:
 
 
 def tune_case(case: dict) -> tuple[dict, float, float]:
-    """The tune's params for the case (its dither test included), its wall time and its
-    plant time (the experiment's and the tests')."""
+    """The tune's params for the case (its tests on the plant included), its wall time and
+    its plant time (the experiment's and the tests')."""
     low, high = case["range"]
     plant = _plant(case, 100)
     started = time.perf_counter()

@@ -92,6 +92,14 @@ def test_a_dither_the_plant_does_not_follow_is_lowered_until_it_does():
     assert not first.agrees and first.fast.ratio < 0.0, first.describe()
     assert isinstance(last, ValidationRound) and last.agrees, last.describe()
     assert result.checks[-2].agrees, result.checks[-2].describe()
+    # a validation the plant did not bear out halves omega, and that design is tested again
+    failed = [i for i, r in enumerate(result.checks)
+              if isinstance(r, ValidationRound) and not r.agrees]
+    assert failed, [r.describe() for r in result.checks]
+    for i in failed:
+        retest = result.checks[i + 1]
+        assert retest.test.omega == pytest.approx(
+            result.checks[i].validation.params["omega"] / 2.0, rel=1e-12)
     assert result.params["omega"] <= first.test.omega / 3.0 * (1.0 + 1e-12)
     y_star = CoolingTower(0.5).steady(CoolingTower.S_STAR)
     assert _tower_loss(result.params) < 0.001 * y_star

@@ -296,7 +296,8 @@ class CoolingTower:
                        self.noise * float(self.random.standard_normal()))
 
     def step(self, theta: float, dt: float) -> _Output:
-        """theta held for dt s (the drive's and the water's lags, exact in steps of dt / 10)."""
+        """theta held for dt s: the drive's lag exact, the water's in ten steps of dt / 10,
+        each toward the temperature the speed at its start settles to."""
         h = dt / 10.0
         for _ in range(10):
             self.s = theta + (self.s - theta) * math.exp(-h / self.TAU_FAN)

@@ -28,7 +28,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -206,7 +205,7 @@ class TuneNode(Node):
             self._start(lambda: tune(self._measured, self.scheme, self.get_logger().info))
         elif self._test is not None and self._after[-1][0] >= self._test.end:
             self._test, result = None, self._result
-            samples = self._measured.joined(*_columns(self._after), tuple(self._checks))
+            samples = self._measured.joined(self._after, tuple(self._checks))
             self._start(lambda: advance(result, samples, self.get_logger().info))
 
     def _answer(self, t_ns: int, y: float, theta: float) -> None:
@@ -305,11 +304,6 @@ class TuneNode(Node):
         if self._failure is not None:
             log_final(self, self._failure[1], error=True)
 
-
-
-def _columns(rows: list[tuple[float, float, float]]):
-    """(t, theta, y) arrays of the samples after the experiment."""
-    return tuple(np.array(column, dtype=float) for column in np.array(rows).reshape(-1, 3).T)
 
 
 def main(args: list[str] | None = None) -> int:

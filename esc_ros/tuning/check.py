@@ -282,8 +282,8 @@ def plan(model: PlantModel, params: dict, designed: Design,
 
 
 def _responses(t: np.ndarray, y: np.ndarray, test: DitherTest) -> tuple[np.ndarray, np.ndarray]:
-    """Each frequency's complex amplitude per unit of dither and its standard error, by least
-    squares over the window (a level and a slope beside the four sinusoids)."""
+    """Each dither's complex amplitude per unit of dither and its standard error, by least
+    squares over the window (a level and a slope beside the sinusoids)."""
     s = t - (test.begin + test.ramp)
     span = max(float(t[-1] - t[0]), 1e-300)
     columns = [np.ones_like(t), (t - t[0]) / span]
@@ -342,24 +342,39 @@ class Validation:
         return make_controller(EscConfig.from_params({**self.params, "theta_hat0": self.start}))
 
     def answerer(self):
-        """A function (t, y) -> theta that runs a fresh controller from ``begin`` on: a
-        sample it rejects (not a number) gets the last theta again."""
-        controller, last = self.controller(), [self.start]
+        """A function (t, y) -> theta: a fresh controller run from ``begin`` on."""
+        return _ControllerRun(self).answer
 
-        def answer(t: float, y: float) -> float:
-            try:
-                last[0] = controller.step(t - self.begin, y)
-            except SampleRejected:
-                pass
-            return last[0]
 
-        return answer
+class _ControllerRun:
+    """The validation's controller answering samples, on the plant and again from its
+    recording (so both see the same theta_hat): a sample it rejects (not a number) gets the
+    last theta again."""
+
+    def __init__(self, validation: Validation) -> None:
+        self._controller = validation.controller()
+        self._begin = validation.begin
+        self._theta = validation.start
+
+    def answer(self, t: float, y: float) -> float:
+        try:
+            self._theta = self._controller.step(t - self._begin, y)
+        except SampleRejected:
+            pass
+        return self._theta
+
+    @property
+    def theta_hat(self) -> float:
+        return _first_axis(self._controller.signals.theta_hat)
+
+
+def _first_axis(value) -> float:
+    return float(np.asarray(value).reshape(-1)[0])
 
 
 @dataclass(frozen=True)
 class ValidationRound:
     validation: Validation
-    theta_star: float  # the model's
     measured_move: float  # theta_hat's mean over the last dither period, minus its start
     predicted_move: float
     measured_y: float  # y's mean over that period
@@ -414,13 +429,10 @@ def validate(validation: Validation, model: PlantModel, t: np.ndarray,
     from esc_ros.tuning.predict import VARIANTS, plant_params
     from plant_sim.config import PlantConfig
 
-    controller, theta_hat = validation.controller(), []
-    for t_k, y_k in zip(t, y, strict=True):  # as Validation.answerer ran it
-        try:
-            controller.step(t_k - validation.begin, y_k)
-        except SampleRejected:
-            pass
-        theta_hat.append(float(np.asarray(controller.signals.theta_hat).reshape(-1)[0]))
+    replay, theta_hat = _ControllerRun(validation), []
+    for t_k, y_k in zip(t, y, strict=True):
+        replay.answer(t_k, y_k)
+        theta_hat.append(replay.theta_hat)
     omega = float(validation.params["omega"])
     measured_hat, measured_y = _last_period_means(
         t - validation.begin, [np.array(theta_hat), np.asarray(y, dtype=float)],
@@ -430,10 +442,10 @@ def validate(validation: Validation, model: PlantModel, t: np.ndarray,
         "noise_std": 0.0}).build()
     rows: list[tuple[float, float, float]] = []
     run(validation.controller(), plant, step_times(model.sample_period, validation.duration),
-        lambda sample: rows.append((sample.t_ns / 1e9, float(np.asarray(
-            sample.signals.theta_hat).reshape(-1)[0]), sample.plant.y)))
+        lambda sample: rows.append((sample.t_ns / 1e9, _first_axis(sample.signals.theta_hat),
+                                    sample.plant.y)))
     t_model, hat_model, y_model = (np.array(column) for column in zip(*rows, strict=True))
     predicted_hat, predicted_y = _last_period_means(t_model, [hat_model, y_model],
                                                     validation.duration, omega)
-    return ValidationRound(validation, model.theta_best, measured_hat - validation.start,
+    return ValidationRound(validation, measured_hat - validation.start,
                            predicted_hat - validation.start, measured_y, predicted_y)

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import numpy as np
-
 from esc_ros.tuning.experiment import Experiment, ExperimentSettings
 from esc_ros.tuning.pipeline import Samples, TuneResult, advance, tune
 
@@ -46,6 +44,5 @@ def tune_plant(plant, dt: float, settings: ExperimentSettings, scheme: str = "sc
             after.append((t, theta, y))
             y = plant.step(theta, dt).y
             k += 1
-        t_, theta_, y_ = (np.array(column) for column in zip(*after, strict=True))
-        result = advance(result, measured.joined(t_, theta_, y_, tuple(checks)), progress)
+        result = advance(result, measured.joined(after, tuple(checks)), progress)
     return result

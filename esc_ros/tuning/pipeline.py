@@ -111,10 +111,11 @@ class Samples:
                    tuple(known.get("notes", ())), known.get("experiment_end"),
                    tuple(known.get("checks", ())))
 
-    def joined(self, t: np.ndarray, theta: np.ndarray, y: np.ndarray,
+    def joined(self, after: list[tuple[float, float, float]],
                checks: tuple[float, ...]) -> Samples:
-        """These (the experiment's) with the samples after it (t on the same origin) and the
-        begin of each dither test among them."""
+        """These (the experiment's) with the samples after it, (t, theta, y) rows with t on
+        the same origin, and the begin of each test among them."""
+        t, theta, y = np.array(after, dtype=float).reshape(-1, 3).T
         return dataclasses.replace(
             self, t=np.concatenate([self.t, t]), theta=np.concatenate([self.theta, theta]),
             y=np.concatenate([self.y, y]), experiment_end=float(self.t[-1]),
@@ -223,6 +224,16 @@ def _check_time_left(result: TuneResult) -> float:
     return result.samples.settings.check_duration - spent
 
 
+def _over_budget(result: TuneResult, what: str, duration: float) -> str | None:
+    """Why ``what``, taking ``duration`` s of plant time, does not fit in what is left of
+    check_duration; None when it does."""
+    left = _check_time_left(result)
+    if duration <= left:
+        return None
+    return (f"{what} needs {duration:.4g} s of plant time, more than the {max(left, 0.0):.4g} "
+            f"s left of check_duration ({result.samples.settings.check_duration:g} s)")
+
+
 def _with_next_test(result: TuneResult, at_least: float = 0.0) -> TuneResult:
     """``result`` with the dither test of its design planned (``at_least``: check.plan), or
     the note why there is none; after a round the plant did not follow, a test that cannot
@@ -231,11 +242,8 @@ def _with_next_test(result: TuneResult, at_least: float = 0.0) -> TuneResult:
     planned = check.plan(result.model, result.params, result.design, measured.steady_thetas,
                          at_least)
     failed = result.checks and result.checks[-1].lowering > 1
-    why = planned if isinstance(planned, str) else None
-    if why is None and planned.duration > _check_time_left(result):
-        why = (f"the dither test needs {planned.duration:.4g} s of plant time, more than the "
-               f"{max(_check_time_left(result), 0.0):.4g} s left of check_duration "
-               f"({result.samples.settings.check_duration:g} s)")
+    why = planned if isinstance(planned, str) else \
+        _over_budget(result, "the dither test", planned.duration)
     if why is None and sum(isinstance(r, CheckRound) for r in result.checks) >= \
             check.MAX_ROUNDS:
         why = f"{check.MAX_ROUNDS} dither tests were run"
@@ -290,11 +298,8 @@ def _with_validation(result: TuneResult, start: float) -> TuneResult:
     """``result`` with its validation planned from ``start``, or the note why there is none
     (the dither test agreed: the design stands)."""
     planned = check.plan_validation(result.params, start)
-    if planned.duration > _check_time_left(result):
-        return dataclasses.replace(result, check_note=(
-            f"not validated on the plant: the validation needs {planned.duration:.4g} s of "
-            f"plant time, more than the {max(_check_time_left(result), 0.0):.4g} s left of "
-            f"check_duration ({result.samples.settings.check_duration:g} s)"))
+    if why := _over_budget(result, "the validation", planned.duration):
+        return dataclasses.replace(result, check_note=f"not validated on the plant: {why}")
     return dataclasses.replace(result, next_test=planned)
 
 

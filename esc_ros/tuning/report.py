@@ -78,12 +78,12 @@ def prediction_record(result: TuneResult) -> dict:
 
 
 def report_record(result: TuneResult) -> dict:
-    s = result.samples.settings
+    s, measured = result.samples.settings, result.samples.experiment()
     return {"experiment": {"theta_min": s.theta_min, "theta_max": s.theta_max,
                            "theta_start": s.theta_start, "goal": s.goal,
                            "max_duration": s.max_duration, "y_floor": s.y_floor,
-                           "samples": len(result.samples.experiment().t),
-                           "duration": float(result.samples.experiment().t[-1]),
+                           "samples": len(measured.t),
+                           "duration": float(measured.t[-1]),
                            "notes": list(result.samples.notes)},
             "model": result.model.as_dict(),
             "params": result.params,
@@ -103,14 +103,14 @@ def _seconds(value: float) -> str:
 
 def markdown(result: TuneResult, figure: str) -> str:
     model, prediction, s = result.model, result.prediction, result.samples.settings
+    measured = result.samples.experiment()
     record = prediction_record(result)
     whiteness = "white" if model.noise_white else "not white"
     lines = [f"# Tuned {result.design.scheme} controller", "",
              *([f"**Not tuned: no params file was written.** {result.refused}.", ""]
                if result.refused else []),
              f"Experiment: theta in [{s.theta_min:g}, {s.theta_max:g}], {s.goal}, "
-             f"{len(result.samples.experiment().t)} samples over "
-             f"{result.samples.experiment().t[-1]:.4g} s "
+             f"{len(measured.t)} samples over {measured.t[-1]:.4g} s "
              f"(max_duration {s.max_duration:g} s).", "",
              "## Model", "",
              "z1' = (theta(t - D) - z1) / tau, z2' = (z1 - z2) / tau2 (when there is a second "
