@@ -17,7 +17,7 @@ import numpy as np
 
 from plant_sim.config import PlantConfig
 from plant_sim.objectives import TableObjective, pchip, pchip_slopes
-from plant_sim.plants import example_transition, second_lag
+from plant_sim.plants import ARRIVAL_TOLERANCE, example_transition, second_lag
 
 NOISE_BLOCK = 1024  # noise samples drawn per plant at a time
 
@@ -228,9 +228,9 @@ class BatchPlant:
         (before the first arrives, the rest value x0). Needs one dt for the whole run."""
         if self._dt is None:
             self._dt = dt
-            steps = np.floor(self._dead_time / dt)
+            steps = np.floor(self._dead_time / dt + ARRIVAL_TOLERANCE)
             self._steps = steps.astype(np.int64)
-            share = self._per_plant(self._dead_time - steps * dt)
+            share = self._per_plant(np.maximum(self._dead_time - steps * dt, 0.0))
             self._spans = (share, dt - share)
             with np.errstate(divide="ignore", invalid="ignore"):  # tau = 0: z = the input
                 self._factors = [np.where(self._tau == 0.0, 0.0, np.exp(-span / self._tau))

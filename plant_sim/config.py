@@ -28,69 +28,69 @@ _SECONDS = dict(kind="float", minimum=0.0, live=False)
 PLANT_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("model", "str", "example", "example (the Section 4 plant), static_map (y = "
               "J(z), z a first-order lag), or for several inputs quadratic or rosenbrock (a "
-              "curved valley), lagged the same way", choices=MODELS, live=False),
+              "curved valley), lagged the same way", choices=MODELS, live=False, batch="shared"),
     Parameter("example", "int", 1, "objective of Section 4: 1 or 2 (ignored when polynomial "
-              "is given)", minimum=1, maximum=2, live=False),
+              "is given)", minimum=1, maximum=2, live=False, batch="loop"),
     Parameter("polynomial", "floats", [], "objective J as ascending polynomial coefficients, "
-              "instead of example", live=False),
+              "instead of example", live=False, batch="loop"),
     Parameter("map_table", "floats", [], "static_map: J through measured points, as flat "
               "(theta, J) pairs with theta increasing, joined by monotone cubics, instead of "
-              "polynomial (a map no polynomial fits)", live=False),
+              "polynomial (a map no polynomial fits)", live=False, batch="loop"),
     Parameter("dt", default=0.1, description="plant step in s: the lockstep step, or the "
-              "realtime publishing period", kind="float", minimum=1e-6, live=False),
+              "realtime publishing period", kind="float", minimum=1e-6, live=False, batch="none"),
     Parameter("duration", default=0.0, description="seconds of plant time before the plant "
               "stops (lockstep: simulated, realtime: wall seconds since it started; 0: until "
-              "stopped)", **_SECONDS),
+              "stopped)", **_SECONDS, batch="none"),
     Parameter("x0", "floats", [0.0, 0.0], "initial state: (x1, x2) for example, (z) for "
               "static_map, z (1 value, or 1 per input) for quadratic and rosenbrock",
-              live=False),
+              live=False, batch="loop"),
     Parameter("centre", "floats", [0.0, 0.0], "quadratic, rosenbrock: the optimum; its length "
-              "is the number of inputs", live=False),
+              "is the number of inputs", live=False, batch="loop"),
     Parameter("peak", default=0.0, description="quadratic, rosenbrock: J at the optimum",
-              kind="float", live=False),
+              kind="float", live=False, batch="loop"),
     Parameter("hessian", "floats", [], "quadratic: the Hessian of J, row-major, n x n values, "
-              "symmetric and definite ([]: -I)", live=False),
+              "symmetric and definite ([]: -I)", live=False, batch="loop"),
     Parameter("valley", default=10.0, description="rosenbrock: steepness of the valley walls "
               "(larger: narrower)", kind="float", minimum=0.0, exclusive_minimum=True,
-              live=False),
+              live=False, batch="loop"),
     Parameter("lag_tau", default=0.0, description="static_map lag time constant in s (0: no "
-              "lag)", **_SECONDS),
+              "lag)", **_SECONDS, batch="loop"),
     Parameter("lag_tau2", default=0.0, description="static_map, quadratic, rosenbrock: time "
               "constant in s of a second lag after the first (0: none; a lag of order 2)",
-              **_SECONDS),
+              **_SECONDS, batch="loop"),
     Parameter("dead_time", default=0.0, description="static_map, quadratic, rosenbrock: s "
-              "from a theta sent to its reaching the lag (0: none)", **_SECONDS),
+              "from a theta sent to its reaching the lag (0: none)", **_SECONDS, batch="loop"),
     Parameter("noise_std", default=0.0, description="standard deviation of additive "
-              "measurement noise on y", **_SECONDS),
-    Parameter("seed", "int", 0, "seed of the measurement noise", live=False),
+              "measurement noise on y", **_SECONDS, batch="loop"),
+    Parameter("seed", "int", 0, "seed of the measurement noise", live=False, batch="loop"),
     Parameter("mode", "str", "lockstep", "lockstep (the plant owns /clock and waits for each "
-              "theta) or realtime (wall clock)", choices=MODES, live=False),
+              "theta) or realtime (wall clock)", choices=MODES, live=False, batch="none"),
     Parameter("response_timeout", default=5.0, description="lockstep: wall seconds without "
               "theta before a warning", kind="float", minimum=0.0, exclusive_minimum=True,
-              live=False),
+              live=False, batch="none"),
     Parameter("wait_for_subscribers", "int", 1, "lockstep: subscribers of y to wait for "
-              "before step 0", minimum=1, live=False),
+              "before step 0", minimum=1, live=False, batch="none"),
     Parameter("recorder", "str", "recorder", "lockstep: the recorder node whose progress "
               "(its ~/recorded) paces the plant: a step waits while that recorder has taken "
               "less than the step half a DDS history before it, so a recorder that falls "
-              "behind loses nothing ('': never wait)", live=False),
+              "behind loses nothing ('': never wait)", live=False, batch="none"),
     Parameter("progress_interval", default=0.0, description="wall seconds between progress "
-              "log lines (0: none)", **_SECONDS),
+              "log lines (0: none)", **_SECONDS, batch="none"),
     Parameter("publish_input", "bool", False, "also publish the model's input u on ~/u each "
-              "step (one more message per step)", live=False),
+              "step (one more message per step)", live=False, batch="none"),
     Parameter("start_delay", default=1.0, description="lockstep: wall seconds between finding "
               "the subscribers and step 0, so the other nodes (a recorder and the controller) "
-              "discover each other too", **_SECONDS),
+              "discover each other too", **_SECONDS, batch="none"),
     Parameter("shift_at", "float", math.inf, "plant time in s from which the map is J(theta - "
-              "shift) (inf: never)", minimum=0.0, finite=False, live=False),
+              "shift) (inf: never)", minimum=0.0, finite=False, live=False, batch="loop"),
     Parameter("shift", default=0.0, description="how far the optimum moves at shift_at, in "
-              "theta units", kind="float", live=False, per_axis=True),
+              "theta units", kind="float", live=False, per_axis=True, batch="loop"),
     Parameter("shift_offset", default=0.0, description="added to y from shift_at on (a move "
-              "that comes with a rise of y)", kind="float", live=False),
+              "that comes with a rise of y)", kind="float", live=False, batch="loop"),
     Parameter("drift_rate", default=0.0, description="the optimum moves steadily by this many "
-              "theta units per second", kind="float", live=False, per_axis=True),
+              "theta units per second", kind="float", live=False, per_axis=True, batch="loop"),
     Parameter("drift_start", default=0.0, description="plant time in s from which the drift "
-              "runs", **_SECONDS),
+              "runs", **_SECONDS, batch="loop"),
 )
 PLANT = by_name(PLANT_PARAMETERS)
 

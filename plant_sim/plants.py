@@ -24,6 +24,8 @@ import numpy as np
 from esc_ros.core.parameters import out_of_range
 from plant_sim.objectives import Objective
 
+ARRIVAL_TOLERANCE = 1e-9  # in steps: how near a step's end a dead time's arrival counts as at it
+
 
 @dataclass(frozen=True)
 class PlantChange:
@@ -252,7 +254,9 @@ class StaticMapPlant:
             t = self._measure.t
             end = t + dt
             self._pending.append((t + self._dead_time, theta))
-            while self._pending and self._pending[0][0] < end:
+            # a theta due at the step's end (a dead time of whole steps, to rounding) arrives
+            # with the next step, whatever the rounding of the accumulated times
+            while self._pending and self._pending[0][0] < end - ARRIVAL_TOLERANCE * dt:
                 arrives, value = self._pending.popleft()
                 if arrives > t:
                     self._advance(self._input, arrives - t)

@@ -7,13 +7,19 @@ inside scheme-1) on the per-loop plant (``PlantConfig.build``), stepped by
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from esc_ros.core import EscConfig, make_controller
-from esc_ros.core.batch import BatchError, BatchEsc
+from esc_ros.core.axes import propose_frequencies
+from esc_ros.core.base import SampleRejected
+from esc_ros.core.batch import BatchError, BatchEsc, _Selection
+from esc_ros.core.kalman import BatchGradientEstimator, GradientEstimator
 from esc_ros.params import node_params, shipped_params_file
 from esc_ros.simulation import run, run_batch, step_times
 from plant_sim.batch import BatchPlant, BatchPlantError
@@ -178,3 +184,285 @@ def test_plants_with_dead_times_and_second_lags_are_the_plants_alone():
 def test_what_a_batch_cannot_run_is_refused_by_name(build, message):
     with pytest.raises((BatchError, BatchPlantError), match=message.replace("(", r"\(")):
         build()
+
+
+# --- the guard: every rule of the per-loop form, on configurations drawn at random --------
+
+def _role_of_every_parameter():
+    from esc_ros.core.parameters import CONTROLLER_PARAMETERS
+    from plant_sim.config import PLANT_PARAMETERS
+
+    return {p.name: p.batch for p in (*CONTROLLER_PARAMETERS, *PLANT_PARAMETERS)}
+
+
+def test_every_controller_and_plant_parameter_says_how_a_batch_takes_it():
+    """A parameter without a role would be read by the per-loop form only: a sweep and a
+    tune's verification would then silently run its default."""
+    roles = _role_of_every_parameter()
+    assert {name for name, role in roles.items()
+            if role not in ("loop", "shared", "refused", "none")} == set()
+
+
+def _uniform(draw, low: float, high: float) -> float:
+    return draw(st.floats(low, high, allow_nan=False, allow_infinity=False))
+
+
+def _per_axis(draw, axes: int, low: float, high: float):
+    """One value for every axis, or one per axis (both forms are the user's)."""
+    if axes == 1 or draw(st.booleans()):
+        return _uniform(draw, low, high)
+    return [_uniform(draw, low, high) for _ in range(axes)]
+
+
+@st.composite
+def _loop(draw, scheme: str, omegas: list[float], coupling: str,
+          dt: float) -> tuple[dict, dict]:
+    """One loop's controller parameters and its plant's, the plant shaped so the loop
+    settles, seeks again and probes within the run often enough to cover those paths."""
+    axes = len(omegas)
+    params = {"scheme": scheme, "omega": omegas if axes > 1 else omegas[0],
+              "goal": draw(st.sampled_from(["maximize", "minimize"])),
+              "a0": _per_axis(draw, axes, 0.08, 0.5), "k": _per_axis(draw, axes, 0.3, 3.0),
+              "theta_hat0": _per_axis(draw, axes, -0.5, 1.0),
+              "xi0": _per_axis(draw, axes, -0.05, 0.05)}
+    spacing = min((b - a for a, b in zip(omegas, omegas[1:], strict=False)), default=math.inf)
+    if scheme != "tan":
+        params["omega_l"] = _uniform(draw, 0.2, min(1.5, 0.9 * spacing))
+        params["omega_h"] = _uniform(draw, 0.2, 2.0)
+        if draw(st.booleans()):
+            params["eta0_first_y"] = True
+        else:
+            params["eta0"] = _uniform(draw, -1.0, 1.0)
+    if scheme != "classical":
+        params["decay_rate"] = _uniform(draw, 0.2, 2.0)
+        if draw(st.booleans()):
+            params.update(decay_shape="power", decay_exponent=_uniform(draw, 1.0, 2.0))
+    if scheme in ("scheme1", "scheme2"):
+        params["gamma"] = _uniform(draw, 0.0, 10.0)
+        params["decay_coupling"] = coupling
+    if scheme == "scheme1":
+        params.update(kalman_q=[_uniform(draw, 1e-3, 0.1)
+                                for _ in range(draw(st.sampled_from([1, 3])))],
+                      kalman_r=_uniform(draw, 1e-3, 0.1), kalman_p0=_uniform(draw, 0.1, 10.0))
+    if draw(st.booleans()):  # limits: a box around the start, or only a slew rate
+        low = _uniform(draw, 0.1, 1.0)
+        params.update(theta_min=-0.5 - low, theta_max=_uniform(draw, 1.2, 3.0))
+    if draw(st.booleans()):
+        params["slew_rate"] = _per_axis(draw, axes, 0.2, 3.0)
+    if scheme != "classical" and draw(st.integers(0, 3)):  # the supervisor, mostly on
+        smallest = min(np.atleast_1d(params["a0"]))
+        settle = smallest * _uniform(draw, 0.3, 0.8)
+        params.update(settle_amplitude=settle, reseek_drop=_uniform(draw, 0.0, 0.2),
+                      reseek_sigmas=draw(st.sampled_from([0.0, 2.0])),
+                      level_window=draw(st.sampled_from([0.0, 0.5])))
+        if draw(st.booleans()):
+            params["reseek_amplitude"] = settle * _uniform(draw, 1.2, 3.0)
+        if draw(st.booleans()):
+            params.update(probe_interval=_uniform(draw, 0.5, 3.0),
+                          probe_amplitude=_uniform(draw, 0.01, 0.1),
+                          probe_periods=draw(st.integers(1, 4)),
+                          probe_threshold=_uniform(draw, 1.0, 6.0))
+    sign = 1.0 if params["goal"] == "maximize" else -1.0
+    optimum = [_uniform(draw, 0.5, 2.0) for _ in range(axes)]
+    # lags well inside a dither period, as a designed loop has them: a loop whose phase
+    # lag passes 90 degrees climbs the wrong way and grows every rounding difference
+    radian = 1.0 / max(omegas)  # s per radian of the fastest dither
+    plant = {"noise_std": draw(st.sampled_from([0.0, 0.005])), "seed": draw(st.integers(0, 9)),
+             "lag_tau": draw(st.sampled_from([0.0, 0.1, 0.3])) * radian,
+             "lag_tau2": draw(st.sampled_from([0.0, 0.1])) * radian,
+             "dead_time": draw(st.sampled_from([0.0, 0.4 * dt, dt])),  # a part of a step, one
+             "shift_at": draw(st.sampled_from([math.inf, 6.0])),
+             "shift": _per_axis(draw, axes, -0.6, 0.6),
+             "drift_rate": draw(st.sampled_from([0.0, 0.02]))}
+    if axes == 1:
+        peak, curvature = _uniform(draw, 0.0, 5.0), _uniform(draw, 0.3, 3.0)
+        c = optimum[0]
+        plant.update(model="static_map", polynomial=[sign * (peak - curvature * c * c),
+                                                     sign * 2.0 * curvature * c,
+                                                     -sign * curvature])
+    else:
+        root = np.array([[_uniform(draw, -1.0, 1.0) for _ in range(axes)]
+                         for _ in range(axes)])
+        hessian = -sign * (root @ root.T + 0.5 * np.eye(axes))
+        plant.update(model="quadratic", centre=optimum, peak=_uniform(draw, 0.0, 5.0), x0=[0.0],
+                     hessian=hessian.ravel().tolist())
+    return params, plant
+
+
+@st.composite
+def _batch(draw, scheme: str, dt: float) -> tuple[list[dict], list[dict]]:
+    """1-3 loops of one scheme, axes and decay coupling (what a batch shares)."""
+    axes = draw(st.integers(1, 3))
+    omegas = propose_frequencies(axes, _uniform(draw, 4.0, 12.0))
+    coupling = draw(st.sampled_from(["norm", "per_axis"]))
+    loops = draw(st.lists(_loop(scheme, omegas, coupling, dt), min_size=1, max_size=3))
+    return [params for params, _ in loops], [plant for _, plant in loops]
+
+
+@pytest.mark.parametrize("scheme", ["scheme1", "scheme2", "tan", "classical"])
+@settings(derandomize=True, deadline=None, max_examples=30,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), dt=st.sampled_from([0.02, 0.05]))
+def test_any_batch_of_loops_is_each_loop_run_alone(scheme, data, dt):
+    """Every scheme; one to three axes; limits; the supervisor's settling, seeking again and
+    probes; lags, dead times, noise and moving maps: loop b of the batch is loop b alone,
+    theta, theta_hat, the amplitude and xi at every step."""
+    controller_params, plant_params = data.draw(_batch(scheme, dt))
+    duration = 12.0
+    configs = [EscConfig.from_params(params) for params in controller_params]
+    plants = [PlantConfig.from_params({**params, "dt": dt, "duration": duration})
+              for params in plant_params]
+    batch, batch_plant = BatchEsc(configs), BatchPlant(plants, [c.sign for c in configs])
+    paths = {"theta_hat": [], "theta": [], "amplitude": [], "xi": []}
+    ys = []
+    run_batch(batch, batch_plant, step_times(dt, duration),
+              lambda k, t, y: [ys.append(y.copy())] + [paths[name].append(
+                  getattr(batch, name).copy()) for name in paths])
+    for b, (config, plant) in enumerate(zip(configs, plants, strict=True)):
+        alone = {name: [] for name in paths}
+
+        def record(sample, alone=alone):
+            for name, path in alone.items():
+                path.append(np.atleast_1d(getattr(sample.signals, name)))
+
+        try:
+            run(make_controller(config), plant.build(), step_times(dt, duration), record)
+        except SampleRejected:  # a drawn loop that diverges: the batch's does at that step
+            assert not np.isfinite(ys[len(alone["theta"])][b])
+            event("diverged")
+        for name, path in paths.items():
+            steps = len(alone[name])
+            # 1e-12, relative where a drawn loop has run away to large values
+            assert np.array(path)[:steps, b] == pytest.approx(np.array(alone[name]),
+                                                              abs=1e-12, rel=1e-12), (b, name)
+    event(f"{batch.axes} axes, {batch.size} loops")
+    for path, taken in [("settled", (batch.first_settled_at > 0).any()),
+                        ("sought again", (batch.reseeks > 0).any()),
+                        ("probed", (batch.probe_statistic != 0).any()),
+                        ("limited", any(math.isfinite(c.per_axis("theta_max")[0])
+                                        or math.isfinite(c.per_axis("slew_rate")[0])
+                                        for c in configs))]:
+        if taken:
+            event(path)
+
+
+@st.composite
+def _plants(draw) -> tuple[str, int, list[dict]]:
+    """1-4 plants of one model and input count, everything else drawn per plant."""
+    model = draw(st.sampled_from(["example", "polynomial", "map_table", "quadratic",
+                                  "rosenbrock"]))
+    inputs = draw(st.integers(2, 3)) if model in ("quadratic", "rosenbrock") else 1
+    gaps = draw(st.lists(st.floats(0.2, 1.5), min_size=2, max_size=5))  # measured points
+    table_thetas = list(-2.0 + np.concatenate([[0.0], np.cumsum(gaps)]))
+    plants = []
+    for _ in range(draw(st.integers(1, 4))):
+        plant = {"noise_std": draw(st.sampled_from([0.0, 0.01])), "seed": draw(st.integers(0, 5)),
+                 "shift_at": draw(st.sampled_from([math.inf, 0.0, 1.3])),
+                 "shift": _per_axis(draw, inputs, -1.0, 1.0),
+                 "shift_offset": draw(st.sampled_from([0.0, 0.4])),
+                 "drift_rate": _per_axis(draw, inputs, -0.05, 0.05),
+                 "drift_start": draw(st.sampled_from([0.0, 1.0]))}
+        if model == "example":
+            plant.update(model="example", example=draw(st.integers(1, 2)),
+                         x0=[_uniform(draw, -1.0, 1.0), _uniform(draw, -1.0, 1.0)])
+        else:
+            plant.update(lag_tau=draw(st.sampled_from([0.0, 0.05, 0.5])),
+                         lag_tau2=draw(st.sampled_from([0.0, 0.05, 0.3])))
+        if model in ("polynomial", "map_table"):
+            plant.update(model="static_map", x0=[_uniform(draw, -1.0, 1.0)])
+            if model == "polynomial":
+                # even degree, negative leading coefficient: J has its global maximum
+                degree = draw(st.sampled_from([2, 4]))
+                plant["polynomial"] = [*(_uniform(draw, -3.0, 3.0) for _ in range(degree)),
+                                       _uniform(draw, -3.0, -0.2)]
+            else:
+                values = [_uniform(draw, -2.0, 2.0) for _ in table_thetas]
+                values[len(values) // 2] = max(values) + _uniform(draw, 0.1, 1.0)  # a top
+                plant["map_table"] = [value for pair in zip(table_thetas, values, strict=True)
+                                      for value in pair]
+        if model in ("quadratic", "rosenbrock"):
+            plant.update(model=model, centre=[_uniform(draw, -1.0, 1.0) for _ in range(inputs)],
+                         peak=_uniform(draw, -2.0, 2.0), x0=[_uniform(draw, -0.5, 0.5)])
+            if model == "quadratic":
+                root = np.array([[_uniform(draw, -1.0, 1.0) for _ in range(inputs)]
+                                 for _ in range(inputs)])
+                plant["hessian"] = (-(root @ root.T) - 0.3 * np.eye(inputs)).ravel().tolist()
+            else:
+                plant["valley"] = _uniform(draw, 0.5, 20.0)
+        plants.append(plant)
+    return model, inputs, plants
+
+
+@settings(derandomize=True, deadline=None, max_examples=60,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), dt=st.sampled_from([0.01, 0.05, 0.1]))
+def test_any_batch_of_plants_is_each_plant_alone(data, dt):
+    """Every model; lags of order 1 and 2; dead times of whole steps, parts of a step and
+    several steps; noise; shifts and drifts: y of plant b, at every step, and its optimum."""
+    model, inputs, params = data.draw(_plants())
+    if model != "example":
+        for plant in params:
+            plant["dead_time"] = data.draw(st.sampled_from([0.0, 0.3 * dt, dt, 2.5 * dt]))
+    configs = [PlantConfig.from_params({**plant, "dt": dt}) for plant in params]
+    alone = [config.build() for config in configs]
+    batch = BatchPlant(configs)
+    ys, expected = [batch.output()], [[plant.output().y for plant in alone]]
+    rng = np.random.default_rng(data.draw(st.integers(0, 100)))
+    for _ in range(120):
+        theta = rng.uniform(-2.0, 3.0, (len(configs), inputs))
+        ys.append(batch.step(theta[:, 0] if inputs == 1 else theta, dt))
+        expected.append([plant.step(float(row[0]) if inputs == 1 else row, dt).y
+                         for plant, row in zip(alone, theta, strict=True)])
+    assert np.array(ys) == pytest.approx(np.array(expected), abs=1e-12, rel=1e-12)
+    for b, config in enumerate(configs):
+        assert batch.optimum()[b] == pytest.approx(config.optimum(batch.t), abs=1e-12,
+                                                   nan_ok=True)
+    event(model)
+
+
+@settings(derandomize=True, deadline=None, max_examples=40)
+@given(data=st.data(), axes=st.integers(1, 3), size=st.integers(1, 4))
+def test_the_batch_kalman_step_is_filterpys_for_every_loop(data, axes, size):
+    """Eq. (5)'s estimator: random noise densities, sample intervals, measurements and
+    amplitudes; some loops skip a step (settled), some turn (a resumed dither) or restart (a
+    new search): every loop's mean and covariance are filterpy's for that loop alone."""
+    omegas = propose_frequencies(axes, data.draw(st.floats(2.0, 20.0)))
+    configs = [EscConfig.from_params({
+        "scheme": "scheme1", "omega": omegas, "k": 1.0, "omega_h": 0.1, "omega_l": 0.1,
+        "decay_rate": 0.1, "kalman_r": data.draw(st.floats(1e-4, 1.0)),
+        "kalman_p0": data.draw(st.floats(1e-2, 10.0)),
+        "kalman_q": data.draw(st.lists(st.floats(1e-4, 1.0), min_size=3, max_size=3)),
+        }) for _ in range(size)]
+    batch = BatchGradientEstimator(configs, np.array([omegas] * size))
+    alone = [GradientEstimator(tuple(omegas) if axes > 1 else omegas[0], config.kalman)
+             for config in configs]
+    rows = st.lists(st.booleans(), min_size=size, max_size=size).map(np.array)
+    for _ in range(data.draw(st.integers(5, 60))):
+        action = data.draw(st.sampled_from(["step", "step", "step", "rotate", "restart"]))
+        chosen = data.draw(rows)
+        if action == "step":
+            dt = data.draw(st.sampled_from([0.001, 0.01, 0.05, 0.3]))
+            y = np.array([data.draw(st.floats(-5.0, 5.0)) for _ in range(size)])
+            amplitude = np.array([[data.draw(st.floats(0.0, 1.0)) for _ in range(axes)]
+                                  for _ in range(size)])
+            batch.step(_Selection(chosen), dt, y, amplitude)
+            for b in np.flatnonzero(chosen):
+                alone[b].predict(dt)
+                alone[b].update(float(y[b]), amplitude[b] if axes > 1 else amplitude[b, 0])
+        elif action == "rotate":
+            angles = np.array([[data.draw(st.floats(-7.0, 7.0)) for _ in range(axes)]
+                               for _ in range(size)])
+            batch.rotate(chosen, angles)
+            for b in np.flatnonzero(chosen):
+                alone[b].rotate(angles[b] if axes > 1 else float(angles[b, 0]))
+        else:
+            level = np.array([data.draw(st.floats(-3.0, 3.0)) for _ in range(size)])
+            batch.restart(chosen, level)
+            for b in np.flatnonzero(chosen):
+                alone[b].restart(float(level[b]))
+        for b, estimator in enumerate(alone):
+            state = estimator.get_state()
+            assert batch.mean[b] == pytest.approx(state["mean"], abs=1e-12, rel=1e-12)
+            assert batch.covariance[b] == pytest.approx(np.array(state["covariance"]),
+                                                        abs=1e-12, rel=1e-12)
+        event(action)

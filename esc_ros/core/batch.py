@@ -20,13 +20,14 @@ hold / seek / reset / reconfigure / checkpoints, which belong to a live node.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 
 import numpy as np
 
 from esc_ros.core.axes import BATCH
-from esc_ros.core.config import EscConfig
+from esc_ros.core.config import PER_AXIS, EscConfig
 from esc_ros.core.equations import (
     KALMAN_GRADIENT,
     LAWS,
@@ -39,14 +40,19 @@ from esc_ros.core.equations import (
 )
 from esc_ros.core.filters import IntervalCache, lag_coefficients
 from esc_ros.core.kalman import BatchGradientEstimator
+from esc_ros.core.parameters import CONTROLLER_PARAMETERS
 from esc_ros.core.supervisor import BASELINE_WINDOWS, Supervisor
 from esc_ros.errors import EscRosError
 
 SEEKING, SETTLED, PROBING = 0, 1, 2  # phase codes (supervisor.SEEKING, SETTLED, PROBING)
-PER_AXIS = ("omega", "k", "a0", "theta_hat0", "xi0", "theta_min", "theta_max", "slew_rate")
-PER_LOOP = ("omega_h", "omega_l", "decay_rate", "gamma", "eta0", "settle_amplitude",
-            "reseek_drop", "reseek_sigmas", "reseek_amplitude", "probe_interval",
-            "probe_amplitude", "probe_threshold")
+# the table says how a batch takes each parameter (parameters.Parameter.batch); the arrays
+# below are built from it, so a new parameter is placed by whoever adds it
+_FIELDS = EscConfig.__dataclass_fields__
+PER_LOOP = tuple(p.name for p in CONTROLLER_PARAMETERS
+                 if p.batch == "loop" and p.kind == "float" and not p.per_axis
+                 and p.name in _FIELDS)
+SHARED = tuple(p.name for p in CONTROLLER_PARAMETERS if p.batch == "shared")
+REFUSED = tuple(p for p in CONTROLLER_PARAMETERS if p.batch == "refused")
 
 
 class BatchError(EscRosError, ValueError):
@@ -67,14 +73,16 @@ class BatchEsc:
     def __init__(self, configs: Sequence[EscConfig]) -> None:
         if not configs:
             raise BatchError("a batch needs at least one configuration")
-        tracking = [config for config in configs if config.probe_tracking]
-        if tracking:
-            raise BatchError("parameter 'probe_tracking' = true: the batch core does not "
-                             "track a drifting optimum; run these loops one at a time "
-                             "(esc_ros simulate)")
-        self.scheme = _same(configs, "scheme")
-        self.axes = _same(configs, "axes")
-        coupling = _same(configs, "decay_coupling")
+        for parameter in REFUSED:
+            for config in configs:
+                if (value := getattr(config, parameter.name)) != parameter.default:
+                    raise BatchError(f"parameter '{parameter.name}' = {json.dumps(value)}: "
+                                     "the batch core runs it only at "
+                                     f"{json.dumps(parameter.default)}; run these "
+                                     "loops one at a time (esc_ros simulate)")
+        shared = {name: _same(configs, name) for name in (*SHARED, "axes")}
+        self.scheme, self.axes = shared["scheme"], shared["axes"]
+        coupling = shared["decay_coupling"]
         self.size = len(configs)
         p = {name: np.array([config.per_axis(name) for config in configs], dtype=float)
              for name in PER_AXIS}
@@ -105,8 +113,7 @@ class BatchEsc:
         self._starts_pending = True  # a loop has not started, or a new search will restart
         self._any_settled = False  # a loop is settled
         period = 2.0 * np.pi / p["omega"].min(axis=1)
-        windows = np.array([config.level_window for config in configs])
-        self._level_window = np.where(windows > 0, windows, period)
+        self._level_window = np.where(p["level_window"] > 0, p["level_window"], period)
         self._probe_length = np.array([config.probe_periods for config in configs]) * period
         # a probe's result is the per-loop supervisor's own least-squares code, run for the
         # few loops whose probe ends at a step
