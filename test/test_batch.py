@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, Phase, event, given, settings
 from hypothesis import strategies as st
 
 from esc_ros.core import EscConfig, make_controller
@@ -187,6 +187,10 @@ def test_what_a_batch_cannot_run_is_refused_by_name(build, message):
 
 
 # --- the guard: every rule of the per-loop form, on configurations drawn at random --------
+# Drawn from a fixed seed (the same examples every run) and not shrunk: a failure prints the
+# drawn configuration at once, where shrinking one takes many minutes of CI.
+GUARD = dict(derandomize=True, deadline=None, phases=(Phase.explicit, Phase.generate),
+             suppress_health_check=[HealthCheck.too_slow])
 
 def _role_of_every_parameter():
     from esc_ros.core.parameters import CONTROLLER_PARAMETERS
@@ -300,8 +304,7 @@ def _batch(draw, scheme: str, dt: float) -> tuple[list[dict], list[dict]]:
 
 
 @pytest.mark.parametrize("scheme", ["scheme1", "scheme2", "tan", "classical"])
-@settings(derandomize=True, deadline=None, max_examples=30,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, **GUARD)
 @given(data=st.data(), dt=st.sampled_from([0.02, 0.05]))
 def test_any_batch_of_loops_is_each_loop_run_alone(scheme, data, dt):
     """Every scheme; one to three axes; limits; the supervisor's settling, seeking again and
@@ -393,8 +396,7 @@ def _plants(draw) -> tuple[str, int, list[dict]]:
     return model, inputs, plants
 
 
-@settings(derandomize=True, deadline=None, max_examples=60,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, **GUARD)
 @given(data=st.data(), dt=st.sampled_from([0.01, 0.05, 0.1]))
 def test_any_batch_of_plants_is_each_plant_alone(data, dt):
     """Every model; lags of order 1 and 2; dead times of whole steps, parts of a step and
@@ -420,7 +422,7 @@ def test_any_batch_of_plants_is_each_plant_alone(data, dt):
     event(model)
 
 
-@settings(derandomize=True, deadline=None, max_examples=40)
+@settings(max_examples=40, **GUARD)
 @given(data=st.data(), axes=st.integers(1, 3), size=st.integers(1, 4))
 def test_the_batch_kalman_step_is_filterpys_for_every_loop(data, axes, size):
     """Eq. (5)'s estimator: random noise densities, sample intervals, measurements and
