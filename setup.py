@@ -10,7 +10,8 @@ PACKAGE = "esc_ros"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["esc_ros", "esc_ros.*", "plant_sim", "plant_sim.*"]),
+    packages=find_packages(include=["esc_ros", "esc_ros.*", "plant_sim", "plant_sim.*",
+                                    "esc_common", "esc_common.*"]),
     package_data={PACKAGE: ["config/*.yaml", "config/*.xml", "config/sweeps/*.yaml",
                            "config/foxglove/*.json"]},
     data_files=[

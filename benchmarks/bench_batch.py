@@ -27,8 +27,8 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on this m
 
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
 from esc_ros.core.batch import BatchEsc  # noqa: E402
+from esc_ros.offline.loop import run, run_batch, step_times  # noqa: E402
 from esc_ros.params import node_params, shipped_params_file  # noqa: E402
-from esc_ros.simulation import run, run_batch, step_times  # noqa: E402
 from plant_sim.batch import BatchPlant  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
 from plant_sim.plants import example_transition  # noqa: E402

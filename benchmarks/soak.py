@@ -32,7 +32,7 @@ from esc_ros.launcher.processes import (  # noqa: E402
     start_lockstep_session,
 )
 from esc_ros.params import shipped_params_file  # noqa: E402
-from esc_ros.recording.reader import METADATA_NAME  # noqa: E402
+from esc_ros.recording.metadata import METADATA_NAME  # noqa: E402
 
 DT = 0.01  # 100 Hz
 HOUR = 3600.0

@@ -15,12 +15,14 @@ import sys
 import time
 from pathlib import Path
 
+from esc_common.errors import EscRosError
 from esc_ros.analysis.replay import EXACT_TOLERANCE
 from esc_ros.core import ConfigError, EscConfig, make_controller
 from esc_ros.core.axes import number_text, relative_error
-from esc_ros.errors import EscRosError
+from esc_ros.offline.loop import Sample, run, step_times
+from esc_ros.offline.records import SampleRecorder
 from esc_ros.params import node_params, shipped_params_file
-from esc_ros.recording.samples import SampleRecorder, write_run_metadata
+from esc_ros.recording.metadata import write_run_metadata
 from esc_ros.recording.writer import (
     DEFAULT_MIN_FREE_SPACE,
     DISK_STOP_STATUS,
@@ -28,7 +30,6 @@ from esc_ros.recording.writer import (
     BagWriter,
     RecordingStopped,
 )
-from esc_ros.simulation import Sample, run, step_times
 from plant_sim.config import PlantConfig
 
 

@@ -13,8 +13,8 @@ from typing import Any
 
 import yaml
 
+from esc_common.parameters import by_name, closest_name
 from esc_ros.core import SCHEMES
-from esc_ros.core.parameters import by_name, closest_name
 from esc_ros.core.runtime import CONTROLLER_NODE_PARAMETERS
 
 __all__ = ["closest_name", "command_line_overrides", "load_params_file", "node_params",

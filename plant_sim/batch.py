@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from esc_common.errors import EscRosError
 from plant_sim.config import PlantConfig
 from plant_sim.objectives import TableObjective, pchip, pchip_slopes
 from plant_sim.plants import ARRIVAL_TOLERANCE, example_transition, second_lag
@@ -29,7 +30,7 @@ def _best_point(objective, goal: float) -> float:
     return max(points, key=lambda x: goal * objective(x)) if points else math.nan
 
 
-class BatchPlantError(ValueError):
+class BatchPlantError(EscRosError, ValueError):
     """The plant configurations cannot run as one batch (the message names the parameter)."""
 
 

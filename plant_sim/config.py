@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from esc_ros.core.parameters import Parameter, by_name, refuse_unknown, table_dataclass
+from esc_common.parameters import ConfigError, Parameter, by_name, refuse_unknown, table_dataclass
 from plant_sim.objectives import (
     CurvedValleyMap,
     PolynomialObjective,
@@ -107,14 +107,14 @@ class _PlantConfigMethods:
         for name in ("shift", "drift_rate"):
             value = getattr(self, name)
             if isinstance(value, tuple) and len(value) != n:
-                raise ValueError(f"parameter '{name}' has {len(value)} values: the plant has "
+                raise ConfigError(f"parameter '{name}' has {len(value)} values: the plant has "
                                  f"{n} input(s); give one value or one per input")
         for name in ("dead_time", "lag_tau2"):
             if self.model == "example" and getattr(self, name) > 0.0:
-                raise ValueError(f"parameter '{name}' = {getattr(self, name):g}: the example "
+                raise ConfigError(f"parameter '{name}' = {getattr(self, name):g}: the example "
                                  "plant has none (static_map, quadratic and rosenbrock have)")
         if self.model in MULTI_INPUT and len(self.x0) not in (1, n):
-            raise ValueError(f"parameter 'x0' has {len(self.x0)} values: {self.model} with "
+            raise ConfigError(f"parameter 'x0' has {len(self.x0)} values: {self.model} with "
                              f"{n} inputs needs 1 or {n}")
 
     @property
@@ -130,7 +130,7 @@ class _PlantConfigMethods:
             return CurvedValleyMap(self.centre, self.peak, self.valley)
         if self.map_table:
             if self.polynomial or self.model != "static_map":
-                raise ValueError("parameter 'map_table' is for model static_map, without "
+                raise ConfigError("parameter 'map_table' is for model static_map, without "
                                  "polynomial: give one of the two")
             return TableObjective(self.map_table)
         if self.polynomial:

@@ -7,7 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
-from esc_ros.core.parameters import out_of_range
+from esc_common.parameters import ConfigError, out_of_range
 
 
 class Objective(Protocol):
@@ -32,7 +32,7 @@ class PolynomialObjective:
 
     def __post_init__(self) -> None:
         if len(self.coefficients) < 2 or not all(np.isfinite(self.coefficients)):
-            raise ValueError(
+            raise ConfigError(
                 f"objective coefficients {self.coefficients!r}: need at least two finite values"
             )
         object.__setattr__(self, "_poly", np.polynomial.Polynomial(self.coefficients))
@@ -62,7 +62,7 @@ class PolynomialObjective:
     def global_maximizer(self) -> float:
         maxima = [x for x, kind in self.stationary_points() if kind == "maximum"]
         if not maxima:
-            raise ValueError(f"objective {self.name!r} has no maximum")
+            raise ConfigError(f"objective {self.name!r} has no maximum")
         return max(maxima, key=self)
 
 
@@ -119,11 +119,11 @@ class TableObjective:
     def __post_init__(self) -> None:
         values = np.asarray(self.points, dtype=float)
         if values.size < 6 or values.size % 2 or not np.all(np.isfinite(values)):
-            raise ValueError(f"parameter 'map_table' = {list(self.points)!r}: need (theta, J) "
+            raise ConfigError(f"parameter 'map_table' = {list(self.points)!r}: need (theta, J) "
                              "pairs, at least 3, finite")
         x, y = values[0::2], values[1::2]
         if not np.all(np.diff(x) > 0.0):
-            raise ValueError(f"parameter 'map_table': theta must increase from pair to pair "
+            raise ConfigError(f"parameter 'map_table': theta must increase from pair to pair "
                              f"(got {x.tolist()!r})")
         object.__setattr__(self, "_x", x)
         object.__setattr__(self, "_y", y)
@@ -150,7 +150,7 @@ class TableObjective:
     def global_maximizer(self) -> float:
         maxima = [x for x, kind in self.stationary_points() if kind == "maximum"]
         if not maxima:
-            raise ValueError(f"objective {self.name!r} has no maximum")
+            raise ConfigError(f"objective {self.name!r} has no maximum")
         return max(maxima, key=self)
 
 
@@ -166,14 +166,14 @@ def example_objective(example: int) -> PolynomialObjective:
     try:
         return EXAMPLE_OBJECTIVES[example]
     except KeyError:
-        raise ValueError(out_of_range("example", example,
+        raise ConfigError(out_of_range("example", example,
                                       f"one of {sorted(EXAMPLE_OBJECTIVES)}")) from None
 
 
 def _vector(values, name: str) -> np.ndarray:
     array = np.asarray(values, dtype=float).ravel()
     if array.size == 0 or not np.all(np.isfinite(array)):
-        raise ValueError(f"parameter '{name}' = {list(values)!r}: need finite numbers")
+        raise ConfigError(f"parameter '{name}' = {list(values)!r}: need finite numbers")
     return array
 
 
@@ -197,14 +197,14 @@ class QuadraticMap:
         n = centre.size
         h = -np.eye(n) if not self.hessian else _vector(self.hessian, "hessian")
         if h.size != n * n:
-            raise ValueError(f"parameter 'hessian' has {h.size} entries: {n} inputs (the "
+            raise ConfigError(f"parameter 'hessian' has {h.size} entries: {n} inputs (the "
                              f"length of centre) need {n * n}, row-major")
         h = h.reshape(n, n)
         if not np.allclose(h, h.T):
-            raise ValueError(f"parameter 'hessian' = {h.ravel().tolist()!r} is not symmetric")
+            raise ConfigError(f"parameter 'hessian' = {h.ravel().tolist()!r} is not symmetric")
         eigenvalues = np.linalg.eigvalsh(h)
         if not (np.all(eigenvalues < 0) or np.all(eigenvalues > 0)):
-            raise ValueError(f"parameter 'hessian' is not definite (eigenvalues "
+            raise ConfigError(f"parameter 'hessian' is not definite (eigenvalues "
                              f"{np.round(eigenvalues, 6).tolist()}): J has no optimum")
         object.__setattr__(self, "_h", h)
 
@@ -240,9 +240,9 @@ class CurvedValleyMap:
 
     def __post_init__(self) -> None:
         if _vector(self.centre, "centre").size < 2:
-            raise ValueError("parameter 'centre': the curved valley needs at least 2 inputs")
+            raise ConfigError("parameter 'centre': the curved valley needs at least 2 inputs")
         if not (self.valley > 0.0 and np.isfinite(self.valley)):
-            raise ValueError(f"parameter 'valley' = {self.valley!r}: must be > 0")
+            raise ConfigError(f"parameter 'valley' = {self.valley!r}: must be > 0")
 
     @property
     def inputs(self) -> int:

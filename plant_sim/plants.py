@@ -21,8 +21,14 @@ from typing import Protocol
 
 import numpy as np
 
-from esc_ros.core.parameters import out_of_range
+from esc_common.errors import EscRosError
+from esc_common.parameters import ConfigError, out_of_range
 from plant_sim.objectives import Objective
+
+
+class PlantInputError(EscRosError, ValueError):
+    """A step's theta or dt that no plant can take (not finite, or dt <= 0)."""
+
 
 ARRIVAL_TOLERANCE = 1e-9  # in steps: how near a step's end a dead time's arrival counts as at it
 
@@ -74,9 +80,9 @@ class Plant(Protocol):
 def _check_step(theta, dt: float) -> None:
     # math for one input: numpy's per-call cost (about 2 us) was almost half of a model step
     if not (math.isfinite(theta) if isinstance(theta, float) else np.all(np.isfinite(theta))):
-        raise ValueError(f"theta = {theta!r} is not finite")
+        raise PlantInputError(f"theta = {theta!r} is not finite")
     if not (dt > 0.0 and math.isfinite(dt)):
-        raise ValueError(out_of_range("dt", dt, "finite and > 0"))
+        raise PlantInputError(out_of_range("dt", dt, "finite and > 0"))
 
 
 class _Measurement:
@@ -102,7 +108,7 @@ class _MeasurementNoise:
 
     def __init__(self, std: float, seed: int) -> None:
         if not (std >= 0.0 and np.isfinite(std)):
-            raise ValueError(out_of_range("noise_std", std, ">= 0"))
+            raise ConfigError(out_of_range("noise_std", std, ">= 0"))
         self._std = std
         self._rng = np.random.default_rng(seed)
 
@@ -136,7 +142,7 @@ class ExamplePlant:
         change: PlantChange | None = None,
     ) -> None:
         if len(x0) != 2 or not all(np.isfinite(x0)):
-            raise ValueError(f"parameter 'x0' = {x0!r}: must be two finite numbers")
+            raise ConfigError(f"parameter 'x0' = {x0!r}: must be two finite numbers")
         self._measure = _Measurement(objective, change, noise_std, seed)
         self._x = (float(x0[0]), float(x0[1]))
         self._theta = 0.0
@@ -217,9 +223,9 @@ class StaticMapPlant:
         for name, value in (("lag_tau", lag_tau), ("dead_time", dead_time),
                             ("lag_tau2", lag_tau2)):
             if not (value >= 0.0 and np.isfinite(value)):
-                raise ValueError(out_of_range(name, value, "finite and >= 0"))
+                raise ConfigError(out_of_range(name, value, "finite and >= 0"))
         if not np.all(np.isfinite(z0)):
-            raise ValueError(f"parameter 'z0' = {z0!r} is not finite")
+            raise ConfigError(f"parameter 'z0' = {z0!r} is not finite")
         self._measure = _Measurement(objective, change, noise_std, seed)
         self._tau = lag_tau
         self._tau2 = lag_tau2

@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from esc_common.errors import EscRosError
 from plant_sim.plants import PlantOutput
 
 
-class UserPlantError(ValueError):
-    """The user's plant cannot be loaded or gave something that is not one finite y (a
-    ValueError, as plant_sim's other errors: plant_sim does not import esc_ros's base)."""
+class UserPlantError(EscRosError, ValueError):
+    """The user's plant cannot be loaded or gave something that is not one finite y."""
 
 
 def load_user_plant(spec: str, theta0) -> UserPlant:

@@ -19,8 +19,8 @@ import numpy as np
 from readme import script_main
 
 from esc_ros.core import EscConfig, make_controller
+from esc_ros.offline.loop import run, step_times
 from esc_ros.params import node_params, shipped_params_file
-from esc_ros.simulation import run, step_times
 from plant_sim.config import PlantConfig
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,7 +12,8 @@ import sys
 
 from readme import script_main
 
-from esc_ros.core.parameters import SCHEMES, Parameter
+from esc_common.parameters import Parameter
+from esc_ros.core.parameters import SCHEMES
 from esc_ros.nodes.bridge import BridgeNode
 from esc_ros.nodes.controller import ControllerNode
 from esc_ros.nodes.plant import PlantNode

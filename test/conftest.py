@@ -26,8 +26,8 @@ os.environ["ROS_DOMAIN_ID"] = str(_next_domain())
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
+from esc_ros.offline.loop import run, step_times  # noqa: E402
 from esc_ros.params import node_params, shipped_params_file  # noqa: E402
-from esc_ros.simulation import run, step_times  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
 
 # Values stated in the paper (Section 4), never taken from our own code.
@@ -131,7 +131,7 @@ def example1_run(controller, duration: float, start: float = 0.0, dt: float = 0.
                  plant=None) -> dict[str, np.ndarray]:
     """Every step's t, theta, theta_hat, amplitude, clamping and windup on the Example-1
     plant (or ``plant``), from plant time ``start``."""
-    from esc_ros.simulation import run, step_times
+    from esc_ros.offline.loop import run, step_times
     from plant_sim import ExamplePlant, example_objective
 
     rows = []

@@ -20,8 +20,8 @@ from esc_ros.core.axes import propose_frequencies
 from esc_ros.core.base import SampleRejected
 from esc_ros.core.batch import BatchError, BatchEsc, _Selection
 from esc_ros.core.kalman import BatchGradientEstimator, GradientEstimator
+from esc_ros.offline.loop import run, run_batch, step_times
 from esc_ros.params import node_params, shipped_params_file
-from esc_ros.simulation import run, run_batch, step_times
 from plant_sim.batch import BatchPlant, BatchPlantError
 from plant_sim.config import PlantConfig
 

@@ -1,5 +1,5 @@
-"""One base exception for every error of the package (esc_ros.errors.EscRosError), each also
-the builtin kind it is, so ``except ValueError`` callers keep working."""
+"""One base exception for every error of esc_ros and plant_sim (esc_common.errors.EscRosError),
+each also the builtin kind it is, so ``except ValueError`` callers keep working."""
 
 from __future__ import annotations
 
@@ -7,20 +7,23 @@ import importlib
 import inspect
 import pkgutil
 
+import esc_common
 import esc_ros
+import plant_sim
+from esc_common.errors import EscRosError
 from esc_ros.cli import main
-from esc_ros.errors import EscRosError
 
 
 def test_every_exception_the_package_defines_derives_from_its_base():
     defined = {}
-    for module in pkgutil.walk_packages(esc_ros.__path__, "esc_ros."):
+    for module in [module for package in (esc_ros, plant_sim, esc_common)
+                   for module in pkgutil.walk_packages(package.__path__, package.__name__ + ".")]:
         loaded = importlib.import_module(module.name)
         for name, value in vars(loaded).items():
             if inspect.isclass(value) and issubclass(value, BaseException) and \
                     value.__module__ == loaded.__name__:
                 defined[f"{loaded.__name__}.{name}"] = value
-    assert len(defined) >= 15, sorted(defined)
+    assert len(defined) >= 18, sorted(defined)  # the walk found them
     outside = sorted(name for name, kind in defined.items()
                      if kind is not EscRosError and not issubclass(kind, EscRosError))
     assert not outside, f"not derived from EscRosError: {outside}"

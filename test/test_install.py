@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("esc_ros", "plant_sim")
+PACKAGES = ("esc_ros", "plant_sim", "esc_common")
 pytestmark = pytest.mark.xdist_group("install")  # one venv, on one worker
 
 

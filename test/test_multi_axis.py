@@ -18,9 +18,9 @@ from esc_ros.analysis.replay import controller_config, replay
 from esc_ros.core import ConfigError, EscConfig, make_controller
 from esc_ros.core.axes import check_frequencies, number_text, propose_frequencies
 from esc_ros.core.checkpoint import load_checkpoint, save_checkpoint
+from esc_ros.offline.loop import run, step_times
 from esc_ros.params import node_params, shipped_file
 from esc_ros.recording.reader import read_run
-from esc_ros.simulation import run, step_times
 from plant_sim.config import PlantConfig
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"

@@ -10,7 +10,7 @@ import re
 
 import pytest
 
-from esc_ros.core.parameters import ConfigError, Parameter, closest_name, refuse_unknown
+from esc_common.parameters import ConfigError, Parameter, closest_name, refuse_unknown
 
 FRACTION = Parameter("fraction", "float", 0.5, "d", minimum=0.0, maximum=1.0,
                      exclusive_minimum=True)

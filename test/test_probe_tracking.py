@@ -21,8 +21,8 @@ from conftest import PAPER, shipped_config, simulate
 from esc_ros.core import ConfigError, EscConfig, EscState, make_controller
 from esc_ros.core.batch import BatchError, BatchEsc
 from esc_ros.core.supervisor import Supervisor
+from esc_ros.offline.loop import run, step_times
 from esc_ros.params import node_params, shipped_params_file
-from esc_ros.simulation import run, step_times
 from plant_sim.config import PlantConfig
 
 THETA_STAR = PAPER[1]["theta_star"]

@@ -268,7 +268,7 @@ class _RuntimeOutlet:
     def __init__(self, node: _NodeStandIn, theta: float) -> None:
         self.node, self.sent = node, theta  # the plant's theta: the last one sent
 
-    def answer(self, theta, sample, phase) -> None:
+    def answer(self, theta, sample, phase, signals) -> None:
         self.sent = theta
         if sample is not None:
             self.node._write(SAMPLE, encode_float64_array(list(sample), "t,y"))
@@ -284,6 +284,9 @@ class _RuntimeOutlet:
         pass
 
     def wait_for_clock(self, wait: bool) -> None:
+        pass
+
+    def clock_went_back(self, from_ns: int, to_ns: int) -> None:
         pass
 
 

@@ -42,9 +42,13 @@ class Outlet:
         self.infos: list[str] = []
         self.warnings: list[str] = []
         self.waiting_for_clock = False
+        self.signals = []
+        self.calls = 0  # every call the runtime makes of its outlet
 
-    def answer(self, theta, sample, phase) -> None:
+    def answer(self, theta, sample, phase, signals) -> None:
         self.answers.append((theta, sample, phase))
+        self.signals.append(signals)
+        self.calls += 1
 
     def event(self, kind: str, detail: str = "") -> None:
         self.events.append((kind, detail))
@@ -57,6 +61,11 @@ class Outlet:
 
     def wait_for_clock(self, wait: bool) -> None:
         self.waiting_for_clock = wait
+        self.calls += 1
+
+    def clock_went_back(self, from_ns: int, to_ns: int) -> None:
+        self.warnings.append(f"clock went back from {from_ns} to {to_ns}")
+        self.calls += 1
 
 
 def _config(**overrides) -> EscConfig:
@@ -203,6 +212,26 @@ def test_a_sample_before_its_clock_moved_waits_and_the_newest_is_taken_when_it_m
     assert outlet.answers[-1][1] == (0.02, 3.0)
     runtime.receive(30 * MS, 1.0, 0.0)
     assert not outlet.waiting_for_clock
+
+
+def test_a_sample_in_order_is_one_answer_carrying_the_steps_signals_and_nothing_else():
+    """One trip per sample: the node hands y over once and gets back one answer with the
+    step's theta, sample, phase and signals; no clock callback is asked for or cancelled."""
+    runtime, outlet = _runtime()
+    _feed(runtime, 50)
+    assert outlet.calls == 50 and len(outlet.signals) == 50
+    signals = outlet.signals[-1]
+    assert (signals.theta, signals.theta_hat) == (runtime.controller.status.theta,
+                                                  runtime.controller.status.theta_hat)
+    assert outlet.answers[-1][0] == signals.theta
+
+
+def test_a_sample_older_than_the_last_says_the_clock_went_back():
+    runtime, outlet = _runtime()
+    _feed(runtime, 3)
+    runtime.receive(5 * MS, 1.0, 0.0)
+    assert outlet.warnings[-1] == f"clock went back from {30 * MS} to {5 * MS}"
+    assert len(outlet.answers) == 3
 
 
 def test_a_restored_controller_answers_the_resent_step_without_integrating_it(tmp_path):

@@ -19,7 +19,7 @@ import pytest
 from tune_plants import PLANTS, CoolingTower
 
 from esc_ros.core import EscConfig, make_controller
-from esc_ros.simulation import run, step_times
+from esc_ros.offline.loop import run, step_times
 from esc_ros.tuning.check import DitherTest, ValidationRound, _responses
 from esc_ros.tuning.driver import tune_plant
 from esc_ros.tuning.experiment import ExperimentSettings

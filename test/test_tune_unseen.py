@@ -22,7 +22,7 @@ from tune_plants import (
 )
 
 from esc_ros.core import EscConfig, make_controller
-from esc_ros.simulation import run, step_times
+from esc_ros.offline.loop import run, step_times
 from esc_ros.tuning.experiment import ExperimentSettings
 from esc_ros.tuning.identify import NoOptimum
 from esc_ros.tuning.pipeline import Samples, tune

@@ -147,7 +147,7 @@ def controller_run(model, dt: float, params: dict, moved_at: float) -> Controlle
     """The params file's controller on ``model`` (``output()``, ``step(theta, dt)``) for
     2 x ``moved_at`` s, stepped every dt s."""
     from esc_ros.core import EscConfig, make_controller
-    from esc_ros.simulation import run, step_times
+    from esc_ros.offline.loop import run, step_times
 
     controller_params = {k: v for k, v in params.items() if k != "use_sim_time"}
     rows = []
@@ -223,7 +223,7 @@ class LaggedMap:
     first-order lags in series (z1' = (theta(t - D) - z1) / tau1, z2' = (z1 - z2) / tau2,
     exact for a held theta: plant_sim.plants.second_lag). From ``shift_at`` on the map is
     f(theta - shift): its optimum moves by ``shift``. ``output()`` and ``step(theta, dt)``
-    as plant_sim's plants, so ``experiment_on`` and ``esc_ros.simulation.run`` drive it."""
+    as plant_sim's plants, so ``experiment_on`` and ``esc_ros.offline.loop.run`` drive it."""
 
     def __init__(self, steady, theta0: float, tau1: float, tau2: float, dead_time: float,
                  noise_std: float, seed: int = 3, shift_at: float = math.inf,

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from esc_common.errors import EscRosError
 from esc_ros import topics
 from esc_ros.analysis.metrics import (
     moving_mean,
@@ -31,7 +32,6 @@ from esc_ros.analysis.metrics import (
 from esc_ros.core.axes import number_text, relative_error
 from esc_ros.core.runtime import DIVERGED
 from esc_ros.core.supervisor import SEEKING, TRACKING
-from esc_ros.errors import EscRosError
 from esc_ros.recording.reader import Run, RunReadError
 from esc_ros.recording.sequence import describe_missing, lost_before_first, writer_starts
 from plant_sim import PolynomialObjective, example_objective

@@ -33,11 +33,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from esc_common.errors import EscRosError
 from esc_ros.core.axes import ops_for
 from esc_ros.core.config import FIXED_WHILE_RUNNING, EscConfig
 from esc_ros.core.equations import LAWS, Gains, limited, seeking_step
 from esc_ros.core.supervisor import PROBING, SEEKING, SETTLED, TRACKING, Supervisor
-from esc_ros.errors import EscRosError
 
 AxisValue = float | np.ndarray  # a float for one axis, an array of one entry per axis
 

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from esc_common.errors import EscRosError
 from esc_ros.core.axes import BATCH
 from esc_ros.core.config import PER_AXIS, EscConfig
 from esc_ros.core.equations import (
@@ -42,7 +43,6 @@ from esc_ros.core.filters import IntervalCache, lag_coefficients
 from esc_ros.core.kalman import BatchGradientEstimator
 from esc_ros.core.parameters import CONTROLLER_PARAMETERS
 from esc_ros.core.supervisor import BASELINE_WINDOWS, Supervisor
-from esc_ros.errors import EscRosError
 
 SEEKING, SETTLED, PROBING = 0, 1, 2  # phase codes (supervisor.SEEKING, SETTLED, PROBING)
 # the table says how a batch takes each parameter (parameters.Parameter.batch); the arrays

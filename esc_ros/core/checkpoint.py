@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from esc_common.errors import EscRosError
 from esc_ros.core.base import EscController
 from esc_ros.core.config import FIXED_WHILE_RUNNING
 from esc_ros.core.parameters import CONTROLLER
-from esc_ros.errors import EscRosError
 from esc_ros.files import write_atomically
 
 FORMAT = "esc_ros-checkpoint"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from esc_ros.core.parameters import out_of_range
+from esc_common.parameters import out_of_range
 
 NS_PER_S = 1_000_000_000
 

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from dataclasses import MISSING, asdict, dataclass, field
 from typing import Any
 
+from esc_common.parameters import ConfigError, refuse_unknown, require, table_dataclass
 from esc_ros.core.axes import check_frequencies
 from esc_ros.core.parameters import (
     CONTROLLER,
@@ -20,10 +21,6 @@ from esc_ros.core.parameters import (
     FILTERED,
     FIXED_WHILE_RUNNING,
     SCHEMES,
-    ConfigError,
-    refuse_unknown,
-    require,
-    table_dataclass,
 )
 
 # The raw gain each normalized one stands for (Section 3).

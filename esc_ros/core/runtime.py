@@ -32,16 +32,13 @@ from typing import Protocol
 
 import numpy as np
 
+from esc_common.parameters import Parameter, by_name
 from esc_ros.core.axes import number_text
-from esc_ros.core.base import AxisValue, EscController, SampleRejected
+from esc_ros.core.base import AxisValue, EscController, EscSignals, SampleRejected
 from esc_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from esc_ros.core.clock import seconds
 from esc_ros.core.config import EscConfig
-from esc_ros.core.parameters import (
-    CONTROLLER,
-    Parameter,
-    by_name,
-)
+from esc_ros.core.parameters import CONTROLLER
 from esc_ros.core.sample_gate import Decision, SampleGate
 from esc_ros.core.supervisor import SEEKING
 
@@ -87,9 +84,10 @@ class Outlet(Protocol):
     """Where the runtime's decisions go (the controller node publishes and logs them)."""
 
     def answer(self, theta: AxisValue, sample: tuple[float, float] | None,
-               phase: str | None) -> None:
-        """Publish theta (and the signals): the answer to ``sample`` (t, y), or without a
-        sample taken a hold's or a resent answer; ``phase`` if this step changed it."""
+               phase: str | None, signals: EscSignals) -> None:
+        """Publish theta and the controller's ``signals``: the answer to ``sample`` (t, y),
+        or without a sample taken a hold's or a resent answer; ``phase`` if this step changed
+        it. Everything a step publishes comes here at once: the node does not ask again."""
 
     def event(self, kind: str, detail: str = "") -> None:
         """Publish a change of the state that replay must know of."""
@@ -102,6 +100,9 @@ class Outlet(Protocol):
 
     def wait_for_clock(self, wait: bool) -> None:
         """Call ``clock_advanced`` when the clock next moves (only while a sample waits)."""
+
+    def clock_went_back(self, from_ns: int, to_ns: int) -> None:
+        """A sample came at a clock time before the last one's (another plant's clock?)."""
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,7 @@ class ControllerRuntime:
         self._next_reject_log = -math.inf
         self._phase = controller.phase
         self._gate = self._gate_from_state()
+        self._clock_wait = False  # asked the outlet for clock_advanced (a sample waits)
 
     # start and checkpoints ------------------------------------------------------------------
     def restore(self, path) -> bool:
@@ -184,6 +186,9 @@ class ControllerRuntime:
     def receive(self, now_ns: int, y: float, wall: float) -> None:
         """A sample arrived at clock time ``now_ns`` (monotonic wall time ``wall``)."""
         self.samples_received += 1
+        last_ns = self._gate.last_ns
+        if last_ns is not None and now_ns < last_ns:
+            self._out.clock_went_back(last_ns, now_ns)
         if not math.isfinite(y):
             self._reject(f"y = {y!r} is not finite", wall)
         elif self.diverged:
@@ -199,14 +204,11 @@ class ControllerRuntime:
         if y is not None:
             self._offer(now_ns, y, wall, from_clock=True)
 
-    @property
-    def last_sample_ns(self) -> int | None:
-        return self._gate.last_ns
-
     def _offer(self, now_ns: int, y: float, wall: float, from_clock: bool = False) -> None:
         decision = self._gate.offer(now_ns, y)
         if decision is Decision.TAKE:
-            if not from_clock:
+            if self._clock_wait and not from_clock:  # never from inside the clock's callback
+                self._clock_wait = False
                 self._out.wait_for_clock(False)
             self._take(now_ns, y, wall)
         elif decision is Decision.ANSWER_RESTORED:
@@ -214,11 +216,13 @@ class ControllerRuntime:
             # step again, and its clock will not move on until it is answered.
             self._last_valid, self._taken_any = wall, True
             self._out.event(RESENT)
-            self._out.answer(self.controller.status.theta, None, self.new_phase())
+            self._answer(self.controller.status.theta, None)
         else:
             if decision is Decision.WAIT_REPLACING:
                 self._reject("sample time does not advance (a newer sample replaced it)", wall)
-            self._out.wait_for_clock(True)
+            if not self._clock_wait:
+                self._clock_wait = True
+                self._out.wait_for_clock(True)
 
     def _take(self, t_ns: int, y: float, wall: float) -> None:
         self._last_valid, self._taken_any = wall, True
@@ -238,7 +242,10 @@ class ControllerRuntime:
             self._diverge(theta)
             return
         self.clamped_samples += self.controller.clamped
-        self._out.answer(theta, (t, y), self.new_phase())
+        self._answer(theta, (t, y))
+
+    def _answer(self, theta: AxisValue, sample: tuple[float, float] | None) -> None:
+        self._out.answer(theta, sample, self.new_phase(), self.controller.signals)
 
     def _diverge(self, theta: AxisValue) -> None:
         self.diverged = True
@@ -288,7 +295,7 @@ class ControllerRuntime:
         if self.diverged:  # theta_hat is no use either: nothing to hold at
             return
         self._out.event(HOLD, reason)
-        self._out.answer(self.controller.hold(), None, self.new_phase())
+        self._answer(self.controller.hold(), None)
 
     def enable(self, on: bool) -> str:
         """``~/enable``: what it did, in words."""

@@ -19,7 +19,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from esc_ros.errors import EscRosError
+from esc_common.errors import EscRosError
 from esc_ros.launcher.processes import (
     end_lockstep_session,
     local_ros_environment,

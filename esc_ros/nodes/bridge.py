@@ -36,7 +36,7 @@ from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 
-from esc_ros.core.parameters import Parameter
+from esc_common.parameters import Parameter
 from esc_ros.nodes.common import (
     NodeStartupError,
     declare_settings,

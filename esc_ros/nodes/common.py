@@ -47,8 +47,8 @@ from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from esc_ros.core.parameters import ConfigError, Parameter
-from esc_ros.errors import EscRosError
+from esc_common.errors import EscRosError
+from esc_common.parameters import ConfigError, Parameter
 from esc_ros.params import closest_name, command_line_overrides
 from esc_ros.topics import DATA_QOS_SETTINGS, axis_label
 

@@ -35,6 +35,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from esc_ros.core import ConfigError, EscConfig, make_controller
+from esc_ros.core.base import EscSignals
 from esc_ros.core.checkpoint import CheckpointError
 from esc_ros.core.parameters import CONTROLLER, CONTROLLER_PARAMETERS
 from esc_ros.core.runtime import (
@@ -173,14 +174,14 @@ class ControllerBehaviour:
 
     # samples, and the runtime's outlet --------------------------------------------------------
     def _on_y(self, message: Float64) -> None:
-        now_ns = self.get_clock().now().nanoseconds
-        last_ns = self.runtime.last_sample_ns
-        if last_ns is not None and now_ns < last_ns:
-            self._clock_check.went_back(last_ns, now_ns)
-        self.runtime.receive(now_ns, message.data, time.monotonic())
+        self.runtime.receive(self.get_clock().now().nanoseconds, message.data, time.monotonic())
 
-    def answer(self, theta, sample: tuple[float, float] | None, phase: str | None) -> None:
-        self._outputs.answer(theta, sample, phase)
+    def answer(self, theta, sample: tuple[float, float] | None, phase: str | None,
+               signals: EscSignals) -> None:
+        self._outputs.answer(theta, sample, phase, signals)
+
+    def clock_went_back(self, from_ns: int, to_ns: int) -> None:
+        self._clock_check.went_back(from_ns, to_ns)
 
     def event(self, kind: str, detail: str = "") -> None:
         self._outputs.event(kind, detail)

@@ -18,7 +18,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64, Float64MultiArray, String
 
-from esc_ros.core.base import EscController
+from esc_ros.core.base import EscController, EscSignals
 from esc_ros.core.config import EscConfig
 from esc_ros.core.runtime import Diagnostics
 from esc_ros.nodes.common import (
@@ -78,7 +78,8 @@ class ControllerOutputs:
                     axis_array_message(config.axis_names, config.axes))
         return self._make(Float64, topic, None), Float64()
 
-    def answer(self, theta, sample: tuple[float, float] | None, phase: str | None) -> None:
+    def answer(self, theta, sample: tuple[float, float] | None, phase: str | None,
+               signals: EscSignals) -> None:
         """One step's messages. On sim time the signals go first, so all of step k is
         published before the plant's next /clock tick (a recorder stamps by that order); on
         the wall clock theta goes first, for the shortest y -> theta latency. The sample
@@ -90,7 +91,6 @@ class ControllerOutputs:
         if sample is not None:
             self._sample_message.data = array("d", sample)
             self._sample_pub.publish(self._sample_message)
-        signals = self._controller.signals
         if self._state_pub is not None:
             values = self._state_fields(signals)
             self._state_message.data = array(

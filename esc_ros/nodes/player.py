@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
-from esc_ros.core.parameters import Parameter
+from esc_common.parameters import Parameter
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,

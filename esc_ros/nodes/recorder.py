@@ -42,7 +42,7 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from esc_ros.core.parameters import Parameter
+from esc_common.parameters import Parameter
 from esc_ros.nodes.common import (
     LATCHED_QOS,
     PROGRESS_QOS,
@@ -55,7 +55,7 @@ from esc_ros.nodes.common import (
 )
 from esc_ros.nodes.raw_topics import DEFAULT_TOPICS, RawTopics, ignore
 from esc_ros.recording import metadata
-from esc_ros.recording.reader import METADATA_NAME
+from esc_ros.recording.metadata import METADATA_NAME
 from esc_ros.recording.schemas import (
     decode_clock,
 )

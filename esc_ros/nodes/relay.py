@@ -18,7 +18,7 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from esc_ros.core.parameters import Parameter
+from esc_common.parameters import Parameter
 from esc_ros.nodes.common import (
     DATA_QOS,
     declare_settings,

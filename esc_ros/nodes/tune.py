@@ -34,8 +34,9 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
+from esc_common.parameters import Parameter
 from esc_ros import topics
-from esc_ros.core.parameters import SCHEMES, Parameter
+from esc_ros.core.parameters import SCHEMES
 from esc_ros.nodes.common import (
     DATA_QOS,
     NodeStartupError,
@@ -44,7 +45,7 @@ from esc_ros.nodes.common import (
     log_final,
     run_node,
 )
-from esc_ros.recording.samples import write_run_metadata
+from esc_ros.recording.metadata import write_run_metadata
 from esc_ros.recording.schemas import FLOAT64, encode_float64
 from esc_ros.recording.writer import BagWriter, RecordingStopped
 from esc_ros.tuning import report

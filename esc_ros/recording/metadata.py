@@ -1,4 +1,5 @@
-"""Standard JSON for everything we publish or record as text (``~/config``, run metadata).
+"""Standard JSON for everything we publish or record as text (``~/config``, run metadata),
+and the run's metadata record (``METADATA_NAME``) every recording carries.
 
 JSON has no infinities or NaN, and non-Python readers refuse Python's ``Infinity`` literals.
 Parameters can be infinite on purpose (``theta_max: inf`` is "no limit"), so a non-finite number
@@ -9,7 +10,15 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+from esc_ros import __version__
+
+if TYPE_CHECKING:
+    from esc_ros.recording.writer import BagWriter
+
+METADATA_NAME = "esc_ros"  # the MCAP metadata record of a run's configuration
 
 _NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
 
@@ -42,3 +51,9 @@ def dumps(value: Any) -> str:
 def loads(text: str) -> Any:
     """The inverse of ``dumps``; also reads the Python literals older files hold."""
     return _revived(json.loads(text))
+
+
+def write_run_metadata(writer: BagWriter, source: str, **sections: Mapping[str, Any]) -> None:
+    """The configuration of the run as one metadata record, each section as JSON."""
+    record = {"source": source, "esc_ros_version": __version__, **sections}
+    writer.add_metadata(METADATA_NAME, {key: dumps(value) for key, value in record.items()})

@@ -25,9 +25,9 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from esc_common.errors import EscRosError
 from esc_ros import topics
-from esc_ros.errors import EscRosError
-from esc_ros.recording.metadata import loads
+from esc_ros.recording.metadata import METADATA_NAME, loads
 from esc_ros.recording.schemas import (
     CLOCK,
     FLOAT64,
@@ -41,7 +41,6 @@ from esc_ros.recording.schemas import (
 from esc_ros.recording.writer import SPLIT_METADATA
 from esc_ros.topics import STATE, split_state
 
-METADATA_NAME = "esc_ros"
 MAGIC = b"\x89MCAP0\r\n"
 
 

@@ -20,7 +20,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from esc_ros.errors import EscRosError
+from esc_common.errors import EscRosError
 from esc_ros.recording.reader import MAGIC, recording_files
 from esc_ros.recording.writer import file_summary, write_split_index
 

@@ -40,7 +40,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from esc_ros.errors import EscRosError
+from esc_common.errors import EscRosError
 from esc_ros.files import write_atomically
 from esc_ros.recording.schemas import message_definition, type_hash
 from esc_ros.topics import DATA_QOS_SETTINGS

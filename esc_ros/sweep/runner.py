@@ -24,7 +24,7 @@ import numpy as np
 from esc_ros.core import EscConfig
 from esc_ros.core.batch import BatchEsc
 from esc_ros.files import write_atomically
-from esc_ros.simulation import run_batch, step_times
+from esc_ros.offline.loop import run_batch, step_times
 from esc_ros.sweep.outcome import METRICS, Outcome
 from esc_ros.sweep.spec import Run, Spec
 from plant_sim.batch import BatchPlant

@@ -31,9 +31,10 @@ from typing import Any
 
 import yaml
 
+from esc_common.errors import EscRosError
+from esc_common.parameters import closest_name
 from esc_ros.core import ConfigError, EscConfig
-from esc_ros.core.parameters import CONTROLLER_PARAMETERS, closest_name
-from esc_ros.errors import EscRosError
+from esc_ros.core.parameters import CONTROLLER_PARAMETERS
 from esc_ros.params import existing_or_shipped, node_params
 from plant_sim.config import PLANT_PARAMETERS, PlantConfig
 

@@ -425,7 +425,7 @@ def _last_period_means(t: np.ndarray, columns: list[np.ndarray], end: float,
 def validate(validation: Validation, model: PlantModel, t: np.ndarray,
              y: np.ndarray) -> ValidationRound:
     """The round of ``validation`` from its samples (t from its begin to its end)."""
-    from esc_ros.simulation import run, step_times
+    from esc_ros.offline.loop import run, step_times
     from esc_ros.tuning.predict import VARIANTS, plant_params
     from plant_sim.config import PlantConfig
 

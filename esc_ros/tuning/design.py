@@ -48,7 +48,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from esc_ros.core.parameters import SCHEMES, out_of_range
+from esc_common.parameters import out_of_range
+from esc_ros.core.parameters import SCHEMES
 from esc_ros.sweep.outcome import LOSS_BAND
 from esc_ros.tuning.identify import PlantModel
 

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from esc_ros.core.parameters import out_of_range
-from esc_ros.errors import EscRosError
+from esc_common.errors import EscRosError
+from esc_common.parameters import out_of_range
 
 REST_SHARE = 0.05
 STEP_SHARE = 0.1

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from esc_ros.errors import EscRosError
+from esc_common.errors import EscRosError
 from esc_ros.tuning.local_map import LocalMap, fit_local_map, pooled_levels
 from plant_sim.objectives import TableObjective
 from plant_sim.plants import second_lag

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from esc_ros.core import EscConfig
-from esc_ros.simulation import run_batch, step_times
+from esc_ros.offline.loop import run_batch, step_times
 from esc_ros.sweep.outcome import LOSS_BAND
 from esc_ros.sweep.runner import run_chunk
 from esc_ros.tuning.design import MOVE, Design

@@ -1,15 +1,11 @@
-"""Record controller/plant samples (from an offline run) with the live recorder's topics."""
+"""The offline loop's samples recorded with the live recorder's topics and types."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 import numpy as np
 
-from esc_ros import __version__, topics
-from esc_ros.recording.metadata import dumps
-from esc_ros.recording.reader import METADATA_NAME
+from esc_ros import topics
+from esc_ros.offline.loop import Sample
 from esc_ros.recording.schemas import (
     CLOCK,
     FLOAT64,
@@ -21,13 +17,6 @@ from esc_ros.recording.schemas import (
     encode_string,
 )
 from esc_ros.recording.writer import BagWriter
-from esc_ros.simulation import Sample
-
-
-def write_run_metadata(writer: BagWriter, source: str, **sections: Mapping[str, Any]) -> None:
-    """The configuration of the run as one metadata record, each section as JSON."""
-    record = {"source": source, "esc_ros_version": __version__, **sections}
-    writer.add_metadata(METADATA_NAME, {key: dumps(value) for key, value in record.items()})
 
 
 class SampleRecorder:

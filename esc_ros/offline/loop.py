@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from esc_common.parameters import out_of_range
 from esc_ros.core import EscController, EscSignals
 from esc_ros.core.clock import seconds, to_nanoseconds
-from esc_ros.core.parameters import out_of_range
 from plant_sim import Plant, PlantOutput
 
 
