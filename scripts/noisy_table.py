@@ -1,10 +1,10 @@
-"""The README's "Noisy and changing plants" table and the shift-scenario figure.
+"""docs/noisy-plants.md's table and the shift-scenario figure.
 
 Example-1 (Section 4's plant and gains) with seeded measurement noise of standard deviation
 0.05 (0.5 % of J* = 10.41), 40 000 s at dt = 0.1 s, offline; each scenario once with the
 paper's law and once with settle / seek again. The errors are against theta*(t), the paper's
 0.87577 moved by the plant's own shift or drift. Prints the markdown table; ``--update
-README.md`` rewrites it between the README's ``noisy`` markers and redraws
+docs/noisy-plants.md`` rewrites it between the page's ``noisy`` markers and redraws
 ``docs/reseek_shift.png`` from ``esc_ros/config/example1_scheme2_reseek.yaml``.
 """
 

@@ -1,9 +1,9 @@
-"""The README's parameter tables, generated from the parameter tables in the code.
+"""docs/parameters.md's tables, generated from the parameter tables in the code.
 
 One row per parameter of the controller (the core's and the node's), the plant and the tool
 nodes: type, default, allowed values, live or read-only, which schemes use it. Prints the
-markdown; ``--update README.md`` rewrites it between the README's ``parameters`` markers.
-``test/test_parameter_table.py`` fails when the README is not current.
+markdown; ``--update docs/parameters.md`` rewrites it between the page's ``parameters``
+markers. ``test/test_parameter_table.py`` fails when the page is not current.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Rewrite one generated section of the README, between ``<!-- NAME:begin -->`` and
-``<!-- NAME:end -->``; shared by the scripts that build the README's tables."""
+"""Rewrite one generated section of a page (the README, docs/), between
+``<!-- NAME:begin -->`` and ``<!-- NAME:end -->``; shared by the scripts that build the
+generated tables."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ def script_main(doc: str, section: str, build, after_update=None) -> int:
     """A README-table script: print what ``build()`` makes; with ``--update README.md`` also
     rewrite the ``section`` markers (and run ``after_update``, e.g. to redraw a figure)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
-    parser.add_argument("--update", type=Path, help=f"README whose {section} section to rewrite")
+    parser.add_argument("--update", type=Path, help=f"page whose {section} section to rewrite")
     args = parser.parse_args()
     text = build()
     print(text)

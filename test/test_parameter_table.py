@@ -1,4 +1,4 @@
-"""The README's parameter tables are the ones generated from the code's parameter tables."""
+"""docs/parameters.md's tables are the ones generated from the code's parameter tables."""
 
 from __future__ import annotations
 
@@ -15,12 +15,12 @@ from esc_ros.core.parameters import CONTROLLER_PARAMETERS  # noqa: E402
 from plant_sim.config import PLANT_PARAMETERS  # noqa: E402
 
 
-def test_readme_parameter_tables_are_current():
-    readme = (ROOT / "README.md").read_text()
-    found = re.search(r"<!-- parameters:begin -->\n(.*?)\n<!-- parameters:end -->", readme,
-                      re.S)
-    assert found, "README has no parameters markers"
-    assert found.group(1) == table(), "run: python scripts/parameter_table.py --update README.md"
+def test_the_documented_parameter_tables_are_current():
+    page = (ROOT / "docs" / "parameters.md").read_text()
+    found = re.search(r"<!-- parameters:begin -->\n(.*?)\n<!-- parameters:end -->", page, re.S)
+    assert found, "docs/parameters.md has no parameters markers"
+    assert found.group(1) == table(), \
+        "run: python scripts/parameter_table.py --update docs/parameters.md"
 
 
 def test_every_parameter_has_one_row_and_a_description():
