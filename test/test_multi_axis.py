@@ -279,7 +279,7 @@ def test_one_axis_is_bit_identical_to_the_recordings_made_before_axes(bag):
 
 
 def test_a_moved_optimum_of_two_axes_is_found_again_after_settling():
-    """Settle / hold / seek again on the whole vector: settled, the drop after the map moves
+    """Settle and seek again on the whole vector: settled, the drop after the map moves
     by (0.2, 0.1) starts one new search, which settles at the new optimum."""
     controller_params, plant_params = _shipped("quadratic2_scheme2")
     controller_params.update(settle_amplitude=0.002, reseek_drop=0.005)

@@ -83,7 +83,7 @@ def test_a_tune_that_ran_out_of_max_duration_writes_no_params_file_and_says_why(
     from tune_plants import PLANTS, run_experiment
 
     experiment = run_experiment(PLANTS["valve"], max_duration=8.0)
-    with pytest.raises(NoOptimum, match=r"^max_duration \(8 s\) reached in the coarse phase, "
+    with pytest.raises(NoOptimum, match=r"^max_duration \(8 s\) reached in the coarse stage, "
                        "before the map was measured: give a longer max_duration"):
         tune(Samples.from_experiment(experiment), "scheme2", lambda line: None)
 

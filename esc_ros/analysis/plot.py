@@ -6,7 +6,7 @@ objective, hence the true |J'(theta_hat)|, is known; else the estimate itself), 
 schemes |xi|; and the control input u when the plant recorded it. Only panels some run can
 fill are drawn. theta* and the local extrema of J are drawn as dashed lines. A wall-clock
 recording is drawn from its first y (t = 0), its start named in the title. When the run
-has phase changes (settle / hold / seek again), the seeking periods of the first run are
+has phase changes (settle, seek again, probes), the seeking periods of the first run are
 shaded in every panel (and probe tracking's windows, in green), and a moving theta* is drawn
 as it moves.
 

@@ -165,7 +165,7 @@ class _EscConfigMethods:
 
     @property
     def supervised(self) -> bool:
-        """Whether settle/hold/seek-again is on (``settle_amplitude`` > 0)."""
+        """Whether the supervisor (settle, seek again, probes) is on (``settle_amplitude`` > 0)."""
         return self.settle_amplitude > 0.0
 
     @property

@@ -238,7 +238,7 @@ class ControllerRuntime:
             self._reject(str(error), wall)
             return
         self._gate.taken(t_ns)
-        if not self._reach.holds(theta):
+        if not self._reach.contains(theta):
             self._diverge(theta)
             return
         self.clamped_samples += self.controller.clamped
@@ -426,6 +426,6 @@ class _Reach:
         self._centre, self._radius = ((config.theta_hat0, float(radius[0])) if config.axes == 1
                                       else (np.array(config.theta_hat0), radius))
 
-    def holds(self, theta: AxisValue) -> bool:
+    def contains(self, theta: AxisValue) -> bool:
         within = abs(theta - self._centre) <= self._radius  # False for NaN too
         return within if isinstance(within, bool) else bool(within.all())

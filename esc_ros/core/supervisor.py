@@ -98,7 +98,7 @@ class Supervisor:
         self._regressors = 2 * config.axes + 1
         self.tracking = config.probe_tracking
         self.probe_interval_min = config.probe_interval_min
-        self.settling = period  # of a tracking block, not fitted
+        self.transient = period  # the start of a tracking block, not fitted
         window = TRACK_WINDOW_PROBES * self.probe_length
         # the drift rate before any is seen: about a probe amplitude per window (the
         # fastest a window can follow), and how fast a learnt rate may change (its variance
@@ -210,7 +210,7 @@ class Supervisor:
         m = _regressor_count(state.track_stage)
         state.probe_start = t
         state.probe_sums = [0.0] * (m * (m + 1) + 1)
-        state.track_next_eval = t + self.settling + self.probe_length
+        state.track_next_eval = t + self.transient + self.probe_length
 
     def _follow_drift(self, state, dt: float) -> None:
         """theta_hat moves at the learned drift rate while settled (0 until a step learnt
@@ -221,7 +221,7 @@ class Supervisor:
     def _track_step(self, state, t: float, dt: float, y_signed: float) -> float | None:
         """One sample of a tracking probe; the offset to add to theta_hat, None for a new
         search. theta is theta_hat (+h or -h in the curvature pair) + probe_amplitude
-        sin(w tau); the first ``settling`` s of each block (the plant's transient after a
+        sin(w tau); the first ``transient`` s of each block (the plant's transient after a
         step of theta) are not fitted."""
         self._follow_drift(state, dt)
         if t >= state.track_next_eval:
@@ -231,7 +231,7 @@ class Supervisor:
                 return 0.0
         tau = t - state.probe_start
         sine = math.sin(self._omega[0] * tau)
-        if tau >= self.settling:
+        if tau >= self.transient:
             cosine = math.cos(self._omega[0] * tau)
             if state.track_stage in PAIR:
                 regressors = [1.0, sine, cosine]
@@ -292,7 +292,7 @@ class Supervisor:
         at_end = np.array([0.0, w1, w2, w1 * length, w2 * length])
         rate = np.array([0.0, 0.0, 0.0, w1, w2])
         offset = float(at_end @ coefficients)
-        if length - self.settling < TRACK_WINDOW_PROBES * self.probe_length:
+        if length - self.transient < TRACK_WINDOW_PROBES * self.probe_length:
             spread = math.sqrt(max(float(at_end @ covariance @ at_end), 1e-300))
             if abs(offset) > self.probe_amplitude and abs(offset) > self.probe_threshold * spread:
                 state.probe_statistic = abs(offset) / spread

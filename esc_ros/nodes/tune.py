@@ -285,7 +285,7 @@ class TuneNode(Node):
             self._last_progress = now
             e = self.experiment
             state = ("dither test" if self._test is not None else
-                     "identifying and verifying" if e.done else e.phase)
+                     "identifying and verifying" if e.done else e.activity)
             self.get_logger().info(f"tune: {state}, {e.elapsed:.4g} s of plant time, "
                                    f"{e.time_left:.4g} s left")
 

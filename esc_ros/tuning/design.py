@@ -22,11 +22,11 @@ converges at the rate r = k c(a) a c_loop |J''| / 2 near theta*. The rules, in o
 * ``k``: for the rate r = w_l / RATE_RATIO: slower than the low-pass, so averaging holds.
 * ``decay_rate`` = r / DECAY_RATIO: theta_hat moves r / lambda = DECAY_RATIO time constants
   while the amplitude decays, which leaves exp(-DECAY_RATIO) of the initial error.
-* ``gamma``: exp(-gamma m) = exp(-HOLD_EXPONENT) at the gradient measure m of an error of
-  HOLD_BAND x the 1 % band: the amplitude holds while theta_hat is far (after a move of the
-  optimum), and decays freely near theta*; capped so the noise of m alone holds it little.
-* ``settle_amplitude`` = a0 / SETTLE_RATIO: once settled the dither stops and theta_hat is
-  held; settling soon keeps theta_hat from wandering as the amplitude (and with it the
+* ``gamma``: exp(-gamma m) = exp(-BRAKE_EXPONENT) at the gradient measure m of an error of
+  BRAKE_BAND x the 1 % band: the decay is braked while theta_hat is far (after a move of the
+  optimum), and decays freely near theta*; capped so the noise of m alone brakes it little.
+* ``settle_amplitude`` = a0 / SETTLE_RATIO: once settled the dither stops and theta is
+  kept at theta_hat; settling soon keeps theta_hat from wandering as the amplitude (and with it the
   pull toward theta*) falls while the noise does not.
 * ``reseek_drop``: the loss of y at twice the 1 % band (a smaller move of theta* is inside
   the band anyway). ``level_window`` = LEVEL_PERIODS dither periods and ``reseek_sigmas`` =
@@ -63,8 +63,8 @@ LIMIT_SHARE = 0.8  # of the way from theta* to a limit: the dither stays inside
 CURVATURE_SPREAD = 3.0
 SNR = 4.0
 DECAY_RATIO = 8.0
-HOLD_BAND = 5.0
-HOLD_EXPONENT = 3.0
+BRAKE_BAND = 5.0
+BRAKE_EXPONENT = 3.0
 NOISE_HOLD = 0.3  # gamma times the noise of the measure stays below this
 SETTLE_RATIO = 4.0
 RESEEK_SIGMAS = 10.0
@@ -281,17 +281,17 @@ def design(model: PlantModel, scheme: str = "scheme2", omega_cap: float = math.i
               "dither periods: the settled level's filter")
         d.set("reseek_sigmas", RESEEK_SIGMAS, f"{RESEEK_SIGMAS:g} std of the settled level, "
               "which the best level's running maximum rises by sqrt(2 ln N)")
-    e_hold = HOLD_BAND * e1
+    e_hold = BRAKE_BAND * e1
     if scheme == "scheme2":
         measure = 0.5 * a0 * curvature * e_hold * c_loop  # |xi| at e_hold
-        gamma, why = HOLD_EXPONENT / measure, ""
+        gamma, why = BRAKE_EXPONENT / measure, ""
         if gamma * xi_noise > NOISE_HOLD:
             gamma, why = NOISE_HOLD / xi_noise, f" (capped: gamma x xi noise <= {NOISE_HOLD})"
-        d.set("gamma", gamma, f"gamma abs(xi) = {HOLD_EXPONENT:g} at {HOLD_BAND:g}x the 1 % "
+        d.set("gamma", gamma, f"gamma abs(xi) = {BRAKE_EXPONENT:g} at {BRAKE_BAND:g}x the 1 % "
               f"band, abs(xi) = a0 abs(J'') e c_loop / 2{why}")
     elif scheme == "scheme1":
-        d.set("gamma", HOLD_EXPONENT / (curvature * e_hold), f"gamma abs(J') = "
-              f"{HOLD_EXPONENT:g} at {HOLD_BAND:g}x the {band_name}")
+        d.set("gamma", BRAKE_EXPONENT / (curvature * e_hold), f"gamma abs(J') = "
+              f"{BRAKE_EXPONENT:g} at {BRAKE_BAND:g}x the {band_name}")
         r_density = max(model.noise_std ** 2 * ts, 1e-12)
         gradient_q = (curvature * e_hold) ** 2 * rate
         d.set("kalman_r", r_density, "the measured noise as a density: sigma^2 Ts")

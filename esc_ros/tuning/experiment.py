@@ -3,7 +3,7 @@
 A pure state machine (``Experiment.step(t, y) -> theta``) that the tune node drives with every
 sample it receives, on the wall clock or on /clock, and that a test drives with a simulated
 plant. It never leaves [theta_min, theta_max] and never moves theta faster than the plant
-follows once its lag is known. The phases, each a list of holds (a target theta, reached by a
+follows once its lag is known. The stages, each a list of dwells (a target theta, reached by a
 ramp, then held):
 
 1. ``rest``: hold ``theta_start`` for ``REST_SHARE`` of the budget: the level and the noise.
@@ -115,22 +115,23 @@ class ExperimentSettings:
 
 
 @dataclass
-class Hold:
-    """theta ramps from ``start`` to ``target`` over ``ramp`` s, then stays for ``hold`` s."""
+class Dwell:
+    """A planned level of the experiment: theta ramps from ``start`` to ``target`` over
+    ``ramp`` s, then stays for ``duration`` s (longer while y still moves)."""
 
-    phase: str
+    stage: str  # the experiment stage that planned it, or "back" after y_floor
     target: float
-    hold: float
+    duration: float
     ramp: float = 0.0
     start: float = math.nan
     began: float = math.nan  # plant time the ramp began
-    samples: list[tuple[float, float]] = field(default_factory=list)  # (t, y) of the hold
+    samples: list[tuple[float, float]] = field(default_factory=list)  # (t, y) of the dwell
     steady_since: float = math.nan  # the step: when it first looked steady
     levelled: bool = False  # the step: its response's fit has levelled off
 
     @property
     def ends(self) -> float:
-        return self.began + self.ramp + self.hold
+        return self.began + self.ramp + self.duration
 
     def theta(self, t: float) -> float:
         if self.ramp <= 0.0 or t >= self.began + self.ramp:
@@ -180,20 +181,20 @@ class Experiment:
         self._bad_in_row = 0
         self._step_tries = 1
         self._spacing = STEP_SHARE * settings.width
-        self._level_hold = 0.0
+        self._level_dwell = 0.0
         self._rest_level = math.nan
         self._rest_count = 1
         self._next_fit = MIN_SAMPLES
-        self._queue: list[Hold] = []
-        self._hold = Hold("rest", settings.theta_start, REST_SHARE * settings.max_duration)
+        self._queue: list[Dwell] = []
+        self._dwell = Dwell("rest", settings.theta_start, REST_SHARE * settings.max_duration)
         self._theta = settings.theta_start
 
     # -- what a caller reads -------------------------------------------------------------
 
     @property
-    def phase(self) -> str:
+    def activity(self) -> str:
         """What theta is doing now: a stage's name, ``back`` (after y_floor) or ``done``."""
-        return "done" if self.done else self._hold.phase
+        return "done" if self.done else self._dwell.stage
 
     @property
     def elapsed(self) -> float:
@@ -238,23 +239,23 @@ class Experiment:
             return self._theta  # a repeated time integrates nothing (as the controller)
         if self._t0 is None:
             self._t0 = t
-            self._hold.began = t
+            self._dwell.began = t
             self.stage_started["rest"] = t
-        hold = self._hold
-        if t >= hold.began + hold.ramp:
-            hold.samples.append((t, y))
+        dwell = self._dwell
+        if t >= dwell.began + dwell.ramp:
+            dwell.samples.append((t, y))
         self.t.append(t)
-        if self._below_floor(y) and hold.phase in ("step", "coarse", "fine"):
+        if self._below_floor(y) and dwell.stage in ("step", "coarse", "fine"):
             self._floor(t)
         elif self.elapsed >= self.settings.max_duration:
-            self._close(hold)
+            self._close(dwell)
             self.notes.append(f"max_duration ({self.settings.max_duration:g} s) reached in "
-                              f"the {hold.phase} phase")
+                              f"the {dwell.stage} stage")
             self.done = True
-        elif t >= hold.ends and len(hold.samples) >= MIN_SAMPLES and self._finished(hold, t):
+        elif t >= dwell.ends and len(dwell.samples) >= MIN_SAMPLES and self._finished(dwell, t):
             self._next(t)
         if not self.done:
-            self._theta = min(max(self._hold.theta(t), self.settings.theta_min),
+            self._theta = min(max(self._dwell.theta(t), self.settings.theta_min),
                               self.settings.theta_max)
         self.theta.append(self._theta)
         self.y.append(y)
@@ -264,34 +265,35 @@ class Experiment:
         floor = self.settings.y_floor
         return floor is not None and self.settings.sign * (y - floor) < 0.0
 
-    def _finished(self, hold: Hold, t: float) -> bool:
+    def _finished(self, dwell: Dwell, t: float) -> bool:
         """A hold ends once its planned time is over and y has stopped moving (steady), or
         at its cap; the step's response must also have levelled off by its fit."""
-        if hold.phase in ("rest", "back"):
+        if dwell.stage in ("rest", "back"):
             return True
-        if hold.phase == "step":
-            if t - hold.began >= STEP_CAP_SHARE * self.settings.max_duration:
+        if dwell.stage == "step":
+            if t - dwell.began >= STEP_CAP_SHARE * self.settings.max_duration:
                 return True
-            hold.levelled = hold.levelled or self._levelled(hold, t)
-            if not (hold.levelled and self._steady(hold)):
-                hold.steady_since = math.nan
+            dwell.levelled = dwell.levelled or self._levelled(dwell, t)
+            if not (dwell.levelled and self._steady(dwell)):
+                dwell.steady_since = math.nan
                 return False
             # a slow drift hides in the noise of a short window: steady again after twice
             # as long is steady on the longer time scale too
-            if math.isnan(hold.steady_since):
-                hold.steady_since = t
-            return t - hold.began >= 2.0 * (hold.steady_since - hold.began)
-        capped = t - hold.began >= hold.ramp + STEADY_CAP * max(hold.hold, self._sample_period)
-        return capped or self._steady(hold)
+            if math.isnan(dwell.steady_since):
+                dwell.steady_since = t
+            return t - dwell.began >= 2.0 * (dwell.steady_since - dwell.began)
+        capped = t - dwell.began >= dwell.ramp + STEADY_CAP * max(dwell.duration,
+                                                                  self._sample_period)
+        return capped or self._steady(dwell)
 
     @property
     def _sample_period(self) -> float:
         return (self.t[-1] - self.t[0]) / (len(self.t) - 1) if len(self.t) > 1 else 0.0
 
-    def _thirds(self, hold: Hold) -> tuple[float, float, float] | None:
+    def _thirds(self, dwell: Dwell) -> tuple[float, float, float] | None:
         """(mean of the hold's middle third, mean of its last third, the standard error of
         their difference); None with too few samples."""
-        values = [y for _, y in hold.samples]
+        values = [y for _, y in dwell.samples]
         third = len(values) // 3
         if third < 3:
             return None
@@ -300,10 +302,10 @@ class Experiment:
         error = noise * math.sqrt(1.0 / len(middle) + 1.0 / len(last))
         return float(np.mean(middle)), float(np.mean(last)), error
 
-    def _steady(self, hold: Hold) -> bool:
+    def _steady(self, dwell: Dwell) -> bool:
         """y has stopped moving: the last third's mean is within STEADY_SIGMAS standard errors
         of the middle third's, or within STEADY_SHARE of the change that entered the hold."""
-        thirds = self._thirds(hold)
+        thirds = self._thirds(dwell)
         if thirds is None:
             return False
         middle, last, error = thirds
@@ -311,38 +313,38 @@ class Experiment:
         entered = abs(last - before) if math.isfinite(before) else 0.0
         return abs(last - middle) <= max(STEADY_SIGMAS * error, STEADY_SHARE * entered)
 
-    def _fell(self, hold: Hold) -> bool:
+    def _fell(self, dwell: Dwell) -> bool:
         """y was still falling (goal-signed) when the hold ended, after longer than the
         plant's measured lag takes to settle (a shorter hold's fall is the lag's own
         approach to the new level): a washout, a stall."""
         settled = max(self.dead_time + SETTLE_TAUS * (self.tau or 0.0), self.slow_settle)
-        if not hold.samples or hold.samples[-1][0] - hold.began - hold.ramp < settled:
+        if not dwell.samples or dwell.samples[-1][0] - dwell.began - dwell.ramp < settled:
             return False
-        thirds = self._thirds(hold)
-        return thirds is not None and not self._steady(hold) and \
+        thirds = self._thirds(dwell)
+        return thirds is not None and not self._steady(dwell) and\
             self.settings.sign * (thirds[1] - thirds[0]) < 0.0
 
-    def _levelled(self, hold: Hold, t: float) -> bool:
+    def _levelled(self, dwell: Dwell, t: float) -> bool:
         """The step response has had D + LEVELLED_TAUS tau of a first-order-plus-dead-time fit
         (refitted each time the hold has grown by a tenth), and stands out of the noise."""
-        if len(hold.samples) < self._next_fit:
+        if len(dwell.samples) < self._next_fit:
             return False
-        self._next_fit = int(len(hold.samples) * 1.1) + 1
-        tau, dead_time, change = self._step_fit(hold)
-        return abs(change) >= RESPONSE_SIGMAS * self._change_error(hold) and \
-            t - hold.began >= dead_time + LEVELLED_TAUS * tau
+        self._next_fit = int(len(dwell.samples) * 1.1) + 1
+        tau, dead_time, change = self._step_fit(dwell)
+        return abs(change) >= RESPONSE_SIGMAS * self._change_error(dwell) and\
+            t - dwell.began >= dead_time + LEVELLED_TAUS * tau
 
-    def _change_error(self, hold: Hold) -> float:
+    def _change_error(self, dwell: Dwell) -> float:
         """The standard error of a step's change: the noise of the rest level's mean and of
         the mean of the step's second half (the fit's change rests on about those)."""
-        after = max(len(hold.samples) // 2, 1)
+        after = max(len(dwell.samples) // 2, 1)
         return self.noise * math.sqrt(1.0 / self._rest_count + 1.0 / after)
 
-    def _step_fit(self, hold: Hold) -> tuple[float, float, float]:
+    def _step_fit(self, dwell: Dwell) -> tuple[float, float, float]:
         """(tau, D, change) of y = rest + change (1 - exp(-(t - D) / tau)) for t > D, by least
         squares over a grid of tau and D (change is linear: solved for each pair)."""
-        times = np.array([s[0] for s in hold.samples]) - hold.began
-        values = np.array([s[1] for s in hold.samples]) - self._rest_level
+        times = np.array([s[0] for s in dwell.samples]) - dwell.began
+        values = np.array([s[1] for s in dwell.samples]) - self._rest_level
         span = max(float(times[-1]), 1e-9)
         period = float(np.median(np.diff(times))) if len(times) > 1 else span
         taus = np.geomspace(max(0.5 * period, 1e-9), span, 40)[:, None, None]
@@ -357,30 +359,30 @@ class Experiment:
 
     # -- moving on -----------------------------------------------------------------------
 
-    def _close(self, hold: Hold) -> None:
+    def _close(self, dwell: Dwell) -> None:
         """Keep the settled part of a finished hold as a level."""
         # the settled part: after D + 3 tau of the lag's D + 5 tau hold, or the same 3/5 of
         # the slow time scale's hold
         settle = max(self.dead_time + 3.0 * (self.tau or 0.0), 0.6 * self.slow_settle)
-        settled = [y for t, y in hold.samples if t >= hold.began + hold.ramp + settle]
+        settled = [y for t, y in dwell.samples if t >= dwell.began + dwell.ramp + settle]
         if len(settled) < 3:
-            settled = [y for _, y in hold.samples[len(hold.samples) // 2:]]
+            settled = [y for _, y in dwell.samples[len(dwell.samples) // 2:]]
         if settled:
-            held = hold.samples[-1][0] - hold.began if hold.samples else 0.0
-            self.levels.append(Level(hold.target, float(np.mean(settled)), len(settled),
-                                     self._steady(hold), held))
+            held = dwell.samples[-1][0] - dwell.began if dwell.samples else 0.0
+            self.levels.append(Level(dwell.target, float(np.mean(settled)), len(settled),
+                                     self._steady(dwell), held))
 
     def _next(self, t: float) -> None:
-        finished = self._hold
-        fell = finished.phase in ("coarse", "fine", "return") and self._fell(finished)
+        finished = self._dwell
+        fell = finished.stage in ("coarse", "fine", "return") and self._fell(finished)
         self._close(finished)  # (after _fell: both judge by the level before this one)
         if fell:
             self._floor(t, f"y was still falling after {t - finished.began:.4g} s at theta = "
                         f"{finished.target:.6g} (a washout or a stall)")
             return
-        if finished.phase == "rest":
+        if finished.stage == "rest":
             self._learn_noise(finished)
-        elif finished.phase == "step" and not self._learn_lag(finished):
+        elif finished.stage == "step" and not self._learn_lag(finished):
             self._queue = [self._step_hold()]
         while not self._queue:
             if self.stage == "return":
@@ -391,24 +393,24 @@ class Experiment:
             self._queue = self._plan(self.stage, t)
         self._start(self._queue.pop(0), t)
 
-    def _start(self, hold: Hold, t: float, ramp: bool = True) -> None:
-        hold.start, hold.began = self._theta, t
-        if ramp and self.tau is not None and hold.target != self._theta:
-            hold.ramp = self.tau  # the plant follows a ramp of one lag without falling behind
-        self._hold = hold
+    def _start(self, dwell: Dwell, t: float, ramp: bool = True) -> None:
+        dwell.start, dwell.began = self._theta, t
+        if ramp and self.tau is not None and dwell.target != self._theta:
+            dwell.ramp = self.tau  # the plant follows a ramp of one lag without falling behind
+        self._dwell = dwell
 
-    def _plan(self, stage: str, t: float) -> list[Hold]:
+    def _plan(self, stage: str, t: float) -> list[Dwell]:
         if stage == "step":
             return [self._step_hold()]
         if stage == "coarse":
-            return self._coarse_holds(t)
+            return self._coarse_dwells(t)
         if stage == "fine":
-            return self._fine_holds()
+            return self._fine_dwells()
         return [self._return_hold()]
 
-    def _learn_noise(self, hold: Hold) -> None:
-        times = np.array([s for s, _ in hold.samples])
-        values = np.array([y for _, y in hold.samples])
+    def _learn_noise(self, dwell: Dwell) -> None:
+        times = np.array([s for s, _ in dwell.samples])
+        values = np.array([y for _, y in dwell.samples])
         centred = times - times.mean()
         trend = values.mean() + centred * (centred @ (values - values.mean()) /
                                            max(centred @ centred, 1e-300))
@@ -416,32 +418,32 @@ class Experiment:
         self._rest_level = float(values[len(values) // 2:].mean())
         self._rest_count = len(values) - len(values) // 2
 
-    def _step_hold(self) -> Hold:
+    def _step_hold(self) -> Dwell:
         s = self.settings
         size = min(STEP_SHARE * s.width * 2 ** (self._step_tries - 1), 0.3 * s.width)
         up = s.theta_max - s.theta_start >= s.theta_start - s.theta_min
-        return Hold("step", s.theta_start + (size if up else -size), 0.0)
+        return Dwell("step", s.theta_start + (size if up else -size), 0.0)
 
-    def _learn_lag(self, hold: Hold) -> bool:
+    def _learn_lag(self, dwell: Dwell) -> bool:
         """tau and D of the step's fit; False when the response is lost in the noise and a
         step twice as large is worth a try."""
-        tau, dead_time, change = self._step_fit(hold)
-        if abs(change) < RESPONSE_SIGMAS * self._change_error(hold) or change == 0.0:
+        tau, dead_time, change = self._step_fit(dwell)
+        if abs(change) < RESPONSE_SIGMAS * self._change_error(dwell) or change == 0.0:
             if self._step_tries < 2:
                 self._step_tries += 1
-                last = hold.samples[-max(len(hold.samples) // 2, 1):]
+                last = dwell.samples[-max(len(dwell.samples) // 2, 1):]
                 self._rest_level = float(np.mean([y for _, y in last]))
                 self._rest_count = len(last)
                 self._next_fit = MIN_SAMPLES
                 return False
-            tau = (hold.samples[-1][0] - hold.began) / LEVELLED_TAUS
+            tau = (dwell.samples[-1][0] - dwell.began) / LEVELLED_TAUS
             self.notes.append(f"the step responses ({change:.3g}) are lost in the noise "
                               f"({self.noise:.3g}): the lag is taken as the step's length "
                               f"/ {LEVELLED_TAUS:g} = {tau:.3g} s")
             dead_time = 0.0
         self.tau, self.dead_time = tau, dead_time
-        took = hold.samples[-1][0] - hold.began
-        first_steady = hold.steady_since - hold.began  # NaN when the step hit its cap
+        took = dwell.samples[-1][0] - dwell.began
+        first_steady = dwell.steady_since - dwell.began  # NaN when the step hit its cap
         if not first_steady <= 2.0 * max(dead_time + LEVELLED_TAUS * tau,
                                          MIN_SAMPLES * self._sample_period):
             self.slow_settle = took
@@ -453,30 +455,30 @@ class Experiment:
     def _return_time(self) -> float:
         return max(self.dead_time + 3.0 * (self.tau or 0.0), self.slow_settle)
 
-    def _coarse_holds(self, t: float) -> list[Hold]:
+    def _coarse_dwells(self, t: float) -> list[Dwell]:
         s = self.settings
         budget = COARSE_SHARE * (s.max_duration - (t - self._t0) - self._return_time())
-        hold = max(self.dead_time + SETTLE_TAUS * self.tau, self.slow_settle)
+        duration = max(self.dead_time + SETTLE_TAUS * self.tau, self.slow_settle)
         visits = 1.5  # levels are visited 1.5 times on average: toward one end, then across
-        count = int(min(MAX_COARSE, max(MIN_COARSE, budget / (visits * (hold + self.tau)))))
-        if count * visits * (hold + self.tau) > budget:
-            hold = max(budget / (visits * count) - self.tau, 0.0)
+        count = int(min(MAX_COARSE, max(MIN_COARSE, budget / (visits * (duration + self.tau)))))
+        if count * visits * (duration + self.tau) > budget:
+            duration = max(budget / (visits * count) - self.tau, 0.0)
             settled = max(self.dead_time + SETTLE_TAUS * self.tau, self.slow_settle)
-            self.notes.append(f"max_duration leaves {hold:.3g} s per map level, less than D + "
+            self.notes.append(f"max_duration leaves {duration:.3g} s per map level, less than D + "
                               f"{SETTLE_TAUS:g} tau = {settled:.3g} s: the map points are "
                               "taken before the lag has settled (the fit takes the lag into "
                               "account)")
         points = [float(p) for p in np.linspace(s.theta_min, s.theta_max, count)]
         self._spacing = points[1] - points[0]
-        self._level_hold = hold
+        self._level_dwell = duration
         here = self._theta
         if here - s.theta_min <= s.theta_max - here:
             order = [p for p in points[::-1] if p < here] + points
         else:
             order = [p for p in points if p > here] + points[::-1]
-        return [Hold("coarse", p, hold) for p in order if self._allowed(p)]
+        return [Dwell("coarse", p, duration) for p in order if self._allowed(p)]
 
-    def _fine_holds(self) -> list[Hold]:
+    def _fine_dwells(self) -> list[Dwell]:
         s = self.settings
         best = self.best_level()
         centre = best.theta if best is not None else self._theta
@@ -486,13 +488,13 @@ class Experiment:
         if targets and abs(targets[-1] - self._theta) < abs(targets[0] - self._theta):
             targets.reverse()
         left = self.time_left - self._return_time()
-        per_level = min(self._level_hold, max(left / max(len(targets), 1) - self.tau, 0.0))
-        return [Hold("fine", x, per_level) for x in targets]
+        per_level = min(self._level_dwell, max(left / max(len(targets), 1) - self.tau, 0.0))
+        return [Dwell("fine", x, per_level) for x in targets]
 
-    def _return_hold(self) -> Hold:
+    def _return_hold(self) -> Dwell:
         best = self.best_level()
         target = best.theta if best is not None else self.settings.theta_start
-        return Hold("return", target, min(self._return_time(), self.time_left))
+        return Dwell("return", target, min(self._return_time(), self.time_left))
 
     def _allowed(self, theta: float) -> bool:
         """Not at or beyond a point where y fell past the floor or kept falling, seen from
@@ -501,9 +503,9 @@ class Experiment:
                    for floor, side in zip(self.floor_at, self._floor_sides, strict=True))
 
     def _floor(self, t: float, why: str = "") -> None:
-        here, hold = self._theta, self._hold
+        here, dwell = self._theta, self._dwell
         best = self.best_level()
-        centre = best.theta if best is not None and best.theta != here else \
+        centre = best.theta if best is not None and best.theta != here else\
             self.settings.theta_start
         self.floor_at.append(here)
         self._floor_sides.append(1.0 if here >= centre else -1.0)
@@ -511,12 +513,12 @@ class Experiment:
         self.notes.append(f"{why} (t = {t - self._t0:.3g} s): straight back to the best "
                           "level, nothing at or beyond that theta is tried")
         # the interrupted hold is no level: its end is below the floor
-        if hold.phase == "step":
+        if dwell.stage == "step":
             self._step_tries = 2  # no larger step: this one went too far already
-            self._learn_lag(hold)
+            self._learn_lag(dwell)
         self._queue = [h for h in self._queue if self._allowed(h.target)]
         best = self.best_level()
         target = best.theta if best is not None else self.settings.theta_start
         # no ramp: past the floor the plant is where it must not stay
-        self._start(Hold("back", target, max(self.dead_time + SETTLE_TAUS * (self.tau or 0.0),
+        self._start(Dwell("back", target, max(self.dead_time + SETTLE_TAUS * (self.tau or 0.0),
                                              self.slow_settle)), t, ramp=False)

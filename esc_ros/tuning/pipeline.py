@@ -306,7 +306,7 @@ def _with_validation(result: TuneResult, start: float) -> TuneResult:
 def _ran_out(samples: Samples) -> str | None:
     """The experiment's note that max_duration ended it before the map was measured."""
     return next((note for note in samples.notes if note.startswith("max_duration (") and
-                 note.endswith(("in the step phase", "in the coarse phase"))), None)
+                 note.endswith(("in the step stage", "in the coarse stage"))), None)
 
 
 def refusal(samples: Samples, prediction: Prediction) -> str | None:
