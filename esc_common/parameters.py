@@ -111,8 +111,13 @@ class Parameter:
             bounds.append(f"{'<' if self.exclusive_maximum else '<='} {self.maximum:g}")
         return " and ".join(bounds)
 
-    def _require(self, value: Any, ok: bool, allowed: str | None = None) -> None:
-        require(self.name, value, ok, allowed or self.allowed)
+    def _require(self, value: Any, ok: bool, allowed: str | Callable[[], str] | None = None
+                 ) -> None:
+        """ConfigError unless ``ok``; the allowed text (or what makes it) is built only then:
+        a check that passes costs no formatting, and a sweep checks a million values."""
+        if not ok:
+            text = allowed() if callable(allowed) else allowed
+            require(self.name, value, ok, text or self.allowed)
 
     def check(self, value: Any, minimum: float | None = None, exclusive: bool = False) -> Any:
         """The value, normalized (numbers as float); ConfigError naming it and the range.
@@ -134,7 +139,7 @@ class Parameter:
         if self.kind == "floats":
             values = list(value) if isinstance(value, (list, tuple)) else [value]
             self._require(value, not self.sizes or len(values) in self.sizes,
-                          self._number_text())
+                          self._number_text)
             return [self._number(value, item, minimum, exclusive) for item in values]
         if self.kind == "int":
             ok = isinstance(value, int) and not isinstance(value, bool)
@@ -174,10 +179,8 @@ class Parameter:
         ok = (low is None or (number > low if strict else number >= low)) and (
             self.maximum is None or (number < self.maximum if self.exclusive_maximum
                                      else number <= self.maximum))
-        text = self._bounds_text()
-        if self.kind == "int":
-            text = f"an integer {text}"
-        self._require(shown, ok, text)
+        self._require(shown, ok, lambda: (f"an integer {self._bounds_text()}"
+                                          if self.kind == "int" else self._bounds_text()))
 
 
 def out_of_range(name: str, value: Any, allowed: str) -> str:

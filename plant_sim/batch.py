@@ -30,6 +30,21 @@ def _best_point(objective, goal: float) -> float:
     return max(points, key=lambda x: goal * objective(x)) if points else math.nan
 
 
+def _best_points(configs: Sequence[PlantConfig], objectives: list,
+                 goals: Sequence[float] | None) -> np.ndarray:
+    """``_best_point`` of every plant, found once for each distinct map and goal: the plants
+    of a batch mostly differ in their noise alone (a point's seeds)."""
+    goals = [1.0] * len(configs) if goals is None else list(goals)
+    found: dict[tuple, float] = {}
+    best = []
+    for config, objective, goal in zip(configs, objectives, goals, strict=True):
+        key = (goal, config.example, config.polynomial, config.map_table)
+        if key not in found:
+            found[key] = _best_point(objective, goal)
+        best.append(found[key])
+    return np.array(best)
+
+
 class BatchPlantError(EscRosError, ValueError):
     """The plant configurations cannot run as one batch (the message names the parameter)."""
 
@@ -61,9 +76,7 @@ class BatchPlant:
             x = tables[0].knots[0]
             y = np.array([o.knots[1] for o in tables])
             self._table = (x, y, pchip_slopes(x, y))
-            goals = [1.0] * len(configs) if goals is None else list(goals)
-            self._best = np.array([_best_point(o, goal)
-                                   for o, goal in zip(objectives, goals, strict=True)])
+            self._best = _best_points(configs, objectives, goals)
         elif self.inputs == 1:
             degree = max(len(o.coefficients) for o in objectives)
             # ascending coefficients, zero-padded at the top: Horner's extra steps add zeros
@@ -72,9 +85,7 @@ class BatchPlant:
             # highest power first, a float where every plant has the same coefficient
             self._horner = [float(column[0]) if (column == column[0]).all() else column
                             for column in padded.T[::-1]]
-            goals = [1.0] * len(configs) if goals is None else list(goals)
-            self._best = np.array([_best_point(o, goal)
-                                   for o, goal in zip(objectives, goals, strict=True)])
+            self._best = _best_points(configs, objectives, goals)
         else:  # the optimum is the centre (a maximum, or for a positive H the minimum)
             self._best = np.array([o.global_maximizer() for o in objectives])
             self._peak = np.array([o.peak for o in objectives])
@@ -118,6 +129,8 @@ class BatchPlant:
         self._rest = self._z.copy() if self.model != "example" else None
         self._dt = None
         self.t = 0.0
+        self._moved_at = math.nan  # the time _moved_now is for (NaN: none yet)
+        self._moved_now = np.zeros(0)
 
     def _per_plant(self, values) -> np.ndarray:
         """One value per plant, shaped to meet per-input arrays: (B,), or (B, 1)."""
@@ -125,11 +138,15 @@ class BatchPlant:
         return values if self.inputs == 1 else values[:, None]
 
     def _moved(self) -> np.ndarray:
-        """How far each optimum has moved at the plant's time (PlantChange.optimum_shift)."""
+        """How far each optimum has moved at the plant's time (PlantChange.optimum_shift);
+        worked out once per time, as y, theta*(t) and J(theta*) of a step all ask for it."""
         t = self.t
-        moved = np.where(t >= self._shift_at, self._shift, 0.0)
-        return np.where((self._drift != 0) & (t > self._drift_start),
-                        moved + self._drift * (t - self._drift_start), moved)
+        if t != self._moved_at:
+            moved = np.where(t >= self._shift_at, self._shift, 0.0)
+            self._moved_now = np.where((self._drift != 0) & (t > self._drift_start),
+                                       moved + self._drift * (t - self._drift_start), moved)
+            self._moved_at = t
+        return self._moved_now
 
     def _offset_now(self) -> np.ndarray:
         return np.where(self.t >= self._offset_at, self._offset, 0.0)

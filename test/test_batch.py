@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, event, given, settings
+from hypothesis import HealthCheck, Phase, event, given, reject, settings
 from hypothesis import strategies as st
 
 from esc_ros.core import EscConfig, make_controller
@@ -189,6 +189,7 @@ def test_what_a_batch_cannot_run_is_refused_by_name(build, message):
 # --- the guard: every rule of the per-loop form, on configurations drawn at random --------
 # Drawn from a fixed seed (the same examples every run) and not shrunk: a failure prints the
 # drawn configuration at once, where shrinking one takes many minutes of CI.
+RUNAWAY = 100.0  # theta_hat this far from the maps' optima (all within 3): a runaway loop
 GUARD = dict(derandomize=True, deadline=None, phases=(Phase.explicit, Phase.generate),
              suppress_health_check=[HealthCheck.too_slow])
 
@@ -226,7 +227,7 @@ def _loop(draw, scheme: str, omegas: list[float], coupling: str,
     axes = len(omegas)
     params = {"scheme": scheme, "omega": omegas if axes > 1 else omegas[0],
               "goal": draw(st.sampled_from(["maximize", "minimize"])),
-              "a0": _per_axis(draw, axes, 0.08, 0.5), "k": _per_axis(draw, axes, 0.3, 3.0),
+              "a0": _per_axis(draw, axes, 0.08, 0.5),
               "theta_hat0": _per_axis(draw, axes, -0.5, 1.0),
               "xi0": _per_axis(draw, axes, -0.05, 0.05)}
     spacing = min((b - a for a, b in zip(omegas, omegas[1:], strict=False)), default=math.inf)
@@ -280,6 +281,7 @@ def _loop(draw, scheme: str, omegas: list[float], coupling: str,
              "drift_rate": draw(st.sampled_from([0.0, 0.02]))}
     if axes == 1:
         peak, curvature = _uniform(draw, 0.0, 5.0), _uniform(draw, 0.3, 3.0)
+        steepest = curvature
         c = optimum[0]
         plant.update(model="static_map", polynomial=[sign * (peak - curvature * c * c),
                                                      sign * 2.0 * curvature * c,
@@ -288,8 +290,16 @@ def _loop(draw, scheme: str, omegas: list[float], coupling: str,
         root = np.array([[_uniform(draw, -1.0, 1.0) for _ in range(axes)]
                          for _ in range(axes)])
         hessian = -sign * (root @ root.T + 0.5 * np.eye(axes))
+        steepest = float(np.max(np.abs(np.linalg.eigvalsh(hessian))))
         plant.update(model="quadratic", centre=optimum, peak=_uniform(draw, 0.0, 5.0), x0=[0.0],
                      hessian=hessian.ravel().tolist())
+    # k for an averaged rate k a |J''| / 2 up to half the low-pass corner (a tenth of the
+    # dither for tan), as a designed loop has it: a faster loop runs away, and a loop that
+    # runs away grows every rounding difference past any tolerance
+    slowest = params.get("omega_l", min(omegas) / 5.0) / 2.0
+    a0 = np.broadcast_to(params["a0"], (axes,))
+    k = [_uniform(draw, 0.1, 1.0) * 2.0 * slowest / (a * steepest) for a in a0]
+    params["k"] = k[0] if axes == 1 or draw(st.booleans()) else k
     return params, plant
 
 
@@ -333,6 +343,8 @@ def test_any_batch_of_loops_is_each_loop_run_alone(scheme, data, dt):
         except SampleRejected:  # a drawn loop that diverges: the batch's does at that step
             assert not np.isfinite(ys[len(alone["theta"])][b])
             event("diverged")
+        if np.max(np.abs(alone["theta_hat"])) > RUNAWAY:  # rounding grows with it: no guard
+            reject()
         for name, path in paths.items():
             steps = len(alone[name])
             # 1e-12, relative where a drawn loop has run away to large values

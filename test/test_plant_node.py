@@ -14,7 +14,7 @@ from std_msgs.msg import Float64
 from test_faults import FAST
 
 from esc_ros.launcher.processes import NodeProcess
-from esc_ros.nodes.common import DATA_QOS
+from esc_ros.nodes.common import DATA_QOS, FLUSH_WAITING
 
 
 def test_the_lockstep_plant_warns_every_response_timeout_while_it_waits(tmp_path, ros_env):
@@ -71,8 +71,8 @@ def test_stopping_waits_for_acknowledgements_and_a_second_ctrl_c_skips_it(tmp_pa
         time.sleep(0.2)  # samples the frozen controller cannot acknowledge
         plant.process.send_signal(signal.SIGINT)
         started = time.monotonic()
-        if second_stop:
-            time.sleep(0.5)
+        if second_stop:  # once it says it waits: two signals before that are one to Python
+            plant.wait_for_output(FLUSH_WAITING, timeout=10.0)
             plant.process.send_signal(signal.SIGINT)
         status = plant.wait(30.0)
         waited = time.monotonic() - started

@@ -86,6 +86,7 @@ PROGRESS_QOS = QoSProfile(
 RECORDER_LEAD_STEPS = DATA_QOS_SETTINGS["depth"] // 2
 FLUSH_TIMEOUT_S = 3.0
 FLUSH_SLICE_S = 0.05
+FLUSH_WAITING = "stopping: waiting up to"  # the log line a stop that waits begins with
 COMMAND_LINE = list(sys.argv)  # the arguments the node was started with (set by run_node)
 COMPOSED_WITH: tuple[str, ...] = ()  # the nodes sharing the process, when there are several
 
@@ -435,12 +436,17 @@ def flush_publishers(node: Node, timeout: float) -> None:
         return
     deadline = time.monotonic() + timeout
     waiting = list(node.publishers)
+    said = False
     while waiting:
         left = deadline - time.monotonic()
         if left <= 0.0:
             break
         wait = Duration(seconds=min(FLUSH_SLICE_S, left))
         waiting = [publisher for publisher in waiting if not publisher.wait_for_all_acked(wait)]
+        if waiting and not said:  # an operator waiting on a stop knows why, and the way out
+            said = True
+            log_final(node, f"{FLUSH_WAITING} {timeout} s for every subscriber to acknowledge "
+                      "the last samples (stop again to skip)")
     unacked = [publisher.topic_name for publisher in waiting]
     if unacked:
         node.get_logger().warning(

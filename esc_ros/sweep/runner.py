@@ -34,10 +34,22 @@ CHUNK = 2048  # runs per batch at most: past this the per-run cost hardly falls
 Entry = tuple[int, dict, dict]  # (run index, controller parameters, plant parameters)
 
 
+def _each_once(build, params: list[dict]) -> list:
+    """``build`` of every parameter set, each distinct set built (and validated) once: the
+    runs of one point differ only in their noise seed, and a tune's verification repeats
+    one controller for 32 seeds."""
+    built: dict[str, object] = {}
+    for values in params:
+        key = json.dumps(values, sort_keys=True)
+        if key not in built:
+            built[key] = build(values)
+    return [built[json.dumps(values, sort_keys=True)] for values in params]
+
+
 def run_chunk(entries: list[Entry]) -> list[dict]:
     """The rows of one batch of runs (plain data in, plain data out: any worker runs it)."""
-    configs = [EscConfig.from_params(controller) for _, controller, _ in entries]
-    plants = [PlantConfig.from_params(plant) for _, _, plant in entries]
+    configs = _each_once(EscConfig.from_params, [controller for _, controller, _ in entries])
+    plants = _each_once(PlantConfig.from_params, [plant for _, _, plant in entries])
     controller = BatchEsc(configs)
     plant = BatchPlant(plants, [config.sign for config in configs])
     times_ns = list(step_times(plants[0].dt, plants[0].duration))
