@@ -20,10 +20,11 @@ from esc_ros.core.axes import propose_frequencies
 from esc_ros.core.base import SampleRejected
 from esc_ros.core.batch import BatchError, BatchEsc, _Selection
 from esc_ros.core.kalman import BatchGradientEstimator, GradientEstimator
+from esc_ros.core.parameters import CONTROLLER_PARAMETERS
 from esc_ros.offline.loop import run, run_batch, step_times
 from esc_ros.params import node_params, shipped_params_file
 from plant_sim.batch import BatchPlant, BatchPlantError
-from plant_sim.config import PlantConfig
+from plant_sim.config import PLANT_PARAMETERS, PlantConfig
 
 REALTIME = Path(__file__).parent / "data" / "realtime_reseek.yaml"  # settles and seeks again
 FILTERED_VARIANTS = [{}, {"k": 1.5}, {"a0": 0.3, "theta_max": 2.5}, {"slew_rate": 0.5},
@@ -193,19 +194,11 @@ RUNAWAY = 100.0  # theta_hat this far from the maps' optima (all within 3): a ru
 GUARD = dict(derandomize=True, deadline=None, phases=(Phase.explicit, Phase.generate),
              suppress_health_check=[HealthCheck.too_slow])
 
-def _role_of_every_parameter():
-    from esc_ros.core.parameters import CONTROLLER_PARAMETERS
-    from plant_sim.config import PLANT_PARAMETERS
-
-    return {p.name: p.batch for p in (*CONTROLLER_PARAMETERS, *PLANT_PARAMETERS)}
-
-
 def test_every_controller_and_plant_parameter_says_how_a_batch_takes_it():
     """A parameter without a role would be read by the per-loop form only: a sweep and a
     tune's verification would then silently run its default."""
-    roles = _role_of_every_parameter()
-    assert {name for name, role in roles.items()
-            if role not in ("loop", "shared", "refused", "none")} == set()
+    assert {p.name for p in (*CONTROLLER_PARAMETERS, *PLANT_PARAMETERS)
+            if p.batch not in ("loop", "shared", "refused", "none")} == set()
 
 
 def _uniform(draw, low: float, high: float) -> float:

@@ -38,12 +38,12 @@ def _each_once(build, params: list[dict]) -> list:
     """``build`` of every parameter set, each distinct set built (and validated) once: the
     runs of one point differ only in their noise seed, and a tune's verification repeats
     one controller for 32 seeds."""
+    keys = [json.dumps(values, sort_keys=True) for values in params]
     built: dict[str, object] = {}
-    for values in params:
-        key = json.dumps(values, sort_keys=True)
+    for key, values in zip(keys, params, strict=True):
         if key not in built:
             built[key] = build(values)
-    return [built[json.dumps(values, sort_keys=True)] for values in params]
+    return [built[key] for key in keys]
 
 
 def run_chunk(entries: list[Entry]) -> list[dict]:
