@@ -79,7 +79,7 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
     ([1, 2], "not an esc_ros checkpoint"),
     ({"format": "rosbag2", "version": 1}, "not an esc_ros checkpoint"),
     ({"format": "esc_ros-checkpoint", "version": 99}, "version 99, this controller reads "
-                                                      "version 1"),
+                                                      "versions 1, 2"),
 ])
 def test_a_foreign_or_newer_file_is_refused_naming_what_it_is(tmp_path, document, message):
     path = tmp_path / "state.json"
@@ -151,3 +151,34 @@ def test_a_checkpoint_with_a_kalman_state_that_is_not_finite_is_refused(tmp_path
                                               r"not finite\)"):
         load_checkpoint(path, restored)
     assert restored.get_state() == before
+
+
+def test_a_version_1_checkpoint_taken_while_tracking_goes_on_as_its_controller_went_on(
+        tmp_path):
+    """A state_file written by esc_ros before the state's words were the status's (version
+    1: level, track_steps, ...; test/data/checkpoint_v1_tracking.json says how it was made):
+    restored by this controller, it sends what that controller sent after the checkpoint,
+    tracking steps included."""
+    from esc_ros.core import EscConfig
+    from esc_ros.core.checkpoint import VERSION
+
+    data = json.loads((Path(__file__).parent / "data" / "checkpoint_v1_tracking.json")
+                      .read_text())
+    assert data["checkpoint"]["version"] == 1 < VERSION
+    path = tmp_path / "state.json"
+    path.write_text(json.dumps(data["checkpoint"]))
+    controller = make_controller(EscConfig.from_params(data["checkpoint"]["config"]))
+    load_checkpoint(path, controller)
+    assert controller.state.tracking_stage == data["checkpoint"]["state"]["track_stage"]
+    assert controller.status.settled_level == data["checkpoint"]["state"]["level"]
+    dt, cut, every = data["dt"], data["cut"], data["every"]
+    noise = 0.05 * np.random.default_rng(3).standard_normal(data["end"])
+    theta, sent = controller.state.theta, []
+    for k in range(cut, data["end"]):
+        y = J(theta - max(k * dt - 5000.0, 0.0) * 1e-5) + noise[k]
+        theta = controller.step(k * dt, float(y))
+        if (k - cut) % every == 0:
+            sent.append(theta)
+    assert sent == data["sent"]
+    assert controller.status.tracking_steps == data["tracking_steps"] > \
+        data["checkpoint"]["state"]["track_steps"]

@@ -163,7 +163,7 @@ def test_checkpoint_resumes_in_the_same_phase(tmp_path):
     restored = make_controller(config)
     load_checkpoint(path, restored)
     assert restored.phase == "settled"
-    for name in ("level", "best_level", "noise_std", "settled_at", "next_probe_at"):
+    for name in ("settled_level", "best_level", "noise_std", "settled_at", "next_probe_at"):
         assert getattr(restored.state, name) == getattr(controller.state, name), name
     controller.hold()  # what a restore does: the next sample is taken as after a gap
     for k in range(controller.state.samples, controller.state.samples + 20000):
@@ -188,7 +188,7 @@ def test_manual_seek_restarts_the_dither_bumplessly():
     controller = _example1_run(_settled, **SETTLE, reseek_amplitude=0.3)
     j = example_objective(1)
     k = controller.state.samples
-    theta_hat, level = controller.state.theta_hat, controller.state.level
+    theta_hat, level = controller.state.theta_hat, controller.state.settled_level
     controller.seek()
     assert controller.phase == "seeking" and controller.state.amplitude == 0.3
     assert controller.status.last_trigger == "manual"  # /diagnostics: "seeking (manual)"
@@ -232,7 +232,7 @@ def test_turning_settling_off_while_settled_starts_a_search_and_on_keeps_the_hol
     controller = _example1_run(_settled, **SETTLE)
     controller.reconfigure(EscConfig.from_params({**params, "reseek_drop": 0.2}))
     assert controller.phase == "settled" and controller.state.reseeks == 0
-    level = controller.state.level
+    level = controller.state.settled_level
     controller.reconfigure(EscConfig.from_params({**params, "settle_amplitude": 0.0,
                                                   "reseek_drop": 0.0}))
     assert controller.phase == "seeking" and controller.state.reseeks == 1
@@ -276,7 +276,7 @@ def test_held_samples_after_a_hold_resume_without_a_bump_and_a_cut_probe_is_resc
     assert theta == s.theta_hat  # the sample that found the drop: the new dither's phase 0
     # the search starts its high-pass at the sample that showed the drop, not at the stale
     # settled level (test_high_pass_start.py)
-    assert s.eta == j(s.theta_hat) - 1.0 and s.eta != s.level
+    assert s.eta == j(s.theta_hat) - 1.0 and s.eta != s.settled_level
     assert s.samples == samples + 1 + steps
 
 

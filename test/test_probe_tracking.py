@@ -73,8 +73,8 @@ def test_the_pair_measures_the_curvature_and_its_newton_step_lands_on_the_optimu
     supervisor, state = _quadratic_tracker()
     rows = _hold(supervisor, state, lambda t: 1.0, until=120.0)
     step_at = next(t for t, _theta_hat, phase in rows if phase == "settled" and t > 20.0)
-    assert state.track_steps == 1 and state.track_stage == "on"
-    assert state.track_step == pytest.approx(0.02, rel=1e-3)
+    assert state.tracking_steps == 1 and state.tracking_stage == "on"
+    assert state.last_step == pytest.approx(0.02, rel=1e-3)
     after = [theta_hat for t, theta_hat, _phase in rows if t >= step_at]
     assert after[0] == pytest.approx(1.0, abs=2e-5)
     # the pair's weights, offset per unit (c1, c2), by hand: theta follows the dither one
@@ -82,7 +82,7 @@ def test_the_pair_measures_the_curvature_and_its_newton_step_lands_on_the_optimu
     # the weights (cos w dt, -sin w dt) / (a J'')
     lag = 1.0 * 0.01
     expected = np.array([math.cos(lag), -math.sin(lag)]) / (AMPLITUDE * CURVATURE)
-    np.testing.assert_allclose(state.track_weights, expected, rtol=1e-3)
+    np.testing.assert_allclose(state.tracking_weights, expected, rtol=1e-3)
 
 
 def test_a_steady_drift_is_learnt_and_followed_without_a_lag():
@@ -93,8 +93,8 @@ def test_a_steady_drift_is_learnt_and_followed_without_a_lag():
     supervisor, state = _quadratic_tracker()
     rows = _hold(supervisor, state, lambda t: 1.0 + rate * t, until=2500.0, noise=0.01)
     assert rows[-1][0] == pytest.approx(2500.0)  # no new search
-    assert state.track_stage == "drift"
-    assert state.track_drift_rate == pytest.approx(rate, rel=0.05)
+    assert state.tracking_stage == "drift"
+    assert state.drift_rate == pytest.approx(rate, rel=0.05)
     t, theta_hat = rows[-1][0], rows[-1][1]
     assert abs(theta_hat - (1.0 + rate * t)) < 0.02 * AMPLITUDE
 
@@ -106,11 +106,11 @@ def test_a_still_optimum_gets_one_step_and_then_ever_rarer_probes():
     drift rate, and the pause between quiet windows doubled up to probe_interval."""
     supervisor, state = _quadratic_tracker()
     rows = _hold(supervisor, state, lambda t: 1.0, until=3000.0, noise=0.05, seed=1)
-    assert state.track_steps == 1 and state.track_drift_rate == 0.0
+    assert state.tracking_steps == 1 and state.drift_rate == 0.0
     stepped = next(k for k, (_t, theta_hat, _phase) in enumerate(rows) if theta_hat != 1.02)
     after = {theta_hat for _t, theta_hat, _phase in rows[stepped:]}
     assert len(after) == 1 and abs(after.pop() - 1.0) < 0.002
-    assert state.track_pause == supervisor.probe_interval
+    assert state.probe_pause == supervisor.probe_interval
 
 
 def test_an_optimum_beyond_a_probe_amplitude_starts_a_new_search():
@@ -217,7 +217,7 @@ def test_a_checkpoint_taken_while_tracking_resumes_the_same_run():
     times = list(step_times(0.1, 12000.0))
     cut = 100_000  # t = 10 000 s: tracking
     run(whole, plant, iter(times[:cut]))
-    assert whole.state.track_stage in ("on", "drift")
+    assert whole.state.tracking_stage in ("on", "drift")
     restored = make_controller(config)
     restored.set_state(json.loads(json.dumps(whole.get_state())))
     rest = []  # both fed the same y, the plant driven by the uninterrupted one
@@ -226,7 +226,7 @@ def test_a_checkpoint_taken_while_tracking_resumes_the_same_run():
         theta = whole.step(t_ns / 1e9, output.y)
         rest.append((theta, restored.step(t_ns / 1e9, output.y)))
     assert all(a == b for a, b in rest)
-    assert whole.state.track_steps == restored.state.track_steps > 0
+    assert whole.state.tracking_steps == restored.state.tracking_steps > 0
 
 
 def test_simulate_replay_and_verify_take_a_tracking_run(tmp_path):
@@ -264,10 +264,10 @@ def test_a_new_probe_amplitude_while_tracking_learns_everything_again():
     config = shipped_config(**TRACK)
     controller = make_controller(config)
     s = controller.state
-    s.phase, s.track_stage, s.track_drift_rate, s.t_last = "tracking", "drift", 1e-5, 9000.0
+    s.phase, s.tracking_stage, s.drift_rate, s.t_last = "tracking", "drift", 1e-5, 9000.0
     controller.reconfigure(replace(config, reseek_drop=0.06))
-    assert (s.phase, s.track_stage, s.track_drift_rate) == ("tracking", "drift", 1e-5)
+    assert (s.phase, s.tracking_stage, s.drift_rate) == ("tracking", "drift", 1e-5)
     controller.reconfigure(replace(config, probe_amplitude=0.08))
     s = controller.state
-    assert (s.phase, s.track_stage, s.track_drift_rate) == ("settled", "", 0.0)
+    assert (s.phase, s.tracking_stage, s.drift_rate) == ("settled", "", 0.0)
     assert s.next_probe_at == 9000.0

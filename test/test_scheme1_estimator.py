@@ -84,7 +84,7 @@ def test_a_new_scheme1_search_restarts_its_estimate_at_the_settled_level():
     assert controller.estimator.get_state() == {"mean": [0.0, 0.0, 0.0],
                                                 "covariance": (2.0 * np.eye(3)).tolist()}
     close_the_loop(controller, j, lambda c: c.phase == "settled")
-    level = controller.state.level
+    level = controller.state.settled_level
     controller.seek()
     assert controller.state.eta == level  # the high-pass restarts there too, as in scheme-2
     restarted = controller.estimator.get_state()

@@ -66,7 +66,7 @@ class EscState:
     reseeks: int = 0
     last_trigger: str = ""  # what started the last new search: drop, probe or manual
     settled_at: float = 0.0
-    level: float = 0.0  # goal-signed output level while settled (baseline mean, then a lag)
+    settled_level: float = 0.0  # goal-signed output level while settled (mean, then a lag)
     level_m2: float = 0.0
     level_samples: int = 0  # > 0 while the baseline is being averaged
     best_level: float = 0.0
@@ -77,18 +77,18 @@ class EscState:
     probe_statistic: float = 0.0
     probe_gradient: float = 0.0
     # probe tracking (probe_tracking, supervisor.py); unused while it is off
-    track_stage: str = ""  # "", the curvature pair's pair_high / pair_low, or on
-    track_pair: list[float] = field(default_factory=list)  # pair_high's (c1, c2), covariance
-    track_weights: list[float] = field(default_factory=list)  # offset per (c1, c2)
-    track_drift_rate: float = 0.0  # the drift rate theta_hat follows (theta units per s)
+    tracking_stage: str = ""  # "", the curvature pair's pair_high / pair_low, or on
+    tracking_pair: list[float] = field(default_factory=list)  # pair_high's (c1, c2), covariance
+    tracking_weights: list[float] = field(default_factory=list)  # offset per (c1, c2)
+    drift_rate: float = 0.0  # the drift rate theta_hat follows (theta units per s)
     # the estimate of (theta_hat - theta*, its rate of change) and its covariance (ee, er, rr)
-    track_estimate: list[float] = field(default_factory=list)
-    track_covariance: list[float] = field(default_factory=list)
-    track_estimated_at: float = 0.0
-    track_steps: int = 0
-    track_step: float = 0.0  # the last step's offset (theta_hat moved by minus it)
-    track_next_eval: float = 0.0
-    track_pause: float = 0.0
+    tracking_estimate: list[float] = field(default_factory=list)
+    tracking_covariance: list[float] = field(default_factory=list)
+    tracking_estimated_at: float = 0.0
+    tracking_steps: int = 0
+    last_step: float = 0.0  # the last step's offset (theta_hat moved by minus it)
+    tracking_next_eval: float = 0.0
+    probe_pause: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -188,9 +188,9 @@ class EscController:
     def status(self) -> EscStatus:
         s = self.state
         return EscStatus(s.phase, self.clamped, s.samples, s.t_last, s.theta, s.theta_hat,
-                         s.amplitude, s.reseeks, self._sign * s.level, s.noise_std,
-                         s.probe_statistic, s.last_trigger, s.track_steps, s.track_drift_rate,
-                         s.track_step, s.track_pause)
+                         s.amplitude, s.reseeks, self._sign * s.settled_level, s.noise_std,
+                         s.probe_statistic, s.last_trigger, s.tracking_steps, s.drift_rate,
+                         s.last_step, s.probe_pause)
 
     @property
     def clamped(self) -> bool:
@@ -256,7 +256,7 @@ class EscController:
                 # into a theta_hat run toward -theta, the wrong way half the time. The sample
                 # that showed the drop is the best level estimate there is (one noise sigma).
                 drop = s.last_trigger == "drop"
-                self._start_search(self._sign * y if drop else s.level)
+                self._start_search(self._sign * y if drop else s.settled_level)
                 offset = 0.0
             elif self._limited and self.config.probe_tracking:  # tracking moves theta_hat
                 s.theta_hat = self._within_range(s.theta_hat)
@@ -299,7 +299,7 @@ class EscController:
         becomes ``reseek_amplitude`` (a0 by default) and the dither restarts at angle 0."""
         s = self.state
         s.last_trigger = "manual"
-        self._start_search(s.level if s.phase != SEEKING else None)
+        self._start_search(s.settled_level if s.phase != SEEKING else None)
 
     def _start_search(self, level: float | None) -> None:
         s = self.state
@@ -349,7 +349,8 @@ class EscController:
         if config.probe_tracking and changed_probe and self.state.phase != SEEKING:
             self._supervisor.forget_tracking(self.state)  # learnt with the old probe
         if not config.supervised and self.state.phase != SEEKING:
-            self._start_search(self.state.level)  # nothing would end the settled phase any more
+            # nothing would end the settled phase any more
+            self._start_search(self.state.settled_level)
 
     def reset(self, keep_theta_hat: bool = False) -> None:
         """Back to the initial state (optionally keeping theta_hat); the dither restarts."""

@@ -134,7 +134,7 @@ class BatchEsc:
         self.reseeks = np.zeros(b, dtype=np.int64)
         self.first_settled_at = np.full(b, math.nan)
         self.settled_at = np.zeros(b)
-        self.level = np.zeros(b)
+        self.settled_level = np.zeros(b)
         self.level_m2 = np.zeros(b)
         self.level_samples = np.zeros(b)
         self.best_level = np.zeros(b)
@@ -248,7 +248,7 @@ class BatchEsc:
         self.first_settled_at = np.where(rows & np.isnan(self.first_settled_at), t,
                                          self.first_settled_at)
         self.level_samples = np.where(rows, 1.0, self.level_samples)
-        self.level = np.where(rows, y_signed, self.level)
+        self.settled_level = np.where(rows, y_signed, self.settled_level)
         self.level_m2 = np.where(rows, 0.0, self.level_m2)
 
     def _settled(self, rows: np.ndarray, t: float, dt: float,
@@ -261,9 +261,9 @@ class BatchEsc:
         baseline = rows & (t - self.settled_at < BASELINE_WINDOWS * self._level_window)
         if baseline.any():  # Welford mean and variance of the settled output
             samples = self.level_samples + 1.0
-            level, m2 = welford(self.level, self.level_m2, samples, y_signed)
+            level, m2 = welford(self.settled_level, self.level_m2, samples, y_signed)
             self.level_m2 = np.where(baseline, m2, self.level_m2)
-            self.level = np.where(baseline, level, self.level)
+            self.settled_level = np.where(baseline, level, self.settled_level)
             self.level_samples = np.where(baseline, samples, self.level_samples)
         watching = rows & ~baseline
         if not watching.any():
@@ -274,13 +274,14 @@ class BatchEsc:
             with np.errstate(divide="ignore", invalid="ignore"):
                 std = np.where(n > 1, np.sqrt(self.level_m2 / (n - 1)), 0.0)
             self.noise_std = np.where(ending, std, self.noise_std)
-            self.best_level = np.where(ending, self.level, self.best_level)
+            self.best_level = np.where(ending, self.settled_level, self.best_level)
             self.level_samples = np.where(ending, 0.0, self.level_samples)
         p = self._p
         level, best_level, dropped = watch_level(
-            BATCH, self.level, self.best_level, y_signed, -np.expm1(-dt / self._level_window),
-            self.noise_std, p["reseek_drop"], p["reseek_sigmas"])
-        self.level = np.where(watching, level, self.level)
+            BATCH, self.settled_level, self.best_level, y_signed,
+            -np.expm1(-dt / self._level_window), self.noise_std, p["reseek_drop"],
+            p["reseek_sigmas"])
+        self.settled_level = np.where(watching, level, self.settled_level)
         self.best_level = np.where(watching, best_level, self.best_level)
         drop = watching & dropped
         if drop.any():  # base.py _settled_step: restarted at the sample that showed the drop
@@ -307,7 +308,7 @@ class BatchEsc:
         self.phase = np.where(quiet, SETTLED, self.phase)
         self.next_probe_at = np.where(quiet, t + p["probe_interval"], self.next_probe_at)
         if found.any():  # a new search from the settled level (base.py _settled_step)
-            self._start_search(found, self.level)
+            self._start_search(found, self.settled_level)
         going = rows & ~ending
         regressors, sines = probe_regressors(self._p["omega"] * tau[:, None])
         m = regressors.shape[1]

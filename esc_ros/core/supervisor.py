@@ -112,7 +112,7 @@ class Supervisor:
         state.amplitude = self._ops.full(0.0, self._axes)
         state.settled_at = t
         state.level_samples = 1
-        state.level, state.level_m2 = y_signed, 0.0
+        state.settled_level, state.level_m2 = y_signed, 0.0
         state.next_probe_at = t + max(self.probe_interval,
                                       BASELINE_WINDOWS * self.level_window)
         if self.tracking:  # a new optimum: its curvature and drift are learnt again
@@ -120,10 +120,10 @@ class Supervisor:
             state.next_probe_at = t + BASELINE_WINDOWS * self.level_window
 
     def _start_learning(self, state, t: float) -> None:
-        state.track_stage, state.track_drift_rate = "", 0.0
-        state.track_estimate = [0.0, 0.0]
-        state.track_covariance = [self.probe_amplitude ** 2, 0.0, self._rate_prior]
-        state.track_estimated_at = t
+        state.tracking_stage, state.drift_rate = "", 0.0
+        state.tracking_estimate = [0.0, 0.0]
+        state.tracking_covariance = [self.probe_amplitude ** 2, 0.0, self._rate_prior]
+        state.tracking_estimated_at = t
 
     def forget_tracking(self, state) -> None:
         """What tracking learnt, measured with another probe: learnt again from the next
@@ -146,8 +146,8 @@ class Supervisor:
         if state.level_samples:  # the baseline just ended
             self._end_baseline(state)
         self._follow_drift(state, dt)
-        state.level, state.best_level, dropped = watch_level(
-            SCALAR, state.level, state.best_level, y_signed,
+        state.settled_level, state.best_level, dropped = watch_level(
+            SCALAR, state.settled_level, state.best_level, y_signed,
             -math.expm1(-dt / self.level_window), state.noise_std, self.reseek_drop,
             self.reseek_sigmas)
         if dropped:
@@ -165,13 +165,13 @@ class Supervisor:
     def _baseline(self, state, y_signed: float) -> None:
         """Welford mean and variance of the settled output."""
         state.level_samples += 1
-        state.level, state.level_m2 = welford(state.level, state.level_m2,
+        state.settled_level, state.level_m2 = welford(state.settled_level, state.level_m2,
                                               state.level_samples, y_signed)
 
     def _end_baseline(self, state) -> None:
         n = state.level_samples
         state.noise_std = math.sqrt(state.level_m2 / (n - 1)) if n > 1 else 0.0
-        state.best_level = state.level
+        state.best_level = state.settled_level
         state.level_samples = 0
 
     def _probe_step(self, state, t: float, y_signed: float) -> float | None:
@@ -203,20 +203,20 @@ class Supervisor:
     def _start_tracking(self, state, t: float) -> None:
         """A tracking probe: the curvature pair until the curvature is known, then windows."""
         state.phase = TRACKING
-        state.track_stage = state.track_stage or PAIR_HIGH
+        state.tracking_stage = state.tracking_stage or PAIR_HIGH
         self._new_block(state, t)
 
     def _new_block(self, state, t: float) -> None:
-        m = _regressor_count(state.track_stage)
+        m = _regressor_count(state.tracking_stage)
         state.probe_start = t
         state.probe_sums = [0.0] * (m * (m + 1) + 1)
-        state.track_next_eval = t + self.transient + self.probe_length
+        state.tracking_next_eval = t + self.transient + self.probe_length
 
     def _follow_drift(self, state, dt: float) -> None:
         """theta_hat moves at the learned drift rate while settled (0 until a step learnt
         one: a still plant's theta_hat stays frozen)."""
-        if state.track_drift_rate:
-            state.theta_hat = state.theta_hat + state.track_drift_rate * dt
+        if state.drift_rate:
+            state.theta_hat = state.theta_hat + state.drift_rate * dt
 
     def _track_step(self, state, t: float, dt: float, y_signed: float) -> float | None:
         """One sample of a tracking probe; the offset to add to theta_hat, None for a new
@@ -224,7 +224,7 @@ class Supervisor:
         sin(w tau); the first ``transient`` s of each block (the plant's transient after a
         step of theta) are not fitted."""
         self._follow_drift(state, dt)
-        if t >= state.track_next_eval:
+        if t >= state.tracking_next_eval:
             if not self._track_evaluate(state, t):
                 return None
             if state.phase != TRACKING:
@@ -233,27 +233,27 @@ class Supervisor:
         sine = math.sin(self._omega[0] * tau)
         if tau >= self.transient:
             cosine = math.cos(self._omega[0] * tau)
-            if state.track_stage in PAIR:
+            if state.tracking_stage in PAIR:
                 regressors = [1.0, sine, cosine]
             else:
                 regressors = [1.0, sine, cosine, tau * sine, tau * cosine]
             _accumulate(state, regressors, y_signed)
-        return self.probe_amplitude * (PAIR_SHIFT.get(state.track_stage, 0.0) + sine)
+        return self.probe_amplitude * (PAIR_SHIFT.get(state.tracking_stage, 0.0) + sine)
 
     def _track_evaluate(self, state, t: float) -> bool:
         """At the end of a block: the pair's halves, or a window's test; False for a new
         search."""
-        stage = state.track_stage
+        stage = state.tracking_stage
         fit = least_squares(state.probe_sums, _regressor_count(stage))
         if fit is None:  # no usable fit (a constant y): nothing learnt, try again later
-            state.track_stage = "" if stage in PAIR else stage
+            state.tracking_stage = "" if stage in PAIR else stage
             self._pause(state, t, self.probe_interval)
             return True
         coefficients, covariance = fit
         if stage == PAIR_HIGH:
             c, v = coefficients[1:3], covariance[1:3, 1:3]
-            state.track_pair = [*c.tolist(), v[0, 0], v[0, 1], v[1, 1]]
-            state.track_stage = PAIR_LOW
+            state.tracking_pair = [*c.tolist(), v[0, 0], v[0, 1], v[1, 1]]
+            state.tracking_stage = PAIR_LOW
             self._new_block(state, t)
             return True
         if stage == PAIR_LOW:
@@ -264,18 +264,18 @@ class Supervisor:
         """(c1, c2) at theta_hat + h and - h, h = probe_amplitude: their difference is
         2 h J'' times the plant's response to the dither at w (gain and phase), so
         offset = 2 h (c . d) / |d|^2 with d the difference, whatever that response is."""
-        high = np.array(state.track_pair[:2])
-        high_cov = np.array([[state.track_pair[2], state.track_pair[3]],
-                             [state.track_pair[3], state.track_pair[4]]])
+        high = np.array(state.tracking_pair[:2])
+        high_cov = np.array([[state.tracking_pair[2], state.tracking_pair[3]],
+                             [state.tracking_pair[3], state.tracking_pair[4]]])
         difference = high - low
         state.probe_statistic = _wald(difference, high_cov + low_cov)
         if state.probe_statistic <= self.probe_threshold:  # no curvature seen: as a probe
-            state.track_stage = ""
+            state.tracking_stage = ""
             self._pause(state, t, self.probe_interval)
             return True
         weights = 2.0 * self.probe_amplitude * difference / float(difference @ difference)
-        state.track_weights = weights.tolist()
-        state.track_stage = TRACK_ON
+        state.tracking_weights = weights.tolist()
+        state.tracking_stage = TRACK_ON
         offset = float(weights @ (high + low)) / 2.0  # at the pair's middle: theta_hat
         variance = float(weights @ (high_cov + low_cov) @ weights) / 4.0
         self._predict(state, t)
@@ -287,7 +287,7 @@ class Supervisor:
         """A tracking block's end: at the window's end its fit (the offset of theta_hat from
         theta* as a straight line in time) updates the estimate; before it, only a move
         too big to track (a new search) is looked for."""
-        w1, w2 = state.track_weights
+        w1, w2 = state.tracking_weights
         length = t - state.probe_start
         at_end = np.array([0.0, w1, w2, w1 * length, w2 * length])
         rate = np.array([0.0, 0.0, 0.0, w1, w2])
@@ -298,7 +298,7 @@ class Supervisor:
                 state.probe_statistic = abs(offset) / spread
                 state.last_trigger = "probe"
                 return False
-            state.track_next_eval = t + self.probe_length
+            state.tracking_next_eval = t + self.probe_length
             return True
         measured = np.array([offset, float(rate @ coefficients)])
         jacobian = np.stack([at_end, rate])
@@ -308,26 +308,26 @@ class Supervisor:
 
     def _predict(self, state, t: float) -> None:
         """The estimate carried to t: the offset grows at the rate, which may wander."""
-        elapsed = t - state.track_estimated_at
-        e, r = state.track_estimate
-        pee, per, prr = state.track_covariance
-        state.track_estimate = [e + r * elapsed, r]
-        state.track_covariance = [pee + 2.0 * elapsed * per + elapsed * elapsed * prr,
+        elapsed = t - state.tracking_estimated_at
+        e, r = state.tracking_estimate
+        pee, per, prr = state.tracking_covariance
+        state.tracking_estimate = [e + r * elapsed, r]
+        state.tracking_covariance = [pee + 2.0 * elapsed * per + elapsed * elapsed * prr,
                                   per + elapsed * prr, prr + self._rate_noise * elapsed]
-        state.track_estimated_at = t
+        state.tracking_estimated_at = t
 
     @staticmethod
     def _update(state, measured: np.ndarray, noise: np.ndarray, h: np.ndarray) -> None:
         """Kalman update of (offset, rate) with measured = h (offset, rate) + noise."""
-        x = np.array(state.track_estimate)
-        pee, per, prr = state.track_covariance
+        x = np.array(state.tracking_estimate)
+        pee, per, prr = state.tracking_covariance
         p = np.array([[pee, per], [per, prr]])
         innovation = measured - h @ x
         gain = p @ h.T @ np.linalg.inv(h @ p @ h.T + noise)
         x = x + gain @ innovation
         p = (np.eye(2) - gain @ h) @ p
-        state.track_estimate = x.tolist()
-        state.track_covariance = [p[0, 0], 0.5 * (p[0, 1] + p[1, 0]), p[1, 1]]
+        state.tracking_estimate = x.tolist()
+        state.tracking_covariance = [p[0, 0], 0.5 * (p[0, 1] + p[1, 0]), p[1, 1]]
 
     def _act(self, state, t: float) -> bool:
         """What the estimate calls for. Until a drift is seen, only a significant estimate
@@ -338,32 +338,32 @@ class Supervisor:
         which follows a steady drift without a lag. A step is a Newton step (the offset is
         theta_hat - theta* from the probe's gradient and the pair's curvature); an optimum
         more than a probe amplitude away starts a new search instead (False)."""
-        (offset, rate), (pee, _per, prr) = state.track_estimate, state.track_covariance
+        (offset, rate), (pee, _per, prr) = state.tracking_estimate, state.tracking_covariance
         state.probe_statistic = (abs(offset) / math.sqrt(pee) if pee > 0.0
                                  else math.inf if offset else 0.0)
-        drifting = state.track_stage == TRACK_DRIFT
+        drifting = state.tracking_stage == TRACK_DRIFT
         if not drifting and abs(rate) > self.probe_threshold * math.sqrt(prr):
-            state.track_stage = drifting = TRACK_DRIFT
+            state.tracking_stage = drifting = TRACK_DRIFT
         if drifting:
-            state.track_drift_rate -= rate
-            state.track_estimate[1] = 0.0
+            state.drift_rate -= rate
+            state.tracking_estimate[1] = 0.0
         if drifting or state.probe_statistic > STEP_SIGMAS:
             if abs(offset) > self.probe_amplitude:
                 state.last_trigger = "probe"
                 return False
             state.theta_hat = state.theta_hat - offset
-            state.track_step = offset
-            state.track_steps += 1
-            state.track_estimate[0] = 0.0
+            state.last_step = offset
+            state.tracking_steps += 1
+            state.tracking_estimate[0] = 0.0
             self._pause(state, t, self.probe_interval_min)
         else:  # quiet: a still optimum; probe less often
             self._pause(state, t, min(self.probe_interval,
-                                      max(2.0 * state.track_pause, self.probe_length)))
+                                      max(2.0 * state.probe_pause, self.probe_length)))
         return True
 
     def _pause(self, state, t: float, pause: float) -> None:
         state.phase = SETTLED
-        state.track_pause = pause
+        state.probe_pause = pause
         state.next_probe_at = t + pause
 
 
