@@ -91,6 +91,16 @@ class EscState:
     probe_pause: float = 0.0
 
 
+# The state's names before they were the status's words (checkpoint version 1, and the
+# restored events of recordings made then): set_state reads them as the names they became.
+FORMER_NAMES = {"level": "settled_level", "track_steps": "tracking_steps",
+                "track_drift_rate": "drift_rate", "track_step": "last_step",
+                "track_pause": "probe_pause",
+                **{f"track_{name}": f"tracking_{name}" for name in (
+                    "stage", "pair", "weights", "estimate", "covariance", "estimated_at",
+                    "next_eval")}}
+
+
 @dataclass(frozen=True)
 class EscStatus:
     """What a node reports about a controller, without reaching into its state."""
@@ -366,6 +376,7 @@ class EscController:
                 for name, value in asdict(self.state).items()}
 
     def set_state(self, state: dict) -> None:
+        state = {FORMER_NAMES.get(name, name): value for name, value in state.items()}
         state = {name: self._ops.restore(value) if name in AXIS_SIGNALS else value
                  for name, value in state.items()}
         state["windup"] = self._ops.restore_windup(state["windup"])

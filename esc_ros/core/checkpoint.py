@@ -22,13 +22,7 @@ from esc_ros.files import write_atomically
 
 FORMAT = "esc_ros-checkpoint"
 VERSION = 2
-# version 1's state names, renamed in 2 to the words the status and the docs use
-RENAMED = {1: {"level": "settled_level", "track_steps": "tracking_steps",
-               "track_drift_rate": "drift_rate", "track_step": "last_step",
-               "track_pause": "probe_pause",
-               **{f"track_{name}": f"tracking_{name}" for name in (
-                   "stage", "pair", "weights", "estimate", "covariance", "estimated_at",
-                   "next_eval")}}}
+READS = (1, VERSION)  # version 1 has the state's former names (base.FORMER_NAMES)
 MUST_MATCH = FIXED_WHILE_RUNNING  # what shapes the state and its meaning
 
 
@@ -55,9 +49,9 @@ def load_checkpoint(path: str | os.PathLike, controller: EscController) -> None:
     if not isinstance(document, dict) or document.get("format") != FORMAT:
         raise CheckpointError(f"state_file {path}: not an esc_ros checkpoint")
     version = document.get("version")
-    if version != VERSION and version not in RENAMED:
+    if version not in READS:
         raise CheckpointError(f"state_file {path}: version {version!r}, this controller "
-                              f"reads versions {', '.join(map(str, (*RENAMED, VERSION)))}")
+                              f"reads versions {', '.join(map(str, READS))}")
     saved = document.get("config", {})
     current = controller.config.to_params()
     for name in MUST_MATCH:
@@ -71,9 +65,6 @@ def load_checkpoint(path: str | os.PathLike, controller: EscController) -> None:
     before = controller.get_state()
     try:
         state = dict(document["state"])
-        for old, new in RENAMED.get(version, {}).items():
-            if old in state:
-                state[new] = state.pop(old)
         for key in ("theta_hat", "amplitude", "eta", "xi", "theta"):
             if not np.all(np.isfinite(state[key])):
                 raise ValueError(f"{key} is not finite")
