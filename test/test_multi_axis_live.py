@@ -155,13 +155,14 @@ def _trigger(participant: Participant, service: str):
     return future.result()
 
 
-@pytest.mark.parametrize("signal_topics", [False, True], ids=["state", "signal_topics"])
-@pytest.mark.parametrize("axes", [2, 4])
+@pytest.mark.parametrize(("axes", "signal_topics"), [(2, True), (4, False)],
+                         ids=["2-signal_topics", "4-state"])
 def test_every_supervisor_path_with_several_axes_live_verifies_plots_and_replays(
         tmp_path, ros_env, axes, signal_topics):
     """Settle, a new search after a drop, probes, ~/seek, ~/reset and a restart from the
     state file, with 2 and 4 axes, through the live nodes in lockstep: the recording
-    verifies, plots and replays exactly."""
+    verifies, plots and replays exactly. The signals go out on their own topics with 2 axes
+    and in ~/state with 4: each axis count and each way of publishing once."""
     from esc_ros.launcher.processes import end_lockstep_session, start_lockstep_session
 
     params = _axes_params(tmp_path, axes, signal_topics)

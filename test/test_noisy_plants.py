@@ -24,7 +24,10 @@ from plant_sim import (
 
 THETA_STAR = PAPER[1]["theta_star"]
 PERIOD = 2 * math.pi / 0.1  # Example-1's dither period
-NOISY = {"noise_std": 0.05, "seed": 3}  # 0.5 % of J* = 10.41
+# The long runs step at DT, coarse next to the dither's 63 s period (its phases are exact for
+# any dt); the noise keeps its density: 0.05 (0.5 % of J* = 10.41) a sample at 0.1 s.
+DT = 0.25
+NOISY = {"noise_std": 0.05 * math.sqrt(0.1 / DT), "seed": 3}
 SETTLE = {"settle_amplitude": 0.02, "reseek_drop": 0.05}
 PROBE = {"probe_interval": 1000.0, "probe_amplitude": 0.05}
 
@@ -42,10 +45,11 @@ def _first_settle(run) -> float:
     return float(run.t[np.argmax(run.seeking == 0)])
 
 
-@pytest.mark.parametrize(("scheme", "dt"), [("scheme2", 0.1), ("scheme1", 0.2)])
+@pytest.mark.parametrize(("scheme", "dt"), [("scheme2", DT), ("scheme1", 2 * DT)])
 def test_settling_stops_the_random_walk_of_a_decayed_search(scheme, dt):
+    noisy = {**NOISY, "noise_std": NOISY["noise_std"] * math.sqrt(DT / dt)}
     settled = simulate(1, scheme, 40000.0, dt, controller_overrides=SETTLE,
-                       plant_overrides=NOISY)
+                       plant_overrides=noisy)
     start = _first_settle(settled)
     assert 2000.0 < start < 10000.0
     after = settled.t >= start
@@ -55,12 +59,12 @@ def test_settling_stops_the_random_walk_of_a_decayed_search(scheme, dt):
     assert np.all(settled.theta[held] == settled.theta_hat[held])  # no dither while held
     assert np.all(settled.amplitude[held] == 0.0)
     # The paper's law on the same plant and noise: theta_hat leaves the band.
-    paper = simulate(1, scheme, 40000.0, dt, plant_overrides=NOISY)
+    paper = simulate(1, scheme, 40000.0, dt, plant_overrides=noisy)
     assert _error(paper)[paper.t >= start].max() > 0.01
 
 
 def test_a_moved_optimum_is_found_again_once():
-    run = simulate(1, "scheme2", 32000.0, controller_overrides=SETTLE,
+    run = simulate(1, "scheme2", 32000.0, DT, controller_overrides=SETTLE,
                    plant_overrides={**NOISY, "shift_at": 20000.0, "shift": 0.3})
     new_star = THETA_STAR + 0.3
     starts = _starts_of_new_searches(run)
@@ -80,11 +84,11 @@ def test_a_probe_finds_a_move_that_raised_the_output():
     # y at the old optimum rises, so a drop detector has nothing to see (independent check)
     j = example_objective(1)
     assert j(THETA_STAR - 0.3) + 0.5 > j(THETA_STAR) + 0.3
-    drop_only = simulate(1, "scheme2", 30000.0, controller_overrides=SETTLE,
+    drop_only = simulate(1, "scheme2", 30000.0, DT, controller_overrides=SETTLE,
                          plant_overrides=shifted)
     assert len(_starts_of_new_searches(drop_only)) == 0
     assert _error(drop_only, THETA_STAR + 0.3)[-1] > 0.2  # left at the old optimum
-    probing = simulate(1, "scheme2", 30000.0, controller_overrides={**SETTLE, **PROBE},
+    probing = simulate(1, "scheme2", 30000.0, DT, controller_overrides={**SETTLE, **PROBE},
                        plant_overrides=shifted)
     starts = _starts_of_new_searches(probing)
     assert len(starts) == 1 and 20000.0 < starts[0] <= 20000.0 + PROBE["probe_interval"] + \
@@ -93,7 +97,7 @@ def test_a_probe_finds_a_move_that_raised_the_output():
 
 
 def test_probes_without_a_move_never_start_a_search():
-    run = simulate(1, "scheme2", 30000.0, controller_overrides={**SETTLE, **PROBE},
+    run = simulate(1, "scheme2", 30000.0, DT, controller_overrides={**SETTLE, **PROBE},
                    plant_overrides=NOISY)
     assert len(_starts_of_new_searches(run)) == 0
     probing = (run.seeking == 0) & (run.theta != run.theta_hat)
@@ -106,10 +110,10 @@ def test_probes_without_a_move_never_start_a_search():
 
 def test_a_drifting_optimum_is_tracked_with_bounded_error(capsys):
     drift = {**NOISY, "drift_rate": 1e-5, "drift_start": 5000.0}  # 0.35 over the run
-    target = THETA_STAR + np.clip(np.arange(0.0, 40000.01, 0.1) - 5000.0, 0.0, None) * 1e-5
-    tracking = simulate(1, "scheme2", 40000.0, plant_overrides=drift, controller_overrides={
+    tracking = simulate(1, "scheme2", 40000.0, DT, plant_overrides=drift, controller_overrides={
         **SETTLE, **PROBE, "reseek_amplitude": 0.2})
-    paper = simulate(1, "scheme2", 40000.0, plant_overrides=drift)
+    paper = simulate(1, "scheme2", 40000.0, DT, plant_overrides=drift)
+    target = THETA_STAR + np.clip(tracking.t - 5000.0, 0.0, None) * 1e-5
     late = tracking.t > 5000.0
     tracking_error = _error(tracking, target)[late]
     paper_error = _error(paper, target)[late]

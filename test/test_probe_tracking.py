@@ -27,7 +27,10 @@ from plant_sim.config import PlantConfig
 
 THETA_STAR = PAPER[1]["theta_star"]
 J_STAR = PAPER[1]["j_star"]
-NOISY = {"noise_std": 0.05, "seed": 3}
+# Example-1's long runs step at DT (its phases are exact for any dt); the noise keeps its
+# density: 0.05 a sample at 0.1 s
+DT = 0.25
+NOISY = {"noise_std": 0.05 * math.sqrt(0.1 / DT), "seed": 3}
 TRACK = {"settle_amplitude": 0.02, "reseek_drop": 0.05, "probe_interval": 1000.0,
          "probe_amplitude": 0.05, "reseek_amplitude": 0.2, "probe_tracking": True}
 AMPLITUDE = 0.05  # the probes' h and a in the quadratic tests
@@ -122,8 +125,9 @@ def test_an_optimum_beyond_a_probe_amplitude_starts_a_new_search():
     assert rows[-1][0] < 600.0 and state.last_trigger == "probe"
 
 
-def _example1(duration: float, plant_change: dict, tracking: dict = TRACK):
-    return simulate(1, "scheme2", duration, plant_overrides={**NOISY, **plant_change},
+def _example1(duration: float, plant_change: dict, tracking: dict = TRACK, dt: float = DT):
+    noisy = {**NOISY, "noise_std": NOISY["noise_std"] * math.sqrt(DT / dt)}
+    return simulate(1, "scheme2", duration, dt, plant_overrides={**noisy, **plant_change},
                     controller_overrides=tracking)
 
 
@@ -157,7 +161,7 @@ def test_noise_alone_moves_nothing_after_the_pair():
     """A still plant with tracking on: theta_hat as it was once the pair has stepped (no
     step beyond it: a step needs STEP_SIGMAS of its window's resolution, which noise alone
     does not reach), so the noise-only error stays the settle row's 0.05 %."""
-    run = _example1(40000.0, {})
+    run = _example1(40000.0, {}, dt=0.1)  # the settle row's run, at its dt
     settled = run.t > 6000.0  # settled at 4 408 s, the pair done about 880 s later
     assert np.ptp(run.theta_hat[settled]) == 0.0
     error = np.abs(run.theta_hat[settled] - THETA_STAR) / THETA_STAR
@@ -214,15 +218,15 @@ def test_a_checkpoint_taken_while_tracking_resumes_the_same_run():
     plant_config = PlantConfig.from_params({**node_params(path, "plant"), **NOISY,
                                             "drift_rate": 1e-5, "drift_start": 5000.0})
     whole, plant = make_controller(config), plant_config.build()
-    times = list(step_times(0.1, 12000.0))
-    cut = 100_000  # t = 10 000 s: tracking
+    times = list(step_times(DT, 12000.0))
+    cut = round(10000.0 / DT)  # t = 10 000 s: tracking
     run(whole, plant, iter(times[:cut]))
     assert whole.state.tracking_stage in ("on", "drift")
     restored = make_controller(config)
     restored.set_state(json.loads(json.dumps(whole.get_state())))
     rest = []  # both fed the same y, the plant driven by the uninterrupted one
     for t_ns in times[cut:]:
-        output = plant.step(whole.state.theta, 0.1)
+        output = plant.step(whole.state.theta, DT)
         theta = whole.step(t_ns / 1e9, output.y)
         rest.append((theta, restored.step(t_ns / 1e9, output.y)))
     assert all(a == b for a, b in rest)
