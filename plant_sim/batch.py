@@ -18,7 +18,12 @@ import numpy as np
 from esc_common.errors import EscRosError
 from plant_sim.config import PlantConfig
 from plant_sim.objectives import TableObjective, pchip, pchip_slopes
-from plant_sim.plants import ARRIVAL_TOLERANCE, example_transition, second_lag
+from plant_sim.plants import (
+    ARRIVAL_TOLERANCE,
+    example_transition,
+    second_lag_coefficients,
+    second_lag_from,
+)
 
 NOISE_BLOCK = 1024  # noise samples drawn per plant at a time
 
@@ -212,11 +217,23 @@ class BatchPlant:
             v = np.where(self._tau2 > 0.0, self._z2, self._z) if self._second else self._z
         return self._map(v) + self._noise_sample()
 
-    def _second_lag(self, u: np.ndarray, span) -> None:
-        """The second lags over ``span`` (plants.second_lag), before the first one moves."""
-        if self._second:
+    def _lag_coefficients(self, span) -> tuple:
+        """Over ``span`` (s, or one per plant): the first lag's e^(-span / tau) and the
+        second's plants.second_lag_coefficients (None without a second lag)."""
+        with np.errstate(all="ignore"):  # tau = 0: no lag, tau2 = 0: the value unused
+            factor = np.where(self._tau == 0.0, 0.0, np.exp(-span / self._tau))
+            second = second_lag_coefficients(span, self._tau, self._tau2) \
+                if self._second else None
+        return factor, second
+
+    def _lags(self, u: np.ndarray, coefficients: tuple) -> None:
+        """Both lags over a span with input u held (the second first, from the first's
+        value at the span's start)."""
+        factor, second = coefficients
+        if second is not None:
             with np.errstate(all="ignore"):  # tau2 = 0: no second lag, the value unused
-                self._z2 = second_lag(self._z2, self._z, u, span, self._tau, self._tau2)
+                self._z2 = second_lag_from(second, self._z2, self._z, u)
+        self._z = u + (self._z - u) * factor
 
     def step(self, theta: np.ndarray, dt: float) -> np.ndarray:
         """Hold theta, (B, inputs) or for one input (B,) too, for dt, integrate exactly,
@@ -233,10 +250,9 @@ class BatchPlant:
         elif self._delayed:
             self._delayed_step(theta, dt)
         else:
-            self._second_lag(theta, dt)
-            with np.errstate(divide="ignore"):  # tau = 0: no lag, z = theta
-                factor = np.exp(-dt / self._tau)
-            self._z = np.where(self._tau == 0.0, theta, theta + (self._z - theta) * factor)
+            if dt != self._dt:
+                self._coefficients, self._dt = self._lag_coefficients(dt), dt
+            self._lags(theta, self._coefficients)
         self.t += dt
         return self.output()
 
@@ -249,10 +265,7 @@ class BatchPlant:
             steps = np.floor(self._dead_time / dt + ARRIVAL_TOLERANCE)
             self._steps = steps.astype(np.int64)
             share = self._per_plant(np.maximum(self._dead_time - steps * dt, 0.0))
-            self._spans = (share, dt - share)
-            with np.errstate(divide="ignore", invalid="ignore"):  # tau = 0: z = the input
-                self._factors = [np.where(self._tau == 0.0, 0.0, np.exp(-span / self._tau))
-                                 for span in self._spans]
+            self._coefficients = [self._lag_coefficients(span) for span in (share, dt - share)]
             self._sent = np.zeros((int(self._steps.max()) + 2, *theta.shape))
             self._count = 0
         elif dt != self._dt:
@@ -261,11 +274,10 @@ class BatchPlant:
         size = len(self._sent)
         self._sent[self._count % size] = theta
         plants = np.arange(self.size)
-        for ago, factor, span in zip((self._steps + 1, self._steps), self._factors,
-                                     self._spans, strict=True):
+        for ago, coefficients in zip((self._steps + 1, self._steps), self._coefficients,
+                                     strict=True):
             index = self._count - ago
             arrived = index >= 0 if self.inputs == 1 else (index >= 0)[:, None]
-            u = np.where(arrived, self._sent[index % size, plants], self._rest)
-            self._second_lag(u, span)
-            self._z = u + (self._z - u) * factor
+            self._lags(np.where(arrived, self._sent[index % size, plants], self._rest),
+                       coefficients)
         self._count += 1

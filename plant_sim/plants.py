@@ -185,7 +185,18 @@ def second_lag(z2, z1, u, span, tau1, tau2):
     which tends to e1 (h / tau2) e^(-h/tau2) as tau1 -> tau2 (the expm1 form keeps that
     limit exact) and to e2 e^(-h/tau2) as tau1 -> 0 (z1 is at u at once). Floats or arrays
     (one value per plant)."""
-    e1, e2 = z1 - u, z2 - u
+    return second_lag_from(second_lag_coefficients(span, tau1, tau2), z2, z1, u)
+
+
+def second_lag_from(coefficients, z2, z1, u):
+    """``second_lag`` with its span's (decay2, coupling) worked out (a batch stepping at one
+    dt works them out once)."""
+    decay2, coupling = coefficients
+    return u + (z2 - u) * decay2 + (z1 - u) * coupling
+
+
+def second_lag_coefficients(span, tau1, tau2):
+    """(e^(-h/tau2), the coupling of e1 into e2) of ``second_lag`` over h = ``span``."""
     with np.errstate(all="ignore"):  # tau1 = 0 is 1 / tau1 = inf, and its terms vanish
         decay2 = np.exp(-span / tau2)
         rate1 = np.where(tau1 > 0.0, np.divide(1.0, tau1), np.inf)
@@ -195,7 +206,7 @@ def second_lag(z2, z1, u, span, tau1, tau2):
         coupling = np.where(d == 0.0, decay2 * span / tau2,
                             np.where(np.abs(span * d) <= 1.0, small, plain))
         coupling = np.where(np.isinf(rate1), 0.0, coupling)
-    return u + e2 * decay2 + e1 * coupling
+    return decay2, coupling
 
 
 class StaticMapPlant:

@@ -197,5 +197,6 @@ def test_tune_from_a_recording_gives_the_checkout_s_file_from_an_install(install
     reference = subprocess.run([sys.executable, "-m", "esc_ros.cli", *arguments], cwd=tmp_path,
                                capture_output=True, text=True)
     assert reference.returncode == 0, reference.stderr
-    assert (installed.elsewhere / "tuned.yaml").read_bytes() == \
-        (tmp_path / "tuned.yaml").read_bytes()
+    for suffix in (".yaml", ".md", ".json"):  # the same bytes from two processes
+        assert (installed.elsewhere / "tuned").with_suffix(suffix).read_bytes() == \
+            (tmp_path / "tuned").with_suffix(suffix).read_bytes(), suffix

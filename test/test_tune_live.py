@@ -105,25 +105,20 @@ def _check_run(run_path: Path, name: str, theta_star: float | None = None) -> No
 def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
     """The valve on /clock: the controller takes over where the tune ended (the plant
     resends the step it waits on), holds the optimum, finds it again after it moved. The
-    experiment's recording, its dither test with it, tunes offline to the same bytes twice
-    (--from), and to the params the live tune wrote."""
+    experiment's recording, its dither test with it, tunes offline (--from) to the params
+    and tests the live tune wrote (that two such runs write the same bytes: test_install)."""
     run, tuned = _session(tmp_path, ros_env, "valve",
                           {"duration": 520.0, "shift_at": 260.0,
                            "shift": PLANTS["valve"].shift}, sim_time=True)
     _check_run(run, "valve")
     assert "use_sim_time: true" in tuned.read_text()
-    outputs = []
-    for attempt in ("a", "b"):
-        (tmp_path / attempt).mkdir()
-        output = tmp_path / attempt / "tuned.yaml"
-        result = subprocess.run(
-            [sys.executable, "-m", "esc_ros.cli", "tune", "--from", str(tmp_path / "exp.mcap"),
-             "--theta-min", "0.2", "--theta-max", "1.2", "-o", str(output), "--json"],
-            capture_output=True, text=True, env=ros_env, timeout=300)
-        assert result.returncode == 0, result.stderr
-        outputs.append([output.with_suffix(suffix).read_bytes()
-                        for suffix in (".yaml", ".md", ".json")])
-    assert outputs[0] == outputs[1]
+    (tmp_path / "offline").mkdir()
+    output = tmp_path / "offline" / "tuned.yaml"
+    result = subprocess.run(
+        [sys.executable, "-m", "esc_ros.cli", "tune", "--from", str(tmp_path / "exp.mcap"),
+         "--theta-min", "0.2", "--theta-max", "1.2", "-o", str(output), "--json"],
+        capture_output=True, text=True, env=ros_env, timeout=300)
+    assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)  # --json: the report, as the file has it
     assert report["params"] == node_params(output, "controller")
     assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
