@@ -80,7 +80,7 @@ class Outcome:
         for name, value in (("theta", self.controller.theta), ("y", y)):
             self._low[name] = np.fmin(self._low[name], value)
             self._high[name] = np.fmax(self._high[name], value)
-        self._loss += self._sign * (self.plant.optimum_value() - y)
+        self._loss += self._sign * (best - y)
         self._tail_steps += 1
         self._parked &= (self.controller.windup != 0).any(axis=1)
 

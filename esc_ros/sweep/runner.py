@@ -38,7 +38,9 @@ def _each_once(build, params: list[dict]) -> list:
     """``build`` of every parameter set, each distinct set built (and validated) once: the
     runs of one point differ only in their noise seed, and a tune's verification repeats
     one controller for 32 seeds."""
-    keys = [json.dumps(values, sort_keys=True) for values in params]
+    by_object: dict[int, str] = {}  # a dict shared by many runs (its seeds) is keyed once
+    keys = [by_object.get(id(values)) or by_object.setdefault(
+        id(values), json.dumps(values, sort_keys=True)) for values in params]
     built: dict[str, object] = {}
     for key, values in zip(keys, params, strict=True):
         if key not in built:
