@@ -37,7 +37,7 @@ import numpy as np
 from esc_common.errors import EscRosError
 from esc_ros.tuning.local_map import LocalMap, fit_local_map, pooled_levels
 from plant_sim.objectives import TableObjective
-from plant_sim.plants import second_lag
+from plant_sim.plants import second_lag_coefficients, second_lag_from
 
 MAX_DEGREE = 6
 SEARCH_DEGREE = 5
@@ -157,13 +157,21 @@ def lagged_many(t: np.ndarray, theta: np.ndarray, taus: np.ndarray, dead_times: 
     out = np.empty((len(t), len(taus)))
     out[0] = z
 
+    has_second = bool(second.any())
+    taus2_or_1 = np.where(second, taus2, 1.0)
+    coefficients: dict[bytes, tuple] = {}  # per span: a uniform sampling has a few spans
+
     def advance(span: np.ndarray) -> None:
         nonlocal z, z2
-        if second.any():
-            z2 = np.where(second, second_lag(z2, z, u, span, taus, np.where(second, taus2,
-                                                                             1.0)), z2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.where(taus > 0.0, u + (z - u) * np.exp(-span / taus), u)
+        key = span.tobytes()
+        if key not in coefficients:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                coefficients[key] = (np.exp(-span / taus), second_lag_coefficients(
+                    span, taus, taus2_or_1) if has_second else None)
+        factor, second_coefficients = coefficients[key]
+        if has_second:
+            z2 = np.where(second, second_lag_from(second_coefficients, z2, z, u), z2)
+        z = np.where(taus > 0.0, u + (z - u) * factor, u)  # tau = 0: the factor unused
 
     last = len(t) - 1
     for k in range(1, len(t)):
