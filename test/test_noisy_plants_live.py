@@ -119,9 +119,10 @@ def test_phase_topic_diagnostics_and_the_seek_service(tmp_path, ros_env):
 
 
 def test_probe_tracking_live_replays_exactly_and_reports_its_steps(tmp_path, ros_env):
-    """Example-1 with noise and a drift, probe tracking on, over DDS in lockstep (dt 0.25 s:
-    the same run in fewer steps): the phase goes to tracking, replay recomputes every step,
-    verify lists the windows and steps, and /diagnostics carries the tracking values."""
+    """Example-1 with noise and a drift, probe tracking on, over DDS in lockstep (dt 0.5 s,
+    the noise's density that of 0.05 at 0.25 s: the same run in fewer steps): the phase goes
+    to tracking, replay recomputes every step, verify lists the windows and steps, and
+    /diagnostics carries the tracking values."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -135,7 +136,8 @@ def test_probe_tracking_live_replays_exactly_and_reports_its_steps(tmp_path, ros
             "reseek_drop": 0.05, "probe_interval": 1000.0, "probe_amplitude": 0.05,
             "reseek_amplitude": 0.2, "probe_tracking": True}},
         "/**/plant": {"ros__parameters": {
-            **node_params(scheme2, "plant"), "dt": 0.25, "noise_std": 0.05, "seed": 3,
+            **node_params(scheme2, "plant"), "dt": 0.5, "noise_std": 0.05 * 0.5 ** 0.5,
+            "seed": 3,
             "drift_rate": 1e-5, "drift_start": 5000.0}}}))
     out = tmp_path / "tracking.mcap"
     record_lockstep(params, out, ros_env, tmp_path, 9000.0)
