@@ -139,13 +139,13 @@ def test_the_settled_level_is_the_baseline_mean_then_a_lag_and_a_drop_ends_the_h
     for k in range(1, 30):
         assert supervisor.settled_step(state, 100.0 + k, 1.0, baseline[k]) == 0.0
     assert state.level_samples == 30
-    assert state.level == pytest.approx(np.mean(baseline), rel=1e-14)
+    assert state.settled_level == pytest.approx(np.mean(baseline), rel=1e-14)
     mean = np.mean(baseline)
     assert supervisor.settled_step(state, 130.0, 1.0, mean + 1.0) == 0.0  # the baseline is over
     assert state.level_samples == 0
     assert state.noise_std == pytest.approx(np.std(baseline, ddof=1), rel=1e-12)
-    assert state.level == pytest.approx(mean - math.expm1(-0.1) * 1.0, rel=1e-14)
-    best = state.best_level = state.level
+    assert state.settled_level == pytest.approx(mean - math.expm1(-0.1) * 1.0, rel=1e-14)
+    best = state.best_level = state.settled_level
     assert supervisor.settled_step(state, 131.0, 1.0, best - 0.3) == 0.0
     assert supervisor.settled_step(state, 132.0, 1.0, best - 0.3) is None
     assert state.last_trigger == "drop"
@@ -196,7 +196,7 @@ def test_the_noise_relative_drop_bound_applies_to_held_samples():
     supervisor, state = _settled_at_100(reseek_sigmas=4.0)
     for k in range(1, 30):
         supervisor.settled_step(state, 100.0 + k, 1.0, 10.0 + 0.5 * (-1) ** k)
-    supervisor.settled_step(state, 130.0, 1.0, state.level)
+    supervisor.settled_step(state, 130.0, 1.0, state.settled_level)
     alpha = -math.expm1(-0.1)
     bound = 4.0 * state.noise_std * math.sqrt(alpha / (2.0 - alpha))
     assert bound > 0.3
