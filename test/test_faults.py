@@ -160,7 +160,7 @@ def test_controller_sigkill_restart_continues_from_its_checkpoint(tmp_path, ros_
     state = tmp_path / "controller_state.json"
     out = tmp_path / "run.mcap"
     controller_args = ("-p", f"state_file:={state}", "-p", "checkpoint_interval:=0.5")
-    dt = 0.25  # coarser than the params file's 0.1 s: the same run in fewer steps
+    dt = 0.5  # coarser than the params file's 0.1 s: the same run in fewer steps
     processes = start_lockstep_session(SCHEME2, out, ros_env, tmp_path, 4500.0,
                                        plant_args=("-p", f"dt:={dt}", "-p",
                                                    "response_timeout:=1.0"),

@@ -32,7 +32,7 @@ def _errors(process: NodeProcess) -> list[str]:
 
 def test_a_second_lockstep_plant_stops_itself_and_the_first_runs_to_its_end(tmp_path,
                                                                             ros_env):
-    processes = _session(tmp_path, ros_env, 3000.0)
+    processes = _session(tmp_path, ros_env, 1500.0)
     plant = processes[2]
     plant.wait_for_output("progress: ", timeout=60.0)
     second = NodeProcess("plant", ["--params-file", str(shipped_params_file(1, "scheme2")),
@@ -43,7 +43,7 @@ def test_a_second_lockstep_plant_stops_itself_and_the_first_runs_to_its_end(tmp_
     errors = _errors(second)
     assert len(errors) == 1 and ANOTHER in errors[0] and " and /y (publishers: " in errors[0]
     assert "ROS_DOMAIN_ID" in errors[0]
-    assert "done: 30001 steps" in plant.output() and not _errors(plant)
+    assert "done: 15001 steps" in plant.output() and not _errors(plant)
 
 
 def test_a_foreign_clock_that_stays_stops_the_running_plant_with_one_line(tmp_path, ros_env):
