@@ -91,16 +91,17 @@ def pchip(x: np.ndarray, y: np.ndarray, slopes: np.ndarray, v):
     i = np.clip(np.searchsorted(x, v, side="right") - 1, 0, len(x) - 2)
     h = x[i + 1] - x[i]
     t = (v - x[i]) / h
-    take = (lambda a, j: a[j]) if y.ndim == 1 else \
-        (lambda a, j: np.take_along_axis(a, np.atleast_1d(j)[:, None], 1)[:, 0])
-    y0, y1, m0, m1 = take(y, i), take(y, i + 1), take(slopes, i), take(slopes, i + 1)
-    cubic = ((2 * t**3 - 3 * t**2 + 1) * y0 + (t**3 - 2 * t**2 + t) * h * m0 +
-             (-2 * t**3 + 3 * t**2) * y1 + (t**3 - t**2) * h * m1)
-    below, above = v < x[0], v > x[-1]
-    first = take(y, np.zeros_like(i)) + take(slopes, np.zeros_like(i)) * (v - x[0])
-    last = take(y, np.full_like(i, len(x) - 1)) + take(slopes, np.full_like(i, len(x) - 1)) \
-        * (v - x[-1])
-    return np.where(below, first, np.where(above, last, cubic))
+    if y.ndim == 1:
+        y0, y1, m0, m1 = y[i], y[i + 1], slopes[i], slopes[i + 1]
+    else:  # row b's knots at its own v[b]
+        rows = np.arange(len(y))
+        y0, y1, m0, m1 = y[rows, i], y[rows, i + 1], slopes[rows, i], slopes[rows, i + 1]
+    t2, t3 = t**2, t**3
+    cubic = ((2 * t3 - 3 * t2 + 1) * y0 + (t3 - 2 * t2 + t) * h * m0 +
+             (-2 * t3 + 3 * t2) * y1 + (t3 - t2) * h * m1)
+    first = y[..., 0] + slopes[..., 0] * (v - x[0])
+    last = y[..., -1] + slopes[..., -1] * (v - x[-1])
+    return np.where(v < x[0], first, np.where(v > x[-1], last, cubic))
 
 
 @dataclass(frozen=True)
