@@ -88,7 +88,8 @@ def pchip(x: np.ndarray, y: np.ndarray, slopes: np.ndarray, v):
     """The monotone cubic through (x, y) with knot ``slopes`` at v (beyond the knots: the
     end slope's straight line). ``y``/``slopes`` (K,) or one row per v, (B, K)."""
     v = np.asarray(v, dtype=float)
-    i = np.clip(np.searchsorted(x, v, side="right") - 1, 0, len(x) - 2)
+    # the segment each v falls in (np.clip would look up the integer limits on every call)
+    i = np.minimum(np.maximum(np.searchsorted(x, v, side="right") - 1, 0), len(x) - 2)
     h = x[i + 1] - x[i]
     t = (v - x[i]) / h
     if y.ndim == 1:
