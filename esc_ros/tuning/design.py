@@ -32,9 +32,9 @@ converges at the rate r = k c(a) a c_loop |J''| / 2 near theta*. The rules, in o
   the band anyway). ``level_window`` = LEVEL_PERIODS dither periods and ``reseek_sigmas`` =
   RESEEK_SIGMAS: the drop is measured from the best settled level, the running maximum of a
   noisy level, which rises like sqrt(2 ln N) of its standard deviations over N windows
-  (about 4.3 over 10^4): 10 leaves room for days of holding.
+  (about 4.3 over 10^4): 10 leaves room for days settled.
 * **the aim**: theta within 1 % of theta* (the band above), unless the map is flat near its
-  top: holding theta that close would need a loop more than FLAT_SLOWDOWN x slower than the
+  top: keeping theta that close would need a loop more than FLAT_SLOWDOWN x slower than the
   plant's lag allows (the noise rule), while y does not show the difference (the band where
   the loss of y stays within LOSS_BAND of abs(y*), sqrt(2 LOSS_BAND abs(y*) / abs(J'')), is
   wider). Then the design aims for the output: every rule above takes that band instead,
@@ -199,7 +199,7 @@ def design(model: PlantModel, scheme: str = "scheme2", omega_cap: float = math.i
     if noise_rate < omega / ratio / FLAT_SLOWDOWN and flat_band > e1:
         d.aim = "output"
         d.notes.append(
-            f"the map is flat near its top: holding theta within 1 % of theta* (+-{e1:.3g}) "
+            f"the map is flat near its top: keeping theta within 1 % of theta* (+-{e1:.3g}) "
             f"against the noise would take a loop {omega / ratio / noise_rate:.3g}x slower "
             "than the plant's lag allows, while y is within "
             f"{100 * LOSS_BAND:g} % of y* over +-{flat_band:.3g}: the design aims for the "

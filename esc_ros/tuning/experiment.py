@@ -142,8 +142,9 @@ class Dwell:
 
 @dataclass(frozen=True)
 class Level:
-    """A held level: its theta, the mean y of its settled part, how many samples that is,
-    whether y had stopped moving when it ended (``steady``), and how long it was held (s)."""
+    """A level of the staircase: its theta, the mean y of its settled part, how many samples
+    that is, whether y had stopped moving when it ended (``steady``), and how long it dwelt
+    there (s)."""
 
     theta: float
     y: float
@@ -205,7 +206,7 @@ class Experiment:
         return max(0.0, self.settings.max_duration - self.elapsed)
 
     def best_level(self) -> Level | None:
-        """The held level with the best mean y (goal-signed), levels at one theta pooled; of
+        """The level with the best mean y (goal-signed), levels at one theta pooled; of
         the steady levels when there are any (a level still moving when it ended is no map
         point: its mean has the fast response in it)."""
         pooled: dict[float, list[Level]] = {}

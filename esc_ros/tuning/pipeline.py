@@ -46,7 +46,7 @@ class Samples:
     floors: tuple[float, ...] = ()
     best_seen: float | None = None
     # (theta, mean y, steady: 1.0 if y had stopped moving, else 0.0, samples in the mean,
-    # held for s) of the held levels
+    # dwelt there for s) of the staircase's levels
     levels: tuple[tuple[float, ...], ...] = ()
     notes: tuple[str, ...] = ()
     # the experiment's last sample's t (None: all are the experiment's); after it, the plant

@@ -240,7 +240,7 @@ def _checks_table(result: TuneResult) -> list[str]:
 
 
 def _levels_table(samples) -> list[str]:
-    """The staircase: each held level, its mean, how long it was held and whether y had
+    """The staircase: each level, its mean, how long it dwelt there and whether y had
     stopped moving (only a steady level is a point of the map)."""
     if not samples.levels:
         return []
