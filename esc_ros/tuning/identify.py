@@ -153,7 +153,6 @@ def lagged_many(t: np.ndarray, theta: np.ndarray, taus: np.ndarray, dead_times: 
     z = np.full(len(taus), float(theta[0]))
     z2, u = z.copy(), z.copy()
     second = taus2 > 0.0
-    following = np.zeros(len(taus), dtype=np.int64)  # the next command to reach each lag
     out = np.empty((len(t), len(taus)))
     out[0] = z
 
@@ -171,20 +170,26 @@ def lagged_many(t: np.ndarray, theta: np.ndarray, taus: np.ndarray, dead_times: 
         factor, second_coefficients = coefficients[key]
         if has_second:
             z2 = np.where(second, second_lag_from(second_coefficients, z2, z, u), z2)
-        z = np.where(taus > 0.0, u + (z - u) * factor, u)  # tau = 0: the factor unused
+        z = np.where(lagging, u + (z - u) * factor, u)  # tau = 0: the factor unused
 
+    lagging = taus > 0.0
+    # reached[k, d]: the commands that reached a lag of the d-th dead time before t_k
+    # (t_j + D < t_k); an interval's arrivals are the commands from reached[k - 1] on
+    dead_values, dead_of = np.unique(dead_times, return_inverse=True)
+    reached = np.stack([np.searchsorted(t + dead_time, t, side="left")
+                        for dead_time in dead_values], axis=1)
+    arrivals = np.diff(reached, axis=0).max(axis=1)  # usually 1 an interval; jitter: 2
     last = len(t) - 1
     for k in range(1, len(t)):
         start, end = t[k - 1], t[k]
-        while True:  # usually one arrival an interval; jittered samples may bring two
-            arrives = t[np.minimum(following, last)] + dead_times
-            switching = (following <= last) & (arrives < end)
-            if not switching.any():
-                break
-            switch = np.where(switching, np.maximum(arrives, start), start)
+        following, until = reached[k - 1][dead_of], reached[k][dead_of]
+        for _ in range(arrivals[k - 1]):
+            index = np.minimum(following, last)
+            switching = following < until
+            switch = np.where(switching, np.maximum(t[index] + dead_times, start), start)
             advance(switch - start)
             start = switch
-            u = np.where(switching, theta[np.minimum(following, last)], u)
+            u = np.where(switching, theta[index], u)
             following = following + switching
         advance(end - start)
         out[k] = np.where(second, z2, z)
