@@ -31,11 +31,14 @@ DT = 0.01
 DURATION = 100.0
 STEPS = round(DURATION / DT) + 1
 STALL_S = 5.0  # a stopped reader can slow the writers to 200 steps/s: still 500 ahead in 2.5 s
+WAITS = "waits for the recorder 'recorder'"
 
 
-def _stalled_run(tmp_path, env, plant_args=()):
-    """A paired lockstep run whose recorder is stopped for STALL_S once the run is under
-    way; returns (the recording, the plant's log)."""
+def _stalled_run(tmp_path, env, plant_args=(), pacing=True):
+    """A paired lockstep run whose recorder is stopped once the run is under way: with
+    ``pacing`` until the plant says it waits for it (on a loaded machine the stopped reader
+    slows the writers so much that getting RECORDER_LEAD_STEPS ahead can take longer than
+    STALL_S), else for STALL_S; returns (the recording, the plant's log)."""
     out = tmp_path / "run.mcap"
     processes = start_lockstep_session(
         shipped_params_file(1, "scheme2"), out, env, tmp_path / "logs", DURATION,
@@ -45,7 +48,10 @@ def _stalled_run(tmp_path, env, plant_args=()):
     try:
         pair.wait_for_output("progress: t = ", timeout=120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
-        time.sleep(STALL_S)
+        if pacing:
+            pair.wait_for_output(WAITS, timeout=120.0)
+        else:
+            time.sleep(STALL_S)
         os.kill(recorder.pid, signal.SIGCONT)
         assert pair.wait(180) == 0, pair.output()
         assert end_lockstep_session(processes) == (0, 0), recorder.output()
@@ -61,7 +67,7 @@ def test_a_stalled_recorder_holds_the_plant_and_loses_nothing(tmp_path, ros_env)
     run, log = _stalled_run(tmp_path, ros_env)
     assert lockstep_counts(run) == {"/y": STEPS, "/theta": STEPS, "/clock ticks": STEPS}
     assert run.metadata["recorder"]["missing"] == {}
-    waits = [line for line in log.splitlines() if "waits for the recorder 'recorder'" in line]
+    waits = [line for line in log.splitlines() if WAITS in line]
     assert waits, log  # said while it waited (response_timeout 1 s)
     assert f"more than {RECORDER_LEAD_STEPS} steps behind" in waits[0]
     assert "step(s) waited for the recorder" in log
@@ -71,7 +77,7 @@ def test_recorder_off_never_waits_for_one(tmp_path, ros_env):
     """recorder:='' turns the pacing off: the same stall, and the plant never holds a step.
     (What the stall then costs depends on Fast DDS: here it has dropped whole bursts, the
     soak's 13 295 messages among them, and on CI it slowed its writers instead.)"""
-    run, log = _stalled_run(tmp_path, ros_env, ("-p", "recorder:=''"))
+    run, log = _stalled_run(tmp_path, ros_env, ("-p", "recorder:=''"), pacing=False)
     assert "waits for the recorder" not in log and "waited for the recorder" not in log
     assert run.counts["/y"] <= STEPS
 
