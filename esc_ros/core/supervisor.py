@@ -166,7 +166,7 @@ class Supervisor:
         """Welford mean and variance of the settled output."""
         state.level_samples += 1
         state.settled_level, state.level_m2 = welford(state.settled_level, state.level_m2,
-                                              state.level_samples, y_signed)
+                                                      state.level_samples, y_signed)
 
     def _end_baseline(self, state) -> None:
         n = state.level_samples
@@ -313,7 +313,7 @@ class Supervisor:
         pee, per, prr = state.tracking_covariance
         state.tracking_estimate = [e + r * elapsed, r]
         state.tracking_covariance = [pee + 2.0 * elapsed * per + elapsed * elapsed * prr,
-                                  per + elapsed * prr, prr + self._rate_noise * elapsed]
+                                     per + elapsed * prr, prr + self._rate_noise * elapsed]
         state.tracking_estimated_at = t
 
     @staticmethod

@@ -38,14 +38,15 @@ def _each_once(build, params: list[dict]) -> list:
     """``build`` of every parameter set, each distinct set built (and validated) once: the
     runs of one point differ only in their noise seed, and a tune's verification repeats
     one controller for 32 seeds."""
-    by_object: dict[int, str] = {}  # a dict shared by many runs (its seeds) is keyed once
-    keys = [by_object.get(id(values)) or by_object.setdefault(
-        id(values), json.dumps(values, sort_keys=True)) for values in params]
-    built: dict[str, object] = {}
-    for key, values in zip(keys, params, strict=True):
-        if key not in built:
-            built[key] = build(values)
-    return [built[key] for key in keys]
+    by_key: dict[str, object] = {}
+    by_object: dict[int, object] = {}  # a dict shared by many runs (its seeds) is keyed once
+    for values in params:
+        if id(values) not in by_object:
+            key = json.dumps(values, sort_keys=True)
+            if key not in by_key:
+                by_key[key] = build(values)
+            by_object[id(values)] = by_key[key]
+    return [by_object[id(values)] for values in params]
 
 
 def run_chunk(entries: list[Entry]) -> list[dict]:

@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from esc_common.errors import EscRosError
+from esc_ros.core.filters import IntervalCache
 from esc_ros.tuning.local_map import LocalMap, fit_local_map, pooled_levels
 from plant_sim.objectives import TableObjective
 from plant_sim.plants import second_lag_coefficients, second_lag_from
@@ -158,21 +159,24 @@ def lagged_many(t: np.ndarray, theta: np.ndarray, taus: np.ndarray, dead_times: 
 
     has_second = bool(second.any())
     taus2_or_1 = np.where(second, taus2, 1.0)
-    coefficients: dict[bytes, tuple] = {}  # per span: a uniform sampling has a few spans
+    lagging = taus > 0.0
+
+    def lag_coefficients(key: bytes) -> tuple:
+        span = np.frombuffer(key)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.exp(-span / taus), second_lag_coefficients(
+                span, taus, taus2_or_1) if has_second else None
+
+    # a uniform sampling has a few spans; a jittered one a new span each time (so bounded)
+    coefficients = IntervalCache(lag_coefficients)
 
     def advance(span: np.ndarray) -> None:
         nonlocal z, z2
-        key = span.tobytes()
-        if key not in coefficients:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                coefficients[key] = (np.exp(-span / taus), second_lag_coefficients(
-                    span, taus, taus2_or_1) if has_second else None)
-        factor, second_coefficients = coefficients[key]
+        factor, second_coefficients = coefficients(span.tobytes())
         if has_second:
             z2 = np.where(second, second_lag_from(second_coefficients, z2, z, u), z2)
         z = np.where(lagging, u + (z - u) * factor, u)  # tau = 0: the factor unused
 
-    lagging = taus > 0.0
     # reached[k, d]: the commands that reached a lag of the d-th dead time before t_k
     # (t_j + D < t_k); an interval's arrivals are the commands from reached[k - 1] on
     dead_values, dead_of = np.unique(dead_times, return_inverse=True)
