@@ -1,9 +1,10 @@
 """The tune on a plant unlike the ones it was built beside: a chemostat (tune_plants.py), whose
 output jumps one way at a step and then drifts the other way for hours, and which washes out
 past a dilution rate and recovers far more slowly than it fell. What a user must be able to
-count on there: the experiment never leaves the plant washed out, never goes back past a
-point where y kept falling, and the tune either writes a controller that stays on the safe
-side or writes no params file and says why."""
+count on there: the experiment sees the two time scales and holds each level until the
+culture is steady, never leaves the plant washed out, never goes back past a point where y
+kept falling, and the tune either writes a controller that stays on the safe side and holds
+the optimum or writes no params file and says why."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from tune_plants import (
 
 from esc_ros.core import EscConfig, make_controller
 from esc_ros.offline.loop import run, step_times
+from esc_ros.tuning.driver import tune_plant
 from esc_ros.tuning.experiment import ExperimentSettings
 from esc_ros.tuning.identify import NoOptimum
 from esc_ros.tuning.pipeline import Samples, tune
@@ -30,14 +32,58 @@ from esc_ros.tuning.pipeline import Samples, tune
 DT = 60.0  # s: one sample a minute
 START = 0.3  # 1/h, the culture's steady state before the tune
 RANGE = (0.05, 0.6)  # 1/h: the user allows rates past washout (D_crit = 0.490)
+SETTINGS = ExperimentSettings(*RANGE, START, "maximize", 400 * 3600.0)
+HOUR = 3600.0
 
 
 @pytest.fixture(scope="module")
 def experiment():
     plant = Chemostat(START)
-    result = experiment_on(plant, DT, ExperimentSettings(*RANGE, START, "maximize",
-                                                         400 * 3600.0))
-    return plant, result
+    return plant, experiment_on(plant, DT, SETTINGS)
+
+
+def _slow_time_constant(d: float) -> float:
+    """The culture's time constant at dilution rate d (s), from its equations linearised at
+    the steady state: on the manifold X = Y (S_in - S) the biomass follows
+    X' = (mu(S) - D) X, whose slope in X is -mu'(S) X / Y."""
+    c = Chemostat
+    s = c.K * d / (0.5 - d)
+    return c.YIELD / (0.5 * c.K / (c.K + s) ** 2 * c.YIELD * (c.S_IN - s)) * HOUR
+
+
+def test_the_experiment_sees_two_time_scales_and_holds_each_level_until_it_is_steady(
+        experiment):
+    """The step's productivity jumps at once, then drifts back for half an hour: the
+    experiment says so and the slow scale sets the holds. Near D* the culture takes hours
+    (its time constant grows toward washout), and every level called steady is within 1 % of
+    the steady productivity there (held 25 min each, the levels near the top read the jump
+    and lay up to 13 % above it)."""
+    plant, result = experiment
+    assert any(note.startswith("two time scales") for note in result.notes), result.notes
+    at_step = _slow_time_constant(result.levels[1].theta)
+    assert 0.5 * at_step <= result.slow_tau <= 2.0 * at_step, (result.slow_tau, at_step)
+    steady = [level for level in result.levels if level.steady]
+    for level in steady:
+        truth = plant.steady_productivity(level.theta)
+        assert abs(level.y - truth) <= 0.01 * truth, (level, truth)
+    near_top = [level for level in steady if abs(level.theta - Chemostat.D_STAR) < 0.03]
+    assert len({level.theta for level in near_top}) >= 3, near_top
+    assert max(level.held for level in near_top) >= _slow_time_constant(Chemostat.D_STAR)
+
+
+def test_the_model_s_lag_is_the_slow_one_and_its_optimum_is_the_steady_map_s(experiment):
+    """A lag fitted to every sample takes the jump for the plant's response (lag 0 s); the
+    model's lag is the slow drift near the best level, within 1.5x of the culture's time
+    constant at D*, and its optimum that of the steady levels, within 0.5 % of D*."""
+    _plant, result = experiment
+    try:
+        model = tune(Samples.from_experiment(result), "scheme2", lambda line: None).model
+    except NoOptimum as error:
+        pytest.fail(f"the steady levels have an optimum: {error}")
+    at_optimum = _slow_time_constant(Chemostat.D_STAR)
+    assert at_optimum / 1.5 <= model.tau <= 1.5 * at_optimum, (model.tau, at_optimum)
+    assert model.optimum_from == "local map"
+    assert abs(model.theta_best - Chemostat.D_STAR) <= 0.005 * Chemostat.D_STAR
 
 
 def test_the_experiment_ends_on_a_steady_level_short_of_the_washout(experiment):
@@ -56,24 +102,66 @@ def test_the_experiment_ends_on_a_steady_level_short_of_the_washout(experiment):
     after = theta[t > backs[result.floor_at.index(washout_side[0])]]
     assert after.max() < washout_side[0], (after.max(), washout_side[0])
 
-def test_the_tune_never_writes_a_controller_that_goes_past_the_washout(experiment):
-    """Either no params file (the tune says why), or one whose limits and start stay short of
-    the washout, and which, run for 600 h on the plant, never washes it out."""
-    _plant, result = experiment
+@functools.cache
+def _tuned_chemostat(seed: int):
+    """The whole tune on the culture (experiment, design, dither tests, validation)."""
+    return tune_plant(Chemostat(START, seed=seed), DT, SETTINGS)
+
+
+@pytest.mark.xdist_group("chemostat")
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_the_tune_never_writes_a_controller_that_goes_past_the_washout(seed):
+    """Either no params file, with a line that says what to change, or one whose limits and
+    start stay short of the washout, and which, run for 600 h on the plant, never washes it
+    out: the steady productivity of the rate it sends stays within 2 % of the best, and
+    within 0.5 % of it on average over the last 300 h."""
     try:
-        tuned = tune(Samples.from_experiment(result), "scheme2", lambda line: None)
+        tuned = _tuned_chemostat(seed)
     except NoOptimum:
         return  # no file, exit 3: safe
     if tuned.refused:
-        assert "max_duration" in tuned.refused or "never holds" in tuned.refused
+        assert "give a longer" in tuned.refused, tuned.refused
         return
     params = tuned.params
     assert params["theta_max"] < Chemostat.D_CRIT and params["theta_hat0"] < Chemostat.D_CRIT
     plant = Chemostat(params["theta_hat0"], seed=9)
-    lowest = []
-    run(make_controller(EscConfig.from_params(params)), plant,
-        step_times(DT, 600 * 3600.0), lambda sample: lowest.append(sample.plant.y))
-    assert min(lowest[len(lowest) // 10:]) > 0.5 * plant.steady_productivity(Chemostat.D_STAR)
+    y = []
+    run(make_controller(EscConfig.from_params(params)), plant, step_times(DT, 600 * HOUR),
+        lambda sample: y.append(plant.steady_productivity(plant.d)))
+    best = plant.steady_productivity(Chemostat.D_STAR)
+    assert min(y) >= 0.98 * best and np.mean(y[len(y) // 2:]) >= 0.995 * best
+
+
+@pytest.mark.xdist_group("chemostat")
+def test_a_written_controller_holds_d_star_and_finds_a_fall_of_mu_max_again():
+    """Where the tune writes a file (seed 4): the first design's dither is faster than the
+    culture follows (its productivity's jump beside the slow drift shifts the loop's
+    equilibrium: the relative gain is out of range four bands from D*), so omega is lowered;
+    the file's controller holds theta_hat within 1 % of D* from its start over 800 h, and
+    after mu_max falls by 5 % (D* falls by 5 %) it finds the new D* within 600 h (a level
+    window and a search, on a plant with a 2.3 h time constant), its productivity never
+    below 80 % of the new best (no washout). (A 15 % fall puts the old D* past the new
+    washout point: the culture washes out within 40 h, faster than any loop on this time
+    scale moves.)"""
+    tuned = _tuned_chemostat(4)
+    assert tuned.refused is None, tuned.refused
+    first = tuned.checks[0]
+    assert not first.agrees and first.relative_gain > first.gain_range[1], first.describe()
+    assert tuned.params["omega"] <= first.test.omega / 3.0 * (1.0 + 1e-12)
+    moved_at = 800 * HOUR
+    plant = Chemostat(tuned.params["theta_hat0"], seed=9, shift_at=moved_at, mu_factor=0.95)
+    before, after = plant.optimum(0.5), plant.optimum(0.475)
+    rows = []
+    run(make_controller(EscConfig.from_params(tuned.params)), plant,
+        step_times(DT, 1600 * HOUR),
+        lambda sample: rows.append((sample.t_ns / 1e9, sample.signals.theta_hat,
+                                    plant.d * plant.x)))
+    t, theta_hat, productivity = np.array(rows).T
+    early = t < moved_at
+    assert np.all(np.abs(theta_hat[early] - before) <= 0.01 * before)
+    outside = np.nonzero(np.abs(theta_hat - after) > 0.01 * after)[0]
+    assert t[outside[-1]] - moved_at <= 600 * HOUR
+    assert productivity[~early].min() >= 0.8 * plant.steady_productivity(after, 0.475)
 
 
 def test_a_tune_that_ran_out_of_max_duration_writes_no_params_file_and_says_why():
@@ -212,3 +300,35 @@ def test_the_flat_decline_s_design_aims_for_the_output_and_keeps_y_within_0_1_pe
         before, after = _loss_times(run, function, y_star, shift)
         assert before <= 90.0 and after <= 90.0, (seed, before, after)
         assert run.y.min() > 0.9 * y_star
+
+
+@pytest.mark.xdist_group("chemostat")
+def test_tune_from_a_recording_of_the_chemostat_s_tune_gives_the_same_file(tmp_path):
+    """What the tune node records (every y with the theta sent in answer, and what the
+    experiment learnt: the step's slow drift, each level's), read back as ``tune --from``
+    does: the same tests judged and the same params; the report says where the lag came
+    from and lists each level's drift."""
+    from esc_ros.recording.metadata import write_run_metadata
+    from esc_ros.recording.schemas import FLOAT64, encode_float64
+    from esc_ros.recording.writer import BagWriter
+    from esc_ros.tuning.pipeline import METADATA_KEY
+
+    tuned = _tuned_chemostat(4)
+    samples, path = tuned.samples, tmp_path / "tune.mcap"
+    with BagWriter(path) as writer:
+        for topic in ("/y", "/theta"):
+            writer.add_topic(topic, FLOAT64)
+        for t_k, theta_k, y_k in zip(samples.t, samples.theta, samples.y, strict=True):
+            writer.write("/y", int(round(t_k * 1e9)), encode_float64(float(y_k)))
+            writer.write("/theta", int(round(t_k * 1e9)) + 1, encode_float64(float(theta_k)))
+        write_run_metadata(writer, "tune", **{METADATA_KEY: samples.estimates()})
+    again = tune(Samples.from_recording(path, *RANGE), "scheme2", lambda line: None)
+    assert again.samples.slow_tau == samples.slow_tau > 0.0
+    assert [r.as_dict() for r in again.checks] == [r.as_dict() for r in tuned.checks]
+    assert again.params == tuned.params
+    from esc_ros.tuning.report import write
+
+    write(again, tmp_path / "tuned.yaml", False, False)
+    report = (tmp_path / "tuned.md").read_text()
+    assert "(two time scales: the slowest drift of the steady levels" in report
+    assert "| theta | y | samples | held | steady | drift tau |" in report

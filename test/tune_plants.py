@@ -176,25 +176,37 @@ class Chemostat:
     sinks: the fast gain and the steady gain differ in sign past the optimum. The steady
     productivity peaks at D* = 0.4300 1/h (1.886 g/L/h); past D_crit = mu_max S_in / (K +
     S_in) = 0.4902 1/h the culture washes out (X -> 0, y -> 0) and recovers at the slow
-    rate mu - D once D is lowered. Time in s (the tune's), state from the steady state at
-    ``theta0``."""
+    rate mu - D once D is lowered. The slow time scale is 15 min at D = 0.3, 2.2 h at D*
+    and grows without bound toward D_crit. From ``shift_at`` (s) mu_max is ``mu_factor``
+    times as large (a cooler culture, an inhibitor): D* and D_crit move in proportion. Time
+    in s (the tune's), state from the steady state at ``theta0``."""
 
-    MU_MAX, K, S_IN, YIELD = 0.5, 0.2, 10.0, 0.5
+    K, S_IN, YIELD = 0.2, 10.0, 0.5
     D_STAR, D_CRIT = 0.42998, 0.5 * 10.0 / 10.2
 
-    def __init__(self, theta0: float, noise: float = 0.01, seed: int = 3) -> None:
-        self.s = self.K * theta0 / (self.MU_MAX - theta0)
+    def __init__(self, theta0: float, noise: float = 0.01, seed: int = 3,
+                 shift_at: float = math.inf, mu_factor: float = 1.0) -> None:
+        self.mu_max = 0.5
+        self.s = self.K * theta0 / (self.mu_max - theta0)
         self.x = self.YIELD * (self.S_IN - self.s)
         self.d = theta0
         self.noise = noise
         self.random = np.random.default_rng(seed)
+        self.t, self.shift_at, self.mu_factor = 0.0, shift_at, mu_factor
 
-    def steady_productivity(self, d: float) -> float:
-        s = self.K * d / (self.MU_MAX - d)
-        return max(d * self.YIELD * (self.S_IN - s), 0.0) if d < self.D_CRIT else 0.0
+    def steady_productivity(self, d: float, mu_max: float = 0.5) -> float:
+        if d >= mu_max * self.S_IN / (self.K + self.S_IN):
+            return 0.0
+        s = self.K * d / (mu_max - d)
+        return max(d * self.YIELD * (self.S_IN - s), 0.0)
+
+    def optimum(self, mu_max: float) -> float:
+        """D* for mu_max, from the steady productivity on a dense grid."""
+        grid = np.linspace(0.01, mu_max, 200_001)
+        return float(grid[np.argmax([self.steady_productivity(d, mu_max) for d in grid])])
 
     def _rates(self, x: float, s: float, d: float) -> tuple[float, float]:
-        mu = self.MU_MAX * s / (self.K + s)
+        mu = self.mu_max * s / (self.K + s)
         return (mu - d) * x, d * (self.S_IN - s) - mu * x / self.YIELD
 
     def output(self) -> _Output:
@@ -204,6 +216,9 @@ class Chemostat:
     def step(self, theta: float, dt: float) -> _Output:
         """theta held for dt s (RK4 in steps of at most 0.05 h)."""
         self.d = float(theta)
+        self.t += dt
+        if self.t > self.shift_at:
+            self.mu_max = 0.5 * self.mu_factor
         hours = dt / 3600.0
         n = max(1, math.ceil(hours / 0.05))
         h = hours / n

@@ -26,12 +26,18 @@ the optimum where J' is not 0, and compares what it measures with what the model
   way).
 * the verdict: the slower dither must climb the map the right way (ratio > 0; its size
   is the map's error at the test, which cancels when the design's dither is judged against
-  it): the design's dither's ratio over the slower one's within GAIN_RANGE. A response below
-  the noise says nothing; a test that saw nothing at all is run again twice as far out.
-  When the slower one agrees and the design's does not, omega is lowered SLOW_RATIO-fold
-  (to the frequency the plant was seen to follow); when the slower one climbs the wrong
-  way, SLOW_RATIO^2-fold; then the design is made again and tested again, until it agrees,
-  MAX_ROUNDS are spent or the next test does not fit in what is left of ``check_duration``.
+  it): the design's dither's ratio over the slower one's within GAIN_RANGE at one band from
+  theta*, n times nearer 1 at n bands (the same shift of the loop's equilibrium is a smaller
+  share of a longer distance: a culture's productivity, which jumps with the dilution
+  rate before the biomass follows, showed a shift of 5 % of theta* as a relative gain of
+  1.7 four bands out), widened by NOISE_SIGMAS of its standard error. The phases are
+  reported, not judged: what shifts the loop's equilibrium is the in-phase part. A
+  response below the noise says nothing; a test that saw nothing at all is run again twice
+  as far out. When the slower one agrees and the design's does not, omega is lowered
+  SLOW_RATIO-fold (to the frequency the plant was seen to follow); when the slower one
+  climbs the wrong way, SLOW_RATIO^2-fold; then the design is made again and tested again,
+  until it agrees, MAX_ROUNDS are spent or the next test does not fit in what is left of
+  ``check_duration``.
 
 Then the validation (``Validation``): the designed controller itself runs on the plant for
 VALIDATION_PERIODS dither periods, from the last test's centre (where the plant is, off
@@ -65,6 +71,7 @@ SETTLE_TAUS = 5.0  # of the model's lag after the ramp, before the window opens
 # GAIN_RANGE catches a shift of more than half the band one way and the band the other
 TEST_BANDS = 1.0
 GAIN_RANGE = (0.5, 2.0)  # the loop's gain against the design's that a test accepts
+NOISE_SIGMAS = 2.0  # standard errors of the relative gain that a verdict leaves to the noise
 # The model's response at the centre is planned to stand this far out of the noise, and a
 # response below SEEN_SIGMAS says nothing (at 5, a ratio's standard error is 0.2 or less)
 PLAN_SIGMAS = 10.0
@@ -87,6 +94,7 @@ class DitherTest:
     ramp: float
     settle: float  # s of dither before the window
     lead: float  # rad: the high-pass's phase lead at the dither, as the design's controller
+    bands: float = 1.0  # the centre's distance from theta*, in the design's bands
     begin: float = math.nan
     start: float = math.nan
 
@@ -143,6 +151,10 @@ class Response:
         return (response * complex(math.cos(self.lead), math.sin(self.lead))).real
 
     @property
+    def model_in_phase(self) -> float:
+        return self._in_phase(self.model)
+
+    @property
     def seen(self) -> bool:
         return abs(self._in_phase(self.model)) >= SEEN_SIGMAS * self.error
 
@@ -150,7 +162,7 @@ class Response:
     def ratio(self) -> float:
         """The loop's gain at the test against the design's: what the controller's
         demodulation sees, measured over the model's."""
-        model = self._in_phase(self.model)
+        model = self.model_in_phase
         return self._in_phase(self.measured) / model if model else math.nan
 
     def phase_lag(self, response: complex) -> float:
@@ -197,8 +209,28 @@ class CheckRound:
         return self.fast.ratio
 
     @property
+    def relative_error(self) -> float:
+        """The relative gain's standard error, from each ratio's."""
+        shares = [self.fast.error / max(abs(self.fast.model_in_phase), 1e-300) /
+                  max(abs(self.fast.ratio), 1e-300)]
+        if self.slow.seen and self.slow.ratio > 0.0:
+            shares.append(self.slow.error / max(abs(self.slow.model_in_phase), 1e-300) /
+                          self.slow.ratio)
+        return abs(self.relative_gain) * math.hypot(*shares)
+
+    @property
+    def gain_range(self) -> tuple[float, float]:
+        """The relative gains accepted (module docstring): GAIN_RANGE at one band, n times
+        nearer 1 at n bands, widened by NOISE_SIGMAS standard errors."""
+        n = max(self.test.bands, 1.0)
+        spread = NOISE_SIGMAS * self.relative_error
+        return (1.0 - (1.0 - GAIN_RANGE[0]) / n - spread,
+                1.0 + (GAIN_RANGE[1] - 1.0) / n + spread)
+
+    @property
     def fast_agrees(self) -> bool:
-        return not self.fast.seen or GAIN_RANGE[0] <= self.relative_gain <= GAIN_RANGE[1]
+        low, high = self.gain_range
+        return not self.fast.seen or low <= self.relative_gain <= high
 
     @property
     def agrees(self) -> bool:
@@ -222,7 +254,9 @@ class CheckRound:
                     f"design's (phase lag {response.phase_lag(response.measured):.0f} deg, "
                     f"the model's {response.phase_lag(response.model):.0f} deg)")
 
-        relative = (f"; relative to the slower one {self.relative_gain:.3g}x" if
+        low, high = self.gain_range
+        relative = (f"; relative to the slower one {self.relative_gain:.3g}x (accepted "
+                    f"{low:.3g}-{high:.3g} at {self.test.bands:.3g} bands from theta*)" if
                     self.fast.seen and self.slow.seen else "")
         return (f"dither test around theta = {self.test.centre:.6g} (amplitude "
                 f"{self.test.amplitude:.4g}): {one(self.fast)}{relative}; {one(self.slow)}")
@@ -232,7 +266,8 @@ class CheckRound:
                 "amplitude": self.test.amplitude,
                 "begin": self.test.begin, "duration": self.test.duration,
                 "fast": self.fast.as_dict(), "slow": self.slow.as_dict(),
-                "relative_gain": self.relative_gain, "agrees": self.agrees}
+                "relative_gain": self.relative_gain, "accepted": list(self.gain_range),
+                "agrees": self.agrees}
 
 
 def _lead(params: dict) -> float:
@@ -278,7 +313,8 @@ def plan(model: PlantModel, params: dict, designed: Design,
                 f"limits where the map's gradient stands out of the noise "
                 f"({model.noise_std:.3g}) over a test of {WINDOW_PERIODS} periods")
     _, centre, amplitude = min(candidates)  # the gentler side: safer, and the model surer
-    return DitherTest(centre, amplitude, omega, ramp, settle, _lead(params))
+    return DitherTest(centre, amplitude, omega, ramp, settle, _lead(params),
+                      abs(centre - theta_star) / designed.band)
 
 
 def _responses(t: np.ndarray, y: np.ndarray, test: DitherTest) -> tuple[np.ndarray, np.ndarray]:

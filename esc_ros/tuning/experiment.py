@@ -56,6 +56,16 @@ MAX_BAD_SAMPLES = 20  # NaN or infinite y in a row before the experiment gives u
 STEADY_SIGMAS = 3.0
 STEADY_SHARE = 0.05
 STEADY_CAP = 4.0  # a level is held at most this many times its planned hold for steadiness
+# Two time scales: after the step's first-order fit has had TAIL_TAUS of its tau, a drift
+# y = a + b exp(-t / tau_slow) that stands out of the noise (its fit takes more than
+# RESPONSE_SIGMAS^2 noise variances off the residuals) with tau_slow >= SLOW_RATIO tau is a
+# slow response of its own. A level is then steady when the change its drift still has to
+# come is within STEADY_SIGMAS standard errors of its mean (or STEADY_SHARE of what entered
+# it), or when no drift stands out (DRIFT_SIGMAS): a short window's thirds cannot see a drift
+# with a time constant of hours, its fit can.
+TAIL_TAUS = 6.0
+SLOW_RATIO = 4.0
+DRIFT_SIGMAS = 5.0
 
 
 class ExperimentError(EscRosError, ValueError):
@@ -143,14 +153,51 @@ class Dwell:
 @dataclass(frozen=True)
 class Level:
     """A level of the staircase: its theta, the mean y of its settled part, how many samples
-    that is, whether y had stopped moving when it ended (``steady``), and how long it dwelt
-    there (s)."""
+    that is, whether y had stopped moving when it ended (``steady``), how long it dwelt
+    there (s), and the time constant of the slow drift its hold showed (s; 0: none stood
+    out, or the plant showed one time scale)."""
 
     theta: float
     y: float
     count: int
     steady: bool = True
     held: float = 0.0
+    drift_tau: float = 0.0
+
+
+@dataclass(frozen=True)
+class Drift:
+    """The fit y = final + b exp(-(t - t_0) / tau) of a hold's samples: ``to_come`` = the
+    change still to come after the last sample (final - the fit there), ``explained`` how
+    much of the residuals' sum of squares the drift takes off a constant's."""
+
+    tau: float
+    final: float
+    to_come: float
+    explained: float
+
+
+def fit_drift(times: np.ndarray, values: np.ndarray) -> Drift | None:
+    """The best drift by least squares over a grid of tau from a sample period to ten times
+    the window (final and b are linear: solved for each tau); None with fewer than 3
+    samples."""
+    if len(times) < 3:
+        return None
+    elapsed = times - times[0]
+    span = max(float(elapsed[-1]), 1e-9)
+    period = span / (len(times) - 1)
+    taus = np.geomspace(period, 10.0 * span, 60)[:, None]
+    shapes = np.exp(-elapsed[None, :] / taus)
+    centred = shapes - shapes.mean(axis=1, keepdims=True)
+    deviation = values - values.mean()
+    along = centred @ deviation
+    norms = np.maximum(np.einsum("ij,ij->i", centred, centred), 1e-300)
+    explained = along * along / norms
+    best = int(np.argmax(explained))
+    b = along[best] / norms[best]
+    final = float(values.mean() - b * shapes[best].mean())
+    return Drift(float(taus[best, 0]), final, float(-b * shapes[best, -1]),
+                 float(explained[best]))
 
 
 STAGES = ("rest", "step", "coarse", "fine", "return")
@@ -171,6 +218,9 @@ class Experiment:
         # how long the step's response took to become steady, when that is much longer than
         # the first-order fit says (a jump, then a slow drift): the slow time scale
         self.slow_settle = 0.0
+        # the slow drift's time constant after the step's fast response (two time scales;
+        # 0: none stood out): the levels' steadiness is then judged by their drifts
+        self.slow_tau = 0.0
         self.noise = math.nan  # the rest stage's standard deviation of y about its trend
         self.floor_at: list[float] = []
         self._floor_sides: list[float] = []  # +1: what is past a floor lies above it
@@ -282,7 +332,10 @@ class Experiment:
             # as long is steady on the longer time scale too
             if math.isnan(dwell.steady_since):
                 dwell.steady_since = t
-            return t - dwell.began >= 2.0 * (dwell.steady_since - dwell.began)
+            # and as long as the rest at least: a slow drift after a fast response needs
+            # room to show (two time scales)
+            return t - dwell.began >= max(2.0 * (dwell.steady_since - dwell.began),
+                                          REST_SHARE * self.settings.max_duration)
         capped = t - dwell.began >= dwell.ramp + STEADY_CAP * max(dwell.duration,
                                                                   self._sample_period)
         return capped or self._steady(dwell)
@@ -305,14 +358,39 @@ class Experiment:
 
     def _steady(self, dwell: Dwell) -> bool:
         """y has stopped moving: the last third's mean is within STEADY_SIGMAS standard errors
-        of the middle third's, or within STEADY_SHARE of the change that entered the hold."""
+        of the middle third's, or within STEADY_SHARE of the change that entered the hold;
+        on a plant with two time scales, the change its drift has still to come is
+        (``_still_to_come``) as well: one exponential fitted to a hold that began off the
+        last level's steady state can take a faster part for the whole."""
         thirds = self._thirds(dwell)
         if thirds is None:
             return False
         middle, last, error = thirds
         before = self.levels[-1].y if self.levels else self._rest_level
         entered = abs(last - before) if math.isfinite(before) else 0.0
-        return abs(last - middle) <= max(STEADY_SIGMAS * error, STEADY_SHARE * entered)
+        tolerance = max(STEADY_SIGMAS * error, STEADY_SHARE * entered)
+        if abs(last - middle) > tolerance:
+            return False
+        return not self.slow_tau or dwell.stage == "step" or \
+            abs(self._still_to_come(dwell)) <= tolerance
+
+    def _drift(self, dwell: Dwell) -> Drift | None:
+        """The drift of the hold once the fast response is over (TAIL_TAUS of the step's
+        lag after the ramp and the dead time); None when it does not stand out of the noise
+        (DRIFT_SIGMAS) or there are too few samples."""
+        after = dwell.began + dwell.ramp + self.dead_time + TAIL_TAUS * (self.tau or 0.0)
+        tail = [(t, y) for t, y in dwell.samples if t >= after]
+        if len(tail) < MIN_SAMPLES:
+            return None
+        times, values = (np.array(column) for column in zip(*tail, strict=True))
+        drift = fit_drift(times, values)
+        stands_out = drift is not None and \
+            drift.explained > (DRIFT_SIGMAS * self.noise) ** 2
+        return drift if stands_out else None
+
+    def _still_to_come(self, dwell: Dwell) -> float:
+        drift = self._drift(dwell)
+        return 0.0 if drift is None else drift.to_come
 
     def _fell(self, dwell: Dwell) -> bool:
         """y was still falling (goal-signed) when the hold ended, after longer than the
@@ -322,8 +400,10 @@ class Experiment:
         if not dwell.samples or dwell.samples[-1][0] - dwell.began - dwell.ramp < settled:
             return False
         thirds = self._thirds(dwell)
-        return thirds is not None and not self._steady(dwell) and\
-            self.settings.sign * (thirds[1] - thirds[0]) < 0.0
+        if thirds is None or self._steady(dwell):
+            return False
+        return self.settings.sign * (thirds[1] - thirds[0]) < 0.0 or \
+            self.settings.sign * self._still_to_come(dwell) < 0.0
 
     def _levelled(self, dwell: Dwell, t: float) -> bool:
         """The step response has had D + LEVELLED_TAUS tau of a first-order-plus-dead-time fit
@@ -368,10 +448,18 @@ class Experiment:
         settled = [y for t, y in dwell.samples if t >= dwell.began + dwell.ramp + settle]
         if len(settled) < 3:
             settled = [y for _, y in dwell.samples[len(dwell.samples) // 2:]]
-        if settled:
-            held = dwell.samples[-1][0] - dwell.began if dwell.samples else 0.0
+        if not settled:
+            return
+        held = dwell.samples[-1][0] - dwell.began if dwell.samples else 0.0
+        drift = self._drift(dwell) if self.slow_tau else None
+        if drift is None:
             self.levels.append(Level(dwell.target, float(np.mean(settled)), len(settled),
                                      self._steady(dwell), held))
+        else:  # the drift's end, not a mean that has the drift in it; a hold shorter than
+            # the map's levels (the return, the way back) is too short to tell a slow drift
+            steady = self._steady(dwell) and dwell.duration >= self._level_dwell
+            self.levels.append(Level(dwell.target, drift.final, max(len(settled) // 3, 1),
+                                     steady, held, drift.tau))
 
     def _next(self, t: float) -> None:
         finished = self._dwell
@@ -445,8 +533,19 @@ class Experiment:
         self.tau, self.dead_time = tau, dead_time
         took = dwell.samples[-1][0] - dwell.began
         first_steady = dwell.steady_since - dwell.began  # NaN when the step hit its cap
-        if not first_steady <= 2.0 * max(dead_time + LEVELLED_TAUS * tau,
-                                         MIN_SAMPLES * self._sample_period):
+        drift = self._drift(dwell)
+        if drift is not None and drift.tau >= SLOW_RATIO * tau and \
+                drift.explained > (RESPONSE_SIGMAS * self.noise) ** 2:
+            self.slow_tau = drift.tau
+            self.slow_settle = dead_time + SETTLE_TAUS * drift.tau
+            self.notes.append(
+                f"two time scales: the step's response fits a lag of {tau:.4g} s, then y "
+                f"drifts {'up' if drift.to_come > 0.0 else 'down'} with a "
+                f"time constant of {drift.tau:.4g} s: the slow one sets the holds (D + "
+                f"{SETTLE_TAUS:g} x {drift.tau:.4g} s, longer while a level's drift has "
+                "more than its noise to come) and the loop's time scale")
+        elif not first_steady <= 2.0 * max(dead_time + LEVELLED_TAUS * tau,
+                                           MIN_SAMPLES * self._sample_period):
             self.slow_settle = took
             self.notes.append(f"two time scales: the step's response fits a lag of {tau:.4g} "
                               f"s, but y kept moving until {took:.4g} s: the slow one sets "
@@ -462,7 +561,11 @@ class Experiment:
         duration = max(self.dead_time + SETTLE_TAUS * self.tau, self.slow_settle)
         visits = 1.5  # levels are visited 1.5 times on average: toward one end, then across
         count = int(min(MAX_COARSE, max(MIN_COARSE, budget / (visits * (duration + self.tau)))))
-        if count * visits * (duration + self.tau) > budget:
+        if self.slow_tau:
+            # the slow scale the step showed may be the fast end of what the range holds
+            # (near a washout a culture slows): each level gets what the budget allows
+            duration = max(duration, budget / (visits * count) - self.tau)
+        elif count * visits * (duration + self.tau) > budget:
             duration = max(budget / (visits * count) - self.tau, 0.0)
             settled = max(self.dead_time + SETTLE_TAUS * self.tau, self.slow_settle)
             self.notes.append(f"max_duration leaves {duration:.3g} s per map level, less than D + "

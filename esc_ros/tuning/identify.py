@@ -213,34 +213,13 @@ def _fit_map(z: np.ndarray, y: np.ndarray, degree: int, domain: tuple[float, flo
     return polynomial, float(residual @ residual)
 
 
-def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None,
-             first_dead_time: float = 0.0, floors: tuple[float, ...] = (),
-             best_seen: float | None = None, steady: tuple[float, ...] = (),
-             steady_levels: tuple[tuple[float, float, int], ...] = ()) -> PlantModel:
-    """Fit the model to the samples; ``first_tau``/``first_dead_time`` centre the search
-    (the experiment's estimates). ``floors`` are thetas where y fell past the floor or kept
-    falling: the model's range ends short of them, on the side of ``best_seen``, at the last
-    of the ``steady`` levels' thetas before each (a level seen to hold), never past it.
-    ``steady_levels`` ((theta, mean y, samples) of the steady levels) give the optimum and
-    the curvature where there is one each side of the best (``_on_local_map``)."""
-    t, theta, y = (np.asarray(a, dtype=float) for a in (t, theta, y))
-    good = np.isfinite(t) & np.isfinite(theta) & np.isfinite(y)
-    t, theta, y = t[good], theta[good], y[good]
-    if len(t) < MIN_SAMPLES:
-        raise IdentifyError(f"{len(t)} usable samples: at least {MIN_SAMPLES} are needed")
-    low, high = float(theta.min()), float(theta.max())
-    if not high > low:
-        raise IdentifyError(f"theta never moved (always {low:g}): the map cannot be fitted")
-    levels = len(np.unique(theta))
-    if levels < 3:
-        raise IdentifyError(f"{levels} levels of theta: at least 3 are needed to fit a map "
-                            "with an optimum")
-    top = min(MAX_DEGREE, levels - 1)
+def _search_lag(t, theta, y, first_tau: float | None, first_dead_time: float,
+                search_degree: int, domain: tuple[float, float]) -> tuple[float, float, float]:
+    """(tau, D, tau2) of the lag that fits best with a map of ``search_degree``: a grid
+    around the experiment's first estimates (or over every lag the samples can show), then
+    shrinking local grids, for a lag of order 1 and of order 2; the order by BIC."""
     period = float(np.median(np.diff(t)))
     span = float(t[-1] - t[0])
-    domain = (low, high)
-
-    search_degree = min(SEARCH_DEGREE, top)
 
     def costs(taus, deads, taus2) -> np.ndarray:
         zs = lagged_many(t, theta, taus, deads, taus2)
@@ -287,6 +266,48 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
     tau, dead_time, tau2 = (float(v) for v in best[order][1])
     if tau < 0.05 * period:
         tau = 0.0  # faster than a sample: no lag the samples can see
+    return tau, dead_time, tau2
+
+
+def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None,
+             first_dead_time: float = 0.0, floors: tuple[float, ...] = (),
+             best_seen: float | None = None, steady: tuple[float, ...] = (),
+             steady_levels: tuple[tuple[float, float, int], ...] = (),
+             slow_tau: float = 0.0) -> PlantModel:
+    """Fit the model to the samples; ``first_tau``/``first_dead_time`` centre the search
+    (the experiment's estimates). ``floors`` are thetas where y fell past the floor or kept
+    falling: the model's range ends short of them, on the side of ``best_seen``, at the last
+    of the ``steady`` levels' thetas before each (a level seen to hold), never past it.
+    ``steady_levels`` ((theta, mean y, samples) of the steady levels) give the optimum and
+    the curvature where there is one each side of the best (``_on_local_map``).
+
+    ``slow_tau`` > 0: the experiment saw two time scales (a fast response, then a slow
+    drift with this time constant near the best level). A lag and one map cannot hold both
+    (a fit over every sample takes the fast response for the lag), and the loop must be
+    slow against the slow one: the lag is ``slow_tau`` behind ``first_dead_time``, and the
+    map is the steady levels' (``_on_local_map`` whatever the polynomial's miss)."""
+    t, theta, y = (np.asarray(a, dtype=float) for a in (t, theta, y))
+    good = np.isfinite(t) & np.isfinite(theta) & np.isfinite(y)
+    t, theta, y = t[good], theta[good], y[good]
+    if len(t) < MIN_SAMPLES:
+        raise IdentifyError(f"{len(t)} usable samples: at least {MIN_SAMPLES} are needed")
+    low, high = float(theta.min()), float(theta.max())
+    if not high > low:
+        raise IdentifyError(f"theta never moved (always {low:g}): the map cannot be fitted")
+    levels = len(np.unique(theta))
+    if levels < 3:
+        raise IdentifyError(f"{levels} levels of theta: at least 3 are needed to fit a map "
+                            "with an optimum")
+    top = min(MAX_DEGREE, levels - 1)
+    period = float(np.median(np.diff(t)))
+    domain = (low, high)
+    search_degree = min(SEARCH_DEGREE, top)
+    if slow_tau > 0.0:
+        tau, dead_time, tau2 = slow_tau, first_dead_time, 0.0
+    else:
+        tau, dead_time, tau2 = _search_lag(t, theta, y, first_tau, first_dead_time,
+                                           search_degree, domain)
+    n = len(y)
     z = lagged(t, theta, tau, dead_time, tau2)
     lag_parameters = 3 if tau2 else 2
     fits = []
@@ -326,21 +347,25 @@ def identify(t, theta, y, goal: str = "maximize", first_tau: float | None = None
         curvature=float(abs(polynomial.deriv(2)(theta_best))), samples=n)
     inside = [level for level in steady_levels if theta_min <= level[0] <= theta_max]
     local = fit_local_map(inside, noise, sign)
-    return _on_local_map(model, local, inside) if local is not None else model
+    if local is None:
+        return model
+    return _on_local_map(model, local, inside, always=slow_tau > 0.0)
 
 
-def _on_local_map(model: PlantModel, local: LocalMap, levels) -> PlantModel:
+def _on_local_map(model: PlantModel, local: LocalMap, levels,
+                  always: bool = False) -> PlantModel:
     """The model with the local map where the polynomial misses the steady levels near the
     best by more than TOP_MISS of their relief (and that relief stands out of the noise):
     the polynomial, fitted to every sample, then bends its top to the rest of the range
     (an exponential knee, a long flat decline) and does not resolve the optimum. Elsewhere
     the polynomial stays: fitted with the lag to every sample, it places the optimum better
-    than a quadratic through a few coarse levels (the local map is kept for the report)."""
+    than a quadratic through a few coarse levels (the local map is kept for the report).
+    ``always``: the levels' map whatever the miss (a polynomial fitted to two time scales)."""
     points = np.array(local.thetas)
     relief = float(np.ptp(local.ys))
     miss = float(np.max(np.abs(model.fitted_map(points) - np.array(local.ys)))) / max(
         relief, 1e-300)
-    if not (miss > TOP_MISS and relief > model.noise_std):
+    if not always and not (miss > TOP_MISS and relief > model.noise_std):
         return dataclasses.replace(model, local_map=local, top_miss=miss)
     thetas, ys, _ = pooled_levels(levels, model.noise_std)
     c0, c1, c2 = local.coefficients

@@ -46,13 +46,16 @@ class Samples:
     floors: tuple[float, ...] = ()
     best_seen: float | None = None
     # (theta, mean y, steady: 1.0 if y had stopped moving, else 0.0, samples in the mean,
-    # dwelt there for s) of the staircase's levels
+    # dwelt there for s, the time constant of its slow drift in s or 0) of the staircase's
+    # levels
     levels: tuple[tuple[float, ...], ...] = ()
     notes: tuple[str, ...] = ()
     # the experiment's last sample's t (None: all are the experiment's); after it, the plant
     # time each dither test began (s, as t)
     experiment_end: float | None = None
     checks: tuple[float, ...] = ()
+    # the step's slow drift's time constant (s) when it showed two time scales, else 0
+    step_slow_tau: float = 0.0
 
     @classmethod
     def from_experiment(cls, experiment: Experiment) -> Samples:
@@ -62,8 +65,8 @@ class Samples:
                    experiment.dead_time, tuple(experiment.floor_at),
                    None if best is None else best.theta,
                    tuple((level.theta, level.y, float(level.steady), float(level.count),
-                          level.held) for level in experiment.levels),
-                   tuple(experiment.notes))
+                          level.held, level.drift_tau) for level in experiment.levels),
+                   tuple(experiment.notes), step_slow_tau=experiment.slow_tau)
 
     def estimates(self) -> dict:
         """What ``from_recording`` reads back from a recording's metadata."""
@@ -74,7 +77,8 @@ class Samples:
                 "checks": list(self.checks),
                 "first_tau": self.first_tau, "first_dead_time": self.first_dead_time,
                 "floors": list(self.floors), "best_seen": self.best_seen,
-                "levels": [list(level) for level in self.levels], "notes": list(self.notes)}
+                "levels": [list(level) for level in self.levels], "notes": list(self.notes),
+                "step_slow_tau": self.step_slow_tau}
 
     @classmethod
     def from_recording(cls, path: str | Path, theta_min: float, theta_max: float,
@@ -109,7 +113,7 @@ class Samples:
                    tuple(known.get("floors", ())), known.get("best_seen"),
                    tuple(tuple(level) for level in known.get("levels", ())),
                    tuple(known.get("notes", ())), known.get("experiment_end"),
-                   tuple(known.get("checks", ())))
+                   tuple(known.get("checks", ())), known.get("step_slow_tau", 0.0))
 
     def joined(self, after: list[tuple[float, float, float]],
                checks: tuple[float, ...]) -> Samples:
@@ -134,6 +138,22 @@ class Samples:
         """The thetas of the levels held until y stopped moving (a recording of an older
         tune has no flag: every level counts as steady)."""
         return tuple(level[0] for level in self.steady_levels)
+
+    @property
+    def slow_tau(self) -> float:
+        """The loop's time scale on a plant with two time scales (0: one): the slowest
+        drift of the steady levels at the best one and its steady neighbours, where the loop
+        will run (the step's drift was measured where the experiment started, and a plant
+        can be far slower near its optimum: a culture near washout)."""
+        if not self.step_slow_tau:
+            return 0.0
+        steady = [level for level in self.levels if len(level) > 5 and level[2]]
+        thetas = sorted({level[0] for level in steady})
+        if self.best_seen not in thetas:
+            return self.step_slow_tau
+        at = thetas.index(self.best_seen)
+        near = set(thetas[max(at - 1, 0):at + 2])
+        return max([self.step_slow_tau] + [level[5] for level in steady if level[0] in near])
 
     @property
     def steady_levels(self) -> tuple[tuple[float, float, int], ...]:
@@ -179,7 +199,8 @@ def tune(samples: Samples, scheme: str = "scheme2",
     progress(f"identifying from {len(measured.t)} samples over {measured.t[-1]:.4g} s")
     model = identify(measured.t, measured.theta, measured.y, settings.goal,
                      measured.first_tau, measured.first_dead_time, measured.floors,
-                     measured.best_seen, measured.steady_thetas, measured.steady_levels)
+                     measured.best_seen, measured.steady_thetas, measured.steady_levels,
+                     measured.slow_tau)
     progress(f"model: lag tau = {model.tau:.4g} s{_second_lag(model)}, dead time "
              f"{model.dead_time:.4g} s, map of "
              f"degree {model.degree} (R^2 {model.fit_r2:.4f}), noise {model.noise_std:.3g}; "

@@ -116,7 +116,7 @@ def markdown(result: TuneResult, figure: str) -> str:
              "z1' = (theta(t - D) - z1) / tau, z2' = (z1 - z2) / tau2 (when there is a second "
              "lag), y = J(z) + noise, J a polynomial:", "",
              "| | |", "|---|---|",
-             f"| lag tau | {model.tau:.4g} s |",
+             f"| lag tau | {model.tau:.4g} s{_lag_source(result.samples)} |",
              f"| second lag tau2 | {model.tau2:.4g} s |" if model.tau2 else
              "| second lag | none |",
              f"| dead time D | {model.dead_time:.4g} s |",
@@ -239,19 +239,30 @@ def _checks_table(result: TuneResult) -> list[str]:
     return [*lines, ""]
 
 
+def _lag_source(samples) -> str:
+    if not samples.slow_tau:
+        return ""
+    return (" (two time scales: the slowest drift of the steady levels at and next to the "
+            "best one; a lag fitted to every sample would take the fast response for it)")
+
+
 def _levels_table(samples) -> list[str]:
-    """The staircase: each level, its mean, how long it dwelt there and whether y had
-    stopped moving (only a steady level is a point of the map)."""
+    """The staircase: each level, its y (the mean of its settled part, or where its slow
+    drift ends), how long it dwelt there, whether y had stopped moving (only a steady level
+    is a point of the map) and the time constant of its drift (two time scales)."""
     if not samples.levels:
         return []
-    lines = ["## Levels held", "", "| theta | mean y | samples | held | steady |",
-             "|---|---|---|---|---|"]
+    drifts = samples.step_slow_tau > 0.0
+    lines = ["## Levels held", "",
+             "| theta | y | samples | held | steady |" + (" drift tau |" if drifts else ""),
+             "|---|---|---|---|---|" + ("---|" if drifts else "")]
     for level in samples.levels:
         theta, y, steady = level[0], level[1], len(level) < 3 or bool(level[2])
         count = f"{int(level[3])}" if len(level) > 3 else "-"
         held = f"{level[4]:.4g} s" if len(level) > 4 else "-"
+        drift = f" {level[5]:.4g} s |" if len(level) > 5 and level[5] else " - |"
         lines.append(f"| {theta:.6g} | {y:.6g} | {count} | {held} | "
-                     f"{'yes' if steady else 'no: still moving'} |")
+                     f"{'yes' if steady else 'no: still moving'} |" + (drift if drifts else ""))
     return [*lines, ""]
 
 
