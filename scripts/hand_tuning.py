@@ -9,9 +9,9 @@ from the true curvature) x 4 decay rates (that rate / 16 ... / 2), HAND_SEEDS no
 theta*), on the true plant at its own sample rate. The best point is the one with the lowest
 95th-percentile time to 1 % among those whose every run got there and stayed.
 
-    HAND_SEEDS=32 python scripts/hand_tuning.py [heater tracker valve]
+    HAND_SEEDS=32 python scripts/hand_tuning.py [heater tracker valve culture]
 
-prints each plant's best gains, pasted into tune_plants.HAND.
+prints each plant's best gains, pasted into its TunePlant's hand_gains.
 """
 
 from __future__ import annotations
@@ -25,9 +25,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
-from tune_plants import PLANTS, TunePlant  # noqa: E402
+from tune_plants import CULTURE, PLANTS, TunePlant  # noqa: E402
 
 from esc_ros.sweep.runner import run_chunk  # noqa: E402
+from plant_sim.config import PlantConfig  # noqa: E402
+
+HANDED = {**PLANTS, CULTURE.name: CULTURE}
 
 SEEDS = int(__import__("os").environ.get("HAND_SEEDS", "8"))
 
@@ -41,9 +44,10 @@ def grid(plant: TunePlant) -> list[dict]:
         low, high = (middle, high) if math.atan(middle * tau) + middle * dead < math.pi / 4 \
             else (low, middle)
     width = plant.theta_max - plant.theta_min
-    curvature = -2.0 * plant.plant["polynomial"][2] if len(plant.plant["polynomial"]) == 3 \
-        else abs(float(np.polynomial.Polynomial(plant.plant["polynomial"]).deriv(2)(
-            plant.theta_star)))
+    # |J''(theta*)| of the true map (a polynomial or a table), by central differences
+    objective, h = PlantConfig.from_params(plant.plant).objective(), 1e-3 * width
+    curvature = abs(float(objective(plant.theta_star + h) - 2.0 * objective(plant.theta_star)
+                          + objective(plant.theta_star - h))) / h ** 2
     points = []
     for omega, share, rate, decay in itertools.product(
             low * np.array([0.25, 0.5, 1.0, 1.5]), (0.03, 0.1, 0.2, 0.3),
@@ -87,12 +91,12 @@ def best(plant: TunePlant, duration: float) -> tuple[dict, float]:
     return points[index], scores[index]
 
 
-DURATIONS = {"heater": 20000.0, "tracker": 40.0, "valve": 300.0}
+DURATIONS = {"heater": 20000.0, "tracker": 40.0, "valve": 300.0, "culture": 6000.0}
 
 
 def main(names: list[str]) -> int:
-    for name in names or list(PLANTS):
-        point, score = best(PLANTS[name], DURATIONS[name])
+    for name in names or list(HANDED):
+        point, score = best(HANDED[name], DURATIONS[name])
         print(f"{name}: 95th percentile time to 1 % {score:.4g} s with")
         print(f"    {point!r}")
     return 0

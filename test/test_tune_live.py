@@ -17,7 +17,7 @@ import pytest
 import yaml
 from ros_probe import Participant
 from std_msgs.msg import Float64
-from tune_plants import KNEE, PLANTS
+from tune_plants import CULTURE, KNEE, PLANTS
 
 from esc_ros import topics
 from esc_ros.launcher.processes import NodeProcess
@@ -27,7 +27,7 @@ from esc_ros.recording.reader import read_run
 
 
 def _plant(name: str):
-    return KNEE if name == KNEE.name else PLANTS[name]
+    return {KNEE.name: KNEE, CULTURE.name: CULTURE}.get(name) or PLANTS[name]
 
 
 def _plant_file(tmp_path: Path, name: str, label: str = "", **changes) -> Path:
@@ -147,6 +147,19 @@ def test_tune_then_control_a_knee_no_polynomial_fits_on_sim_time(ros_env, tmp_pa
     _check_run(run, "knee", true_optimum)
     report = json.loads(tuned.with_suffix(".json").read_text())
     assert report["model"]["map_table"], "the knee's optimum should come from the local map"
+
+
+def test_tune_then_control_a_slow_culture_on_sim_time(ros_env, tmp_path):
+    """A culture's pH against its growth rate (a 30 s lag and an 8 s dead time, a sample a
+    second on /clock; a steep side and no growth past pH 7.5): the tune's controller settles
+    within 1 % of pH 7.0 and, after the optimum falls by 0.29 (15 % of the range) once it
+    has settled, finds it again and settles there."""
+    from plant_sim.config import PlantConfig
+
+    run, _tuned = _session(tmp_path, ros_env, "culture",
+                           {"duration": 16000.0, "shift_at": 9500.0, "shift": CULTURE.shift},
+                           sim_time=True)
+    _check_run(run, "culture", PlantConfig.from_params(CULTURE.plant).optimum(0.0))
 
 
 @pytest.mark.wallclock

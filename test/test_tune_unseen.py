@@ -9,17 +9,21 @@ the optimum or writes no params file and says why."""
 from __future__ import annotations
 
 import functools
+import math
 import re
 
 import numpy as np
 import pytest
 from tune_plants import (
+    CULTURE,
     Chemostat,
     LaggedMap,
     controller_run,
     experiment_on,
     haldane_growth,
     pv_power,
+    run_controller,
+    time_to_1_percent,
 )
 
 from esc_ros.core import EscConfig, make_controller
@@ -28,6 +32,7 @@ from esc_ros.tuning.driver import tune_plant
 from esc_ros.tuning.experiment import ExperimentSettings
 from esc_ros.tuning.identify import NoOptimum
 from esc_ros.tuning.pipeline import Samples, tune
+from plant_sim.config import PlantConfig
 
 DT = 60.0  # s: one sample a minute
 START = 0.3  # 1/h, the culture's steady state before the tune
@@ -302,19 +307,15 @@ def test_the_flat_decline_s_design_aims_for_the_output_and_keeps_y_within_0_1_pe
         assert run.y.min() > 0.9 * y_star
 
 
-@pytest.mark.xdist_group("chemostat")
-def test_tune_from_a_recording_of_the_chemostat_s_tune_gives_the_same_file(tmp_path):
-    """What the tune node records (every y with the theta sent in answer, and what the
-    experiment learnt: the step's slow drift, each level's), read back as ``tune --from``
-    does: the same tests judged and the same params; the report says where the lag came
-    from and lists each level's drift."""
+def _tuned_from_its_recording(tuned, path, span: tuple[float, float]):
+    """The tune of ``tuned``'s samples as the tune node records them (every y with the theta
+    sent in answer, and what the experiment learnt) and ``tune --from`` reads them back."""
     from esc_ros.recording.metadata import write_run_metadata
     from esc_ros.recording.schemas import FLOAT64, encode_float64
     from esc_ros.recording.writer import BagWriter
     from esc_ros.tuning.pipeline import METADATA_KEY
 
-    tuned = _tuned_chemostat(4)
-    samples, path = tuned.samples, tmp_path / "tune.mcap"
+    samples = tuned.samples
     with BagWriter(path) as writer:
         for topic in ("/y", "/theta"):
             writer.add_topic(topic, FLOAT64)
@@ -322,13 +323,68 @@ def test_tune_from_a_recording_of_the_chemostat_s_tune_gives_the_same_file(tmp_p
             writer.write("/y", int(round(t_k * 1e9)), encode_float64(float(y_k)))
             writer.write("/theta", int(round(t_k * 1e9)) + 1, encode_float64(float(theta_k)))
         write_run_metadata(writer, "tune", **{METADATA_KEY: samples.estimates()})
-    again = tune(Samples.from_recording(path, *RANGE), "scheme2", lambda line: None)
-    assert again.samples.slow_tau == samples.slow_tau > 0.0
-    assert [r.as_dict() for r in again.checks] == [r.as_dict() for r in tuned.checks]
-    assert again.params == tuned.params
+    return tune(Samples.from_recording(path, *span), "scheme2", lambda line: None)
+
+
+@pytest.mark.xdist_group("chemostat")
+def test_tune_from_a_recording_of_the_chemostat_s_tune_gives_the_same_file(tmp_path):
+    """Read back as ``tune --from`` does, what the tune node records of the chemostat (the
+    step's slow drift, each level's with the samples): the same tests judged and the same
+    params; the report says where the lag came from and lists each level's drift."""
     from esc_ros.tuning.report import write
 
+    tuned = _tuned_chemostat(4)
+    again = _tuned_from_its_recording(tuned, tmp_path / "tune.mcap", RANGE)
+    assert again.samples.slow_tau == tuned.samples.slow_tau > 0.0
+    assert [r.as_dict() for r in again.checks] == [r.as_dict() for r in tuned.checks]
+    assert again.params == tuned.params
     write(again, tmp_path / "tuned.yaml", False, False)
     report = (tmp_path / "tuned.md").read_text()
     assert "(two time scales: the slowest drift of the steady levels" in report
     assert "| theta | y | samples | held | steady | drift tau |" in report
+
+
+# A culture's pH against its growth rate (tune_plants.CULTURE): a slow plant (a 30 s lag and
+# an 8 s dead time), a map with a steep side and no growth at all past pH 7.5.
+
+@functools.cache
+def _tuned_culture():
+    config = PlantConfig.from_params({**CULTURE.plant, "x0": [CULTURE.theta_start]})
+    return tune_plant(config.build(), config.dt, ExperimentSettings(
+        CULTURE.theta_min, CULTURE.theta_max, CULTURE.theta_start, "maximize",
+        CULTURE.max_duration))
+
+
+@pytest.mark.xdist_group("culture")
+def test_the_culture_s_tuned_controller_holds_its_ph_optimum_and_finds_a_move_again(tmp_path):
+    """theta* from the steady levels within 0.5 %; the written controller, from where the
+    tune left the plant, within 1 % of pH* at once and staying, and within 1 % of the moved
+    optimum (15 % of the range lower) within 60 of the plant's lag-plus-dead-time after the
+    move, on 4 noise seeds, never past the range's pH 7.45 (the culture stops growing at
+    7.5); and ``tune --from`` its recording gives the same file."""
+    tuned = _tuned_culture()
+    optimum = PlantConfig.from_params(CULTURE.plant).optimum(0.0)
+    assert tuned.refused is None, tuned.refused
+    assert abs(tuned.model.theta_best - optimum) <= 0.005 * optimum
+    assert tuned.params["theta_max"] <= CULTURE.theta_max
+    scale = CULTURE.plant["lag_tau"] + CULTURE.plant["dead_time"]
+    moved_at = 4000.0
+    for seed in range(4):
+        run = run_controller(CULTURE, tuned.params, moved_at, seed=20 + seed)
+        assert run.time_to(0.01, optimum, 0.0, moved_at) == 0.0, seed
+        assert run.time_to(0.01, optimum + CULTURE.shift, moved_at) <= 60 * scale, seed
+        assert run.theta.max() <= CULTURE.theta_max
+    again = _tuned_from_its_recording(tuned, tmp_path / "tune.mcap",
+                                      (CULTURE.theta_min, CULTURE.theta_max))
+    assert again.params == tuned.params
+
+
+@pytest.mark.xdist_group("culture")
+def test_the_culture_s_tuned_gains_reach_1_percent_no_later_than_1_5x_the_hand_grid_s():
+    """From where the plant was before the tune (pH 6.2), the same 8 noise seeds: the 95th
+    percentile time to 1 % of the tuned gains against the best of scripts/hand_tuning.py's
+    grid on the true plant (256 settings, 32 seeds from 3 starts each)."""
+    tuned = _tuned_culture()
+    times = {name: time_to_1_percent(CULTURE, gains, 6000.0)
+             for name, gains in (("tuned", tuned.params), ("hand", CULTURE.hand))}
+    assert times["tuned"] <= 1.5 * times["hand"] < math.inf, times

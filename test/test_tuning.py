@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from tune_plants import PLANTS, run_controller, run_experiment
+from tune_plants import PLANTS, run_controller, run_experiment, time_to_1_percent
 
 from esc_ros.core import EscConfig
 from esc_ros.params import node_params
@@ -290,17 +290,8 @@ def test_the_tuned_gains_reach_1_percent_within_3x_the_best_found_by_hand(tuned)
     """From where the plant was before the tune, the same 8 noise seeds: the 95th percentile
     time to 1 % of the tuned gains against the best gains found by hand for this plant
     (tune_plants.HAND: scripts/hand_tuning.py's grid search on the true plant)."""
-    from esc_ros.sweep.runner import run_chunk
-
     plant, result, params, _ = tuned
     duration = result.prediction.move_at  # both settle well within it
-    times = {}
-    for name, gains in (("tuned", params), ("hand", plant.hand)):
-        controller = {k: v for k, v in gains.items() if k != "use_sim_time"}
-        controller["theta_hat0"] = plant.theta_start
-        rows = run_chunk([(seed, controller, {**plant.plant, "x0": [plant.theta_start],
-                                              "seed": seed, "duration": duration,
-                                              "mode": "lockstep"}) for seed in range(8)])
-        assert all(row["t_1"] is not None for row in rows), (name, rows)
-        times[name] = float(np.percentile([row["t_1"] for row in rows], 95))
-    assert times["tuned"] <= 3.0 * times["hand"], times
+    times = {name: time_to_1_percent(plant, gains, duration)
+             for name, gains in (("tuned", params), ("hand", plant.hand))}
+    assert times["tuned"] <= 3.0 * times["hand"] < math.inf, times

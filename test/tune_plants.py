@@ -15,10 +15,11 @@ check, and the best gains found by hand (``HAND``, see there).
 
 And plants unlike those, from real processes, for test_tune_unseen.py and test_tune_live.py:
 ``Chemostat`` (a culture that washes out past a dilution rate), ``CoolingTower`` (a fan
-whose power answers at once and whose saving comes minutes later), and maps no polynomial fits
-behind two lags (``LaggedMap``): ``pv_power`` (a PV module's exponential knee; ``KNEE`` as a
-live plant's map table) and ``haldane_growth`` (substrate inhibition: a sharp rise, then a
-long flat decline).
+whose power answers at once and whose saving comes minutes later), ``CULTURE`` (a culture's
+pH against its growth rate, the cardinal pH model behind a 30 s lag and an 8 s dead time: a
+slow plant with a steep side), and maps no polynomial fits behind two lags (``LaggedMap``):
+``pv_power`` (a PV module's exponential knee; ``KNEE`` as a live plant's map table) and
+``haldane_growth`` (substrate inhibition: a sharp rise, then a long flat decline).
 """
 
 from __future__ import annotations
@@ -104,6 +105,21 @@ def experiment_on(model, dt: float, settings):
     from esc_ros.tuning.driver import run_experiment
 
     return run_experiment(model, dt, settings)[0]
+
+
+def time_to_1_percent(plant: TunePlant, gains: dict, duration: float, seeds: int = 8) -> float:
+    """The 95th percentile over ``seeds`` noise seeds of the time from which theta_hat stays
+    within 1 % of theta* (inf if a run never does): the controller of ``gains`` from where
+    the plant was before the tune, at rest there, in one batch."""
+    from esc_ros.sweep.runner import run_chunk
+
+    controller = {k: v for k, v in gains.items() if k != "use_sim_time"}
+    controller["theta_hat0"] = plant.theta_start
+    rows = run_chunk([(seed, controller, {**plant.plant, "x0": [plant.theta_start],
+                                          "seed": seed, "duration": duration,
+                                          "mode": "lockstep"}) for seed in range(seeds)])
+    times = [math.inf if row["t_1"] is None else row["t_1"] for row in rows]
+    return float(np.percentile(times, 95, method="inverted_cdf"))
 
 
 @dataclass
@@ -342,10 +358,24 @@ def haldane_growth(substrate: float) -> float:
     return 0.57 * substrate / (2.2 + substrate + substrate * substrate / 245.0)
 
 
-def _pv_table(points: int = 166) -> list[float]:
-    """pv_power as plant_sim's map_table: (V, P) pairs every 0.2 V over 0-33 V."""
-    volts = np.linspace(0.0, 33.0, points)
-    return [float(v) for pair in zip(volts, (pv_power(x) for x in volts), strict=True)
+def cardinal_ph_growth(ph: float) -> float:
+    """The specific growth rate (1/h) of a culture at a pH, the cardinal pH model of Rosso,
+    Lobry, Bajard & Flandrois 1995 (*Appl. Environ. Microbiol.* 61(2)):
+    mu = mu_opt (pH - pH_min)(pH - pH_max) / ((pH - pH_min)(pH - pH_max) - (pH - pH_opt)^2),
+    with mu_opt 0.8 1/h, pH_min 4.0, pH_opt 7.0, pH_max 7.5 (an E. coli-like strain): a slow
+    rise from the acid side, a fall three times as steep past the optimum, and no growth at
+    all past pH_max."""
+    low, best, high = 4.0, 7.0, 7.5
+    if not low < ph < high:
+        return 0.0
+    product = (ph - low) * (ph - high)
+    return 0.8 * product / (product - (ph - best) ** 2)
+
+
+def _table(function, low: float, high: float, points: int) -> list[float]:
+    """``function`` as plant_sim's map_table: (theta, y) pairs on an even grid."""
+    grid = np.linspace(low, high, points)
+    return [float(v) for pair in zip(grid, (function(x) for x in grid), strict=True)
             for v in pair]
 
 
@@ -353,6 +383,20 @@ def _pv_table(points: int = 166) -> list[float]:
 # lockstep plant; the optimum moves by 15 % of theta* (the MPP voltage falls as the cells
 # warm). Not in PLANTS: it has no hand grid (the knee's offline tests: test_tune_unseen.py).
 KNEE = TunePlant(
-    "knee", {"model": "static_map", "map_table": _pv_table(), "lag_tau": 0.02,
+    "knee", {"model": "static_map", "map_table": _table(pv_power, 0.0, 33.0, 166),
+             "lag_tau": 0.02,
              "lag_tau2": 0.01, "dt": 0.02, "noise_std": 1.0, "seed": 5, "mode": "lockstep"},
     0.0, 32.0, 15.0, 60.0, shift=-4.18, theta_star=27.8)
+
+# A culture's pH set point against its growth rate (cardinal_ph_growth) as the off-gas
+# analyser reports it: the pH loop and the culture's response a 30 s lag, the gas line to the
+# analyser an 8 s dead time, a sample a second, noise 0.5 % of y; the optimum moves by 15 %
+# of the range (0.29 pH: the strain's optimum shifts as the culture ages). Not in PLANTS (an
+# unseen plant: test_tune_unseen.py), with a hand grid of its own (scripts/hand_tuning.py).
+CULTURE = TunePlant(
+    "culture", {"model": "static_map", "map_table": _table(cardinal_ph_growth, 4.0, 8.0, 401),
+                "lag_tau": 30.0, "dead_time": 8.0, "dt": 1.0, "noise_std": 0.004, "seed": 7,
+                "mode": "lockstep"},
+    5.5, 7.45, 6.2, 3000.0, shift=-0.29, theta_star=7.0,
+    hand_gains=(0.02290882430099538, 0.39000000000000007, 0.031408355748484586,
+                0.0005727206075248845))
