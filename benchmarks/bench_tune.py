@@ -2,7 +2,9 @@
 
 Three plants the issue names: the paper's Example-1 plant without noise and with noise 0.05,
 and a static concave map behind a 50 ms lag sampled at 50 Hz; and a map no polynomial fits,
-a PV module's exponential knee behind 20 + 10 ms lags at 50 Hz (test/tune_plants.py KNEE).
+a PV module's exponential knee behind 20 + 10 ms lags at 50 Hz (test/tune_plants.py KNEE);
+and a slow plant with a steep side, a culture's pH against its growth rate behind a 30 s lag
+and an 8 s dead time at 1 Hz (CULTURE).
 Each controller starts from the same theta with the plant at rest there, on the same noise
 seeds; a figure is the 95th percentile over SEEDS seeds of the time from which theta (what
 the plant gets) stays within 1 % of theta* to the end of the run.
@@ -36,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the test plants
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # (no DDS here; as every bench)
 
-from tune_plants import KNEE  # noqa: E402
+from tune_plants import CULTURE, KNEE  # noqa: E402
 
 from esc_ros.core import EscConfig, make_controller  # noqa: E402
 from esc_ros.tuning.driver import tune_plant  # noqa: E402
@@ -71,19 +73,22 @@ CASES = {
 }
 
 
-def _knee_case() -> dict:
-    """The PV knee: its optimum and curvature from the table itself (a second difference
-    over one knot spacing each side, what cernml's grid is sized by)."""
-    config = PlantConfig.from_params(KNEE.plant)
+def _table_case(plant, duration: float) -> dict:
+    """A test plant whose map is a table (tune_plants): its optimum and curvature from the
+    table itself (a second difference over one knot spacing each side, what cernml's grid
+    is sized by)."""
+    config = PlantConfig.from_params(plant.plant)
     objective, star = config.objective(), config.optimum(0.0)
-    h = 0.2
+    table = plant.plant["map_table"]
+    h = table[2] - table[0]
     curvature = abs(objective(star + h) - 2.0 * objective(star) + objective(star - h)) / h**2
-    return dict(plant=dict(KNEE.plant), range=(KNEE.theta_min, KNEE.theta_max),
-                start=KNEE.theta_start, star=star, curvature=curvature,
-                budget=KNEE.max_duration, duration=60.0)
+    return dict(plant=dict(plant.plant), range=(plant.theta_min, plant.theta_max),
+                start=plant.theta_start, star=star, curvature=curvature,
+                budget=plant.max_duration, duration=duration)
 
 
-CASES["PV knee, 20 + 10 ms lags, 50 Hz"] = _knee_case()
+CASES["PV knee, 20 + 10 ms lags, 50 Hz"] = _table_case(KNEE, 60.0)
+CASES["culture pH, 30 s lag + 8 s dead time, 1 Hz"] = _table_case(CULTURE, 6000.0)
 
 
 def _plant(case: dict, seed: int):

@@ -9,7 +9,7 @@ from the true curvature) x 4 decay rates (that rate / 16 ... / 2), HAND_SEEDS no
 theta*), on the true plant at its own sample rate. The best point is the one with the lowest
 95th-percentile time to 1 % among those whose every run got there and stayed.
 
-    HAND_SEEDS=32 python scripts/hand_tuning.py [heater tracker valve culture]
+    HAND_SEEDS=32 python scripts/hand_tuning.py [heater tracker valve culture knee]
 
 prints each plant's best gains, pasted into its TunePlant's hand_gains.
 """
@@ -25,12 +25,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
-from tune_plants import CULTURE, PLANTS, TunePlant  # noqa: E402
+from tune_plants import CULTURE, KNEE, PLANTS, TunePlant  # noqa: E402
 
 from esc_ros.sweep.runner import run_chunk  # noqa: E402
 from plant_sim.config import PlantConfig  # noqa: E402
 
-HANDED = {**PLANTS, CULTURE.name: CULTURE}
+HANDED = {**PLANTS, CULTURE.name: CULTURE, KNEE.name: KNEE}
 
 SEEDS = int(__import__("os").environ.get("HAND_SEEDS", "8"))
 
@@ -91,7 +91,8 @@ def best(plant: TunePlant, duration: float) -> tuple[dict, float]:
     return points[index], scores[index]
 
 
-DURATIONS = {"heater": 20000.0, "tracker": 40.0, "valve": 300.0, "culture": 6000.0}
+DURATIONS = {"heater": 20000.0, "tracker": 40.0, "valve": 300.0, "culture": 6000.0,
+             "knee": 200.0}
 
 
 def main(names: list[str]) -> int:

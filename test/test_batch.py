@@ -86,6 +86,33 @@ def test_each_loop_of_a_batch_is_its_configuration_run_alone(scheme):
         assert batch.probe_statistic[-1] > 0  # the probing loop ran probes to their end
 
 
+def test_a_collapse_while_the_settled_level_is_measured_is_the_same_in_a_batch():
+    """The map falls far below the noise 0.5 s after the loop settled, within the level's
+    baseline: both forms start the new search at that sample (supervisor.settled_step,
+    BatchEsc._settled) and go on alike."""
+    config = EscConfig.from_params(_scheme_params("scheme2"))
+    still = PlantConfig.from_params({**node_params(REALTIME, "plant"), "duration": 30.0,
+                                     "shift": 0.0})
+    phases = []
+    run(make_controller(config), still.build(), step_times(still.dt, still.duration),
+        lambda s: phases.append((s.t_ns / 1e9, s.signals.phase)))
+    settled_at = next(t for t, phase in phases if phase == "settled")
+    plant = PlantConfig.from_params({**still.to_params(), "shift_at": settled_at + 0.5,
+                                     "shift": 0.8})
+    batch, batch_plant = BatchEsc([config]), BatchPlant([plant])
+    path = []
+    run_batch(batch, batch_plant, step_times(plant.dt, plant.duration),
+              lambda k, t, y: path.append(batch.theta[0, 0]))
+    theta_hat, theta = _alone(config, plant)
+    assert np.array(path) == pytest.approx(theta, abs=1e-12, rel=0)
+    moved = []
+    run(make_controller(config), plant.build(), step_times(plant.dt, plant.duration),
+        lambda s: moved.append((s.t_ns / 1e9, s.signals.phase)))
+    again = next(t for t, phase in moved if t > settled_at and phase == "seeking")
+    assert settled_at + 0.5 < again <= settled_at + 0.6  # within the baseline's 3 periods
+    assert int(batch.reseeks[0]) >= 1
+
+
 def test_two_axes_of_every_loop_as_alone():
     """n = 2 with the norm and the per-axis decay coupling, on a separable map by hand."""
     path = shipped_params_file(1, "scheme2").with_name("quadratic2_scheme2.yaml")

@@ -252,3 +252,28 @@ def test_supervisor_parameters_are_validated(overrides, message):
         params.pop("gamma")
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         EscConfig.from_params(params)
+
+
+def test_a_collapse_while_the_settled_level_is_measured_starts_a_search_at_once():
+    """During the baseline (30 s here) nothing smooths the level yet, so only a sample that
+    no noise explains counts: after 10 baseline samples, one more than reseek_drop and more
+    than 10 of their standard deviations below their mean starts a search (trigger "drop");
+    one 9 standard deviations below is a baseline sample like the others, and before 10
+    samples nothing is judged."""
+    rng = np.random.default_rng(4)
+    noise = [10.0 + 0.1 * v for v in rng.standard_normal(12)]
+    supervisor, state = _settled_at_100()
+    for k, y in enumerate(noise[:8], start=1):  # 9 samples with the settling one
+        supervisor.settled_step(state, 100.0 + k, 1.0, y)
+    assert supervisor.settled_step(state, 109.0, 1.0, 0.0) == 0.0  # too few to judge
+    supervisor, state = _settled_at_100()
+    for k, y in enumerate(noise, start=1):
+        assert supervisor.settled_step(state, 100.0 + k, 1.0, y) == 0.0
+    values = [10.0, *noise]
+    mean, std = float(np.mean(values)), float(np.std(values, ddof=1))
+    assert supervisor.settled_step(state, 113.0, 1.0, mean - 9.0 * std) == 0.0
+    assert state.level_samples == 14 and state.last_trigger == ""
+    values.append(mean - 9.0 * std)
+    mean, std = float(np.mean(values)), float(np.std(values, ddof=1))
+    assert supervisor.settled_step(state, 114.0, 1.0, mean - 10.5 * std) is None
+    assert state.last_trigger == "drop"

@@ -33,6 +33,7 @@ from esc_ros.core.equations import (
     KALMAN_GRADIENT,
     LAWS,
     Gains,
+    collapsed,
     limited,
     probe_regressors,
     seeking_step,
@@ -258,7 +259,14 @@ class BatchEsc:
         probing = rows & (self.phase == PROBING)
         rows = rows & ~probing  # a probe that ends now is settled only from the next sample
         offset = self._probe(probing, t, y_signed) if probing.any() else 0.0
+        p = self._p
         baseline = rows & (t - self.settled_at < BASELINE_WINDOWS * self._level_window)
+        fell = baseline & collapsed(BATCH, self.settled_level, self.level_m2,
+                                    self.level_samples, y_signed, p["reseek_drop"],
+                                    p["reseek_sigmas"])
+        if fell.any():  # supervisor.settled_step: a collapse during the baseline
+            self._start_search(fell, y_signed)
+            rows, baseline = rows & ~fell, baseline & ~fell
         if baseline.any():  # Welford mean and variance of the settled output
             samples = self.level_samples + 1.0
             level, m2 = welford(self.settled_level, self.level_m2, samples, y_signed)
@@ -276,7 +284,6 @@ class BatchEsc:
             self.noise_std = np.where(ending, std, self.noise_std)
             self.best_level = np.where(ending, self.settled_level, self.best_level)
             self.level_samples = np.where(ending, 0.0, self.level_samples)
-        p = self._p
         level, best_level, dropped = watch_level(
             BATCH, self.settled_level, self.best_level, y_signed,
             -np.expm1(-dt / self._level_window), self.noise_std, p["reseek_drop"],

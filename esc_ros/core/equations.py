@@ -127,6 +127,22 @@ def welford(level, m2, samples, y_signed):
     return level, m2 + delta * (y_signed - level)
 
 
+COLLAPSE_SAMPLES = 10  # baseline samples before a single one far below them is a collapse
+COLLAPSE_SIGMAS = 10.0  # ... that far below, in the baseline's standard deviations
+
+
+def collapsed(ops, mean, m2, samples, y_signed, reseek_drop, reseek_sigmas):
+    """Whether the sample y lies so far below the ``samples`` baseline samples before it
+    (their Welford mean and m2) that it is no noise: more than reseek_drop and more than
+    max(reseek_sigmas, COLLAPSE_SIGMAS) of their standard deviations (only with reseek_drop
+    > 0, after COLLAPSE_SAMPLES). Without it a plant that collapses while the settled level
+    is still being measured (BASELINE_WINDOWS level windows) would go unseen until then."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        std = ops.sqrt(m2 / ops.maximum(samples - 1.0, 1.0))
+    threshold = ops.maximum(reseek_drop, ops.maximum(reseek_sigmas, COLLAPSE_SIGMAS) * std)
+    return (reseek_drop > 0) & (samples >= COLLAPSE_SAMPLES) & (mean - y_signed > threshold)
+
+
 def watch_level(ops, level, best_level, y_signed, alpha, noise_std, reseek_drop,
                 reseek_sigmas) -> tuple:
     """(level, best level, dropped) after the sample y: the first-order lag of gain ``alpha``

@@ -11,8 +11,10 @@ and with a ~ 0 nothing can notice that the optimum moved. Phases:
 * ``settled``: the dither stops (amplitude 0), theta = theta_hat is kept, and theta_hat, the
   filters and the Kalman estimate are frozen. Over the first ``BASELINE_WINDOWS`` level windows
   the goal-signed output is averaged into the settled level and its noise (standard
-  deviation); from then on a first-order lag of time constant ``level_window`` (default one
-  dither period) follows the output level. A new search starts when
+  deviation), and a single sample far below them (``equations.collapsed``: more than
+  reseek_drop and 10 of their standard deviations) is a drop at once; from then on a
+  first-order lag of time constant ``level_window`` (default one dither period) follows the
+  output level. A new search starts when
     - the level falls more than max(``reseek_drop``, ``reseek_sigmas`` x the standard
       deviation of the level estimate) below the best settled level (the optimum moved, or
       the map fell), or
@@ -60,7 +62,7 @@ import numpy as np
 
 from esc_ros.core.axes import SCALAR, ops_for
 from esc_ros.core.config import EscConfig
-from esc_ros.core.equations import probe_regressors, watch_level, welford
+from esc_ros.core.equations import collapsed, probe_regressors, watch_level, welford
 
 SEEKING, SETTLED, PROBING, TRACKING = "seeking", "settled", "probing", "tracking"
 BASELINE_WINDOWS = 3.0
@@ -141,6 +143,10 @@ class Supervisor:
         if state.phase == TRACKING:
             return self._track_step(state, t, dt, y_signed)
         if t - state.settled_at < BASELINE_WINDOWS * self.level_window:
+            if collapsed(SCALAR, state.settled_level, state.level_m2, state.level_samples,
+                         y_signed, self.reseek_drop, self.reseek_sigmas):
+                state.last_trigger = "drop"
+                return None
             self._baseline(state, y_signed)
             return 0.0
         if state.level_samples:  # the baseline just ended
