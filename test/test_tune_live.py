@@ -17,7 +17,7 @@ import pytest
 import yaml
 from ros_probe import Participant
 from std_msgs.msg import Float64
-from tune_plants import CULTURE, KNEE, PLANTS
+from tune_plants import CULTURE, FLAT, KNEE, PLANTS, loss_times
 
 from esc_ros import topics
 from esc_ros.launcher.processes import NodeProcess
@@ -27,7 +27,7 @@ from esc_ros.recording.reader import read_run
 
 
 def _plant(name: str):
-    return {KNEE.name: KNEE, CULTURE.name: CULTURE}.get(name) or PLANTS[name]
+    return {plant.name: plant for plant in (KNEE, CULTURE, FLAT)}.get(name) or PLANTS[name]
 
 
 def _plant_file(tmp_path: Path, name: str, label: str = "", **changes) -> Path:
@@ -160,6 +160,26 @@ def test_tune_then_control_a_slow_culture_on_sim_time(ros_env, tmp_path):
                            {"duration": 16000.0, "shift_at": 9500.0, "shift": CULTURE.shift},
                            sim_time=True)
     _check_run(run, "culture", PlantConfig.from_params(CULTURE.plant).optimum(0.0))
+
+
+def test_tune_then_control_a_flat_decline_for_its_output_on_sim_time(ros_env, tmp_path):
+    """Substrate inhibition (a table of the Haldane map behind 50 + 5 ms lags, 100 Hz on
+    /clock), flat near its top: the tune aims for the output, and the loss of y that theta
+    gives away stays within 0.1 % of y* within 90 s of the controller's start, and again
+    within 90 s after the optimum moved up by 15 %."""
+    from plant_sim.config import PlantConfig
+
+    config = PlantConfig.from_params(FLAT.plant)
+    objective, moved_at = config.objective(), 260.0
+    y_star = float(objective(config.optimum(0.0)))
+    run, tuned = _session(tmp_path, ros_env, "flat",
+                          {"duration": 400.0, "shift_at": moved_at, "shift": FLAT.shift},
+                          sim_time=True)
+    assert json.loads(tuned.with_suffix(".json").read_text())["loop"]["aim"] == "output"
+    theta = read_run(run)[topics.THETA]
+    before, after = loss_times(theta.t_ns / 1e9, theta.values.reshape(-1),
+                               lambda x: float(objective(x)), y_star, FLAT.shift, moved_at)
+    assert before <= 90.0 and after <= 90.0, (before, after)
 
 
 @pytest.mark.wallclock

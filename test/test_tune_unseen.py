@@ -21,6 +21,7 @@ from tune_plants import (
     controller_run,
     experiment_on,
     haldane_growth,
+    loss_times,
     pv_power,
     run_controller,
     time_to_1_percent,
@@ -214,22 +215,6 @@ def _true_optimum(function, low: float, high: float) -> tuple[float, float]:
     return float(grid[int(np.argmax(values))]), float(values.max())
 
 
-def _loss_times(run, function, y_star: float, shift: float) -> tuple[float, float]:
-    """From when the loss of y that theta gives away (the true map, past the lag) stays within
-    0.1 % of y*: before the move, and after it (counted from the move)."""
-    moved = run.t >= run.moved_at
-    loss = y_star - np.array([function(x - (shift if m else 0.0))
-                              for x, m in zip(run.theta, moved, strict=True)])
-    times = []
-    for window in (~moved, moved):
-        t, inside = run.t[window], loss[window] <= 1e-3 * y_star
-        outside = np.nonzero(~inside)[0]
-        start = run.moved_at if window is moved else 0.0
-        times.append(np.inf if len(outside) and outside[-1] == len(t) - 1 else
-                     0.0 if not len(outside) else float(t[outside[-1] + 1] - start))
-    return times[0], times[1]
-
-
 UNSEEN = {
     # name: map, lags (s), dt (s), noise, range, start, budget (s)
     "knee": (pv_power, (0.02, 0.01), 0.02, 1.0, (0.0, 32.0), 15.0, 60.0),
@@ -302,7 +287,7 @@ def test_the_flat_decline_s_design_aims_for_the_output_and_keeps_y_within_0_1_pe
     for seed in range(3):
         run = controller_run(plant(tuned.params["theta_hat0"], 30 + seed, shift_at=150.0,
                                    shift=shift), dt, tuned.params, 150.0)
-        before, after = _loss_times(run, function, y_star, shift)
+        before, after = loss_times(run.t, run.theta, function, y_star, shift, run.moved_at)
         assert before <= 90.0 and after <= 90.0, (seed, before, after)
         assert run.y.min() > 0.9 * y_star
 

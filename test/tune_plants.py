@@ -372,18 +372,35 @@ def cardinal_ph_growth(ph: float) -> float:
     return 0.8 * product / (product - (ph - best) ** 2)
 
 
-def _table(function, low: float, high: float, points: int) -> list[float]:
-    """``function`` as plant_sim's map_table: (theta, y) pairs on an even grid."""
-    grid = np.linspace(low, high, points)
+def _table(function, grid) -> list[float]:
+    """``function`` as plant_sim's map_table: (theta, y) pairs at the thetas of ``grid``."""
     return [float(v) for pair in zip(grid, (function(x) for x in grid), strict=True)
             for v in pair]
+
+
+def loss_times(t: np.ndarray, theta: np.ndarray, function, y_star: float, shift: float,
+               moved_at: float) -> tuple[float, float]:
+    """From when the loss of y that theta gives away (``function`` the true map, past the
+    lag; from ``moved_at`` on moved by ``shift``) stays within 0.1 % of y*: before the move
+    (counted from the first t), and after it (counted from the move); inf if not at the
+    end."""
+    moved = t >= moved_at
+    loss = y_star - np.array([function(x - (shift if m else 0.0))
+                              for x, m in zip(theta, moved, strict=True)])
+    times = []
+    for window, start in ((~moved, float(t[0])), (moved, moved_at)):
+        times_in, inside = t[window], loss[window] <= 1e-3 * y_star
+        outside = np.nonzero(~inside)[0]
+        times.append(math.inf if len(outside) and outside[-1] == len(times_in) - 1 else
+                     0.0 if not len(outside) else float(times_in[outside[-1] + 1] - start))
+    return times[0], times[1]
 
 
 # The knee as a live plant: the PV module's map as a table behind its two lags at 50 Hz on the
 # lockstep plant; the optimum moves by 15 % of theta* (the MPP voltage falls as the cells
 # warm). Not in PLANTS: it has no hand grid (the knee's offline tests: test_tune_unseen.py).
 KNEE = TunePlant(
-    "knee", {"model": "static_map", "map_table": _table(pv_power, 0.0, 33.0, 166),
+    "knee", {"model": "static_map", "map_table": _table(pv_power, np.linspace(0.0, 33.0, 166)),
              "lag_tau": 0.02,
              "lag_tau2": 0.01, "dt": 0.02, "noise_std": 1.0, "seed": 5, "mode": "lockstep"},
     0.0, 32.0, 15.0, 60.0, shift=-4.18, theta_star=27.8)
@@ -394,9 +411,19 @@ KNEE = TunePlant(
 # of the range (0.29 pH: the strain's optimum shifts as the culture ages). Not in PLANTS (an
 # unseen plant: test_tune_unseen.py), with a hand grid of its own (scripts/hand_tuning.py).
 CULTURE = TunePlant(
-    "culture", {"model": "static_map", "map_table": _table(cardinal_ph_growth, 4.0, 8.0, 401),
+    "culture", {"model": "static_map",
+                "map_table": _table(cardinal_ph_growth, np.linspace(4.0, 8.0, 401)),
                 "lag_tau": 30.0, "dead_time": 8.0, "dt": 1.0, "noise_std": 0.004, "seed": 7,
                 "mode": "lockstep"},
     5.5, 7.45, 6.2, 3000.0, shift=-0.29, theta_star=7.0,
     hand_gains=(0.02290882430099538, 0.39000000000000007, 0.031408355748484586,
                 0.0005727206075248845))
+
+# The flat decline as a live plant: haldane_growth as a table (knots every 0.25 mg/L up to 60,
+# where it rises and turns, then every 2) behind 50 + 5 ms lags at 100 Hz; its optimum moves
+# up by 15 % (3.5 mg/L). The design aims for the output: what is checked is the loss of y.
+FLAT = TunePlant(
+    "flat", {"model": "static_map", "map_table": _table(haldane_growth, np.concatenate(
+        [np.arange(0.0, 60.0, 0.25), np.arange(60.0, 311.0, 2.0)])), "lag_tau": 0.05,
+        "lag_tau2": 0.005, "dt": 0.01, "noise_std": 0.001, "seed": 8, "mode": "lockstep"},
+    1.0, 300.0, 100.0, 60.0, shift=3.48, theta_star=23.22)
