@@ -254,6 +254,20 @@ def test_on_a_map_no_polynomial_fits_the_optimum_comes_from_the_steady_levels(na
 
 
 @pytest.mark.xdist_group("tune_unseen")
+@pytest.mark.parametrize("name", sorted(UNSEEN))
+def test_tune_from_a_recording_of_a_map_no_polynomial_fits_gives_the_same_file(name, tmp_path):
+    """The levels and the local map come back from the recording; the params agree to the
+    last digits only, since a recording keeps times in ns and these experiments' float times
+    (k x 0.01 s) are not (the tune node's own samples are, and give the same bytes:
+    test_tune_live.py, test_install.py)."""
+    _function, _plant, _dt, span, tuned = _tuned_on(name)
+    again = _tuned_from_its_recording(tuned, tmp_path / "tune.mcap", span)
+    assert again.samples.levels == tuned.samples.levels
+    assert again.model.optimum_from == tuned.model.optimum_from
+    assert again.params == pytest.approx(tuned.params, rel=1e-9)
+
+
+@pytest.mark.xdist_group("tune_unseen")
 def test_the_knee_s_tuned_controller_holds_theta_within_1_percent_and_refinds_a_move():
     """The PV module behind a 20 ms and a 10 ms lag at 50 Hz: theta_hat within 1 % of the
     maximum power point within 3 s (100 of its lags), a 15 % move (the MPP voltage falls with

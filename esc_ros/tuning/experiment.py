@@ -11,8 +11,11 @@ ramp, then held):
    response has levelled off (a first-order-plus-dead-time fit of it, tau and D, stands out
    of the noise by ``RESPONSE_SIGMAS`` standard errors and has had D + ``LEVELLED_TAUS``
    tau), or
-   ``STEP_CAP_SHARE`` of the budget is spent. A response lost in the noise is tried once more
-   with a step twice as large. The fit's tau and D pace the rest.
+   ``STEP_CAP_SHARE`` of the budget is spent, and at least as long as the rest. A response
+   lost in the noise is tried once more with a step twice as large. The fit's tau and D pace
+   the rest; a slow drift after the fast response (two time scales: TAIL_TAUS, SLOW_RATIO)
+   paces them by its own time constant instead, and each level is then held as long as the
+   budget allows and judged by its own drift.
 3. ``coarse``: a staircase over the range, each level held D + ``SETTLE_TAUS`` tau (shorter
    when the budget cannot hold at least ``MIN_COARSE`` levels that long), entered by a ramp
    of one tau: first from where theta is toward the nearer end, then across to the other end.
@@ -59,10 +62,10 @@ STEADY_CAP = 4.0  # a level is held at most this many times its planned hold for
 # Two time scales: after the step's first-order fit has had TAIL_TAUS of its tau, a drift
 # y = a + b exp(-t / tau_slow) that stands out of the noise (its fit takes more than
 # RESPONSE_SIGMAS^2 noise variances off the residuals) with tau_slow >= SLOW_RATIO tau is a
-# slow response of its own. A level is then steady when the change its drift still has to
-# come is within STEADY_SIGMAS standard errors of its mean (or STEADY_SHARE of what entered
-# it), or when no drift stands out (DRIFT_SIGMAS): a short window's thirds cannot see a drift
-# with a time constant of hours, its fit can.
+# slow response of its own. A level is then steady when, beside its thirds, the change its
+# drift still has to come is within the same tolerance (or no drift stands out:
+# DRIFT_SIGMAS): a short window's thirds cannot see a drift with a time constant of hours,
+# its fit can.
 TAIL_TAUS = 6.0
 SLOW_RATIO = 4.0
 DRIFT_SIGMAS = 5.0
@@ -402,8 +405,8 @@ class Experiment:
         thirds = self._thirds(dwell)
         if thirds is None or self._steady(dwell):
             return False
-        return self.settings.sign * (thirds[1] - thirds[0]) < 0.0 or \
-            self.settings.sign * self._still_to_come(dwell) < 0.0
+        return self.settings.sign * (thirds[1] - thirds[0]) < 0.0 or (
+            bool(self.slow_tau) and self.settings.sign * self._still_to_come(dwell) < 0.0)
 
     def _levelled(self, dwell: Dwell, t: float) -> bool:
         """The step response has had D + LEVELLED_TAUS tau of a first-order-plus-dead-time fit
