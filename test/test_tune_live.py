@@ -112,24 +112,31 @@ def test_tune_then_control_a_lockstep_plant_on_sim_time(ros_env, tmp_path):
                            "shift": PLANTS["valve"].shift}, sim_time=True)
     _check_run(run, "valve")
     assert "use_sim_time: true" in tuned.read_text()
+    report = _tuned_from_the_recording(tmp_path, ros_env, "valve", tuned)
+    assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
+    assert [(test["kind"], test["agrees"]) for test in report["plant_tests"]] == [
+        ("dither test", True), ("validation", True)]
+
+
+def _tuned_from_the_recording(tmp_path: Path, env: dict, name: str, tuned: Path) -> dict:
+    """``esc_ros tune --from`` the live tune's recording (its dither tests in it): the same
+    tests judged and the params the live tune wrote; the offline report (``--json``)."""
+    plant = _plant(name)
     (tmp_path / "offline").mkdir()
     output = tmp_path / "offline" / "tuned.yaml"
     result = subprocess.run(
         [sys.executable, "-m", "esc_ros.cli", "tune", "--from", str(tmp_path / "exp.mcap"),
-         "--theta-min", "0.2", "--theta-max", "1.2", "-o", str(output), "--json"],
-        capture_output=True, text=True, env=ros_env, timeout=300)
+         "--theta-min", str(plant.theta_min), "--theta-max", str(plant.theta_max), "-o",
+         str(output), "--json"], capture_output=True, text=True, env=env, timeout=300)
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)  # --json: the report, as the file has it
     assert report["params"] == node_params(output, "controller")
-    assert report["model"]["theta_best"] == pytest.approx(0.8, abs=0.008)
-    # the live tune's dither test is in its recording: offline, the same test, the same file
     live = json.loads(tuned.with_suffix(".json").read_text())
-    assert [(test["kind"], test["agrees"]) for test in live["plant_tests"]] == [
-        ("dither test", True), ("validation", True)]
     assert report["plant_tests"] == live["plant_tests"]
     assert report["params"] == {name: value for name, value in
                                 node_params(tuned, "controller").items()
                                 if name != "use_sim_time"}
+    return report
 
 
 def test_tune_then_control_a_knee_no_polynomial_fits_on_sim_time(ros_env, tmp_path):
@@ -153,20 +160,23 @@ def test_tune_then_control_a_slow_culture_on_sim_time(ros_env, tmp_path):
     """A culture's pH against its growth rate (a 30 s lag and an 8 s dead time, a sample a
     second on /clock; a steep side and no growth past pH 7.5): the tune's controller settles
     within 1 % of pH 7.0 and, after the optimum falls by 0.29 (15 % of the range) once it
-    has settled, finds it again and settles there."""
+    has settled, finds it again and settles there; ``tune --from`` the tune's recording
+    gives the same file."""
     from plant_sim.config import PlantConfig
 
-    run, _tuned = _session(tmp_path, ros_env, "culture",
-                           {"duration": 16000.0, "shift_at": 9500.0, "shift": CULTURE.shift},
-                           sim_time=True)
+    run, tuned = _session(tmp_path, ros_env, "culture",
+                          {"duration": 16000.0, "shift_at": 9500.0, "shift": CULTURE.shift},
+                          sim_time=True)
     _check_run(run, "culture", PlantConfig.from_params(CULTURE.plant).optimum(0.0))
+    _tuned_from_the_recording(tmp_path, ros_env, "culture", tuned)
 
 
 def test_tune_then_control_a_flat_decline_for_its_output_on_sim_time(ros_env, tmp_path):
     """Substrate inhibition (a table of the Haldane map behind 50 + 5 ms lags, 100 Hz on
     /clock), flat near its top: the tune aims for the output, and the loss of y that theta
     gives away stays within 0.1 % of y* within 90 s of the controller's start, and again
-    within 90 s after the optimum moved up by 15 %."""
+    within 90 s after the optimum moved up by 15 %; ``tune --from`` the tune's recording
+    gives the same file."""
     from plant_sim.config import PlantConfig
 
     config = PlantConfig.from_params(FLAT.plant)
@@ -175,7 +185,8 @@ def test_tune_then_control_a_flat_decline_for_its_output_on_sim_time(ros_env, tm
     run, tuned = _session(tmp_path, ros_env, "flat",
                           {"duration": 400.0, "shift_at": moved_at, "shift": FLAT.shift},
                           sim_time=True)
-    assert json.loads(tuned.with_suffix(".json").read_text())["loop"]["aim"] == "output"
+    assert _tuned_from_the_recording(tmp_path, ros_env, "flat", tuned)["loop"]["aim"] == \
+        "output"
     theta = read_run(run)[topics.THETA]
     before, after = loss_times(theta.t_ns / 1e9, theta.values.reshape(-1),
                                lambda x: float(objective(x)), y_star, FLAT.shift, moved_at)
