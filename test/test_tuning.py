@@ -295,3 +295,22 @@ def test_the_tuned_gains_reach_1_percent_within_3x_the_best_found_by_hand(tuned)
     times = {name: time_to_1_percent(plant, gains, duration)
              for name, gains in (("tuned", params), ("hand", plant.hand))}
     assert times["tuned"] <= 3.0 * times["hand"] < math.inf, times
+
+
+def test_a_design_the_verification_says_holds_the_band_beats_one_it_says_never_does():
+    """Two designs on the model: one whose runs all get theta within 1 % by 5 s, a tenth of
+    them ending 0.9 % off; one that never stops dithering (theta never stays within 1 %,
+    theta_hat ends 0.1 % off in every run). The second would be refused (its score is inf);
+    the first is ranked before it, whatever their misses (a realtime tracker's tune chose
+    the second and wrote no file)."""
+    from esc_ros.tuning.predict import VARIANTS, Prediction
+
+    def rows(t_1, error_final):
+        return [{"t_1_theta": t_1, "t_1": t_1, "error_final": error_final(i),
+                 "diverged": False, "parked": False, "loss_y": 0.0} for i in range(32)]
+
+    holds = Prediction({v.name: rows(5.0, lambda i: 0.009 if i % 10 == 0 else 0.001)
+                        for v in VARIANTS}, 100.0, 50.0)
+    swings = Prediction({v.name: rows(None, lambda i: 0.001) for v in VARIANTS}, 100.0, 50.0)
+    assert holds.misses > swings.misses == 0 and math.isinf(swings.score)
+    assert holds.rank < swings.rank

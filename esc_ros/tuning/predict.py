@@ -138,9 +138,11 @@ class Prediction:
         return self.percentiles("scored", self.metric)[1]
 
     @property
-    def rank(self) -> tuple[int, int, float]:
-        """Lower is better: divergences and parkings, then misses, then the score."""
-        return self.failures, self.misses, self.score
+    def rank(self) -> tuple[int, bool, int, float]:
+        """Lower is better: divergences and parkings, then whether the score is inf (a design
+        whose own verification never holds the band is refused, pipeline.refusal: one that
+        does is preferred to it whatever its misses), then misses, then the score."""
+        return self.failures, math.isinf(self.score), self.misses, self.score
 
     def percentiles(self, name: str, metric: str) -> tuple[float, float]:
         """(median, 95th percentile) of a time over the runs of a variant, of ``scored`` or
