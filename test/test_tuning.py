@@ -193,6 +193,25 @@ def test_the_experiment_stays_in_range_and_in_time(name):
                   width * np.diff(t)[known[1:]] / experiment.tau + 1e-9)
 
 
+@pytest.mark.parametrize(("tau", "change"), [(300.0, 0.5), (2000.0, -0.3)])
+def test_a_hold_s_drift_is_the_exponential_it_follows(tau, change):
+    """y = 2 + b exp(-t / tau) sampled every 10 s over 1500 s, without noise (the drift
+    after a fast response, two time scales): the fit's tau is the grid point nearest tau
+    (60 points, 13 % apart), and a tau that near leaves the change still to come,
+    b exp(-1490 / tau), within 30 % and the end 2 within twice that; noise alone (standard
+    deviation 0.01) explains less than 5^2 of its variances."""
+    from esc_ros.tuning.experiment import fit_drift
+
+    t = np.arange(150) * 10.0
+    drift = fit_drift(t, 2.0 + change * np.exp(-t / tau))
+    assert abs(math.log(drift.tau / tau)) <= 0.5 * math.log(1500.0) / 59 + 1e-9
+    still = change * math.exp(-t[-1] / tau)
+    assert drift.to_come == pytest.approx(-still, rel=0.3)
+    assert abs(drift.final - 2.0) <= 2.0 * abs(still)
+    noise = 0.01 * np.random.default_rng(5).standard_normal(len(t))
+    assert fit_drift(t, 2.0 + noise).explained < (5.0 * 0.01) ** 2
+
+
 def test_past_the_floor_nothing_more_is_tried():
     """y_floor: once y falls past it, theta goes straight back and never again reaches the
     theta where it happened, or beyond it; the model's range ends short of it."""
