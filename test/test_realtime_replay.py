@@ -197,6 +197,28 @@ def test_a_controller_killed_and_restarted_from_its_state_file_replays_exactly(t
     _replays_exactly(out, ros_env)
 
 
+KILLED_BETWEEN = Path(__file__).parent / "data" / "killed_between_sample_and_phase.mcap"
+
+
+def test_a_phase_change_a_sigkill_cut_from_the_recording_is_left_out_and_counted():
+    """A recording of the run above (CI, 2026-12-24) in which the SIGKILL came after the
+    last answer's sample was published and before its phase change, ``settled``: the replay
+    is exact, that change counted as cut short. A missing change anywhere else is still a
+    difference."""
+    from esc_ros.analysis.replay import _phase_difference
+
+    run = read_run(KILLED_BETWEEN)
+    result = replay(run, controller_config(run, None))
+    assert result.mode == EXACT and result.largest < 1e-9, result.differences
+    assert result.differences["phase changes"].cut_short == 1
+    recomputed = [("seeking", None), ("settled", 80.8), ("seeking", 80.8), ("settled", 84.1),
+                  ("seeking", 84.9)]
+    cut = [recomputed[0], *recomputed[2:]]
+    assert _phase_difference(cut, recomputed, EXACT, [0, 2]).cut_short == 1
+    lost_later = recomputed[:3] + recomputed[4:]
+    assert _phase_difference(lost_later, recomputed, EXACT, [0, 2]).largest == float("inf")
+
+
 @pytest.mark.wallclock
 def test_a_recorder_started_after_the_controller_s_first_samples_says_so_and_replays(
         tmp_path, ros_env):

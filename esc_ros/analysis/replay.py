@@ -155,6 +155,7 @@ class _Recomputed:
         self.phases: list[tuple[str, float | None]] = []
         # the publication count at each start of a controller process (STARTED, RESTORED)
         self.starts: list[int] = []
+        self.start_phases: list[int] = []  # the index in ``phases`` of each start's phase
         self._phase = ""
         self._t: float | None = None
 
@@ -163,6 +164,7 @@ class _Recomputed:
         self.controller = controller
         self.starts.append(len(self.times))
         self._phase = controller.phase
+        self.start_phases.append(len(self.phases))
         self.phases.append((self._phase, self._t))
 
     def publish(self, t: float | None = None) -> None:
@@ -290,7 +292,8 @@ def _compare(run: Run, recomputed: _Recomputed, mode: str, basis: str) -> Replay
     differences = result.differences
     if PHASE in run.events:
         differences["phase changes"] = _phase_difference(
-            _recorded_phases(run, mode), recomputed.phases, mode)
+            _recorded_phases(run, mode), recomputed.phases, mode,
+            recomputed.start_phases if mode == EXACT else [])
     for name, topic in SIGNALS.items():
         if topic not in run.series:
             continue
@@ -367,14 +370,26 @@ def _recorded_phases(run: Run, mode: str) -> list[tuple[str, float | None]]:
 
 
 def _phase_difference(recorded: list[tuple[str, float | None]],
-                      recomputed: list[tuple[str, float | None]], mode: str) -> Difference:
+                      recomputed: list[tuple[str, float | None]], mode: str,
+                      start_phases: list[int] = ()) -> Difference:
     """Largest difference in seconds between the recorded and recomputed change times; inf
     when the sequences of phases differ. The log-time forms record the phase at start once
-    (with no time to compare)."""
+    (with no time to compare). A controller killed mid-answer (``_cut_short``) may have
+    published the sample of its last answer but not the phase change it led to: where the
+    recorded sequence is the recomputed one without such a change (at the same sample as a
+    restart's first phase, ``start_phases``), that change is left out (counted)."""
     if mode != EXACT:
         recorded, recomputed = recorded[1:], recomputed[1:]
+    cut = 0
     if [p for p, _ in recorded] != [p for p, _ in recomputed]:
-        return Difference("phase changes", math.inf, None, len(recorded))
+        for start in start_phases:
+            if start and recomputed[start - 1][1] == recomputed[start][1] and \
+                    [p for p, _ in recorded] == [p for i, (p, _) in enumerate(recomputed)
+                                                 if i != start - 1]:
+                recomputed, cut = recomputed[:start - 1] + recomputed[start:], 1
+                break
+        else:
+            return Difference("phase changes", math.inf, None, len(recorded))
     def gap(a: float | None, b: float | None) -> float:
         """Seconds between two change times; a change at start (None) matches only another."""
         if a is None or b is None:
@@ -383,7 +398,7 @@ def _phase_difference(recorded: list[tuple[str, float | None]],
 
     gaps = [(gap(a, b), a) for (_, a), (_, b) in zip(recorded, recomputed, strict=True)]
     largest, at_t = max(gaps, key=lambda entry: entry[0], default=(0.0, None))
-    return Difference("phase changes", largest, at_t, len(recorded))
+    return Difference("phase changes", largest, at_t, len(recorded), cut)
 
 
 def _check_approximately(run: Run, recomputed: _Recomputed, result: Replay) -> None:
