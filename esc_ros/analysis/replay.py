@@ -380,12 +380,11 @@ def _phase_difference(recorded: list[tuple[str, float | None]],
     restart's first phase, ``start_phases``), that change is left out (counted)."""
     if mode != EXACT:
         recorded, recomputed = recorded[1:], recomputed[1:]
-    cut = 0
-    if [p for p, _ in recorded] != [p for p, _ in recomputed]:
+    cut, kinds = 0, [p for p, _ in recorded]
+    if kinds != [p for p, _ in recomputed]:
         for start in start_phases:
             if start and recomputed[start - 1][1] == recomputed[start][1] and \
-                    [p for p, _ in recorded] == [p for i, (p, _) in enumerate(recomputed)
-                                                 if i != start - 1]:
+                    kinds == [p for i, (p, _) in enumerate(recomputed) if i != start - 1]:
                 recomputed, cut = recomputed[:start - 1] + recomputed[start:], 1
                 break
         else:

@@ -156,7 +156,7 @@ class Response:
 
     @property
     def seen(self) -> bool:
-        return abs(self._in_phase(self.model)) >= SEEN_SIGMAS * self.error
+        return abs(self.model_in_phase) >= SEEN_SIGMAS * self.error
 
     @property
     def ratio(self) -> float:

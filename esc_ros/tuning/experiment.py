@@ -141,6 +141,9 @@ class Dwell:
     samples: list[tuple[float, float]] = field(default_factory=list)  # (t, y) of the dwell
     steady_since: float = math.nan  # the step: when it first looked steady
     levelled: bool = False  # the step: its response's fit has levelled off
+    # Experiment._drift's answer and the sample count it was made from: a hold's end asks
+    # for it from _fell, _steady and _close alike
+    drift_fit: tuple[int, Drift | None] = (-1, None)
 
     @property
     def ends(self) -> float:
@@ -381,15 +384,18 @@ class Experiment:
         """The drift of the hold once the fast response is over (TAIL_TAUS of the step's
         lag after the ramp and the dead time); None when it does not stand out of the noise
         (DRIFT_SIGMAS) or there are too few samples."""
+        if dwell.drift_fit[0] == len(dwell.samples):
+            return dwell.drift_fit[1]
         after = dwell.began + dwell.ramp + self.dead_time + TAIL_TAUS * (self.tau or 0.0)
         tail = [(t, y) for t, y in dwell.samples if t >= after]
-        if len(tail) < MIN_SAMPLES:
-            return None
-        times, values = (np.array(column) for column in zip(*tail, strict=True))
-        drift = fit_drift(times, values)
-        stands_out = drift is not None and \
-            drift.explained > (DRIFT_SIGMAS * self.noise) ** 2
-        return drift if stands_out else None
+        drift = None
+        if len(tail) >= MIN_SAMPLES:
+            times, values = (np.array(column) for column in zip(*tail, strict=True))
+            drift = fit_drift(times, values)
+            if drift is not None and drift.explained <= (DRIFT_SIGMAS * self.noise) ** 2:
+                drift = None
+        dwell.drift_fit = (len(dwell.samples), drift)
+        return drift
 
     def _still_to_come(self, dwell: Dwell) -> float:
         drift = self._drift(dwell)
