@@ -71,8 +71,11 @@ EVENT_QOS = QoSProfile(
 # The controller's record of the samples it took (~/sample, what replay steps by): kept for
 # a reader that matches late, as a recorder does whose discovery of a new controller takes
 # longer than the controller's first samples (a plant already running answers at once).
+# Ten times the data topics' history: on a loaded CI machine a recorder matched a restarted
+# controller's writers only after 1 316 lockstep steps, and the replay lost the 316 samples
+# a history of 1 000 no longer held (the messages are two numbers: 10 000 are little).
 RECORD_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_SETTINGS["depth"],
+    history=HistoryPolicy.KEEP_LAST, depth=10 * DATA_QOS_SETTINGS["depth"],
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 # The recorder's progress (the newest /clock it has taken): only the latest matters, and a
